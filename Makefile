@@ -1,0 +1,43 @@
+# The two commands of the README: `make run` and `make test`. Both bootstrap .venv first.
+PYTHON ?= python3
+VENV := .venv
+BIN := $(VENV)/bin
+STAMP := $(VENV)/.installed
+
+.PHONY: run test lint bench lock clean
+
+$(STAMP): pyproject.toml requirements.lock
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet -r requirements.lock
+	$(BIN)/pip install --quiet --no-deps -e .
+	touch $(STAMP)
+
+run: $(STAMP)
+	$(BIN)/pds sim examples/tasks/linear_rotational.yaml \
+		--perturbation examples/perturbations/push_then_release.yaml \
+		--seconds 10 --out runs/demo
+
+test: $(STAMP) lint
+	$(BIN)/pytest
+
+# mypy cannot follow the editable install's mapping of top-level folders onto pds.*, so it
+# checks a tree of symlinks laid out as the installed package is.
+TYPECHECK := $(VENV)/typecheck
+lint: $(STAMP)
+	$(BIN)/ruff check .
+	$(BIN)/ruff format --check .
+	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/pds
+	for pkg in protocol server sim_backend clients; do ln -s $(CURDIR)/$$pkg $(TYPECHECK)/pds/$$pkg; done
+	cd $(TYPECHECK) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p pds
+
+bench: $(STAMP)
+	$(BIN)/pds bench tick
+
+# Regenerate the lock file from pyproject.toml (needs network access to the package index).
+lock:
+	$(PYTHON) -m pip install --quiet uv
+	$(PYTHON) -m uv pip compile pyproject.toml --extra dev --python-version 3.11 -o requirements.lock
+
+clean:
+	rm -rf $(VENV)

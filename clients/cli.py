@@ -1,0 +1,124 @@
+"""The `pds` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+EXIT_BAD_INPUT = 2
+
+
+def _fail(message: str) -> int:
+    print(f"pds: error: {message}", file=sys.stderr)
+    return EXIT_BAD_INPUT
+
+
+def _progress(simulated_s: float, total_s: float) -> None:
+    share = 100 * simulated_s / total_s
+    print(
+        f"pds sim: {simulated_s:6.1f} / {total_s:.1f} s simulated ({share:3.0f} %)",
+        file=sys.stderr,
+        flush=True,
+    )
+
+
+def _sim(args: argparse.Namespace) -> int:
+    from pds.protocol.errors import SpecError
+    from pds.protocol.perturbation import PerturbationFile, load_perturbation_file
+    from pds.protocol.task import load_task
+
+    if not args.seconds > 0 or args.seconds > 24 * 3600:
+        return _fail(f"--seconds: must be in (0, 86400] s, got {args.seconds:g}")
+    try:
+        task = load_task(args.task)
+        perturbation = (
+            load_perturbation_file(args.perturbation)
+            if args.perturbation is not None
+            else PerturbationFile(profiles=[])
+        )
+    except SpecError as err:
+        return _fail(str(err))
+
+    from pds.server.control.inverse_kinematics import InverseKinematicsError
+    from pds.server.control.robot_model import RobotModel
+    from pds.server.runtime.lockstep import run_lockstep
+    from pds.server.runtime.run_output import write_run
+    from pds.sim_backend.mujoco_backend import MujocoBackend
+
+    robot = RobotModel()
+    backend = MujocoBackend()
+    try:
+        result = run_lockstep(
+            task,
+            perturbation,
+            args.seconds,
+            backend,
+            robot,
+            progress=None if args.quiet else _progress,
+        )
+    except (InverseKinematicsError, ValueError) as err:
+        return _fail(f"{args.task}: {err}")
+    write_run(Path(args.out), result, task, perturbation, figure=not args.no_figure)
+    summary = result.summary
+    print(json.dumps(summary, indent=2))
+    if not args.quiet:
+        verdict = "passive" if summary["passive"] else "NOT PASSIVE"
+        print(
+            f"pds sim: {verdict}: max residual {summary['max_passivity_residual_J']:.3g} J "
+            f"(tolerance {summary['passivity_tolerance_J']:.3g} J); wrote {args.out}/",
+            file=sys.stderr,
+        )
+    return 0
+
+
+def _bench(args: argparse.Namespace) -> int:
+    from pds.server.runtime.bench import run_tick_benchmark
+
+    report = run_tick_benchmark(
+        seconds=args.seconds, record=None if args.no_record else Path(args.record)
+    )
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of `pds` and its verbs."""
+    parser = argparse.ArgumentParser(
+        prog="pds", description="Passive-DS compliant robot control: simulate, serve, measure."
+    )
+    verbs = parser.add_subparsers(dest="verb", required=True)
+
+    sim = verbs.add_parser(
+        "sim", help="run a task headless in lockstep with MuJoCo and write its energy audit"
+    )
+    sim.add_argument("task", help="task file (YAML or JSON)")
+    sim.add_argument("--perturbation", help="perturbation file (YAML or JSON); default none")
+    sim.add_argument("--seconds", type=float, default=10.0, help="simulated time [s]")
+    sim.add_argument("--out", required=True, help="output folder (replaced if it exists)")
+    sim.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
+    sim.add_argument("--quiet", action="store_true", help="no progress or verdict on stderr")
+    sim.set_defaults(handler=_sim)
+
+    bench = verbs.add_parser("bench", help="benchmarks")
+    bench_kind = bench.add_subparsers(dest="kind", required=True)
+    tick = bench_kind.add_parser("tick", help="controller and lockstep tick timing")
+    tick.add_argument("--seconds", type=float, default=60.0, help="length of the RSS run [s]")
+    tick.add_argument(
+        "--record", default="docs/benchmarks.md", help="markdown file the figures are appended to"
+    )
+    tick.add_argument("--no-record", action="store_true", help="print only")
+    tick.set_defaults(handler=_bench)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of `pds`."""
+    args = build_parser().parse_args(argv)
+    handler = args.handler
+    return int(handler(args))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

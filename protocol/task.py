@@ -1,0 +1,259 @@
+"""Task files: a DS, the controller that follows it, its gains and its safety limits.
+
+A task file is YAML or JSON of `TaskSpec`. Every number is SI; the unit is in the field name or
+its description. Validation happens here, so nothing invalid reaches a controller.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+import yaml
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+from pds.protocol.ds import DSSpec
+from pds.protocol.errors import SpecError, spec_error_from_validation
+
+TASK_FORMAT_VERSION = 1
+
+# Strict: JSON numbers only (no "1.5" strings, no booleans), never NaN or ±inf.
+FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
+NonNegative = Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=False)]
+Positive = Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)]
+Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+
+
+class _Spec(BaseModel):
+    model_config = ConfigDict(frozen=True, extra="forbid")
+
+
+class TankSpec(_Spec):
+    """Virtual energy storage s of the passive-DS controller (paper eq. 7)."""
+
+    capacity_J: Positive = Field(10.0, description="Upper bound s̄ [J]")
+    initial_J: NonNegative = Field(10.0, description="Initial level s(0) [J], in [0, s̄]")
+    smoothing_J: Positive | None = Field(
+        None,
+        description="Width of the smooth steps of α and β near empty and full [J]; "
+        "default 0.1·s̄; at most s̄/2",
+    )
+    z_smoothing_relative: Positive = Field(
+        0.1,
+        description="Width of the smooth switch of β in z = ẋᵀf_R, relative to ‖f_R‖²: the "
+        "switch completes when the velocity along f_R is this fraction of ‖f_R‖. Narrower "
+        "switches chatter: the gate becomes a high-gain loop through the robot's velocity",
+    )
+
+    @model_validator(mode="after")
+    def _level_within_capacity(self) -> TankSpec:
+        if self.initial_J > self.capacity_J:
+            raise ValueError(
+                f"initial_J: must lie in [0, capacity_J] = [0, {self.capacity_J:g}] J, "
+                f"got {self.initial_J:g}"
+            )
+        if self.smoothing_J is not None and self.smoothing_J > self.capacity_J / 2:
+            raise ValueError(
+                f"smoothing_J: must be at most capacity_J/2 = {self.capacity_J / 2:g} J, "
+                f"got {self.smoothing_J:g}"
+            )
+        return self
+
+    @property
+    def band_J(self) -> float:
+        """The smoothing width actually used [J]."""
+        return self.smoothing_J if self.smoothing_J is not None else 0.1 * self.capacity_J
+
+
+class OrientationSpec(_Spec):
+    """End-effector rotation: damped (the paper's choice), optionally pulled to a target."""
+
+    damping_Nms_per_rad: NonNegative = Field(4.0, description="Rotational damping [N·m·s/rad]")
+    stiffness_Nm_per_rad: NonNegative = Field(
+        0.0, description="Rotational stiffness toward target_quaternion_wxyz [N·m/rad]; 0 = none"
+    )
+    target_quaternion_wxyz: (
+        Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] | None
+    ) = Field(None, description="Target orientation (w, x, y, z); default: the start orientation")
+
+    @model_validator(mode="after")
+    def _unit_quaternion(self) -> OrientationSpec:
+        if self.target_quaternion_wxyz is not None:
+            norm = float(np.linalg.norm(self.target_quaternion_wxyz))
+            if norm < 1e-9:
+                raise ValueError(
+                    "target_quaternion_wxyz: must be a non-zero quaternion (w, x, y, z)"
+                )
+        return self
+
+
+class PostureSpec(_Spec):
+    """Joint posture held in the nullspace of the end-effector task (redundant arms)."""
+
+    stiffness_Nm_per_rad: NonNegative = Field(
+        0.0,
+        description="Posture stiffness [N·m/rad]. Off by default: keeping a joint spring out of "
+        "the task costs tank energy whenever the task moves (see docs/control.md)",
+    )
+    damping_Nms_per_rad: NonNegative = Field(2.0, description="Nullspace damping [N·m·s/rad]")
+    target_q_rad: list[FiniteFloat] | None = Field(
+        None, description="Posture [rad], one per joint; default: the start configuration"
+    )
+
+
+class WorkspaceBoxSpec(_Spec):
+    """A passive virtual wall: a spring outside an axis-aligned box, in world axes."""
+
+    min_m: Vector3
+    max_m: Vector3
+    stiffness_N_per_m: NonNegative = Field(2000.0, description="Wall stiffness [N/m]")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> WorkspaceBoxSpec:
+        for axis, (low, high) in enumerate(zip(self.min_m, self.max_m, strict=True)):
+            if low >= high:
+                raise ValueError(
+                    f"min_m/max_m: need min < max on every axis, axis {axis} has "
+                    f"min {low:g} >= max {high:g}"
+                )
+        return self
+
+
+class LimitsSpec(_Spec):
+    """Safety limits enforced by every controller."""
+
+    joint_torque_Nm: list[Positive] | None = Field(
+        None, description="Per-joint torque bound [N·m]; default: the robot model's limits"
+    )
+    torque_rate_Nm_per_s: Positive = Field(
+        1000.0, description="Per-joint torque rate bound [N·m/s] (1 N·m per 1 ms tick)"
+    )
+    max_speed_m_per_s: Positive = Field(
+        1.0, description="End-effector speed above which extra damping acts [m/s]"
+    )
+    overspeed_damping_Ns_per_m: NonNegative = Field(
+        200.0, description="Damping added per m/s of overspeed [N·s/m]"
+    )
+    workspace: WorkspaceBoxSpec | None = None
+
+
+class PassiveDSControllerSpec(_Spec):
+    """The passive-DS controller of Kronander & Billard (paper eq. 8)."""
+
+    type: Literal["passive_ds"] = "passive_ds"
+    lambdas_Ns_per_m: list[NonNegative] = Field(
+        default_factory=lambda: [20.0, 200.0, 200.0],
+        min_length=1,
+        description="Damping eigenvalues λ_1 (along f) … λ_N (orthogonal) [N·s/m]",
+    )
+    flow_speed_epsilon_m_per_s: Positive = Field(
+        1e-3,
+        description="Below this DS speed the damping blends smoothly to the orthogonal "
+        "eigenvalues, where the direction of f is undefined [m/s]",
+    )
+    tank: TankSpec = Field(default_factory=TankSpec)
+    bypass_tank: bool = Field(
+        False,
+        description="UNSAFE, for demonstration: apply f_R in full without the tank "
+        "(β_R ≡ 1); the energy audit then shows the energy it generates",
+    )
+
+    def lambdas(self, dim: int) -> np.ndarray:
+        """λ_1..λ_N as an array [N·s/m] (a single value applies to every direction)."""
+        values = np.asarray(self.lambdas_Ns_per_m, dtype=float)
+        return np.full(dim, values[0]) if values.size == 1 else values
+
+
+class BaselineImpedanceSpec(_Spec):
+    """The paper's controller B: the DS integrated open loop, tracked by impedance control.
+
+    τ = g − D(ẋ − ẋ_d) − K(x − x_d), ẋ_d = f(x_d), x_d(0) = x(0); no inertia shaping.
+    """
+
+    type: Literal["baseline_impedance"] = "baseline_impedance"
+    stiffness_N_per_m: NonNegative = Field(100.0, description="K = k·I₃ [N/m] (paper: 100)")
+    damping_Ns_per_m: NonNegative = Field(
+        20.0,
+        description="D = d·I₃ [N·s/m]; 20 is about 0.7 of critical damping for the ~3 kg "
+        "effective end-effector mass of the arm at K = 100 N/m",
+    )
+
+
+ControllerSpec = Annotated[
+    PassiveDSControllerSpec | BaselineImpedanceSpec, Field(discriminator="type")
+]
+
+
+class StartSpec(_Spec):
+    """Where a run starts: a joint configuration, or an end-effector position solved by IK."""
+
+    q_rad: list[FiniteFloat] | None = Field(None, description="Start configuration [rad]")
+    position_m: Vector3 | None = Field(
+        None, description="Start end-effector position [m], reached by IK from the home posture"
+    )
+
+    @model_validator(mode="after")
+    def _one_of(self) -> StartSpec:
+        if self.q_rad is not None and self.position_m is not None:
+            raise ValueError("start: give either q_rad or position_m, not both")
+        return self
+
+
+class TaskSpec(_Spec):
+    """A task: what to do (the DS), with what controller and gains, within what limits."""
+
+    version: Literal[1] = 1
+    name: str = Field("task", min_length=1, max_length=200)
+    ds: DSSpec
+    controller: ControllerSpec = Field(default_factory=PassiveDSControllerSpec)
+    orientation: OrientationSpec = Field(default_factory=OrientationSpec)
+    posture: PostureSpec = Field(default_factory=PostureSpec)
+    limits: LimitsSpec = Field(default_factory=LimitsSpec)
+    start: StartSpec = Field(default_factory=StartSpec)
+
+    @model_validator(mode="after")
+    def _dimensions_agree(self) -> TaskSpec:
+        dim = len(self.ds.attractor)
+        if dim != 3:
+            raise ValueError(
+                f"ds: the end-effector task is 3-D position; got a {dim}-D DS (accepted: 3)"
+            )
+        if isinstance(self.controller, PassiveDSControllerSpec):
+            lambdas = self.controller.lambdas_Ns_per_m
+            if len(lambdas) not in (1, dim):
+                raise ValueError(
+                    f"controller.lambdas_Ns_per_m: give {dim} values (λ_1..λ_{dim}) or one "
+                    f"for all, got {len(lambdas)}"
+                )
+        return self
+
+
+def read_structured_file(path: Path | str) -> Any:
+    """Parse a YAML (.yaml/.yml) or JSON (.json) file; raises SpecError with the reason."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise SpecError(f"cannot read the file ({exc.strerror})", path) from exc
+    try:
+        if path.suffix.lower() == ".json":
+            return json.loads(text)
+        return yaml.safe_load(text)
+    except (yaml.YAMLError, json.JSONDecodeError) as exc:
+        first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SpecError(f"not valid YAML/JSON ({first_line})", path) from exc
+
+
+def parse_task(data: Any, source: Path | str | None = None) -> TaskSpec:
+    """Validate a parsed task document; raises SpecError naming the first invalid field."""
+    try:
+        return TaskSpec.model_validate(data)
+    except ValidationError as err:
+        raise spec_error_from_validation(err, data, source) from err
+
+
+def load_task(path: Path | str) -> TaskSpec:
+    """Read and validate a task file; raises SpecError (one line) when it is invalid."""
+    return parse_task(read_structured_file(path), path)

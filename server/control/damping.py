@@ -1,0 +1,81 @@
+"""The state-varying damping matrix D = Q Λ Qᵀ with e_1 = f/‖f‖ (paper eq. 2), in N dimensions.
+
+Two cases:
+
+* λ_2 = … = λ_N: D = λ_2 I + (λ_1 − λ_2) w e_1e_1ᵀ is exact and needs no basis.
+* distinct orthogonal eigenvalues: the orthogonal directions e_2..e_N are carried from tick to
+  tick by Gram–Schmidt against the previous basis, so they turn continuously with f (no
+  globally continuous orthogonal frame exists on the sphere, so some memory is unavoidable).
+
+Near the attractor f → 0 and its direction is undefined; w = S(‖f‖/ε) (quintic smooth step)
+blends D continuously to D₀ = λ̄ I, λ̄ the mean of λ_2..λ_N, so the commanded force −Dẋ never
+jumps. For ‖f‖ ≥ ε the matrix is exactly the paper's. D is symmetric positive semi-definite for
+every λ ≥ 0, which is all that passivity needs (the law uses the form −Dẋ + λ_1 f_C + β_R λ_1 f_R).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pds.server.control.smooth_step import smooth_step
+
+FloatArray = NDArray[np.float64]
+
+
+class DampingMatrix:
+    """Builds D(f) tick by tick.
+
+    Args:
+        lambdas: λ_1..λ_N ≥ 0 [N·s/m]; λ_1 acts along f, the rest orthogonal to it.
+        flow_speed_epsilon: ε [m/s], the DS speed below which D blends to λ̄ I.
+    """
+
+    def __init__(self, lambdas: FloatArray, flow_speed_epsilon: float) -> None:
+        self._lambdas = np.asarray(lambdas, dtype=float).copy()
+        if self._lambdas.ndim != 1 or np.any(self._lambdas < 0.0):
+            raise ValueError(f"lambdas: need a vector of values ≥ 0, got {self._lambdas}")
+        self._epsilon = float(flow_speed_epsilon)
+        dim = self._lambdas.size
+        orthogonal = self._lambdas[1:]
+        self._isotropic = dim == 1 or bool(np.ptp(orthogonal) == 0.0)
+        self._rest = float(orthogonal.mean()) if dim > 1 else float(self._lambdas[0])
+        self._rest_matrix = self._rest * np.eye(dim)
+        self._basis = np.eye(dim)
+
+    @property
+    def lambdas(self) -> FloatArray:
+        """λ_1..λ_N [N·s/m] (a copy)."""
+        return self._lambdas.copy()
+
+    def matrix(self, f: FloatArray) -> FloatArray:
+        """D for the desired velocity f [m/s]; (N, N) [N·s/m]."""
+        speed = float(np.sqrt(f @ f))
+        weight = smooth_step(speed / self._epsilon)
+        if weight == 0.0:
+            return self._rest_matrix.copy()
+        e1 = f / speed
+        if self._isotropic:
+            return self._rest_matrix + ((self._lambdas[0] - self._rest) * weight) * np.outer(e1, e1)
+        exact = self._rotated_basis_matrix(e1)
+        if weight == 1.0:
+            return exact
+        return weight * exact + (1.0 - weight) * self._rest_matrix
+
+    def _rotated_basis_matrix(self, e1: FloatArray) -> FloatArray:
+        """Q Λ Qᵀ with Q from Gram–Schmidt of [e_1, previous e_2..e_N]."""
+        dim = e1.size
+        basis = np.empty((dim, dim))
+        basis[:, 0] = e1
+        for i in range(1, dim):
+            # Normally the previous e_i; if f turned onto it within one tick, fall back to the
+            # previous e_1 and then to the coordinate axes, whichever is independent enough.
+            candidates = (self._basis[:, i], self._basis[:, 0], *np.eye(dim))
+            for candidate in candidates:
+                v = candidate - basis[:, :i] @ (basis[:, :i].T @ candidate)
+                norm = float(np.sqrt(v @ v))
+                if norm > 1e-6:
+                    break
+            basis[:, i] = v / norm
+        self._basis = basis
+        return (basis * self._lambdas) @ basis.T

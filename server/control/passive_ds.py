@@ -1,0 +1,104 @@
+"""The passive-DS controller (Kronander & Billard, eq. 8) on the end-effector position:
+
+    F = −D(f) ẋ + λ_1 f_C(x) + β_R(z, s) λ_1 f_R(x),      z = ẋᵀ f_R(x),
+    ṡ = α(s) ẋᵀ D ẋ − β_s(z, s) λ_1 z,
+
+with storage W = ½q̇ᵀMq̇ + λ_1 V_C + s (+ the posture and orientation potentials of the base
+class), so that Ẇ ≤ ẋᵀF_ext. The tank is updated from the exact work each held torque did over the
+period (see energy_ledger), so the inequality holds in discrete time too.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from pds.protocol.task import LimitsSpec, OrientationSpec, PassiveDSControllerSpec, PostureSpec
+from pds.server.control.damping import DampingMatrix
+from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
+from pds.server.control.robot_model import RobotKinematics
+from pds.server.control.tank import TankGates, TankParameters, flow_gates
+from pds.server.control.task_space import TaskForces, TaskSpaceController
+
+# Smallest width of the β switch in z [m²/s²], where f_R itself vanishes.
+_Z_BAND_FLOOR = 1e-8
+
+
+class PassiveDSController(TaskSpaceController):
+    """Controller A of the paper, with gravity, orientation, posture and limits from the base.
+
+    Args:
+        ds: The task DS, 3-D end-effector position [m] → velocity [m/s].
+        spec: λ_1..λ_N, tank and the (unsafe, demonstration-only) tank bypass.
+        orientation, posture, limits, torque_limits, period_s: see TaskSpaceController.
+    """
+
+    def __init__(
+        self,
+        ds: DynamicalSystem,
+        spec: PassiveDSControllerSpec,
+        orientation: OrientationSpec,
+        posture: PostureSpec,
+        limits: LimitsSpec,
+        torque_limits: FloatArray,
+        period_s: float,
+    ) -> None:
+        tank_params = TankParameters(capacity_J=spec.tank.capacity_J, band_J=spec.tank.band_J)
+        self._z_band_relative = spec.tank.z_smoothing_relative
+        super().__init__(
+            orientation,
+            posture,
+            limits,
+            torque_limits,
+            period_s,
+            tank=None if spec.bypass_tank else (tank_params, spec.tank.initial_J),
+        )
+        self._ds = ds
+        self._lambdas = spec.lambdas(ds.dim)
+        self._lambda_1 = float(self._lambdas[0])
+        self._damping = DampingMatrix(self._lambdas, spec.flow_speed_epsilon_m_per_s)
+        self._value: DSValue | None = None
+        self.last_gates = TankGates(1.0, 1.0, 1.0)
+        self.last_z = 0.0
+
+    @property
+    def ds(self) -> DynamicalSystem:
+        """The DS being followed."""
+        return self._ds
+
+    def _prepare(self, kin: RobotKinematics, time_s: float) -> float:
+        self._value = self._ds.evaluate(kin.position)
+        return self._lambda_1 * self._value.potential
+
+    def _task_forces(self, kin: RobotKinematics, tank_level_J: float) -> TaskForces:
+        value = self._value
+        if value is None:
+            raise RuntimeError("_task_forces called before _prepare")
+        velocity = kin.linear_velocity
+        damping_force = -(self._damping.matrix(value.f) @ velocity)
+        z = float(velocity @ value.f_r)
+        lambda_1 = self._lambda_1
+        zero = np.zeros(3)
+        self.last_z = z
+        if self._tank_params is None:
+            self.last_gates = TankGates(0.0, 1.0, 1.0)
+            return TaskForces(
+                conservative=lambda_1 * value.f_c,
+                tank_damping=zero,
+                fill_gate=0.0,
+                routed=zero,
+                routed_share=1.0,
+                dissipative=damping_force,
+                active=lambda_1 * value.f_r,
+            )
+        z_band = self._z_band_relative * float(value.f_r @ value.f_r) + _Z_BAND_FLOOR
+        gates = flow_gates(z, tank_level_J, self._tank_params, z_band)
+        self.last_gates = gates
+        return TaskForces(
+            conservative=lambda_1 * value.f_c,
+            tank_damping=damping_force,
+            fill_gate=gates.alpha,
+            routed=(gates.beta_r * lambda_1) * value.f_r,
+            routed_share=gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0,
+            dissipative=zero,
+            active=zero,
+        )

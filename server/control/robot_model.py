@@ -1,0 +1,263 @@
+"""Rigid-body model of the arm for the controller, built by pinocchio from the simulator's MJCF.
+
+Loading the *same* MJCF file that MuJoCo simulates makes the controller's model and the plant
+identical (tests/sim_backend/test_model_agreement.py checks it to 1e-9). The model is
+
+    M(q) q̈ + C(q, q̇) q̇ + g(q) = τ,    M(q) = M_links(q) + diag(armature)
+
+with armature the reflected rotor inertia of each joint [kg m²]. pinocchio's MJCF parser reads
+`armature` into `model.armature`, and its CRBA adds it to the diagonal of M, as MuJoCo does.
+
+Default packaged model: a KUKA LBR iiwa 14 R820 class arm, inertial parameters from Drake's
+iiwa14 description (RobotLocomotion/drake, manipulation/models/iiwa_description/urdf/
+iiwa14_no_collision.urdf), armature values estimated (see the XML's header comment).
+"""
+
+from __future__ import annotations
+
+import logging
+import xml.etree.ElementTree as ET
+from importlib import resources
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models" / "iiwa14.xml"))
+"""The packaged iiwa14 MJCF model (must be a real file: pinocchio reads paths)."""
+
+_LOG = logging.getLogger(__name__)
+_LWA = pin.ReferenceFrame.LOCAL_WORLD_ALIGNED
+# With the WORLD convention CRBA also leaves the joint placements and world-frame joint Jacobians
+# in Data, so the frame Jacobian needs no separate kinematics pass.
+_CRBA_WORLD = pin.Convention.WORLD
+_CRBA_LOCAL = pin.Convention.LOCAL  # cheaper when only M(q) is wanted
+
+
+class RobotKinematics(NamedTuple):
+    """Everything the controller needs at one (q, q̇), world frame with world-aligned axes.
+
+    Attributes:
+        position: End-effector point x, shape (3,) [m].
+        rotation: End-effector orientation world_R_ee, shape (3, 3).
+        jacobian: J(q) = [J_p; J_r], shape (6, n), LOCAL_WORLD_ALIGNED at the ee point, so that
+            [ẋ; ω] = J q̇ [m/s, rad/s].
+        linear_velocity: ẋ = J_p q̇, shape (3,) [m/s].
+        angular_velocity: ω = J_r q̇, shape (3,) [rad/s].
+        mass_matrix: M(q) incl. armature, symmetric, shape (n, n) [kg m²] (rows of prismatic
+            joints in [kg]).
+        gravity_torque: g(q) = ∂V/∂q, shape (n,) [Nm].
+    """
+
+    position: FloatArray
+    rotation: FloatArray
+    jacobian: FloatArray
+    linear_velocity: FloatArray
+    angular_velocity: FloatArray
+    mass_matrix: FloatArray
+    gravity_torque: FloatArray
+
+
+_MUJOCO_DEFAULT_GRAVITY = (0.0, 0.0, -9.81)  # [m/s²], MuJoCo's value when <option> omits it
+
+
+class _FileAttributes(NamedTuple):
+    """Values written explicitly in an MJCF file, read to cross-check pinocchio's parser.
+
+    Attributes:
+        armature: Per joint name, `armature` [kg m²].
+        force_limit: Per joint name, min(|lo|, |hi|) of `actuatorfrcrange` [Nm].
+        gravity: `<option gravity>` (or MuJoCo's default) [m/s²].
+    """
+
+    armature: dict[str, float]
+    force_limit: dict[str, float]
+    gravity: tuple[float, float, float]
+
+
+def _read_file_attributes(path: Path) -> _FileAttributes:
+    """Joint `armature` / `actuatorfrcrange` and `<option gravity>` as written in the file.
+
+    MJCF default classes are not resolved, so a joint value inherited from a `<default>` is
+    simply not cross-checked.
+    """
+    root = ET.parse(path).getroot()
+    gravity = _MUJOCO_DEFAULT_GRAVITY
+    for option in root.iter("option"):
+        if (text := option.get("gravity")) is not None:
+            gx, gy, gz = (float(v) for v in text.split())
+            gravity = (gx, gy, gz)
+    armature: dict[str, float] = {}
+    force_limit: dict[str, float] = {}
+    for joint in root.iter("joint"):
+        name = joint.get("name")
+        if name is None:
+            continue
+        if (value := joint.get("armature")) is not None:
+            armature[name] = float(value)
+        if (value := joint.get("actuatorfrcrange")) is not None:
+            lo, hi = (float(v) for v in value.split())
+            force_limit[name] = min(abs(lo), abs(hi))
+    return _FileAttributes(armature, force_limit, gravity)
+
+
+def _reconcile_with_file(model: pin.Model, attributes: _FileAttributes) -> None:
+    """Make `model` agree with the file where pinocchio's MJCF parser does not.
+
+    pinocchio 4.1's parser ignores `<option gravity>` (it keeps its own default, −9.81 z), so
+    gravity is always taken from the file. It does read `armature` and `actuatorfrcrange`; an
+    older or future parser that dropped them would make the controller's M(q) differ silently
+    from the simulator's, which breaks the energy audit, so the file wins and the discrepancy
+    is logged.
+    """
+    model.gravity = pin.Motion(np.array(attributes.gravity), np.zeros(3))
+    armature = model.armature.copy()
+    effort = model.effortLimit.copy()
+    for joint_id in range(1, model.njoints):
+        name = model.names[joint_id]
+        nv = model.joints[joint_id].nv
+        idx = model.joints[joint_id].idx_v
+        for values, source, label in (
+            (armature, attributes.armature, "armature"),
+            (effort, attributes.force_limit, "torque limit"),
+        ):
+            if name in source and nv == 1 and not np.isclose(values[idx], source[name]):
+                _LOG.warning(
+                    "pinocchio parsed %s=%g for joint %s but the file says %g; using the file",
+                    label,
+                    values[idx],
+                    name,
+                    source[name],
+                )
+                values[idx] = source[name]
+    model.armature = armature
+    model.effortLimit = effort
+
+
+class RobotModel:
+    """pinocchio model of a fixed-base arm loaded from an MJCF file.
+
+    Not thread-safe: one `pinocchio.Data` workspace is reused by every call.
+
+    Args:
+        model_path: MJCF file (the one the simulator loads).
+        ee_site: Name of the end-effector `<site>`; pinocchio turns it into a frame.
+
+    Raises:
+        FileNotFoundError: `model_path` does not exist.
+        ValueError: No frame named `ee_site`, or the file has no finite positive torque limits
+            (`actuatorfrcrange` on every joint), or nq != nv.
+    """
+
+    def __init__(self, model_path: Path | str = DEFAULT_MODEL_PATH, ee_site: str = "ee") -> None:
+        path = Path(model_path)
+        if not path.is_file():
+            raise FileNotFoundError(f"MJCF model file not found: {path}")
+        model = pin.buildModelFromMJCF(str(path))
+        if model.nq != model.nv:
+            raise ValueError(f"{path}: nq={model.nq} != nv={model.nv}; only 1-DoF joints")
+        _reconcile_with_file(model, _read_file_attributes(path))
+        if not model.existFrame(ee_site):
+            names = [frame.name for frame in model.frames]
+            raise ValueError(f"{path}: no frame named {ee_site!r} (frames: {names})")
+        tau_max = np.array(model.effortLimit, dtype=np.float64)
+        if not (np.all(np.isfinite(tau_max)) and np.all(tau_max > 0.0)):
+            raise ValueError(f"{path}: torque limits missing or invalid: {tau_max}")
+
+        self._model = model
+        self._data = model.createData()
+        self._ee_frame_id = int(model.getFrameId(ee_site))
+        self._shape = (int(model.nv),)
+        self.dof: int = int(model.nv)
+        self.q_min: FloatArray = np.array(model.lowerPositionLimit, dtype=np.float64)
+        self.q_max: FloatArray = np.array(model.upperPositionLimit, dtype=np.float64)
+        self.tau_max: FloatArray = tau_max
+        self.armature: FloatArray = np.array(model.armature, dtype=np.float64)
+        self.joint_names: list[str] = [str(n) for n in list(model.names)[1:]]
+        # Flat indices of the strict lower / upper triangle: mirroring with one fancy-index copy
+        # is ~5x faster than np.triu + transpose for a 7x7 matrix.
+        lower = np.tril_indices(self.dof, -1)
+        self._flat_lower = np.ravel_multi_index(lower, (self.dof, self.dof))
+        self._flat_upper = np.ravel_multi_index((lower[1], lower[0]), (self.dof, self.dof))
+
+    @property
+    def pin_model(self) -> pin.Model:
+        """The underlying pinocchio model (read-only use)."""
+        return self._model
+
+    @property
+    def ee_frame_id(self) -> int:
+        """pinocchio frame index of the end-effector site."""
+        return self._ee_frame_id
+
+    def _checked(self, value: FloatArray, what: str) -> FloatArray:
+        """`value` as float64 of shape (n,), or a ValueError naming `what`."""
+        arr = np.asarray(value, dtype=np.float64)
+        if arr.shape != self._shape:
+            raise ValueError(f"{what}: expected shape {self._shape}, got {arr.shape}")
+        return arr
+
+    def _mass_matrix(self, q: FloatArray, convention: pin.Convention) -> FloatArray:
+        """M(q) incl. armature as a fresh symmetric array [kg m²]."""
+        mass = np.array(pin.crba(self._model, self._data, q, convention))
+        # pinocchio's C++ CRBA fills only the upper triangle; mirror it rather than rely on the
+        # Python binding doing so.
+        flat = mass.reshape(-1)
+        flat[self._flat_lower] = flat[self._flat_upper]
+        return mass
+
+    def compute(self, q: FloatArray, dq: FloatArray) -> RobotKinematics:
+        """Kinematics, Jacobian, M(q) and g(q) at (q [rad], q̇ [rad/s]) in one pass.
+
+        Four pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
+        and world Jacobians), the ee frame placement, the ee frame Jacobian, and g(q). The ee
+        twist is J q̇ rather than a velocity pass, which is exact for a fixed-base chain.
+        """
+        q = self._checked(q, "q")
+        dq = self._checked(dq, "dq")
+        model, data, frame = self._model, self._data, self._ee_frame_id
+        mass = self._mass_matrix(q, _CRBA_WORLD)
+        placement = pin.updateFramePlacement(model, data, frame)
+        jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
+        gravity = np.array(pin.computeGeneralizedGravity(model, data, q))
+        twist = jacobian @ dq
+        return RobotKinematics(
+            position=placement.translation.copy(),
+            rotation=placement.rotation.copy(),
+            jacobian=jacobian,
+            linear_velocity=twist[:3],
+            angular_velocity=twist[3:],
+            mass_matrix=mass,
+            gravity_torque=gravity,
+        )
+
+    def kinetic_energy(self, q: FloatArray, dq: FloatArray) -> float:
+        """T = ½ q̇ᵀ M(q) q̇ [J], armature included.
+
+        Not `pin.computeKineticEnergy`: that sums link energies only and omits the rotor
+        (armature) term, which the simulator's M includes.
+        """
+        q = self._checked(q, "q")
+        dq = self._checked(dq, "dq")
+        mass = self._mass_matrix(q, _CRBA_LOCAL)
+        return 0.5 * float(dq @ mass @ dq)
+
+    def gravity_potential(self, q: FloatArray) -> float:
+        """V(q) = −Σ_i m_i g₀ · c_i(q) [J], so that g(q) = ∂V/∂q.
+
+        g₀ is the file's `<option gravity>` [m/s²] and c_i link i's centre of mass [m]; the base,
+        which cannot move, is excluded (a constant offset).
+        """
+        q = self._checked(q, "q")
+        return float(pin.computePotentialEnergy(self._model, self._data, q))
+
+    def forward_position(self, q: FloatArray) -> FloatArray:
+        """End-effector point x(q) in the world frame [m], shape (3,)."""
+        q = self._checked(q, "q")
+        pin.forwardKinematics(self._model, self._data, q)
+        placement = pin.updateFramePlacement(self._model, self._data, self._ee_frame_id)
+        return np.array(placement.translation)

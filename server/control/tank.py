@@ -1,0 +1,80 @@
+"""The energy tank s of the passive-DS controller: the scalar gates α, β_s, β_R of Table I and the
+discrete-time update that keeps 0 ≤ s ≤ s̄.
+
+Gates (S is the quintic smooth step, δ the band width [J], ε the width in z [m²/s²]):
+
+    α(s)     = 1 − S((s − s̄ + δ)/δ)                         fill from damping, off when full
+    a(z, s)  = 1 − S((z + ε)/ε) · (1 − S(s/δ))              0 when empty and z ≥ 0
+    b(z, s)  = 1 − S((ε − z)/ε) · S((s − s̄ + δ)/δ)          0 when full and z ≤ 0
+    b_R(z,s) = b(z, s) for z ≥ 0; 1 − S((s − s̄ + δ)/δ)·(1 − S(−z/ε)) for z < 0
+    β_s = a·b,   β_R = a·b_R
+
+so that (paper, Table I): α = 0 for s ≥ s̄; β_s = 0 for s ≤ 0, z ≥ 0 and for s ≥ s̄, z ≤ 0;
+β_R = β_s for z ≥ 0 and β_R ≥ β_s for z < 0; all continuous and within [0, 1]. Away from the
+bands (δ ≤ s ≤ s̄ − δ) every gate is 1, as in the paper.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+from pds.server.control.smooth_step import smooth_step
+
+
+class TankGates(NamedTuple):
+    """The flow gates at one tick (dimensionless, in [0, 1])."""
+
+    alpha: float
+    beta_s: float
+    beta_r: float
+
+
+class TankParameters(NamedTuple):
+    """Tank shape: capacity_J = s̄ [J]; band_J = δ [J], the width of the smooth steps."""
+
+    capacity_J: float
+    band_J: float
+
+
+def fill_gate(s: float, params: TankParameters) -> float:
+    """α(s): the share of dissipated energy stored in the tank."""
+    return 1.0 - smooth_step((s - params.capacity_J + params.band_J) / params.band_J)
+
+
+def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> TankGates:
+    """α(s), β_s(z, s), β_R(z, s) for the port flow z and tank level s [J].
+
+    z is ẋᵀf_R [m²/s²] for the DS port (or a power [W] for another port) and `z_band` = ε > 0 is
+    the width of the switch in the same unit. ε must be wide enough that the switch is not a
+    high-gain loop through the robot's velocity: the DS port uses ε = c‖f_R‖² (see PassiveDS).
+    """
+    full = smooth_step((s - params.capacity_J + params.band_J) / params.band_J)
+    empty = 1.0 - smooth_step(s / params.band_J)
+    eps = z_band
+    a = 1.0 - smooth_step((z + eps) / eps) * empty
+    b = 1.0 - smooth_step((eps - z) / eps) * full
+    b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps))
+    return TankGates(alpha=1.0 - full, beta_s=a * b, beta_r=a * b_r)
+
+
+class TankStep(NamedTuple):
+    """Energy bookkeeping of one tank update [J]."""
+
+    level_J: float
+    overflow_J: float
+    deficit_J: float
+
+
+def update_level(s: float, change_J: float, params: TankParameters) -> TankStep:
+    """s ← s + change, kept in [0, s̄].
+
+    What would overflow s̄ is dissipated (it leaves the system: passivity is kept). What would
+    take s below 0 is a deficit: energy that was spent but could not be paid, which the energy
+    audit shows as a passivity residual. The gates make both rare and tiny.
+    """
+    level = s + change_J
+    if level > params.capacity_J:
+        return TankStep(params.capacity_J, level - params.capacity_J, 0.0)
+    if level < 0.0:
+        return TankStep(0.0, 0.0, -level)
+    return TankStep(level, 0.0, 0.0)

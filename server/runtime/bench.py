@@ -1,0 +1,183 @@
+"""`pds bench tick`: controller and lockstep tick timing, with the machine described.
+
+Figures (medians and percentiles over every tick of a run; wall clock, so the machine's load
+shows in them — compare ratios within one run, not absolute values across runs):
+
+- controller_p50_us / p99: pinocchio kinematics and dynamics + DS + damping + tank + torque
+  mapping + limits, for a linear DS and an LPV-DS with K = 5, 7-DoF arm;
+- mj_step_p50_us: the MuJoCo backend's write + step of the same arm (RK4, 1 ms), same run;
+- realtime_factor: simulated time / wall time of the whole lockstep tick (audit and log included);
+- peak_rss_mb: peak resident memory of a separate process running 60 s (configurable) of the
+  linear task with logging, as `pds sim` does.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pds.protocol.perturbation import PerturbationFile
+from pds.protocol.task import TaskSpec
+from pds.server.control.robot_model import RobotModel
+from pds.server.runtime.lockstep import run_lockstep
+from pds.sim_backend.mujoco_backend import MujocoBackend
+
+_ATTRACTOR = np.array([0.55, 0.0, 0.35])
+_START = [0.55, 0.25, 0.55]
+_TIMED_SECONDS = 10.0
+
+
+def _linear_task() -> TaskSpec:
+    a = np.array([[-1.5, 0.0, 0.0], [0.0, -1.5, -2.0], [0.0, 2.0, -1.5]])
+    return TaskSpec.model_validate(
+        {
+            "name": "bench-linear",
+            "ds": {"type": "linear", "A": a.tolist(), "attractor": _ATTRACTOR.tolist()},
+            "start": {"position_m": _START},
+        }
+    )
+
+
+def _lpv_task(components: int = 5) -> TaskSpec:
+    rng = np.random.default_rng(5)
+    start = np.asarray(_START)
+    means = [_ATTRACTOR + (start - _ATTRACTOR) * (k + 0.5) / components for k in range(components)]
+    a_k = []
+    for _ in range(components):
+        skew = rng.normal(size=3)
+        a_k.append(
+            (
+                -2.0 * np.eye(3)
+                + np.array(
+                    [[0.0, -skew[2], skew[1]], [skew[2], 0.0, -skew[0]], [-skew[1], skew[0], 0.0]]
+                )
+            ).tolist()
+        )
+    return TaskSpec.model_validate(
+        {
+            "name": "bench-lpv-k5",
+            "ds": {
+                "type": "lpv",
+                "priors": [1.0 / components] * components,
+                "means": [m.tolist() for m in means],
+                "covariances": [(0.005 * np.eye(3)).tolist()] * components,
+                "A": a_k,
+                "attractor": _ATTRACTOR.tolist(),
+                "potential": {"type": "quadratic", "P": np.eye(3).tolist()},
+            },
+            "start": {"position_m": _START},
+        }
+    )
+
+
+def _push() -> PerturbationFile:
+    return PerturbationFile.model_validate(
+        {"profiles": [{"type": "step", "start_s": 1.0, "end_s": 2.0, "force": [0.0, 10.0, 0.0]}]}
+    )
+
+
+def _percentiles_us(samples_ns: np.ndarray) -> tuple[float, float]:
+    p50, p99 = np.percentile(samples_ns, [50, 99]) / 1000.0
+    return round(float(p50), 2), round(float(p99), 2)
+
+
+def _machine() -> dict[str, Any]:
+    cpu = platform.processor() or "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {name: metadata.version(name) for name in ("numpy", "mujoco", "pin")}
+    return {
+        "cpu": cpu,
+        "cores": os.cpu_count(),
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        **versions,
+    }
+
+
+def _peak_rss_mb(seconds: float) -> float:
+    """Peak RSS [MB] of a child process running `pds sim` on the linear task for `seconds`."""
+    script = (
+        "import sys, tempfile, pathlib\n"
+        "from pds.server.runtime.bench import _linear_task, _push\n"
+        "from pds.server.runtime.lockstep import run_lockstep\n"
+        "from pds.server.runtime.run_output import write_run\n"
+        "from pds.server.control.robot_model import RobotModel\n"
+        "from pds.sim_backend.mujoco_backend import MujocoBackend\n"
+        "task, push = _linear_task(), _push()\n"
+        "result = run_lockstep(task, push, float(sys.argv[1]), MujocoBackend(), RobotModel())\n"
+        "with tempfile.TemporaryDirectory() as out:\n"
+        "    write_run(pathlib.Path(out) / 'run', result, task, push, figure=False)\n"
+    )
+    subprocess.run([sys.executable, "-c", script, str(seconds)], check=True)
+    peak_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    return round(peak_kb / 1024.0, 1)
+
+
+def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dict[str, Any]:
+    """Measure, print nothing, append a section to `record` (markdown) and return the figures."""
+    robot = RobotModel()
+    report: dict[str, Any] = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "timed_run_s": _TIMED_SECONDS,
+    }
+    for label, task in (("linear", _linear_task()), ("lpv_k5", _lpv_task())):
+        result = run_lockstep(
+            task, _push(), _TIMED_SECONDS, MujocoBackend(), robot, measure=True
+        )
+        timings = result.timings
+        if timings is None:
+            raise RuntimeError("lockstep run returned no timings")
+        controller = _percentiles_us(timings.controller_ns)
+        step = _percentiles_us(timings.step_ns)
+        tick = _percentiles_us(timings.tick_ns)
+        report[f"controller_{label}_p50_us"], report[f"controller_{label}_p99_us"] = controller
+        report[f"mj_step_{label}_run_p50_us"] = step[0]
+        report[f"tick_{label}_p50_us"], report[f"tick_{label}_p99_us"] = tick
+        report[f"realtime_factor_{label}"] = round(float(result.summary["realtime_factor"]), 2)
+    report["controller_p50_us"] = report["controller_linear_p50_us"]
+    report["controller_p99_us"] = report["controller_linear_p99_us"]
+    report["mj_step_p50_us"] = report["mj_step_linear_run_p50_us"]
+    report["controller_to_mj_step_ratio"] = round(
+        report["controller_p50_us"] / report["mj_step_p50_us"], 2
+    )
+    report["realtime_factor"] = report["realtime_factor_linear"]
+    report["peak_rss_mb"] = _peak_rss_mb(seconds)
+    report["peak_rss_run_s"] = seconds
+    report["machine"] = _machine()
+    if record is not None:
+        _append_record(record, report)
+    return report
+
+
+def _append_record(path: Path, report: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = "" if path.exists() else "# Benchmarks\n\nFigures appended by the benchmark commands.\n"
+    machine = report["machine"]
+    section = (
+        f"\n## `pds bench tick` — {report['date']}\n\n"
+        f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}, "
+        f"numpy {machine['numpy']}, mujoco {machine['mujoco']}, pinocchio {machine['pin']}.\n\n"
+        f"| figure | value |\n|---|---|\n"
+        + "".join(
+            f"| {key} | {value} |\n" for key, value in report.items() if key not in ("machine",)
+        )
+        + f"\n```json\n{json.dumps(report, indent=2)}\n```\n"
+    )
+    with path.open("a") as stream:
+        stream.write(header + section)

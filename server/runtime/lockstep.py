@@ -1,0 +1,287 @@
+"""Lockstep simulation: controller and simulator advance together, one period per tick, as fast
+as the machine allows and deterministically (same inputs, same run).
+
+One tick (DESIGN.md): read state → kinematics and dynamics → controller (DS, damping, tank,
+torque mapping, limits) → audit → external force → write torques → step the simulator.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from pds.protocol.perturbation import PerturbationFile
+from pds.protocol.task import StartSpec, TaskSpec
+from pds.server.control.baseline_impedance import BaselineImpedanceController
+from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
+from pds.server.control.factory import build_controller
+from pds.server.control.inverse_kinematics import HOME_Q_RAD, solve_position
+from pds.server.control.passive_ds import PassiveDSController
+from pds.server.control.robot_model import RobotModel
+from pds.server.runtime.energy_audit import EnergyAudit
+from pds.sim_backend.backend import Backend
+from pds.sim_backend.perturbations import ForceProfile
+
+ProgressCallback = Callable[[float, float], None]
+"""Called with (simulated time [s], total time [s]) about once per wall-clock second."""
+
+
+class Column(NamedTuple):
+    """One logged quantity: name, unit and width (1 for scalars)."""
+
+    name: str
+    unit: str
+    width: int
+    description: str
+
+
+def run_columns(dof: int) -> tuple[Column, ...]:
+    """The per-tick quantities of a run log, in order."""
+    return (
+        Column("time", "s", 1, "simulation time"),
+        Column("q", "rad", dof, "joint positions"),
+        Column("dq", "rad/s", dof, "joint velocities"),
+        Column("tau", "N*m", dof, "applied joint torques (after limits)"),
+        Column("tau_ext", "N*m", dof, "joint torques of the external force"),
+        Column("ee_position", "m", 3, "end-effector position, world"),
+        Column("ee_velocity", "m/s", 3, "end-effector velocity, world"),
+        Column("ds_velocity", "m/s", 3, "DS velocity f(x) at the end effector"),
+        Column("command_force", "N", 3, "commanded end-effector force, world"),
+        Column("external_force", "N", 3, "external (virtual human) force, world"),
+        Column("reference_position", "m", 3, "baseline reference x_d (NaN for passive DS)"),
+        Column("kinetic", "J", 1, "kinetic energy 1/2 dq^T M dq"),
+        Column("potential", "J", 1, "controller potential (lambda_1 V_C, posture, orientation)"),
+        Column("tank", "J", 1, "tank level s"),
+        Column("storage", "J", 1, "storage W = kinetic + potential + tank"),
+        Column("supplied", "J", 1, "cumulative energy supplied through the force port"),
+        Column("dissipated", "J", 1, "cumulative energy dissipated by the controller"),
+        Column("generated", "J", 1, "cumulative energy generated without a tank to pay it"),
+        Column("tank_deficit", "J", 1, "cumulative energy the tank owed but could not pay"),
+        Column("residual", "J", 1, "passivity residual W(t) - W(0) - supplied(t)"),
+        Column("alpha", "1", 1, "tank fill gate alpha"),
+        Column("beta_s", "1", 1, "tank gate beta_s"),
+        Column("beta_r", "1", 1, "non-conservative gate beta_R"),
+        Column("z", "m^2/s^2", 1, "z = dx^T f_R"),
+    )
+
+
+@dataclass
+class RunLog:
+    """Per-tick arrays of a run, keyed by column name; shape (ticks,) or (ticks, width)."""
+
+    columns: tuple[Column, ...]
+    data: dict[str, FloatArray] = field(default_factory=dict)
+
+    @classmethod
+    def allocate(cls, dof: int, ticks: int) -> RunLog:
+        columns = run_columns(dof)
+        data = {
+            c.name: np.full((ticks,) if c.width == 1 else (ticks, c.width), np.nan) for c in columns
+        }
+        return cls(columns, data)
+
+    def truncate(self, ticks: int) -> None:
+        """Keep the first `ticks` rows (a run stopped early)."""
+        self.data = {name: values[:ticks] for name, values in self.data.items()}
+
+
+class TickTimings(NamedTuple):
+    """Per-tick wall-clock durations of a lockstep run [ns], for benchmarks.
+
+    Attributes:
+        controller_ns: Robot model (pinocchio kinematics and dynamics) + controller (DS, damping,
+            tank, torque mapping, limits), (ticks,).
+        step_ns: The backend's write + step, (ticks,).
+        tick_ns: The whole tick, audit and logging included, (ticks,).
+    """
+
+    controller_ns: NDArray[np.int64]
+    step_ns: NDArray[np.int64]
+    tick_ns: NDArray[np.int64]
+
+
+class RunResult(NamedTuple):
+    """What a lockstep run produced."""
+
+    log: RunLog
+    summary: dict[str, float | int | bool | str]
+    nominal_curve: FloatArray
+    timings: TickTimings | None = None
+
+
+def start_configuration(robot: RobotModel, start: StartSpec) -> FloatArray:
+    """The start joint configuration a task asks for [rad]."""
+    if start.q_rad is not None:
+        q = np.asarray(start.q_rad, dtype=float)
+        if q.size != robot.dof:
+            raise ValueError(f"start.q_rad: need {robot.dof} joint values, got {q.size}")
+        outside = (q < robot.q_min) | (q > robot.q_max)
+        if np.any(outside):
+            joints = np.flatnonzero(outside).tolist()
+            raise ValueError(f"start.q_rad: joints {joints} are outside the robot's joint limits")
+        return q
+    if start.position_m is not None:
+        return solve_position(robot, np.asarray(start.position_m))
+    return HOME_Q_RAD.copy()
+
+
+def integrate_curve(
+    ds: DynamicalSystem, start: FloatArray, seconds: float, dt: float
+) -> FloatArray:
+    """The DS integral curve from `start` (classical RK4), shape (steps + 1, N) [m]."""
+    steps = max(1, round(seconds / dt))
+    curve = np.empty((steps + 1, start.size))
+    x = start.astype(float).copy()
+    curve[0] = x
+    f = ds.velocity
+    for i in range(1, steps + 1):
+        k1 = f(x)
+        k2 = f(x + 0.5 * dt * k1)
+        k3 = f(x + 0.5 * dt * k2)
+        k4 = f(x + dt * k3)
+        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+        curve[i] = x
+    return curve
+
+
+def run_lockstep(
+    task: TaskSpec,
+    perturbation: PerturbationFile,
+    seconds: float,
+    backend: Backend,
+    robot: RobotModel,
+    progress: ProgressCallback | None = None,
+    measure: bool = False,
+) -> RunResult:
+    """Run `task` for `seconds` of simulated time under the scripted external forces.
+
+    With `measure`, each tick's parts are timed (a few hundred ns of overhead per tick).
+    """
+    period = backend.period_s
+    ticks = round(seconds / period)
+    controller = build_controller(task, robot.tau_max, period)
+    forces = ForceProfile(perturbation)
+    q0 = start_configuration(robot, task.start)
+    backend.reset(q0)
+    audit = EnergyAudit()
+    log = RunLog.allocate(robot.dof, ticks)
+    columns = log.data
+    passive = controller if isinstance(controller, PassiveDSController) else None
+    baseline = controller if isinstance(controller, BaselineImpedanceController) else None
+    ds = controller.ds
+
+    previous_q: FloatArray | None = None
+    previous_external = np.zeros(robot.dof)
+    clipped_ticks = 0
+    clock = time.perf_counter_ns
+    controller_ns = np.zeros(ticks if measure else 0, dtype=np.int64)
+    step_ns = np.zeros_like(controller_ns)
+    tick_ns = np.zeros_like(controller_ns)
+    wall_start = time.perf_counter()
+    next_report = wall_start + 1.0
+    for k in range(ticks):
+        t_start = clock()
+        state = backend.read_state()
+        q, dq = state.q, state.dq
+        kin = robot.compute(q, dq)
+        command = controller.compute(kin, q, dq, robot.gravity_potential(q), state.time_s)
+        t_controller = clock()
+        port_work = 0.0 if previous_q is None else float(previous_external @ (q - previous_q))
+        kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
+        sample = audit.record(kinetic, controller.energy_state(), port_work)
+        wrench = forces.wrench(state.time_s, kin.position, kin.linear_velocity)
+        t_step = clock()
+        backend.write_torques(command.torque)
+        backend.apply_external_wrench(wrench)
+        external = backend.external_joint_torque()
+        t_written = clock()
+
+        columns["time"][k] = state.time_s
+        columns["q"][k] = q
+        columns["dq"][k] = dq
+        columns["tau"][k] = command.torque
+        columns["tau_ext"][k] = external
+        columns["ee_position"][k] = kin.position
+        columns["ee_velocity"][k] = kin.linear_velocity
+        columns["command_force"][k] = command.force
+        columns["external_force"][k] = wrench[:3]
+        for name, value in zip(
+            (
+                "kinetic",
+                "potential",
+                "tank",
+                "storage",
+                "supplied",
+                "dissipated",
+                "generated",
+                "tank_deficit",
+                "residual",
+            ),
+            sample,
+            strict=True,
+        ):
+            columns[name][k] = value
+        if passive is not None:
+            gates = passive.last_gates
+            columns["alpha"][k] = gates.alpha
+            columns["beta_s"][k] = gates.beta_s
+            columns["beta_r"][k] = gates.beta_r
+            columns["z"][k] = passive.last_z
+        if baseline is not None and baseline.reference is not None:
+            columns["reference_position"][k] = baseline.reference
+        clipped_ticks += command.clipped
+
+        previous_q = q
+        previous_external = external
+        t_before_step = clock()
+        backend.step()
+        if measure:
+            t_end = clock()
+            controller_ns[k] = t_controller - t_start
+            step_ns[k] = (t_written - t_step) + (t_end - t_before_step)
+            tick_ns[k] = t_end - t_start
+        if progress is not None and (k & 0xFF) == 0:
+            now = time.perf_counter()
+            if now >= next_report:
+                progress(state.time_s, seconds)
+                next_report = now + 1.0
+    wall_time = time.perf_counter() - wall_start
+
+    # The DS velocity column and the nominal curve are filled outside the loop: they are for
+    # the log and the figure only.
+    columns["ds_velocity"][:] = np.array([ds.velocity(x) for x in columns["ee_position"]])
+    x0 = columns["ee_position"][0]
+    nominal = integrate_curve(ds, x0, seconds, dt=0.01)
+    final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
+    summary: dict[str, float | int | bool | str] = {
+        "task": task.name,
+        "controller": task.controller.type,
+        "ticks": ticks,
+        "period_s": period,
+        "simulated_s": ticks * period,
+        "wall_time_s": wall_time,
+        "realtime_factor": ticks * period / wall_time if wall_time > 0 else float("inf"),
+        "max_passivity_residual_J": audit.max_residual_J,
+        "passivity_tolerance_J": audit.tolerance_J,
+        "passivity_tolerance_rule": "max(1e-2 J, 1e-3 * (W(0) + energy entered through ports))",
+        "passive": audit.passive,
+        "initial_storage_J": audit.initial_storage_J,
+        "energy_supplied_J": float(columns["supplied"][-1]),
+        "energy_entered_J": audit.entered_J,
+        "energy_dissipated_J": float(columns["dissipated"][-1]),
+        "energy_generated_J": float(columns["generated"][-1]),
+        "tank_deficit_J": float(columns["tank_deficit"][-1]),
+        "tank_min_J": float(np.min(columns["tank"])),
+        "tank_max_J": float(np.max(columns["tank"])),
+        "final_position_error_m": final_error,
+        "final_speed_m_per_s": float(np.linalg.norm(columns["ee_velocity"][-1])),
+        "perturbation_end_s": forces.end_time_s,
+        "torque_limited_ticks": clipped_ticks,
+    }
+    timings = TickTimings(controller_ns, step_ns, tick_ns) if measure else None
+    return RunResult(log=log, summary=summary, nominal_curve=nominal, timings=timings)

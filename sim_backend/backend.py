@@ -1,0 +1,70 @@
+"""The backend seam: what the controller needs from a simulator or a real robot."""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+class JointState(NamedTuple):
+    """Robot state read at the start of a control tick.
+
+    Attributes:
+        time_s: Backend clock [s] (simulation time, or the hardware's clock).
+        q: Joint positions, shape (n,) [rad].
+        dq: Joint velocities, shape (n,) [rad/s].
+    """
+
+    time_s: float
+    q: FloatArray
+    dq: FloatArray
+
+
+class Backend(ABC):
+    """A robot the controller can drive one control period at a time.
+
+    The controller writes joint torques that are held constant (zero-order hold) for one period;
+    an external wrench set with `apply_external_wrench` is likewise held until changed. Gravity
+    is *not* compensated by the backend: the controller adds it.
+    """
+
+    @property
+    @abstractmethod
+    def dof(self) -> int:
+        """Number of actuated joints."""
+
+    @property
+    @abstractmethod
+    def period_s(self) -> float:
+        """Control period [s]: the time one `step` advances."""
+
+    @abstractmethod
+    def reset(self, q: FloatArray, dq: FloatArray | None = None) -> None:
+        """Place the robot at joint positions `q` [rad] with velocities `dq` [rad/s] (default 0)."""
+
+    @abstractmethod
+    def read_state(self) -> JointState:
+        """Joint state now."""
+
+    @abstractmethod
+    def write_torques(self, tau: FloatArray) -> None:
+        """Commanded joint torques, shape (n,) [Nm], held for the next period."""
+
+    @abstractmethod
+    def apply_external_wrench(self, wrench_world: FloatArray) -> None:
+        """External wrench on the end effector, [fx, fy, fz, mx, my, mz] in world axes [N, Nm],
+        acting at the end-effector point; held until changed."""
+
+    @abstractmethod
+    def external_joint_torque(self) -> FloatArray:
+        """Joint torque [Nm] the external wrench exerts over the coming period (constant in the
+        period), so that its work is exactly `external_joint_torque() @ (q_next - q)`."""
+
+    @abstractmethod
+    def step(self) -> None:
+        """Advance one control period."""

@@ -1,0 +1,218 @@
+"""MuJoCo simulation of the arm behind the `Backend` seam.
+
+Dynamics simulated (n joints, no actuators, no joint damping or friction in the model):
+
+    M(q) q̈ + c(q, q̇) + g(q) = τ_c + τ_e + τ_lim
+
+with τ_c the controller's torque [Nm] written by `write_torques`, τ_e = J_ee(q_k)ᵀ w the joint
+torque of the external wrench w = [f; m] [N, Nm] (world axes, acting at the end-effector site),
+and τ_lim MuJoCo's joint-limit constraint force, which is zero inside the joint ranges.
+
+Both τ_c and τ_e are held constant over a step (zero-order hold) and go to `qfrc_applied`; τ_e is
+evaluated at the configuration q_k the step starts from. Because it is constant over the step,
+the work the wrench does in step k is exactly τ_e · (q_{k+1} − q_k) [J], which is what the energy
+audit books; holding the Cartesian wrench itself constant would instead make that work depend on
+the path inside the step.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+# Relative on purpose: mypy checks this tree as `sim_backend.*` (it cannot follow the editable
+# install's `pds.*` import hook), while at run time the package is `pds.sim_backend`.
+from pds.sim_backend.backend import Backend, FloatArray, JointState
+from pds.sim_backend.errors import BackendInputError, ModelLoadError, SimulationDivergedError
+
+DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models" / "iiwa14.xml"))
+"""The packaged iiwa14 MJCF model (must be a real file: MuJoCo reads paths)."""
+
+_WRENCH_SIZE = 6
+
+
+def _as_vector(value: object, size: int, what: str) -> FloatArray:
+    """`value` as a float64 vector of length `size`, or a `BackendInputError` naming `what`."""
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise BackendInputError(f"{what}: not convertible to a float vector ({exc})") from exc
+    if arr.shape != (size,):
+        raise BackendInputError(f"{what}: expected shape ({size},), got {arr.shape}")
+    finite = np.isfinite(arr)
+    if not finite.all():
+        bad = np.flatnonzero(~finite).tolist()
+        raise BackendInputError(f"{what}: non-finite entries at indices {bad}: {arr[bad]}")
+    return arr
+
+
+class MujocoBackend(Backend):
+    """The arm simulated by MuJoCo, one `mj_step` per control period.
+
+    The control period is the model's `timestep` [s]; the model's integrator (RK4 in the packaged
+    file) is used unchanged. Not thread-safe: one control loop owns an instance.
+
+    Args:
+        model_path: MJCF file of the arm; only hinge/slide joints are supported (nq = nv).
+        ee_site: Name of the end-effector site where external wrenches act.
+
+    Raises:
+        ModelLoadError: The file cannot be loaded, has ball/free joints, or lacks `ee_site`.
+    """
+
+    def __init__(self, model_path: Path | str = DEFAULT_MODEL_PATH, ee_site: str = "ee") -> None:
+        path = Path(model_path)
+        if not path.is_file():
+            raise ModelLoadError(f"MJCF model file not found: {path}")
+        try:
+            model = mujoco.MjModel.from_xml_path(str(path))
+        except ValueError as exc:
+            raise ModelLoadError(f"cannot load MJCF model {path}: {exc}") from exc
+        if model.nq != model.nv:
+            raise ModelLoadError(
+                f"{path}: nq={model.nq} != nv={model.nv}; only hinge/slide joints are supported"
+            )
+        site_id = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_SITE, ee_site)
+        if site_id < 0:
+            names = [model.site(i).name for i in range(model.nsite)]
+            raise ModelLoadError(f"{path}: no site named {ee_site!r} (sites: {names})")
+        autoreset = getattr(mujoco.mjtDisableBit, "mjDSBL_AUTORESET", None)
+        if autoreset is not None:
+            # MuJoCo otherwise resets to qpos0 on a bad state and only records a warning; a
+            # silent teleport would corrupt the energy audit, so divergence must surface as an
+            # error (checked after every step).
+            model.opt.disableflags |= int(autoreset)
+
+        self._model = model
+        self._data = mujoco.MjData(model)
+        self._site_id = site_id
+        self._n = int(model.nv)
+        self._lower = model.jnt_range[:, 0].copy()
+        self._upper = model.jnt_range[:, 1].copy()
+        self._limited = model.jnt_limited.astype(bool)
+        self._joint_names = [model.joint(i).name for i in range(model.njnt)]
+        self._tau_cmd = np.zeros(self._n)
+        self._wrench = np.zeros(_WRENCH_SIZE)
+        self._tau_ext = np.zeros(self._n)
+        self._jacp = np.zeros((3, self._n))
+        self._jacr = np.zeros((3, self._n))
+        mujoco.mj_forward(model, self._data)
+
+    # ------------------------------------------------------------------ Backend interface
+
+    @property
+    def dof(self) -> int:
+        """Number of joints n."""
+        return self._n
+
+    @property
+    def period_s(self) -> float:
+        """Control period = MuJoCo timestep [s]."""
+        return float(self._model.opt.timestep)
+
+    def reset(self, q: FloatArray, dq: FloatArray | None = None) -> None:
+        """Place the arm at `q` [rad] with velocity `dq` [rad/s] (default 0), time 0.
+
+        The commanded torque and the external wrench are cleared too: a reset starts a new
+        episode, and a stale command or push must not act on it.
+
+        Raises:
+            BackendInputError: Wrong shape, non-finite entries, or `q` outside a joint range.
+        """
+        q_arr = _as_vector(q, self._n, "reset: q")
+        dq_arr = np.zeros(self._n) if dq is None else _as_vector(dq, self._n, "reset: dq")
+        outside = self._limited & ((q_arr < self._lower) | (q_arr > self._upper))
+        if outside.any():
+            parts = [
+                f"q[{i}]={q_arr[i]:.6g} rad not in {self._joint_names[i]} range "
+                f"[{self._lower[i]:.6g}, {self._upper[i]:.6g}]"
+                for i in np.flatnonzero(outside)
+            ]
+            raise BackendInputError("reset: " + "; ".join(parts))
+        data = self._data
+        mujoco.mj_resetData(self._model, data)
+        data.qpos[:] = q_arr
+        data.qvel[:] = dq_arr
+        self._tau_cmd[:] = 0.0
+        self._wrench[:] = 0.0
+        self._tau_ext[:] = 0.0
+        mujoco.mj_forward(self._model, data)
+
+    def read_state(self) -> JointState:
+        """Time [s], q [rad] and q̇ [rad/s] now, as copies."""
+        data = self._data
+        return JointState(float(data.time), data.qpos.copy(), data.qvel.copy())
+
+    def write_torques(self, tau: FloatArray) -> None:
+        """Hold controller torque τ_c [Nm], shape (n,), for the coming steps.
+
+        Not clamped to the torque limits: saturation is the controller's job, and clamping here
+        would make the applied torque differ from the one the controller books.
+
+        Raises:
+            BackendInputError: Wrong shape or non-finite entries.
+        """
+        self._tau_cmd[:] = _as_vector(tau, self._n, "write_torques: tau")
+
+    def apply_external_wrench(self, wrench_world: FloatArray) -> None:
+        """Hold wrench w = [fx, fy, fz, mx, my, mz] [N, Nm], world axes, at the ee site point.
+
+        Raises:
+            BackendInputError: Wrong shape or non-finite entries.
+        """
+        self._wrench[:] = _as_vector(wrench_world, _WRENCH_SIZE, "apply_external_wrench: wrench")
+        self._update_external_torque()
+
+    def external_joint_torque(self) -> FloatArray:
+        """τ_e = J_ee(q)ᵀ w [Nm] for the coming step, J_ee = [J_p; J_r] at the site (copy)."""
+        return self._tau_ext.copy()
+
+    def step(self) -> None:
+        """Advance one timestep with τ_c + τ_e in `qfrc_applied`, then refresh τ_e at the new q.
+
+        Raises:
+            SimulationDivergedError: The new state is not finite.
+        """
+        model, data = self._model, self._data
+        np.add(self._tau_cmd, self._tau_ext, out=data.qfrc_applied)
+        mujoco.mj_step(model, data)
+        # A sum is NaN/inf iff some entry is (or it overflows, which is divergence anyway); this
+        # is cheaper than two isfinite().all() passes in a 1 kHz loop.
+        if not math.isfinite(float(data.qpos.sum() + data.qvel.sum())):
+            raise SimulationDivergedError(
+                f"state not finite at t={data.time:.6f} s: q={data.qpos}, dq={data.qvel}"
+            )
+        # mj_step leaves positions-dependent quantities at the start-of-step state; recompute
+        # the kinematics at q_{k+1} so the site Jacobian and `ee_position` are current.
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_comPos(model, data)
+        self._update_external_torque()
+
+    # ------------------------------------------------------------------ extras for tests/tools
+
+    @property
+    def model(self) -> mujoco.MjModel:
+        """The underlying `MjModel` (mutate with care: the backend caches joint ranges)."""
+        return self._model
+
+    @property
+    def data(self) -> mujoco.MjData:
+        """The underlying `MjData`; position-dependent fields are current after every call."""
+        return self._data
+
+    def ee_position(self) -> FloatArray:
+        """End-effector site position in the world frame [m], shape (3,)."""
+        return self._data.site_xpos[self._site_id].copy()
+
+    def _update_external_torque(self) -> None:
+        """τ_e = J_pᵀ f + J_rᵀ m at the current kinematics (requires mj_kinematics + mj_comPos)."""
+        wrench = self._wrench
+        if not wrench.any():
+            self._tau_ext[:] = 0.0
+            return
+        mujoco.mj_jacSite(self._model, self._data, self._jacp, self._jacr, self._site_id)
+        self._tau_ext[:] = self._jacp.T @ wrench[:3] + self._jacr.T @ wrench[3:]
