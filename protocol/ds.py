@@ -41,7 +41,12 @@ from pydantic import (
     model_validator,
 )
 
-from pds.protocol.errors import SpecError, describe_value, spec_error_from_validation
+from pds.protocol.errors import (
+    SpecError,
+    describe_value,
+    format_validation_error,
+    spec_error_from_validation,
+)
 
 __all__ = [
     "AutoPotentialSpec",
@@ -326,8 +331,9 @@ def _file_array(data: Mapping[str, Any], key: str, n: int, path: str | Path) -> 
     return np.array(value, dtype=np.float64)
 
 
-def _optional_scale(data: Mapping[str, Any], key: str, path: str | Path) -> float:
-    value = data.get(key, 1.0)
+def _scale(data: Mapping[str, Any], key: str, override: float | None, path: str | Path) -> float:
+    """A positive multiplier: `override` if given, else ``data[key]``, else 1."""
+    value = override if override is not None else data.get(key, 1.0)
     if not (_is_number(value) and math.isfinite(value) and value > 0):
         raise DSFileError(
             f"{key}: expected a positive finite number (default 1), got {describe_value(value)}",
@@ -336,12 +342,28 @@ def _optional_scale(data: Mapping[str, Any], key: str, path: str | Path) -> floa
     return float(value)
 
 
-def _validated(cls: type[_SpecT], fields: dict[str, Any], path: str | Path) -> _SpecT:
-    """`cls(**fields)`, with a validation failure reported as one line naming the file."""
+def _validated(
+    cls: type[_SpecT], fields: dict[str, Any], path: str | Path, file_keys: Mapping[str, str]
+) -> _SpecT:
+    """`cls(**fields)`; a failure is one line naming the file, the field and its file key."""
     try:
         return cls.model_validate(fields)
     except ValidationError as err:
-        raise spec_error_from_validation(err, fields, path) from err
+        detail = format_validation_error(err, fields)
+        field = detail.split(":", 1)[0].split(".", 1)[0]
+        if field in file_keys:
+            detail += f" (file key {file_keys[field]})"
+        raise DSFileError(detail, path) from err
+
+
+_LPV_FILE_KEYS = {
+    "priors": "Priors",
+    "means": "Mu",
+    "covariances": "Sigma",
+    "A": "A",
+    "attractor": "attractor",
+}
+_SEDS_FILE_KEYS = {"priors": "Priors", "means": "Mu", "covariances": "Sigma"}
 
 
 def _unflatten(flat: _FloatArray, k: int, n: int, layout: str) -> _FloatArray:
@@ -418,8 +440,8 @@ class LPVDSSpec(_Spec):
         ``name``) are ignored.
 
         Raises:
-            DSFileError: a key is missing or has the wrong length.
-            pydantic.ValidationError: the parameters fail the model's checks.
+            DSFileError: the file cannot be read, a key is missing or has the wrong length, or
+                the parameters fail validation (one line: file, field, check, file key).
         """
         if layout not in ("column_major", "row_major"):
             raise DSFileError(
@@ -442,7 +464,7 @@ class LPVDSSpec(_Spec):
             "attractor": attractor.tolist(),
             "potential": potential if potential is not None else AutoPotentialSpec(),
         }
-        return _validated(cls, fields, path)
+        return _validated(cls, fields, path, _LPV_FILE_KEYS)
 
 
 class SEDSSpec(_Spec):
@@ -541,11 +563,20 @@ class SEDSSpec(_Spec):
         (2M entries [x*; ẋ*] with ẋ* = 0, or M entries). Optional ``Mu_scale`` and
         ``Sigma_scale`` (default 1) multiply Mu and Sigma, as that node does; `mu_scale` and
         `sigma_scale` override them. Mu and Sigma are in the attractor frame: the node
-        evaluates the GMR at x − x*.
+        evaluates the GMR at x − x* (its velocity ``scaling`` and ``trimming`` are runtime
+        settings of that node, not part of the model, and are not applied).
+
+        Evidence for this reading on the public files: with Mu per component every component
+        satisfies SEDS's equilibrium constraint μ_ẋ,k = A_k μ_x,k to file rounding (‖b_k‖ ≈
+        1e-5 against ‖μ_ẋ,k‖ ≈ 18) and A_k + A_kᵀ ≺ 0, while a per-dimension reading of Mu
+        misses by tens of units; the stored rows of each Sigma block are its first M rows
+        (the C++ reader takes Σ_xẋ from rows 0..M−1, columns M..2M−1); and the same GMM ships
+        with three different attractors (Curve_go_left, free_ws, push_down), which only works
+        if it is expressed relative to x* (the last two are in that repository, not here).
 
         Raises:
-            DSFileError: a key is missing or has the wrong length, or ẋ* ≠ 0.
-            pydantic.ValidationError: the parameters fail the model's checks.
+            DSFileError: the file cannot be read, a key is missing or has the wrong length,
+                ẋ* ≠ 0, or the parameters fail validation (one line: file, field, check, key).
         """
         data = _read_yaml_mapping(path)
         k = _file_count(data, "K", path)
@@ -569,10 +600,8 @@ class SEDSSpec(_Spec):
                     path,
                 )
             attractor = attractor[:m]
-        mu = mu * (mu_scale if mu_scale is not None else _optional_scale(data, "Mu_scale", path))
-        sigma = sigma * (
-            sigma_scale if sigma_scale is not None else _optional_scale(data, "Sigma_scale", path)
-        )
+        mu = mu * _scale(data, "Mu_scale", mu_scale, path)
+        sigma = sigma * _scale(data, "Sigma_scale", sigma_scale, path)
         for i in range(k):
             lower, upper = sigma[i, m:, :m], sigma[i, :m, m:]
             if not np.any(lower):
@@ -586,7 +615,7 @@ class SEDSSpec(_Spec):
             "attractor": attractor.tolist(),
             "potential": potential if potential is not None else AutoPotentialSpec(),
         }
-        return _validated(cls, fields, path)
+        return _validated(cls, fields, path, _SEDS_FILE_KEYS)
 
 
 # ---------------------------------------------------------------------------------------------

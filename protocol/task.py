@@ -12,9 +12,9 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
 
-from pds.protocol.ds import DSSpec
+from pds.protocol.ds import DSSpec, LPVDSSpec, PotentialSpec, SEDSSpec, load_ds_spec
 from pds.protocol.errors import SpecError, spec_error_from_validation
 
 TASK_FORMAT_VERSION = 1
@@ -201,12 +201,35 @@ class StartSpec(_Spec):
         return self
 
 
+class FrameSpec(_Spec):
+    """Where the DS's own coordinates sit in the world: x_world = position + R(quaternion) x_ds.
+
+    Learned models are recorded in the frame of their setup (e.g. LASA's files); this places
+    them in front of this robot. Default: the identity (the DS is in world coordinates).
+    """
+
+    position_m: Vector3 = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+    quaternion_wxyz: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = Field(
+        default_factory=lambda: [1.0, 0.0, 0.0, 0.0],
+        description="Orientation of the DS frame in the world (w, x, y, z)",
+    )
+
+    @model_validator(mode="after")
+    def _unit_quaternion(self) -> FrameSpec:
+        if float(np.linalg.norm(self.quaternion_wxyz)) < 1e-9:
+            raise ValueError("quaternion_wxyz: must be a non-zero quaternion (w, x, y, z)")
+        return self
+
+
 class TaskSpec(_Spec):
     """A task: what to do (the DS), with what controller and gains, within what limits."""
 
     version: Literal[1] = 1
     name: str = Field("task", min_length=1, max_length=200)
     ds: DSSpec
+    ds_frame: FrameSpec | None = Field(
+        None, description="Where the DS's coordinates sit in the world; default: world"
+    )
     controller: ControllerSpec = Field(default_factory=PassiveDSControllerSpec)
     orientation: OrientationSpec = Field(default_factory=OrientationSpec)
     posture: PostureSpec = Field(default_factory=PostureSpec)
@@ -254,6 +277,61 @@ def parse_task(data: Any, source: Path | str | None = None) -> TaskSpec:
         raise spec_error_from_validation(err, data, source) from err
 
 
+DS_FILE_FORMATS = ("lpvds", "seds", "pds")
+_POTENTIAL_ADAPTER: TypeAdapter[Any] = TypeAdapter(PotentialSpec)
+
+
+def _resolve_ds_file(data: Any, task_path: Path) -> Any:
+    """Replace `ds: {file: …, format: …}` by the DS that file defines.
+
+    Paths are relative to the task file. Formats: "lpvds" (lpvDS-lib / ds-opt parameters, with
+    `layout`: column_major (MATLAB writers, default) or row_major (the Python port)), "seds"
+    (LASA's ds_motion_generator SEDS files) and "pds" (this project's own DS spec, YAML/JSON).
+    The file is read when the task is loaded, so what reaches a controller is self-contained.
+    """
+    if not isinstance(data, dict) or not isinstance(data.get("ds"), dict):
+        return data
+    reference = data["ds"]
+    if "file" not in reference:
+        return data
+    unknown = set(reference) - {"file", "format", "layout", "potential"}
+    if unknown:
+        raise SpecError(
+            f"ds: unknown field(s) {sorted(unknown)} next to 'file' "
+            "(accepted: file, format, layout, potential)",
+            task_path,
+        )
+    fmt = reference.get("format", "pds")
+    if fmt not in DS_FILE_FORMATS:
+        raise SpecError(
+            f"ds.format: expected one of {', '.join(DS_FILE_FORMATS)}, got {fmt!r}", task_path
+        )
+    if not isinstance(reference["file"], str):
+        raise SpecError("ds.file: expected a path (string)", task_path)
+    path = (task_path.parent / reference["file"]).resolve()
+    potential = None
+    if "potential" in reference:
+        try:
+            potential = _POTENTIAL_ADAPTER.validate_python(reference["potential"])
+        except ValidationError as err:
+            raise spec_error_from_validation(err, reference["potential"], task_path) from err
+    spec: Any
+    if fmt == "lpvds":
+        layout = reference.get("layout", "column_major")
+        if layout not in ("column_major", "row_major"):
+            raise SpecError(
+                f"ds.layout: expected column_major or row_major, got {layout!r}", task_path
+            )
+        spec = LPVDSSpec.from_lpvds_file(path, layout=layout, potential=potential)
+    elif fmt == "seds":
+        spec = SEDSSpec.from_seds_file(path, potential=potential)
+    else:
+        spec = load_ds_spec(path)
+    return {**data, "ds": spec.model_dump()}
+
+
 def load_task(path: Path | str) -> TaskSpec:
     """Read and validate a task file; raises SpecError (one line) when it is invalid."""
-    return parse_task(read_structured_file(path), path)
+    path = Path(path)
+    data = _resolve_ds_file(read_structured_file(path), path)
+    return parse_task(data, path)

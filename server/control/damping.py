@@ -62,6 +62,21 @@ class DampingMatrix:
             return exact
         return weight * exact + (1.0 - weight) * self._rest_matrix
 
+    def force(self, f: FloatArray, velocity: FloatArray) -> FloatArray:
+        """−D(f) ẋ [N] for the desired velocity f [m/s] and velocity ẋ [m/s].
+
+        Equal orthogonal eigenvalues take the basis-free closed form without building D:
+        −D ẋ = −λ̄ ẋ − (λ_1 − λ̄) w (fᵀẋ / ‖f‖²) f.
+        """
+        if not self._isotropic:
+            return -(self.matrix(f) @ velocity)
+        speed_squared = float(f @ f)
+        weight = smooth_step(np.sqrt(speed_squared) / self._epsilon)
+        if weight == 0.0:
+            return -self._rest * velocity
+        along = (self._lambdas[0] - self._rest) * weight * float(f @ velocity) / speed_squared
+        return -self._rest * velocity - along * f
+
     def _rotated_basis_matrix(self, e1: FloatArray) -> FloatArray:
         """Q Λ Qᵀ with Q from Gram–Schmidt of [e_1, previous e_2..e_N]."""
         dim = e1.size

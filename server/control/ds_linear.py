@@ -35,9 +35,9 @@ def as_vector(values: ArrayLike, name: str, n: int | None = None) -> FloatArray:
     v = np.array(values, dtype=np.float64)
     if v.ndim != 1 or (n is not None and v.shape[0] != n) or v.size == 0:
         expected = f"{n} entries" if n is not None else "a non-empty vector"
-        raise ValueError(f"{name} must be {expected}; got shape {v.shape}")
+        raise ValueError(f"{name}: expected {expected}, got shape {v.shape}")
     if not np.all(np.isfinite(v)):
-        raise ValueError(f"{name} must hold finite numbers only (no NaN or ±inf)")
+        raise ValueError(f"{name}: expected finite numbers only, got {v.tolist()}")
     return v
 
 
@@ -54,12 +54,12 @@ def resolve_potential(potential: PotentialSpec, jacobian: FloatArray) -> FloatAr
         p = np.array(potential.P, dtype=np.float64)
         if p.shape != jacobian.shape:
             raise ValueError(
-                f"potential.P must be {jacobian.shape[0]}×{jacobian.shape[0]} to match the DS; "
-                f"got {p.shape[0]}×{p.shape[1]}"
+                f"potential.P: expected a {jacobian.shape[0]}×{jacobian.shape[0]} matrix (the DS "
+                f"dimension), got shape {p.shape}"
             )
         return 0.5 * (p + p.T)
     if not isinstance(potential, AutoPotentialSpec):
-        raise ValueError(f"potential must be auto, none or quadratic; got {potential!r}")
+        raise ValueError(f"potential: expected an auto, none or quadratic spec, got {potential!r}")
     j_sym = 0.5 * (jacobian + jacobian.T)
     if not np.all(np.isfinite(j_sym)) or np.max(np.linalg.eigvalsh(j_sym)) >= 0.0:
         return None
@@ -141,11 +141,12 @@ class LinearDS(QuadraticSplitDS):
         a = np.array(A, dtype=np.float64)
         n = x_star.shape[0]
         if a.shape != (n, n) or not np.all(np.isfinite(a)):
-            raise ValueError(f"A must be a finite {n}×{n} matrix; got shape {a.shape}")
+            raise ValueError(f"A: expected a finite {n}×{n} matrix, got shape {a.shape}")
         eig = np.linalg.eigvals(a)
         if not np.all(eig.real < 0.0):
             raise ValueError(
-                f"A must be Hurwitz (every eigenvalue with real part < 0); eigenvalues {eig}"
+                f"A: expected a Hurwitz matrix (every eigenvalue with real part < 0), "
+                f"got eigenvalues {eig.tolist()}"
             )
         super().__init__(x_star)
         self._a = a

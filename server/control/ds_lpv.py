@@ -40,11 +40,14 @@ class GaussianGate:
         k, m = means.shape
         if priors.shape != (k,) or covariances.shape != (k, m, m):
             raise ValueError(
-                f"priors must have K = {k} entries and covariances shape ({k}, {m}, {m}); got "
-                f"{priors.shape} and {covariances.shape}"
+                f"priors, covariances: expected shapes ({k},) and ({k}, {m}, {m}) to match the "
+                f"means, got {priors.shape} and {covariances.shape}"
             )
         if not np.all(priors > 0.0) or not np.all(np.isfinite(priors)):
-            raise ValueError("priors must be finite and > 0 (drop zero-weight components first)")
+            raise ValueError(
+                f"priors: expected finite weights > 0 (drop zero-weight components first), got "
+                f"{priors.tolist()}"
+            )
         pairs = [(i, j) for i in range(m) for j in range(i, m)]
         log_priors = np.log(priors / priors.sum())
         weights = np.empty((k, m + len(pairs) + 1))
@@ -54,7 +57,8 @@ class GaussianGate:
                 chol = np.linalg.cholesky(sigma)
             except np.linalg.LinAlgError:
                 raise ValueError(
-                    f"covariances[{c}] must be symmetric positive definite (component {c})"
+                    f"covariances.{c}: expected a symmetric positive-definite covariance of "
+                    f"component {c}, got eigenvalues {np.linalg.eigvalsh(sigma).tolist()}"
                 ) from None
             chol_inv = np.linalg.inv(chol)
             precision = chol_inv.T @ chol_inv
@@ -139,9 +143,11 @@ class LPVDS(QuadraticSplitDS):
             ("A", a, (k, m, m)),
         ):
             if arr.shape != shape or not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} must be a finite array of shape {shape}; got {arr.shape}")
+                raise ValueError(
+                    f"{name}: expected a finite array of shape {shape}, got {arr.shape}"
+                )
         if np.any(pri < 0.0) or not pri.sum() > 0.0:
-            raise ValueError("priors must be ≥ 0 and not all 0")
+            raise ValueError(f"priors: expected weights ≥ 0, not all 0, got {pri.tolist()}")
         keep = pri > 0.0
         super().__init__(x_star)
         self._gate = GaussianGate(pri[keep], mu[keep] - x_star, sigma[keep])

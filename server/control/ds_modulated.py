@@ -66,13 +66,13 @@ class LocalRotation:
         u = as_vector(axis, "axis", 3)
         norm = float(np.linalg.norm(u))
         if not norm > 0.0:
-            raise ValueError("axis must be a non-zero 3-vector")
+            raise ValueError(f"axis: expected a non-zero 3-vector, got {u.tolist()}")
         if not (math.isfinite(radius) and radius > 0.0):
-            raise ValueError(f"radius must be a finite number > 0 [m]; got {radius}")
+            raise ValueError(f"radius: expected a finite number > 0 [m], got {radius}")
         if not (math.isfinite(speed_scaling) and speed_scaling > -1.0):
-            raise ValueError(f"speed_scaling must be > −1; got {speed_scaling}")
+            raise ValueError(f"speed_scaling: expected a finite number > −1, got {speed_scaling}")
         if not math.isfinite(angle):
-            raise ValueError(f"angle must be finite [rad]; got {angle}")
+            raise ValueError(f"angle: expected a finite number [rad], got {angle}")
         u = u / norm
         self._skew = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
         self._skew2 = self._skew @ self._skew
@@ -129,13 +129,16 @@ class EllipsoidObstacles:
         r = np.array(rho, dtype=np.float64).reshape(-1)
         if c.ndim != 2 or a.shape != c.shape or r.shape != (c.shape[0],) or c.shape[0] == 0:
             raise ValueError(
-                "centers and semi_axes must have the same shape (J, N) and rho J entries; got "
-                f"{c.shape}, {a.shape}, {r.shape}"
+                "centers, semi_axes, rho: expected shapes (J, N), (J, N) and (J,) with J ≥ 1, "
+                f"got {c.shape}, {a.shape} and {r.shape}"
             )
         if not (np.all(np.isfinite(c)) and np.all(np.isfinite(a)) and np.all(np.isfinite(r))):
-            raise ValueError("obstacle centers, semi_axes and rho must be finite")
+            raise ValueError("centers, semi_axes, rho: expected finite numbers, got NaN or ±inf")
         if np.any(a <= 0.0) or np.any(r < 1.0):
-            raise ValueError("semi_axes must be > 0 [m] and rho ≥ 1")
+            raise ValueError(
+                f"semi_axes, rho: expected semi-axes > 0 [m] and rho ≥ 1, got {a.tolist()} and "
+                f"{r.tolist()}"
+            )
         self._centers = c
         self._inv_axes = 1.0 / a
         self._rows = [
@@ -241,18 +244,24 @@ class ModulatedDS(QuadraticSplitDS):
         n = x_star.shape[0]
         for i, rot in enumerate(rotations):
             if n != 3:
-                raise ValueError(f"rotations[{i}]: local rotation needs a 3-D base; N = {n}")
-            if float(np.linalg.norm(x_star - rot.center)) < rot.radius:
+                raise ValueError(f"rotations.{i}: expected a 3-D base DS, got N = {n}")
+            distance = float(np.linalg.norm(x_star - rot.center))
+            if distance < rot.radius:
                 raise ValueError(
-                    f"rotations[{i}]: the attractor must lie outside the rotation ball "
-                    f"(‖x* − center‖ ≥ radius)"
+                    f"rotations.{i}: expected the attractor outside the rotation ball "
+                    f"(‖x* − center‖ ≥ radius = {rot.radius:.4g} m), got {distance:.4g} m"
                 )
         if obstacles is not None:
             if obstacles.dim != n:
-                raise ValueError(f"obstacles must be {n}-D like the base; got {obstacles.dim}")
+                raise ValueError(
+                    f"obstacles: expected {n}-D obstacles (the base's N), got {obstacles.dim}"
+                )
             gamma = obstacles.gamma(x_star)
             if not np.all(gamma > 1.0):
-                raise ValueError(f"the attractor lies inside an obstacle (Γ(x*) = {gamma})")
+                raise ValueError(
+                    f"obstacles: expected the attractor outside every obstacle (Γ(x*) > 1), "
+                    f"got Γ(x*) = {gamma.tolist()}"
+                )
         super().__init__(x_star)
         self._base = base
         self._rotations = tuple(rotations)

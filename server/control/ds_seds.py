@@ -58,9 +58,11 @@ class SEDS(QuadraticSplitDS):
             ("covariances", sigma, (k, 2 * m, 2 * m)),
         ):
             if arr.shape != shape or not np.all(np.isfinite(arr)):
-                raise ValueError(f"{name} must be a finite array of shape {shape}; got {arr.shape}")
+                raise ValueError(
+                    f"{name}: expected a finite array of shape {shape}, got {arr.shape}"
+                )
         if np.any(pri < 0.0) or not pri.sum() > 0.0:
-            raise ValueError("priors must be ≥ 0 and not all 0")
+            raise ValueError(f"priors: expected weights ≥ 0, not all 0, got {pri.tolist()}")
         keep = pri > 0.0
         mu, sigma = mu[keep], sigma[keep]
         sigma_xx = 0.5 * (sigma[:, :m, :m] + sigma[:, :m, :m].transpose(0, 2, 1))
@@ -75,7 +77,8 @@ class SEDS(QuadraticSplitDS):
             )
             if np.linalg.norm(b) > tol + 1e-12:
                 raise ValueError(
-                    f"means[{i}]: SEDS needs μ_ẋ,k = A_k μ_x,k (b_k = 0); got b_k = {b}"
+                    f"means.{i}: expected μ_ẋ,k = A_k μ_x,k (SEDS's b_k = 0), "
+                    f"got b_k = {b.tolist()}"
                 )
         self._a = a
         self._a_stack = np.ascontiguousarray(a.reshape(-1, m))

@@ -2,19 +2,26 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from pds.protocol.task import BaselineImpedanceSpec, PassiveDSControllerSpec, TaskSpec
 from pds.server.control.baseline_impedance import BaselineImpedanceController
 from pds.server.control.ds_factory import build_ds
-from pds.server.control.dynamical_system import FloatArray
+from pds.server.control.ds_frame import FramedDS
+from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
 from pds.server.control.passive_ds import PassiveDSController
-from pds.server.control.task_space import TaskSpaceController
+from pds.server.control.task_space import TaskSpaceController, quaternion_wxyz_to_matrix
 
 
 def build_controller(
     task: TaskSpec, torque_limits: FloatArray, period_s: float
 ) -> TaskSpaceController:
     """The controller the task names, following the task's DS."""
-    ds = build_ds(task.ds)
+    ds: DynamicalSystem = build_ds(task.ds)
+    if task.ds_frame is not None:
+        frame = task.ds_frame
+        rotation = quaternion_wxyz_to_matrix(frame.quaternion_wxyz)
+        ds = FramedDS(ds, np.asarray(frame.position_m), rotation)
     common = (task.orientation, task.posture, task.limits, torque_limits, period_s)
     if isinstance(task.controller, PassiveDSControllerSpec):
         return PassiveDSController(ds, task.controller, *common)

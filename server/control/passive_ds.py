@@ -74,7 +74,7 @@ class PassiveDSController(TaskSpaceController):
         if value is None:
             raise RuntimeError("_task_forces called before _prepare")
         velocity = kin.linear_velocity
-        damping_force = -(self._damping.matrix(value.f) @ velocity)
+        damping_force = self._damping.force(value.f, velocity)
         z = float(velocity @ value.f_r)
         lambda_1 = self._lambda_1
         zero = np.zeros(3)

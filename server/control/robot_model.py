@@ -50,6 +50,8 @@ class RobotKinematics(NamedTuple):
         angular_velocity: ω = J_r q̇, shape (3,) [rad/s].
         mass_matrix: M(q) incl. armature, symmetric, shape (n, n) [kg m²] (rows of prismatic
             joints in [kg]).
+        mass_matrix_inverse: M(q)⁻¹, symmetric, shape (n, n) (pinocchio's O(n) algorithm, cheaper
+            than a dense inverse).
         gravity_torque: g(q) = ∂V/∂q, shape (n,) [Nm].
     """
 
@@ -59,6 +61,7 @@ class RobotKinematics(NamedTuple):
     linear_velocity: FloatArray
     angular_velocity: FloatArray
     mass_matrix: FloatArray
+    mass_matrix_inverse: FloatArray
     gravity_torque: FloatArray
 
 
@@ -224,6 +227,10 @@ class RobotModel:
         placement = pin.updateFramePlacement(model, data, frame)
         jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
         gravity = np.array(pin.computeGeneralizedGravity(model, data, q))
+        inverse = np.array(pin.computeMinverse(model, data, q))
+        # computeMinverse fills the upper triangle only.
+        flat = inverse.reshape(-1)
+        flat[self._flat_lower] = flat[self._flat_upper]
         twist = jacobian @ dq
         return RobotKinematics(
             position=placement.translation.copy(),
@@ -232,6 +239,7 @@ class RobotModel:
             linear_velocity=twist[:3],
             angular_velocity=twist[3:],
             mass_matrix=mass,
+            mass_matrix_inverse=inverse,
             gravity_torque=gravity,
         )
 

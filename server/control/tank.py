@@ -1,17 +1,24 @@
 """The energy tank s of the passive-DS controller: the scalar gates α, β_s, β_R of Table I and the
 discrete-time update that keeps 0 ≤ s ≤ s̄.
 
-Gates (S is the quintic smooth step, δ the band width [J], ε the width in z [m²/s²]):
+Gates (S is the quintic smooth step, δ the band width in s [J], ε_e and ε_f the widths of the
+switches in z, near empty and near full):
 
-    α(s)     = 1 − S((s − s̄ + δ)/δ)                         fill from damping, off when full
-    a(z, s)  = 1 − S((z + ε)/ε) · (1 − S(s/δ))              0 when empty and z ≥ 0
-    b(z, s)  = 1 − S((ε − z)/ε) · S((s − s̄ + δ)/δ)          0 when full and z ≤ 0
-    b_R(z,s) = b(z, s) for z ≥ 0; 1 − S((s − s̄ + δ)/δ)·(1 − S(−z/ε)) for z < 0
+    α(s)     = 1 − S((s − s̄ + δ)/δ)                          fill from damping, off when full
+    a(z, s)  = 1 − S((z + ε_e)/ε_e) · (1 − S(s/δ))           0 when empty and z ≥ 0
+    b(z, s)  = 1 − S((ε_f − z)/ε_f) · S((s − s̄ + δ)/δ)       0 when full and z ≤ 0
+    b_R(z,s) = b(z, s) for z ≥ 0; 1 − S((s − s̄ + δ)/δ)·(1 − S(−z/ε_f)) for z < 0
     β_s = a·b,   β_R = a·b_R
 
 so that (paper, Table I): α = 0 for s ≥ s̄; β_s = 0 for s ≤ 0, z ≥ 0 and for s ≥ s̄, z ≤ 0;
 β_R = β_s for z ≥ 0 and β_R ≥ β_s for z < 0; all continuous and within [0, 1]. Away from the
 bands (δ ≤ s ≤ s̄ − δ) every gate is 1, as in the paper.
+
+Why two widths in z. Near empty, switching f_R off lowers z (the push along f_R stops), which
+switches it on again: a negative-feedback loop through the robot's velocity that chatters at
+the control rate unless the switch is wide (ε_e). Near full the loop is positive — applying f_R
+raises z and leaves the switch — so the switch can be narrow, ε_f = 10⁻³ ε_e; a wide one would
+needlessly mute f_R whenever a full tank meets a small z (Table I forces β_R(0, s̄) = 0).
 """
 
 from __future__ import annotations
@@ -19,6 +26,9 @@ from __future__ import annotations
 from typing import NamedTuple
 
 from pds.server.control.smooth_step import smooth_step
+
+FULL_SIDE_BAND_RATIO = 1e-3
+"""ε_f / ε_e: the switch near a full tank is this much narrower than near an empty one."""
 
 
 class TankGates(NamedTuple):
@@ -44,16 +54,18 @@ def fill_gate(s: float, params: TankParameters) -> float:
 def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> TankGates:
     """α(s), β_s(z, s), β_R(z, s) for the port flow z and tank level s [J].
 
-    z is ẋᵀf_R [m²/s²] for the DS port (or a power [W] for another port) and `z_band` = ε > 0 is
-    the width of the switch in the same unit. ε must be wide enough that the switch is not a
-    high-gain loop through the robot's velocity: the DS port uses ε = c‖f_R‖² (see PassiveDS).
+    z is ẋᵀf_R [m²/s²] for the DS port (or a power [W] for another port) and `z_band` = ε_e > 0
+    is the width of the switch near empty, in the same unit. It must be wide enough that the
+    switch is not a high-gain loop through the robot's velocity: the DS port uses ε_e = c‖f_R‖²
+    (see PassiveDSController).
     """
     full = smooth_step((s - params.capacity_J + params.band_J) / params.band_J)
     empty = 1.0 - smooth_step(s / params.band_J)
-    eps = z_band
-    a = 1.0 - smooth_step((z + eps) / eps) * empty
-    b = 1.0 - smooth_step((eps - z) / eps) * full
-    b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps))
+    eps_empty = z_band
+    eps_full = FULL_SIDE_BAND_RATIO * z_band
+    a = 1.0 - smooth_step((z + eps_empty) / eps_empty) * empty
+    b = 1.0 - smooth_step((eps_full - z) / eps_full) * full
+    b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps_full))
     return TankGates(alpha=1.0 - full, beta_s=a * b, beta_r=a * b_r)
 
 

@@ -37,6 +37,9 @@ FloatArray = NDArray[np.float64]
 
 # Regularisation of the task-space inertia inverse near singular configurations [1/kg].
 _TASK_INERTIA_REGULARISATION = 1e-6
+# Columns of the per-role wrench matrix mapped to torques in one product.
+_CONSERVATIVE, _TANK_DAMPING, _ROUTED, _DISSIPATIVE, _ACTIVE = range(5)
+
 # Width of the smooth switch of the posture port's gates in its power P = τᵀq̇ [W], per (N·m)²
 # of the projection torque τ: proportional to ‖τ‖², like the DS port, so that the switch is
 # never a high-gain loop through the joint velocity; and its floor [W].
@@ -166,6 +169,11 @@ class TaskSpaceController(ABC):
         else:
             self._box_low = self._box_high = None
 
+        self._uses_nullspace = (
+            posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
+        )
+        self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
+        self._wrenches = np.zeros((6, 5))
         self._tank_params = tank[0] if tank is not None else None
         self._tank_level = tank[1] if tank is not None else 0.0
         self._held: HeldTorques | None = None
@@ -247,58 +255,52 @@ class TaskSpaceController(ABC):
         self._potential_no_gravity_J = potential
 
         forces = self._task_forces(kin, self._tank_level)
-        jp = kin.jacobian[:3]
-        jw = kin.jacobian[3:]
 
-        # Conservative: DS potential part, walls, orientation spring, posture spring, gravity.
-        moment_spring = -k_r * (kin.rotation @ rotation_error)
+        # One matrix product maps every role's end-effector wrench to joint torques.
+        wrenches = self._wrenches
         force_conservative = forces.conservative - k_w * wall_offset
-        tau_conservative = (
-            kin.gravity_torque
-            + jp.T @ force_conservative
-            + jw.T @ moment_spring
-            - k_q * posture_error
-        )
+        wrenches[:3, _CONSERVATIVE] = force_conservative
+        wrenches[3:, _CONSERVATIVE] = -k_r * (kin.rotation @ rotation_error)
+        wrenches[:3, _TANK_DAMPING] = forces.tank_damping
+        wrenches[:3, _ROUTED] = forces.routed
+        wrenches[:3, _DISSIPATIVE] = forces.dissipative + self._overspeed_force(kin.linear_velocity)
+        wrenches[3:, _DISSIPATIVE] = -self._orientation.damping_Nms_per_rad * kin.angular_velocity
+        wrenches[:3, _ACTIVE] = forces.active
+        jacobian = kin.jacobian
+        torques = jacobian.T @ wrenches
+        tau_conservative = kin.gravity_torque + torques[:, _CONSERVATIVE] - k_q * posture_error
+        tau_tank_damping = torques[:, _TANK_DAMPING]
+        tau_routed = torques[:, _ROUTED]
+        tau_dissipative = torques[:, _DISSIPATIVE]
+        tau_active = torques[:, _ACTIVE]
 
-        # Posture projection (non-conservative) and nullspace damping.
-        minv = np.linalg.inv(kin.mass_matrix)
-        j_minv = kin.jacobian @ minv
-        task_inertia = np.linalg.inv(
-            j_minv @ kin.jacobian.T + _TASK_INERTIA_REGULARISATION * np.eye(6)
-        )
-        jbar_t = task_inertia @ j_minv  # J̄ᵀ, (6, n)
-        nullspace = np.eye(q.size) - kin.jacobian.T @ jbar_t  # N, torque projector
-        tau_posture_projection = kin.jacobian.T @ (jbar_t @ (k_q * posture_error))
-        nullspace_velocity = nullspace.T @ dq
-        tau_dissipative = (
-            jp.T @ (forces.dissipative + self._overspeed_force(kin.linear_velocity))
-            - jw.T @ (self._orientation.damping_Nms_per_rad * kin.angular_velocity)
-            - nullspace @ (self._posture.damping_Nms_per_rad * nullspace_velocity)
-        )
-        tau_tank_damping = jp.T @ forces.tank_damping
-        tau_routed = jp.T @ forces.routed
-        tau_active = jp.T @ forces.active
+        routed: tuple[FloatArray, ...] = (tau_routed,)
+        shares: tuple[float, ...] = (forces.routed_share,)
+        if self._uses_nullspace:
+            # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ.
+            j_minv = jacobian @ kin.mass_matrix_inverse
+            jbar_t = np.linalg.inv(j_minv @ jacobian.T + self._task_regularisation) @ j_minv
+            nullspace_velocity = dq - jbar_t.T @ (jacobian @ dq)  # Nᵀ q̇
+            damping = self._posture.damping_Nms_per_rad * nullspace_velocity
+            tau_dissipative = tau_dissipative - (damping - jacobian.T @ (jbar_t @ damping))
+            if k_q > 0.0:
+                projection = jacobian.T @ (jbar_t @ (k_q * posture_error))
+                if self._tank_params is not None:
+                    share, gate = self._posture_gates(
+                        float(projection @ dq),
+                        _POSTURE_BAND_PER_NM2 * float(projection @ projection)
+                        + _POSTURE_BAND_FLOOR_W,
+                        self._tank_params,
+                    )
+                    routed, shares = (tau_routed, gate * projection), (forces.routed_share, share)
+                else:
+                    tau_active = tau_active + projection
 
-        routed: tuple[FloatArray, ...]
-        shares: tuple[float, ...]
-        if self._tank_params is not None:
-            posture_share, posture_gate = self._posture_gates(
-                float(tau_posture_projection @ dq),
-                _POSTURE_BAND_PER_NM2 * float(tau_posture_projection @ tau_posture_projection)
-                + _POSTURE_BAND_FLOOR_W,
-                self._tank_params,
-            )
-            tau_posture_projection = posture_gate * tau_posture_projection
-            routed, shares = (
-                (tau_routed, tau_posture_projection),
-                (forces.routed_share, posture_share),
-            )
-        else:
-            tau_active = tau_active + tau_posture_projection
-            routed, shares = (tau_routed,), (1.0,)
-
-        command = tau_conservative + tau_dissipative + tau_tank_damping + sum(routed) + tau_active
+        command = tau_conservative + tau_dissipative + tau_tank_damping + tau_active
+        for torque in routed:
+            command = command + torque
         applied = self._limit(command)
+        clipping = applied - command
         self._held = HeldTorques(
             conservative=tau_conservative,
             potential_J=potential - gravity_potential_J,
@@ -308,7 +310,7 @@ class TaskSpaceController(ABC):
             routed_shares=shares,
             dissipative=tau_dissipative,
             active=tau_active,
-            clipping=applied - command,
+            clipping=clipping,
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
@@ -316,10 +318,10 @@ class TaskSpaceController(ABC):
             force_conservative
             + forces.tank_damping
             + forces.routed
-            + forces.dissipative
+            + wrenches[:3, _DISSIPATIVE]
             + forces.active
         )
-        return Command(torque=applied, force=force, clipped=bool(np.any(applied != command)))
+        return Command(torque=applied, force=force, clipped=bool(clipping.any()))
 
     # -- pieces -------------------------------------------------------------------------------
 
@@ -358,11 +360,10 @@ class TaskSpaceController(ABC):
         return -(self._limits.overspeed_damping_Ns_per_m * excess / speed) * velocity
 
     def _limit(self, command: FloatArray) -> FloatArray:
-        limited = np.clip(command, -self._torque_bound, self._torque_bound)
-        if self._previous_torque is not None:
-            limited = np.clip(
-                limited,
-                self._previous_torque - self._rate_bound,
-                self._previous_torque + self._rate_bound,
-            )
+        bound = self._torque_bound
+        limited = np.minimum(np.maximum(command, -bound), bound)
+        previous = self._previous_torque
+        if previous is not None:
+            rate = self._rate_bound
+            limited = np.minimum(np.maximum(limited, previous - rate), previous + rate)
         return limited

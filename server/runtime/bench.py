@@ -137,9 +137,7 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         "timed_run_s": _TIMED_SECONDS,
     }
     for label, task in (("linear", _linear_task()), ("lpv_k5", _lpv_task())):
-        result = run_lockstep(
-            task, _push(), _TIMED_SECONDS, MujocoBackend(), robot, measure=True
-        )
+        result = run_lockstep(task, _push(), _TIMED_SECONDS, MujocoBackend(), robot, measure=True)
         timings = result.timings
         if timings is None:
             raise RuntimeError("lockstep run returned no timings")
@@ -167,7 +165,9 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = "" if path.exists() else "# Benchmarks\n\nFigures appended by the benchmark commands.\n"
+    header = (
+        "" if path.exists() else "# Benchmarks\n\nFigures appended by the benchmark commands.\n"
+    )
     machine = report["machine"]
     section = (
         f"\n## `pds bench tick` — {report['date']}\n\n"

@@ -322,7 +322,7 @@ def test_lpvds_file_with_unstable_component_names_file_and_field(tmp_path: Path)
         LPVDSSpec.from_lpvds_file(path)
     assert str(info.value) == (
         f"{path}: A.0: expected a Hurwitz matrix A_k of component 0 (every eigenvalue with real "
-        "part < 0), got eigenvalues [0.5]"
+        "part < 0), got eigenvalues [0.5] (file key A)"
     )
 
 
@@ -560,3 +560,9 @@ def test_load_ds_spec_file_errors_start_with_the_path(tmp_path: Path) -> None:
     broken.write_text("{")
     with pytest.raises(DSFileError, match=r"broken.json: not valid JSON"):
         load_ds_spec(broken)
+
+
+@pytest.mark.parametrize("scale", [0.0, -1.0, float("nan")])
+def test_seds_file_scale_overrides_must_be_positive(scale: float) -> None:
+    with pytest.raises(DSFileError, match="Mu_scale: expected a positive finite number"):
+        SEDSSpec.from_seds_file(SEDS_FILE, mu_scale=scale)

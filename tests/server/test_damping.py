@@ -66,3 +66,16 @@ def test_matrix_is_positive_semidefinite() -> None:
 def test_negative_eigenvalues_are_refused() -> None:
     with pytest.raises(ValueError, match="lambdas"):
         DampingMatrix(np.array([1.0, -1.0, 1.0]), flow_speed_epsilon=1e-3)
+
+
+@pytest.mark.parametrize("lambdas", [[20.0, 200.0, 200.0], [10.0, 100.0, 300.0]])
+def test_force_equals_minus_matrix_times_velocity(lambdas: list[float]) -> None:
+    rng = np.random.default_rng(7)
+    damping = DampingMatrix(np.array(lambdas), flow_speed_epsilon=1e-3)
+    reference = DampingMatrix(np.array(lambdas), flow_speed_epsilon=1e-3)
+    for _ in range(200):
+        f = rng.normal(size=3) * 10 ** rng.uniform(-4.5, 0)
+        velocity = rng.normal(size=3)
+        np.testing.assert_allclose(
+            damping.force(f, velocity), -(reference.matrix(f) @ velocity), atol=1e-10
+        )

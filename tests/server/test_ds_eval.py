@@ -370,7 +370,7 @@ def test_seds_rejects_an_offset_equilibrium() -> None:
     spec = SEDSSpec.from_seds_file(SEDS_FILE)
     means = np.asarray(spec.means)
     means[0, 3] += 1.0
-    with pytest.raises(ValueError, match="b_k = 0"):
+    with pytest.raises(ValueError, match=r"means\.0: expected μ_ẋ,k = A_k μ_x,k"):
         SEDS(spec.priors, means, spec.covariances, spec.attractor)
 
 
@@ -488,12 +488,24 @@ def test_modulated_potential_uses_the_modulated_jacobian() -> None:
 
 def test_modulated_evaluator_rejects_attractor_inside() -> None:
     base = LinearDS(-np.eye(3), [0.0, 0.0, 0.0])
-    with pytest.raises(ValueError, match="inside an obstacle"):
+    with pytest.raises(ValueError, match="expected the attractor outside every obstacle"):
         ModulatedDS(base, obstacles=EllipsoidObstacles([[0.05, 0, 0]], [[0.1, 0.1, 0.1]], [1.0]))
-    with pytest.raises(ValueError, match="outside the rotation ball"):
+    with pytest.raises(ValueError, match="expected the attractor outside the rotation ball"):
         ModulatedDS(base, [LocalRotation([0.05, 0, 0], 0.1, 0.3, [0, 0, 1])])
 
 
 def test_build_ds_rejects_other_objects() -> None:
     with pytest.raises(TypeError, match="LinearDSSpec, LPVDSSpec, SEDSSpec or ModulatedDSSpec"):
         build_ds("linear")  # type: ignore[arg-type]
+
+
+def test_obstacle_modulation_stays_finite_inside_and_at_the_centre() -> None:
+    """Inside (reachable only when pushed) Γ is floored at ½, so |λ| ≤ 3: finite and bounded."""
+    base = LinearDS(-np.eye(3), [0.0, 0.0, 0.0])
+    center = np.array([0.5, 0.0, 0.0])
+    ds = ModulatedDS(base, obstacles=EllipsoidObstacles([center], [[0.1, 0.1, 0.1]], [1.0]))
+    for offset in ([0.0, 0.0, 0.0], [0.01, 0.0, 0.0], [0.0, 0.05, 0.02]):
+        x = center + np.array(offset)
+        f, f0 = ds.velocity(x), base.velocity(x)
+        assert np.all(np.isfinite(f))
+        assert np.linalg.norm(f) <= 3.0 * np.linalg.norm(f0) + 1e-12

@@ -1,0 +1,148 @@
+"""`pds sim` as a user runs it: a real process, real files, and one-line errors with exit 2."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import yaml
+
+from tests.conftest import REPO_ROOT
+
+PDS = [sys.executable, "-m", "pds.clients.cli"]
+EXAMPLES = REPO_ROOT / "examples"
+SUMMARY_KEYS = {
+    "max_passivity_residual_J",
+    "tank_min_J",
+    "tank_max_J",
+    "final_position_error_m",
+    "ticks",
+    "wall_time_s",
+    "passivity_tolerance_J",
+    "passivity_tolerance_rule",
+}
+
+
+def _run(*args: str | Path) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [*PDS, *map(str, args)], capture_output=True, text=True, timeout=300, check=False
+    )
+
+
+def test_sim_writes_log_summary_and_figure(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    result = _run(
+        "sim",
+        EXAMPLES / "tasks" / "linear_rotational.yaml",
+        "--perturbation",
+        EXAMPLES / "perturbations" / "push_then_release.yaml",
+        "--seconds",
+        "3",
+        "--out",
+        out,
+    )
+    assert result.returncode == 0, result.stderr
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary.keys() >= SUMMARY_KEYS
+    assert summary["ticks"] == 3000
+    assert summary["passive"] is True
+    assert json.loads(result.stdout) == summary
+    assert (out / "run.png").stat().st_size > 10_000
+
+    table = pq.read_table(out / "run.parquet")
+    assert table.num_rows == 3000
+    assert table.schema.metadata[b"pds.format"] == b"pds-run-log"
+    assert table.schema.field("ee_position_y").metadata[b"unit"] == b"m"
+    assert table.schema.field("tank").metadata[b"unit"] == b"J"
+    assert table.schema.field("tau_6").metadata[b"unit"] == b"N*m"
+    residual = table.column("residual").to_numpy()
+    assert residual.max() == pytest.approx(summary["max_passivity_residual_J"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging leftovers
+
+
+def test_same_inputs_give_the_same_run(tmp_path: Path) -> None:
+    args = ["--seconds", "1", "--no-figure", "--quiet"]
+    task = EXAMPLES / "tasks" / "linear_rotational.yaml"
+    push = EXAMPLES / "perturbations" / "random.yaml"
+    for name in ("a", "b"):
+        run = _run("sim", task, "--perturbation", push, *args, "--out", tmp_path / name)
+        assert run.returncode == 0, run.stderr
+    a = pq.read_table(tmp_path / "a" / "run.parquet")
+    b = pq.read_table(tmp_path / "b" / "run.parquet")
+    assert a.column_names == b.column_names
+    for name in a.column_names:  # NaN columns (no baseline reference) compare equal too
+        np.testing.assert_array_equal(a.column(name).to_numpy(), b.column(name).to_numpy())
+
+
+def _task_with(tmp_path: Path, edit: dict) -> Path:
+    task = yaml.safe_load((EXAMPLES / "tasks" / "linear_rotational.yaml").read_text())
+    for dotted, value in edit.items():
+        node = task
+        *parents, leaf = dotted.split(".")
+        for key in parents:
+            node = node.setdefault(key, {})
+        node[leaf] = value
+    path = tmp_path / "task.yaml"
+    path.write_text(yaml.safe_dump(task))
+    return path
+
+
+BAD_TASKS = {
+    "non_hurwitz": ({"ds.A": [[1.0, 0, 0], [0, -1.0, 0], [0, 0, -1.0]]}, "ds.A"),
+    "not_square": ({"ds.A": [[-1.0, 0], [0, -1.0]]}, "ds"),
+    "nan": ({"ds.attractor": [0.5, "nan", 0.3]}, "ds.attractor.1"),
+    "negative_gain": ({"controller.lambdas_Ns_per_m": [20.0, -5.0, 200.0]}, "lambdas_Ns_per_m.1"),
+    "tank_overfull": ({"controller.tank": {"capacity_J": 5.0, "initial_J": 8.0}}, "initial_J"),
+    "unknown_field": ({"controller.lambda": 3.0}, "controller.lambda"),
+    "unreachable_start": ({"start": {"position_m": [3.0, 0.0, 0.5]}}, "start.position_m"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(BAD_TASKS))
+def test_invalid_task_exits_2_with_one_line_naming_the_field(tmp_path: Path, case: str) -> None:
+    edit, field = BAD_TASKS[case]
+    out = tmp_path / "out"
+    result = _run("sim", _task_with(tmp_path, edit), "--seconds", "1", "--out", out)
+    assert result.returncode == 2, result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert field in lines[0]
+    assert not out.exists()
+    assert result.stdout == ""
+
+
+def test_invalid_perturbation_and_files_exit_2(tmp_path: Path) -> None:
+    task = EXAMPLES / "tasks" / "linear_conservative.yaml"
+    bad_push = tmp_path / "push.yaml"
+    bad_push.write_text(
+        "profiles:\n  - {type: impulse, start_s: 1.0, duration_s: -0.1, force: [1, 0, 0]}\n"
+    )
+    not_yaml = tmp_path / "broken.yaml"
+    not_yaml.write_text("ds: [unclosed\n")
+    cases = [
+        (["sim", task, "--perturbation", bad_push], "profiles.0.duration_s"),
+        (["sim", tmp_path / "missing.yaml"], "cannot read"),
+        (["sim", not_yaml], "not valid YAML"),
+        (["sim", task, "--seconds", "-1"], "--seconds"),
+    ]
+    for args, expected in cases:
+        out = tmp_path / "out"
+        result = _run(*args, "--out", out)
+        assert result.returncode == 2, (args, result.stderr)
+        assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+        assert expected in result.stderr
+        assert not out.exists()
+
+
+def test_failed_run_keeps_a_previous_output(tmp_path: Path) -> None:
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "keep.txt").write_text("previous run")
+    result = _run("sim", tmp_path / "missing.yaml", "--out", out)
+    assert result.returncode == 2
+    assert (out / "keep.txt").read_text() == "previous run"
