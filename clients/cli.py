@@ -7,6 +7,7 @@ import json
 import sys
 from pathlib import Path
 
+EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
 
 
@@ -29,8 +30,6 @@ def _sim(args: argparse.Namespace) -> int:
     from pds.protocol.perturbation import PerturbationFile, load_perturbation_file
     from pds.protocol.task import load_task
 
-    if not args.seconds > 0 or args.seconds > 24 * 3600:
-        return _fail(f"--seconds: must be in (0, 86400] s, got {args.seconds:g}")
     try:
         task = load_task(args.task)
         perturbation = (
@@ -41,14 +40,31 @@ def _sim(args: argparse.Namespace) -> int:
     except SpecError as err:
         return _fail(str(err))
 
-    from pds.server.control.inverse_kinematics import InverseKinematicsError
+    from pds.server.control.factory import build_controller
     from pds.server.control.robot_model import RobotModel
-    from pds.server.runtime.lockstep import run_lockstep
-    from pds.server.runtime.run_output import write_run
+    from pds.server.runtime.lockstep import run_lockstep, start_configuration
+    from pds.server.runtime.run_output import OutputFolderError, check_output_folder, write_run
+    from pds.sim_backend.errors import BackendError
     from pds.sim_backend.mujoco_backend import MujocoBackend
 
     robot = RobotModel()
     backend = MujocoBackend()
+    period = backend.period_s
+    if not period <= args.seconds <= 24 * 3600:
+        return _fail(f"--seconds: must be in [{period:g}, 86400] s, got {args.seconds:g}")
+    out = Path(args.out)
+    try:
+        check_output_folder(out)
+    except OutputFolderError as err:
+        return _fail(f"--out: {err}")
+    try:
+        # What depends on the robot as well as the file: the start pose must be reachable and
+        # the gains must fit this arm. Checked before anything runs.
+        start_configuration(robot, task.start)
+        build_controller(task, robot.tau_max, period)
+    except ValueError as err:
+        return _fail(f"{args.task}: {err}")
+
     try:
         result = run_lockstep(
             task,
@@ -58,16 +74,17 @@ def _sim(args: argparse.Namespace) -> int:
             robot,
             progress=None if args.quiet else _progress,
         )
-    except (InverseKinematicsError, ValueError) as err:
-        return _fail(f"{args.task}: {err}")
-    write_run(Path(args.out), result, task, perturbation, figure=not args.no_figure)
+    except BackendError as err:
+        print(f"pds: simulation failed, nothing written: {err}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    write_run(out, result, task, perturbation, figure=not args.no_figure)
     summary = result.summary
     print(json.dumps(summary, indent=2))
     if not args.quiet:
         verdict = "passive" if summary["passive"] else "NOT PASSIVE"
         print(
             f"pds sim: {verdict}: max residual {summary['max_passivity_residual_J']:.3g} J "
-            f"(tolerance {summary['passivity_tolerance_J']:.3g} J); wrote {args.out}/",
+            f"(tolerance {summary['passivity_tolerance_J']:.3g} J); wrote {out}/",
             file=sys.stderr,
         )
     return 0

@@ -37,8 +37,8 @@ class TankSpec(_Spec):
     initial_J: NonNegative = Field(10.0, description="Initial level s(0) [J], in [0, s̄]")
     smoothing_J: Positive | None = Field(
         None,
-        description="Width of the smooth steps of α and β near empty and full [J]; "
-        "default 0.1·s̄; at most s̄/2",
+        description="Width δ of the smooth steps of α and β near empty and full [J]; "
+        "default 0.1·s̄; at most s̄/3",
     )
     z_smoothing_relative: Positive = Field(
         0.1,
@@ -54,9 +54,9 @@ class TankSpec(_Spec):
                 f"initial_J: must lie in [0, capacity_J] = [0, {self.capacity_J:g}] J, "
                 f"got {self.initial_J:g}"
             )
-        if self.smoothing_J is not None and self.smoothing_J > self.capacity_J / 2:
+        if self.smoothing_J is not None and self.smoothing_J > self.capacity_J / 3:
             raise ValueError(
-                f"smoothing_J: must be at most capacity_J/2 = {self.capacity_J / 2:g} J, "
+                f"smoothing_J: must be at most capacity_J/3 = {self.capacity_J / 3:g} J, "
                 f"got {self.smoothing_J:g}"
             )
         return self
@@ -98,7 +98,7 @@ class PostureSpec(_Spec):
         "the task costs tank energy whenever the task moves (see docs/control.md)",
     )
     damping_Nms_per_rad: NonNegative = Field(2.0, description="Nullspace damping [N·m·s/rad]")
-    target_q_rad: list[FiniteFloat] | None = Field(
+    target_q_rad: Annotated[list[FiniteFloat], Field(min_length=1)] | None = Field(
         None, description="Posture [rad], one per joint; default: the start configuration"
     )
 
@@ -154,7 +154,7 @@ class PassiveDSControllerSpec(_Spec):
         "eigenvalues, where the direction of f is undefined [m/s]",
     )
     tank: TankSpec = Field(default_factory=TankSpec)
-    bypass_tank: bool = Field(
+    bypass_tank: Annotated[bool, Field(strict=True)] = Field(
         False,
         description="UNSAFE, for demonstration: apply f_R in full without the tank "
         "(β_R ≡ 1); the energy audit then shows the energy it generates",
@@ -224,7 +224,7 @@ class FrameSpec(_Spec):
 class TaskSpec(_Spec):
     """A task: what to do (the DS), with what controller and gains, within what limits."""
 
-    version: Literal[1] = 1
+    version: Annotated[int, Field(strict=True, ge=1, le=1, description="Format version: 1")] = 1
     name: str = Field("task", min_length=1, max_length=200)
     ds: DSSpec
     ds_frame: FrameSpec | None = Field(
@@ -256,6 +256,8 @@ class TaskSpec(_Spec):
 def read_structured_file(path: Path | str) -> Any:
     """Parse a YAML (.yaml/.yml) or JSON (.json) file; raises SpecError with the reason."""
     path = Path(path)
+    if path.suffix.lower() not in (".yaml", ".yml", ".json"):
+        raise SpecError(f"expected a .json, .yaml or .yml file, got suffix {path.suffix!r}", path)
     try:
         text = path.read_text()
     except OSError as exc:
@@ -306,6 +308,8 @@ def _resolve_ds_file(data: Any, task_path: Path) -> Any:
         raise SpecError(
             f"ds.format: expected one of {', '.join(DS_FILE_FORMATS)}, got {fmt!r}", task_path
         )
+    if "layout" in reference and fmt != "lpvds":
+        raise SpecError(f"ds.layout: only applies to format lpvds, not {fmt!r}", task_path)
     if not isinstance(reference["file"], str):
         raise SpecError("ds.file: expected a path (string)", task_path)
     path = (task_path.parent / reference["file"]).resolve()
@@ -327,6 +331,8 @@ def _resolve_ds_file(data: Any, task_path: Path) -> Any:
         spec = SEDSSpec.from_seds_file(path, potential=potential)
     else:
         spec = load_ds_spec(path)
+        if potential is not None:
+            spec = spec.model_copy(update={"potential": potential})
     return {**data, "ds": spec.model_dump()}
 
 

@@ -44,7 +44,7 @@ def _as_vector(value: object, size: int, what: str) -> FloatArray:
     if arr.shape != (size,):
         raise BackendInputError(f"{what}: expected shape ({size},), got {arr.shape}")
     finite = np.isfinite(arr)
-    if not finite.all():
+    if np.count_nonzero(finite) != size:  # cheaper than finite.all() in the 1 kHz loop
         bad = np.flatnonzero(~finite).tolist()
         raise BackendInputError(f"{what}: non-finite entries at indices {bad}: {arr[bad]}")
     return arr
@@ -97,6 +97,7 @@ class MujocoBackend(Backend):
         self._joint_names = [model.joint(i).name for i in range(model.njnt)]
         self._tau_cmd = np.zeros(self._n)
         self._wrench = np.zeros(_WRENCH_SIZE)
+        self._wrench_is_zero = True  # most ticks have no external force: skip the Jacobian
         self._tau_ext = np.zeros(self._n)
         self._jacp = np.zeros((3, self._n))
         self._jacr = np.zeros((3, self._n))
@@ -139,6 +140,7 @@ class MujocoBackend(Backend):
         data.qvel[:] = dq_arr
         self._tau_cmd[:] = 0.0
         self._wrench[:] = 0.0
+        self._wrench_is_zero = True
         self._tau_ext[:] = 0.0
         mujoco.mj_forward(self._model, data)
 
@@ -165,6 +167,7 @@ class MujocoBackend(Backend):
             BackendInputError: Wrong shape or non-finite entries.
         """
         self._wrench[:] = _as_vector(wrench_world, _WRENCH_SIZE, "apply_external_wrench: wrench")
+        self._wrench_is_zero = not np.count_nonzero(self._wrench)
         self._update_external_torque()
 
     def external_joint_torque(self) -> FloatArray:
@@ -190,7 +193,8 @@ class MujocoBackend(Backend):
         # the kinematics at q_{k+1} so the site Jacobian and `ee_position` are current.
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
-        self._update_external_torque()
+        if not self._wrench_is_zero:  # else τ_e is zero already
+            self._update_external_torque()
 
     # ------------------------------------------------------------------ extras for tests/tools
 
@@ -211,7 +215,7 @@ class MujocoBackend(Backend):
     def _update_external_torque(self) -> None:
         """τ_e = J_pᵀ f + J_rᵀ m at the current kinematics (requires mj_kinematics + mj_comPos)."""
         wrench = self._wrench
-        if not wrench.any():
+        if self._wrench_is_zero:
             self._tau_ext[:] = 0.0
             return
         mujoco.mj_jacSite(self._model, self._data, self._jacp, self._jacr, self._site_id)

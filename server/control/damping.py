@@ -15,6 +15,8 @@ every λ ≥ 0, which is all that passivity needs (the law uses the form −Dẋ
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -40,6 +42,7 @@ class DampingMatrix:
         orthogonal = self._lambdas[1:]
         self._isotropic = dim == 1 or bool(np.ptp(orthogonal) == 0.0)
         self._rest = float(orthogonal.mean()) if dim > 1 else float(self._lambdas[0])
+        self._along_excess = float(self._lambdas[0]) - self._rest  # λ_1 − λ̄
         self._rest_matrix = self._rest * np.eye(dim)
         self._basis = np.eye(dim)
 
@@ -71,10 +74,10 @@ class DampingMatrix:
         if not self._isotropic:
             return -(self.matrix(f) @ velocity)
         speed_squared = float(f @ f)
-        weight = smooth_step(np.sqrt(speed_squared) / self._epsilon)
+        weight = smooth_step(math.sqrt(speed_squared) / self._epsilon)
         if weight == 0.0:
             return -self._rest * velocity
-        along = (self._lambdas[0] - self._rest) * weight * float(f @ velocity) / speed_squared
+        along = self._along_excess * weight * float(f @ velocity) / speed_squared
         return -self._rest * velocity - along * f
 
     def _rotated_basis_matrix(self, e1: FloatArray) -> FloatArray:

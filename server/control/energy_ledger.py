@@ -29,32 +29,34 @@ from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 
+CONSERVATIVE, DISSIPATIVE, TANK_DAMPING, ACTIVE, ROUTED = range(5)
+"""Rows of `HeldTorques.components`, one per role; the tank-routed components take the rows
+from ROUTED on. The order is that of the sum the command is, so summing the rows adds them in
+the same order."""
+
 
 class HeldTorques(NamedTuple):
-    """The torque components a controller applied for one period, all (n,) [N·m].
+    """The torque components a controller applied for one period [N·m].
 
     Attributes:
-        conservative: Sum of the conservative components (gravity compensation included).
-        potential_J: Their total potential at the start of the period [J]; gravity compensation
-            τ_g = ∂V_g/∂q contributes −V_g.
-        tank_damping: DS damping whose dissipated work feeds the tank.
+        components: The command split by role, one row each, shape (ROUTED + len(routed_shares),
+            n): CONSERVATIVE, the sum of the conservative components (gravity compensation
+            included); DISSIPATIVE, other damping; TANK_DAMPING, the DS damping whose dissipated
+            work feeds the tank; ACTIVE, components with no passivity guarantee; then one row per
+            tank-routed component. Their sum is the command.
+        potential_J: The conservative components' total potential at the start of the period
+            [J]; gravity compensation τ_g = ∂V_g/∂q contributes −V_g.
         fill_gate: α at the start of the period.
-        routed: Tank-routed components.
-        routed_shares: β_s/β_R of each routed component (the share of its work the tank pays).
-        dissipative: Other damping.
-        active: Components with no passivity guarantee.
-        clipping: Applied torque minus the unclipped command.
+        routed_shares: β_s/β_R of each routed row (the share of its work the tank pays).
+        clipping: Applied torque minus the unclipped command, (n,), or None when the limits
+            did not change the command (its work is then exactly 0).
     """
 
-    conservative: FloatArray
+    components: FloatArray
     potential_J: float
-    tank_damping: FloatArray
     fill_gate: float
-    routed: tuple[FloatArray, ...]
     routed_shares: tuple[float, ...]
-    dissipative: FloatArray
-    active: FloatArray
-    clipping: FloatArray
+    clipping: FloatArray | None
 
 
 class PeriodEnergy(NamedTuple):
@@ -76,13 +78,14 @@ def settle_period(
     held: HeldTorques, displacement: FloatArray, potential_after_J: float, has_tank: bool
 ) -> PeriodEnergy:
     """Account one period: held torques, Δq = q_next − q [rad] and the potential at q_next [J]."""
-    spring_generation = (
-        float(held.conservative @ displacement) + potential_after_J - held.potential_J
-    )
-    damping_dissipation = -float(held.tank_damping @ displacement)
-    other_dissipation = -float(held.dissipative @ displacement)
-    active_work = float(held.active @ displacement) + float(held.clipping @ displacement)
-    routed_work = [float(torque @ displacement) for torque in held.routed]
+    works = (held.components @ displacement).tolist()
+    spring_generation = works[CONSERVATIVE] + potential_after_J - held.potential_J
+    damping_dissipation = -works[TANK_DAMPING]
+    other_dissipation = -works[DISSIPATIVE]
+    active_work = works[ACTIVE]
+    if held.clipping is not None:
+        active_work += float(held.clipping @ displacement)
+    routed_work = works[ROUTED:]
 
     if not has_tank:
         return PeriodEnergy(
@@ -91,12 +94,12 @@ def settle_period(
             generated_J=spring_generation + active_work + sum(routed_work),
         )
     stored = held.fill_gate * damping_dissipation
-    paid = sum(share * work for share, work in zip(held.routed_shares, routed_work, strict=True))
-    # Work a routed term took out of the robot beyond what the tank stored (β_R > β_s, z < 0)
-    # is dissipated, like the share (1 − α) of the damping.
-    routed_loss = sum(
-        (share - 1.0) * work for share, work in zip(held.routed_shares, routed_work, strict=True)
-    )
+    paid = routed_loss = 0.0
+    for share, work in zip(held.routed_shares, routed_work, strict=True):
+        paid += share * work
+        # Work a routed term took out of the robot beyond what the tank stored (β_R > β_s,
+        # z < 0) is dissipated, like the share (1 − α) of the damping.
+        routed_loss += (share - 1.0) * work
     return PeriodEnergy(
         tank_change_J=stored - paid - spring_generation - active_work,
         dissipated_J=damping_dissipation - stored + other_dissipation + routed_loss,
@@ -106,5 +109,4 @@ def settle_period(
 
 def zero_torques(dof: int) -> HeldTorques:
     """The held torques of a controller that has not acted yet."""
-    zero = np.zeros(dof)
-    return HeldTorques(zero, 0.0, zero, 0.0, (), (), zero, zero, zero)
+    return HeldTorques(np.zeros((ROUTED, dof)), 0.0, 0.0, (), None)

@@ -21,6 +21,9 @@ from pds.server.control.task_space import TaskForces, TaskSpaceController
 
 # Smallest width of the β switch in z [m²/s²], where f_R itself vanishes.
 _Z_BAND_FLOOR = 1e-8
+# The roles a law leaves empty (read-only: shared by every tick's TaskForces).
+_ZERO_FORCE = np.zeros(3)
+_ZERO_FORCE.flags.writeable = False
 
 
 class PassiveDSController(TaskSpaceController):
@@ -77,7 +80,7 @@ class PassiveDSController(TaskSpaceController):
         damping_force = self._damping.force(value.f, velocity)
         z = float(velocity @ value.f_r)
         lambda_1 = self._lambda_1
-        zero = np.zeros(3)
+        zero = _ZERO_FORCE
         self.last_z = z
         if self._tank_params is None:
             self.last_gates = TankGates(0.0, 1.0, 1.0)

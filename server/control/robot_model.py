@@ -46,8 +46,9 @@ class RobotKinematics(NamedTuple):
         rotation: End-effector orientation world_R_ee, shape (3, 3).
         jacobian: J(q) = [J_p; J_r], shape (6, n), LOCAL_WORLD_ALIGNED at the ee point, so that
             [ẋ; ω] = J q̇ [m/s, rad/s].
-        linear_velocity: ẋ = J_p q̇, shape (3,) [m/s].
-        angular_velocity: ω = J_r q̇, shape (3,) [rad/s].
+        twist: [ẋ; ω] = J q̇, shape (6,) [m/s, rad/s].
+        linear_velocity: ẋ = J_p q̇, shape (3,) [m/s] (a view of twist).
+        angular_velocity: ω = J_r q̇, shape (3,) [rad/s] (a view of twist).
         mass_matrix: M(q) incl. armature, symmetric, shape (n, n) [kg m²] (rows of prismatic
             joints in [kg]).
         mass_matrix_inverse: M(q)⁻¹, symmetric, shape (n, n) (pinocchio's O(n) algorithm, cheaper
@@ -58,6 +59,7 @@ class RobotKinematics(NamedTuple):
     position: FloatArray
     rotation: FloatArray
     jacobian: FloatArray
+    twist: FloatArray
     linear_velocity: FloatArray
     angular_velocity: FloatArray
     mass_matrix: FloatArray
@@ -206,7 +208,9 @@ class RobotModel:
 
     def _mass_matrix(self, q: FloatArray, convention: pin.Convention) -> FloatArray:
         """M(q) incl. armature as a fresh symmetric array [kg m²]."""
-        mass = np.array(pin.crba(self._model, self._data, q, convention))
+        # pinocchio's bindings return their results by value (a fresh array each call, which
+        # test_compute_returns_fresh_arrays checks), so no copy is needed here.
+        mass = pin.crba(self._model, self._data, q, convention)
         # pinocchio's C++ CRBA fills only the upper triangle; mirror it rather than rely on the
         # Python binding doing so.
         flat = mass.reshape(-1)
@@ -226,8 +230,9 @@ class RobotModel:
         mass = self._mass_matrix(q, _CRBA_WORLD)
         placement = pin.updateFramePlacement(model, data, frame)
         jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
-        gravity = np.array(pin.computeGeneralizedGravity(model, data, q))
-        inverse = np.array(pin.computeMinverse(model, data, q))
+        # Fresh arrays, like crba's (see _mass_matrix).
+        gravity = pin.computeGeneralizedGravity(model, data, q)
+        inverse = pin.computeMinverse(model, data, q)
         # computeMinverse fills the upper triangle only.
         flat = inverse.reshape(-1)
         flat[self._flat_lower] = flat[self._flat_upper]
@@ -236,6 +241,7 @@ class RobotModel:
             position=placement.translation.copy(),
             rotation=placement.rotation.copy(),
             jacobian=jacobian,
+            twist=twist,
             linear_velocity=twist[:3],
             angular_velocity=twist[3:],
             mass_matrix=mass,
@@ -246,8 +252,9 @@ class RobotModel:
     def kinetic_energy(self, q: FloatArray, dq: FloatArray) -> float:
         """T = ½ q̇ᵀ M(q) q̇ [J], armature included.
 
-        Not `pin.computeKineticEnergy`: that sums link energies only and omits the rotor
-        (armature) term, which the simulator's M includes.
+        Not `pin.computeKineticEnergy`: with pinocchio 4.1 it leaves out the armature of some
+        joint types (measured: joint 4, a general revolute joint about −y, is missing its rotor
+        term), while the simulator's M includes every joint's.
         """
         q = self._checked(q, "q")
         dq = self._checked(dq, "dq")

@@ -4,7 +4,7 @@ discrete-time update that keeps 0 ≤ s ≤ s̄.
 Gates (S is the quintic smooth step, δ the band width in s [J], ε_e and ε_f the widths of the
 switches in z, near empty and near full):
 
-    α(s)     = 1 − S((s − s̄ + δ)/δ)                          fill from damping, off when full
+    α(s)     = 1 − S((s − s̄ + 2δ)/δ)                         fill from damping, off near full
     a(z, s)  = 1 − S((z + ε_e)/ε_e) · (1 − S(s/δ))           0 when empty and z ≥ 0
     b(z, s)  = 1 − S((ε_f − z)/ε_f) · S((s − s̄ + δ)/δ)       0 when full and z ≤ 0
     b_R(z,s) = b(z, s) for z ≥ 0; 1 − S((s − s̄ + δ)/δ)·(1 − S(−z/ε_f)) for z < 0
@@ -12,7 +12,13 @@ switches in z, near empty and near full):
 
 so that (paper, Table I): α = 0 for s ≥ s̄; β_s = 0 for s ≤ 0, z ≥ 0 and for s ≥ s̄, z ≤ 0;
 β_R = β_s for z ≥ 0 and β_R ≥ β_s for z < 0; all continuous and within [0, 1]. Away from the
-bands (δ ≤ s ≤ s̄ − δ) every gate is 1, as in the paper.
+bands (δ ≤ s ≤ s̄ − 2δ) every gate is 1, as in the paper. δ ≤ s̄/3 keeps the bands apart.
+
+Why α stops filling a band below the top: Table I and continuity force β_R(0, s̄) = 0, so a
+tank at s̄ mutes f_R whenever z passes through 0 — each time a hand holding the arm reverses its
+velocity, for instance, which makes the force flicker. Dissipation therefore fills the tank only
+up to s̄ − δ; the band [s̄ − δ, s̄] is reached only by energy the f_R port itself returns (z < 0),
+or by starting there (s(0) = s̄, as in the paper).
 
 Why two widths in z. Near empty, switching f_R off lowers z (the push along f_R stops), which
 switches it on again: a negative-feedback loop through the robot's velocity that chatters at
@@ -46,11 +52,6 @@ class TankParameters(NamedTuple):
     band_J: float
 
 
-def fill_gate(s: float, params: TankParameters) -> float:
-    """α(s): the share of dissipated energy stored in the tank."""
-    return 1.0 - smooth_step((s - params.capacity_J + params.band_J) / params.band_J)
-
-
 def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> TankGates:
     """α(s), β_s(z, s), β_R(z, s) for the port flow z and tank level s [J].
 
@@ -66,7 +67,8 @@ def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> Tan
     a = 1.0 - smooth_step((z + eps_empty) / eps_empty) * empty
     b = 1.0 - smooth_step((eps_full - z) / eps_full) * full
     b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps_full))
-    return TankGates(alpha=1.0 - full, beta_s=a * b, beta_r=a * b_r)
+    alpha = 1.0 - smooth_step((s - params.capacity_J + 2.0 * params.band_J) / params.band_J)
+    return TankGates(alpha=alpha, beta_s=a * b, beta_r=a * b_r)
 
 
 class TankStep(NamedTuple):

@@ -20,6 +20,7 @@ part: a controller with a tank routes it through the tank, gated like f_R.
 
 from __future__ import annotations
 
+import math
 from abc import ABC, abstractmethod
 from typing import NamedTuple
 
@@ -29,7 +30,16 @@ from numpy.typing import NDArray
 
 from pds.protocol.task import LimitsSpec, OrientationSpec, PostureSpec
 from pds.server.control.dynamical_system import DynamicalSystem
-from pds.server.control.energy_ledger import HeldTorques, PeriodEnergy, settle_period
+from pds.server.control.energy_ledger import (
+    ACTIVE,
+    CONSERVATIVE,
+    DISSIPATIVE,
+    ROUTED,
+    TANK_DAMPING,
+    HeldTorques,
+    PeriodEnergy,
+    settle_period,
+)
 from pds.server.control.robot_model import RobotKinematics
 from pds.server.control.tank import TankParameters, flow_gates, update_level
 
@@ -37,8 +47,9 @@ FloatArray = NDArray[np.float64]
 
 # Regularisation of the task-space inertia inverse near singular configurations [1/kg].
 _TASK_INERTIA_REGULARISATION = 1e-6
-# Columns of the per-role wrench matrix mapped to torques in one product.
-_CONSERVATIVE, _TANK_DAMPING, _ROUTED, _DISSIPATIVE, _ACTIVE = range(5)
+# Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
+# the DS's routed term.
+_WRENCH_ROLES = ROUTED + 1
 
 # Width of the smooth switch of the posture port's gates in its power P = τᵀq̇ [W], per (N·m)²
 # of the projection torque τ: proportional to ‖τ‖², like the DS port, so that the switch is
@@ -118,6 +129,24 @@ def quaternion_wxyz_to_matrix(quaternion: list[float]) -> FloatArray:
     )
 
 
+def _torque_bounds(limits: LimitsSpec, robot_limits: FloatArray) -> FloatArray:
+    """The per-joint torque bound [N·m]: the task's, which may only tighten the robot's."""
+    if limits.joint_torque_Nm is None:
+        return np.asarray(robot_limits, dtype=float).copy()
+    bounds = np.asarray(limits.joint_torque_Nm, dtype=float)
+    if bounds.size != robot_limits.size:
+        raise ValueError(
+            f"limits.joint_torque_Nm: need {robot_limits.size} values, got {bounds.size}"
+        )
+    above = np.flatnonzero(bounds > robot_limits)
+    if above.size:
+        raise ValueError(
+            f"limits.joint_torque_Nm: may only tighten the robot's limits "
+            f"{np.round(robot_limits, 3).tolist()} N·m; joints {above.tolist()} exceed them"
+        )
+    return bounds
+
+
 class TaskSpaceController(ABC):
     """Base of the end-effector controllers: subclasses give the DS law, this does the rest.
 
@@ -142,8 +171,7 @@ class TaskSpaceController(ABC):
         self._orientation = orientation
         self._posture = posture
         self._limits = limits
-        bounds = limits.joint_torque_Nm if limits.joint_torque_Nm is not None else torque_limits
-        self._torque_bound = np.asarray(bounds, dtype=float)
+        self._torque_bound = _torque_bounds(limits, torque_limits)
         self._rate_bound = limits.torque_rate_Nm_per_s * period_s
         self._target_rotation: FloatArray | None = (
             quaternion_wxyz_to_matrix(orientation.target_quaternion_wxyz)
@@ -151,29 +179,36 @@ class TaskSpaceController(ABC):
             else None
         )
         self._posture_target: FloatArray | None = (
-            np.asarray(posture.target_q_rad, dtype=float) if posture.target_q_rad else None
+            np.asarray(posture.target_q_rad, dtype=float)
+            if posture.target_q_rad is not None
+            else None
         )
         if self._posture_target is not None and self._posture_target.size != torque_limits.size:
             raise ValueError(
                 f"posture.target_q_rad: need {torque_limits.size} joint values, "
                 f"got {self._posture_target.size}"
             )
-        if self._torque_bound.size != torque_limits.size:
-            raise ValueError(
-                f"limits.joint_torque_Nm: need {torque_limits.size} values, "
-                f"got {self._torque_bound.size}"
-            )
-        if limits.workspace is not None:
-            self._box_low: FloatArray | None = np.asarray(limits.workspace.min_m)
-            self._box_high: FloatArray | None = np.asarray(limits.workspace.max_m)
-        else:
-            self._box_low = self._box_high = None
+        self._negative_torque_bound = -self._torque_bound
+        # A spring of zero stiffness adds exactly nothing to the potential or the torque, so
+        # the tick skips it.
+        self._posture_stiffness = posture.stiffness_Nm_per_rad
+        self._rotation_stiffness = orientation.stiffness_Nm_per_rad
+        workspace = limits.workspace
+        self._wall_stiffness = workspace.stiffness_N_per_m if workspace is not None else 0.0
+        self._box: tuple[FloatArray, FloatArray] | None = (
+            (np.asarray(workspace.min_m), np.asarray(workspace.max_m))
+            if workspace is not None and self._wall_stiffness > 0.0
+            else None
+        )
 
         self._uses_nullspace = (
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
         self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
-        self._wrenches = np.zeros((6, 5))
+        self._wrenches = np.zeros((_WRENCH_ROLES, 6))
+        # With a tank, the posture spring's projection is routed through it in a row of its own.
+        self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
+        self._component_rows = _WRENCH_ROLES + (1 if self._routes_posture else 0)
         self._tank_params = tank[0] if tank is not None else None
         self._tank_level = tank[1] if tank is not None else 0.0
         self._held: HeldTorques | None = None
@@ -237,53 +272,62 @@ class TaskSpaceController(ABC):
         if self._target_rotation is None:
             self._target_rotation = kin.rotation.copy()
 
-        ds_potential = self._prepare(kin, time_s)
-        posture_error = q - self._posture_target
-        k_q = self._posture.stiffness_Nm_per_rad
-        rotation_error = _log_rotation(self._target_rotation.T @ kin.rotation)
-        k_r = self._orientation.stiffness_Nm_per_rad
+        potential = self._prepare(kin, time_s)
+        k_q = self._posture_stiffness
+        posture_error: FloatArray | None = None
+        if k_q > 0.0:
+            posture_error = q - self._posture_target
+            potential += 0.5 * k_q * float(posture_error @ posture_error)
+        k_r = self._rotation_stiffness
+        rotation_error: FloatArray | None = None
+        if k_r > 0.0:
+            rotation_error = _log_rotation(self._target_rotation.T @ kin.rotation)
+            potential += 0.5 * k_r * float(rotation_error @ rotation_error)
+        k_w = self._wall_stiffness
         wall_offset = self._wall_offset(kin.position)
-        k_w = self._limits.workspace.stiffness_N_per_m if self._limits.workspace else 0.0
-        potential = (
-            ds_potential
-            + 0.5 * k_q * float(posture_error @ posture_error)
-            + 0.5 * k_r * float(rotation_error @ rotation_error)
-            + 0.5 * k_w * float(wall_offset @ wall_offset)
-        )
+        if wall_offset is not None:
+            potential += 0.5 * k_w * float(wall_offset @ wall_offset)
         # Gravity compensation τ_g = +∂V_g/∂q is the gradient of −V_g: its potential is −V_g.
-        self._settle(q, potential - gravity_potential_J)
+        potential_with_gravity = potential - gravity_potential_J
+        self._settle(q, potential_with_gravity)
         self._potential_no_gravity_J = potential
 
         forces = self._task_forces(kin, self._tank_level)
 
-        # One matrix product maps every role's end-effector wrench to joint torques.
+        # One matrix product maps every role's end-effector wrench to joint torques, straight
+        # into the ledger's rows; rows and entries of springs that are off stay zero.
         wrenches = self._wrenches
-        force_conservative = forces.conservative - k_w * wall_offset
-        wrenches[:3, _CONSERVATIVE] = force_conservative
-        wrenches[3:, _CONSERVATIVE] = -k_r * (kin.rotation @ rotation_error)
-        wrenches[:3, _TANK_DAMPING] = forces.tank_damping
-        wrenches[:3, _ROUTED] = forces.routed
-        wrenches[:3, _DISSIPATIVE] = forces.dissipative + self._overspeed_force(kin.linear_velocity)
-        wrenches[3:, _DISSIPATIVE] = -self._orientation.damping_Nms_per_rad * kin.angular_velocity
-        wrenches[:3, _ACTIVE] = forces.active
+        force_conservative = forces.conservative
+        if wall_offset is not None:
+            force_conservative = force_conservative - k_w * wall_offset
+        wrenches[CONSERVATIVE, :3] = force_conservative
+        if rotation_error is not None:
+            wrenches[CONSERVATIVE, 3:] = -k_r * (kin.rotation @ rotation_error)
+        force_dissipative = forces.dissipative
+        overspeed = self._overspeed_force(kin.linear_velocity)
+        if overspeed is not None:
+            force_dissipative = force_dissipative + overspeed
+        wrenches[DISSIPATIVE, :3] = force_dissipative
+        wrenches[DISSIPATIVE, 3:] = -self._orientation.damping_Nms_per_rad * kin.angular_velocity
+        wrenches[TANK_DAMPING, :3] = forces.tank_damping
+        wrenches[ACTIVE, :3] = forces.active
+        wrenches[ROUTED, :3] = forces.routed
         jacobian = kin.jacobian
-        torques = jacobian.T @ wrenches
-        tau_conservative = kin.gravity_torque + torques[:, _CONSERVATIVE] - k_q * posture_error
-        tau_tank_damping = torques[:, _TANK_DAMPING]
-        tau_routed = torques[:, _ROUTED]
-        tau_dissipative = torques[:, _DISSIPATIVE]
-        tau_active = torques[:, _ACTIVE]
+        components = np.empty((self._component_rows, jacobian.shape[1]))
+        np.matmul(wrenches, jacobian, out=components[:_WRENCH_ROLES])
+        components[CONSERVATIVE] += kin.gravity_torque
+        if posture_error is not None:
+            components[CONSERVATIVE] -= k_q * posture_error
 
-        routed: tuple[FloatArray, ...] = (tau_routed,)
         shares: tuple[float, ...] = (forces.routed_share,)
         if self._uses_nullspace:
             # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ.
             j_minv = jacobian @ kin.mass_matrix_inverse
             jbar_t = np.linalg.inv(j_minv @ jacobian.T + self._task_regularisation) @ j_minv
-            nullspace_velocity = dq - jbar_t.T @ (jacobian @ dq)  # Nᵀ q̇
+            nullspace_velocity = dq - jbar_t.T @ kin.twist  # Nᵀ q̇, with J q̇ the twist
             damping = self._posture.damping_Nms_per_rad * nullspace_velocity
-            tau_dissipative = tau_dissipative - (damping - jacobian.T @ (jbar_t @ damping))
-            if k_q > 0.0:
+            components[DISSIPATIVE] -= damping - jacobian.T @ (jbar_t @ damping)
+            if posture_error is not None:
                 projection = jacobian.T @ (jbar_t @ (k_q * posture_error))
                 if self._tank_params is not None:
                     share, gate = self._posture_gates(
@@ -292,36 +336,26 @@ class TaskSpaceController(ABC):
                         + _POSTURE_BAND_FLOOR_W,
                         self._tank_params,
                     )
-                    routed, shares = (tau_routed, gate * projection), (forces.routed_share, share)
+                    np.multiply(gate, projection, out=components[ROUTED + 1])
+                    shares = (forces.routed_share, share)
                 else:
-                    tau_active = tau_active + projection
+                    components[ACTIVE] += projection
 
-        command = tau_conservative + tau_dissipative + tau_tank_damping + tau_active
-        for torque in routed:
-            command = command + torque
+        command = components.sum(axis=0)
         applied = self._limit(command)
         clipping = applied - command
+        clipped = bool(np.count_nonzero(clipping))
         self._held = HeldTorques(
-            conservative=tau_conservative,
-            potential_J=potential - gravity_potential_J,
-            tank_damping=tau_tank_damping,
+            components=components,
+            potential_J=potential_with_gravity,
             fill_gate=forces.fill_gate,
-            routed=routed,
             routed_shares=shares,
-            dissipative=tau_dissipative,
-            active=tau_active,
-            clipping=clipping,
+            clipping=clipping if clipped else None,
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
-        force = (
-            force_conservative
-            + forces.tank_damping
-            + forces.routed
-            + wrenches[:3, _DISSIPATIVE]
-            + forces.active
-        )
-        return Command(torque=applied, force=force, clipped=bool(clipping.any()))
+        force = wrenches[:, :3].sum(axis=0)  # every role's force part
+        return Command(torque=applied, force=force, clipped=clipped)
 
     # -- pieces -------------------------------------------------------------------------------
 
@@ -347,21 +381,23 @@ class TaskSpaceController(ABC):
         share = gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0
         return share, gates.beta_r
 
-    def _wall_offset(self, position: FloatArray) -> FloatArray:
-        if self._box_low is None or self._box_high is None:
-            return np.zeros(3)
-        return position - np.clip(position, self._box_low, self._box_high)
+    def _wall_offset(self, position: FloatArray) -> FloatArray | None:
+        """x − clip(x) to the workspace box, or None without (stiff) walls."""
+        if self._box is None:
+            return None
+        low, high = self._box
+        return position - np.clip(position, low, high)
 
-    def _overspeed_force(self, velocity: FloatArray) -> FloatArray:
-        speed = float(np.sqrt(velocity @ velocity))
+    def _overspeed_force(self, velocity: FloatArray) -> FloatArray | None:
+        """The overspeed damping force, or None below the speed limit."""
+        speed = math.sqrt(float(velocity @ velocity))
         excess = speed - self._limits.max_speed_m_per_s
         if excess <= 0.0:
-            return np.zeros(3)
+            return None
         return -(self._limits.overspeed_damping_Ns_per_m * excess / speed) * velocity
 
     def _limit(self, command: FloatArray) -> FloatArray:
-        bound = self._torque_bound
-        limited = np.minimum(np.maximum(command, -bound), bound)
+        limited = np.minimum(np.maximum(command, self._negative_torque_bound), self._torque_bound)
         previous = self._previous_torque
         if previous is not None:
             rate = self._rate_bound

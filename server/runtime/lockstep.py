@@ -10,7 +10,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from itertools import pairwise
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -23,7 +24,7 @@ from pds.server.control.factory import build_controller
 from pds.server.control.inverse_kinematics import HOME_Q_RAD, solve_position
 from pds.server.control.passive_ds import PassiveDSController
 from pds.server.control.robot_model import RobotModel
-from pds.server.runtime.energy_audit import EnergyAudit
+from pds.server.runtime.energy_audit import TOLERANCE_RULE, EnergyAudit
 from pds.sim_backend.backend import Backend
 from pds.sim_backend.perturbations import ForceProfile
 
@@ -55,7 +56,13 @@ def run_columns(dof: int) -> tuple[Column, ...]:
         Column("external_force", "N", 3, "external (virtual human) force, world"),
         Column("reference_position", "m", 3, "baseline reference x_d (NaN for passive DS)"),
         Column("kinetic", "J", 1, "kinetic energy 1/2 dq^T M dq"),
-        Column("potential", "J", 1, "controller potential (lambda_1 V_C, posture, orientation)"),
+        Column(
+            "potential",
+            "J",
+            1,
+            "controller potential: lambda_1 V_C (passive DS) or the baseline spring, plus the "
+            "posture and orientation springs and the workspace walls",
+        ),
         Column("tank", "J", 1, "tank level s"),
         Column("storage", "J", 1, "storage W = kinetic + potential + tank"),
         Column("supplied", "J", 1, "cumulative energy supplied through the force port"),
@@ -72,22 +79,72 @@ def run_columns(dof: int) -> tuple[Column, ...]:
 
 @dataclass
 class RunLog:
-    """Per-tick arrays of a run, keyed by column name; shape (ticks,) or (ticks, width)."""
+    """Per-tick arrays of a run, keyed by column name; shape (ticks,) or (ticks, width).
+
+    The arrays are views into one table of shape (ticks, Σ width), so that quantities laid out
+    next to each other in it can be written for a tick with one assignment (see `block`).
+    """
 
     columns: tuple[Column, ...]
+    table: FloatArray
     data: dict[str, FloatArray] = field(default_factory=dict)
+    _spans: dict[str, tuple[int, int]] = field(default_factory=dict, repr=False)
 
     @classmethod
-    def allocate(cls, dof: int, ticks: int) -> RunLog:
+    def allocate(cls, dof: int, ticks: int, leading: tuple[str, ...] = ()) -> RunLog:
+        """NaN-filled arrays; the table holds the columns named in `leading` first, in that
+        order, then the others in log order."""
         columns = run_columns(dof)
-        data = {
-            c.name: np.full((ticks,) if c.width == 1 else (ticks, c.width), np.nan) for c in columns
-        }
-        return cls(columns, data)
+        width = {c.name: c.width for c in columns}
+        order = [*leading, *(c.name for c in columns if c.name not in leading)]
+        table = np.full((ticks, sum(width.values())), np.nan)
+        data: dict[str, FloatArray] = {}
+        spans: dict[str, tuple[int, int]] = {}
+        start = 0
+        for name in order:
+            stop = start + width[name]
+            data[name] = table[:, start] if width[name] == 1 else table[:, start:stop]
+            spans[name] = (start, stop)
+            start = stop
+        return cls(columns, table, data, spans)
+
+    def block(self, names: tuple[str, ...]) -> FloatArray:
+        """The (ticks, Σ width) view of the table holding `names`, which must lie side by side
+        in it in that order (as `allocate` lays out its `leading` names)."""
+        spans = [self._spans[name] for name in names]
+        if any(stop != start for (_, stop), (start, _) in pairwise(spans)):
+            raise ValueError(f"columns {names} do not lie side by side in the table")
+        return self.table[:, spans[0][0] : spans[-1][1]]
 
     def truncate(self, ticks: int) -> None:
         """Keep the first `ticks` rows (a run stopped early)."""
+        self.table = self.table[:ticks]
         self.data = {name: values[:ticks] for name, values in self.data.items()}
+
+
+# The quantities every tick logs, and the passive-DS gates, side by side in the log's table so
+# that a tick writes each group with one assignment; the audit sample's fields end the first.
+_TICK_COLUMNS = (
+    "time",
+    "q",
+    "dq",
+    "tau",
+    "tau_ext",
+    "ee_position",
+    "ee_velocity",
+    "command_force",
+    "external_force",
+    "kinetic",
+    "potential",
+    "tank",
+    "storage",
+    "supplied",
+    "dissipated",
+    "generated",
+    "tank_deficit",
+    "residual",
+)
+_GATE_COLUMNS = ("alpha", "beta_s", "beta_r", "z")
 
 
 class TickTimings(NamedTuple):
@@ -109,7 +166,7 @@ class RunResult(NamedTuple):
     """What a lockstep run produced."""
 
     log: RunLog
-    summary: dict[str, float | int | bool | str]
+    summary: dict[str, Any]
     nominal_curve: FloatArray
     timings: TickTimings | None = None
 
@@ -169,8 +226,10 @@ def run_lockstep(
     q0 = start_configuration(robot, task.start)
     backend.reset(q0)
     audit = EnergyAudit()
-    log = RunLog.allocate(robot.dof, ticks)
+    log = RunLog.allocate(robot.dof, ticks, leading=_TICK_COLUMNS + _GATE_COLUMNS)
     columns = log.data
+    tick_rows = log.block(_TICK_COLUMNS)
+    gate_rows = log.block(_GATE_COLUMNS)
     passive = controller if isinstance(controller, PassiveDSController) else None
     baseline = controller if isinstance(controller, BaselineImpedanceController) else None
     ds = controller.ds
@@ -186,52 +245,42 @@ def run_lockstep(
     next_report = wall_start + 1.0
     for k in range(ticks):
         t_start = clock()
+        # Tick time is k·period exactly: the simulator's accumulated clock drifts by rounding,
+        # which would shift force windows by a tick.
+        time_s = k * period
         state = backend.read_state()
         q, dq = state.q, state.dq
         kin = robot.compute(q, dq)
-        command = controller.compute(kin, q, dq, robot.gravity_potential(q), state.time_s)
+        command = controller.compute(kin, q, dq, robot.gravity_potential(q), time_s)
         t_controller = clock()
         port_work = 0.0 if previous_q is None else float(previous_external @ (q - previous_q))
         kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
         sample = audit.record(kinetic, controller.energy_state(), port_work)
-        wrench = forces.wrench(state.time_s, kin.position, kin.linear_velocity)
+        wrench = forces.wrench(time_s, kin.position, kin.linear_velocity)
         t_step = clock()
         backend.write_torques(command.torque)
         backend.apply_external_wrench(wrench)
         external = backend.external_joint_torque()
         t_written = clock()
 
-        columns["time"][k] = state.time_s
-        columns["q"][k] = q
-        columns["dq"][k] = dq
-        columns["tau"][k] = command.torque
-        columns["tau_ext"][k] = external
-        columns["ee_position"][k] = kin.position
-        columns["ee_velocity"][k] = kin.linear_velocity
-        columns["command_force"][k] = command.force
-        columns["external_force"][k] = wrench[:3]
-        for name, value in zip(
+        np.concatenate(
             (
-                "kinetic",
-                "potential",
-                "tank",
-                "storage",
-                "supplied",
-                "dissipated",
-                "generated",
-                "tank_deficit",
-                "residual",
+                (time_s,),
+                q,
+                dq,
+                command.torque,
+                external,
+                kin.position,
+                kin.linear_velocity,
+                command.force,
+                wrench[:3],
+                sample,
             ),
-            sample,
-            strict=True,
-        ):
-            columns[name][k] = value
+            out=tick_rows[k],
+        )
         if passive is not None:
             gates = passive.last_gates
-            columns["alpha"][k] = gates.alpha
-            columns["beta_s"][k] = gates.beta_s
-            columns["beta_r"][k] = gates.beta_r
-            columns["z"][k] = passive.last_z
+            gate_rows[k] = (gates.alpha, gates.beta_s, gates.beta_r, passive.last_z)
         if baseline is not None and baseline.reference is not None:
             columns["reference_position"][k] = baseline.reference
         clipped_ticks += command.clipped
@@ -248,7 +297,7 @@ def run_lockstep(
         if progress is not None and (k & 0xFF) == 0:
             now = time.perf_counter()
             if now >= next_report:
-                progress(state.time_s, seconds)
+                progress(time_s, seconds)
                 next_report = now + 1.0
     wall_time = time.perf_counter() - wall_start
 
@@ -258,17 +307,17 @@ def run_lockstep(
     x0 = columns["ee_position"][0]
     nominal = integrate_curve(ds, x0, seconds, dt=0.01)
     final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
-    summary: dict[str, float | int | bool | str] = {
+    summary: dict[str, Any] = {
         "task": task.name,
         "controller": task.controller.type,
         "ticks": ticks,
         "period_s": period,
         "simulated_s": ticks * period,
         "wall_time_s": wall_time,
-        "realtime_factor": ticks * period / wall_time if wall_time > 0 else float("inf"),
+        "realtime_factor": ticks * period / max(wall_time, 1e-9),
         "max_passivity_residual_J": audit.max_residual_J,
         "passivity_tolerance_J": audit.tolerance_J,
-        "passivity_tolerance_rule": "max(1e-2 J, 1e-3 * (W(0) + energy entered through ports))",
+        "passivity_tolerance_rule": TOLERANCE_RULE,
         "passive": audit.passive,
         "initial_storage_J": audit.initial_storage_J,
         "energy_supplied_J": float(columns["supplied"][-1]),
@@ -279,6 +328,7 @@ def run_lockstep(
         "tank_min_J": float(np.min(columns["tank"])),
         "tank_max_J": float(np.max(columns["tank"])),
         "final_position_error_m": final_error,
+        "attractor_m": [float(v) for v in ds.attractor],
         "final_speed_m_per_s": float(np.linalg.norm(columns["ee_velocity"][-1])),
         "perturbation_end_s": forces.end_time_s,
         "torque_limited_ticks": clipped_ticks,

@@ -35,11 +35,12 @@ def draw_run_figure(result: RunResult, path: Path, title: str) -> None:
     reference = data["reference_position"]
     if np.isfinite(reference).any():
         ax.plot(reference[:, 1], reference[:, 2], "C3--", lw=1, label="baseline reference")
-    ax.plot(nominal[-1, 1], nominal[-1, 2], "k*", ms=12, label="attractor")
+    attractor = summary["attractor_m"]
+    ax.plot(attractor[1], attractor[2], "k*", ms=12, label="attractor")
     ax.plot(x[0, 1], x[0, 2], "C0o", label="start")
     ax.set_xlabel("y [m]")
     ax.set_ylabel("z [m]")
-    ax.set_title("Path, YZ plane")
+    ax.set_title("Path, world y–z plane")
     ax.axis("equal")
     ax.legend(fontsize=8)
 

@@ -65,6 +65,24 @@ def read_run_log(path: Path | str) -> pa.Table:
     return pq.read_table(path)
 
 
+class OutputFolderError(ValueError):
+    """The output folder exists and holds something other than a previous run."""
+
+
+def check_output_folder(out_dir: Path) -> None:
+    """Refuse an existing folder unless it is empty or a previous run's (it gets replaced)."""
+    if not out_dir.exists():
+        return
+    if not out_dir.is_dir():
+        raise OutputFolderError(f"{out_dir} exists and is not a folder")
+    entries = {entry.name for entry in out_dir.iterdir()}
+    if entries and SUMMARY_FILE not in entries:
+        raise OutputFolderError(
+            f"{out_dir} exists and is not a pds run folder (no {SUMMARY_FILE}); "
+            "give a new or empty folder, or a previous run's folder to replace"
+        )
+
+
 def write_run(
     out_dir: Path,
     result: RunResult,
@@ -72,11 +90,20 @@ def write_run(
     perturbation: PerturbationFile,
     figure: bool = True,
 ) -> None:
-    """Write run.parquet, summary.json and run.png into `out_dir` (replacing it atomically)."""
+    """Write run.parquet, summary.json and run.png into `out_dir`.
+
+    An existing `out_dir` is replaced only if it is empty or a previous run's folder (see
+    `check_output_folder`); the new folder appears at once, complete, or not at all.
+    """
     out_dir = out_dir.resolve()
+    check_output_folder(out_dir)
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
+        # mkdtemp makes the folder private (0700); give it the mode a plain mkdir would.
+        umask = os.umask(0)
+        os.umask(umask)
+        staging.chmod(0o777 & ~umask)
         metadata = {
             "task": task.model_dump_json(),
             "perturbation": perturbation.model_dump_json(),

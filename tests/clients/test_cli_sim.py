@@ -100,6 +100,13 @@ BAD_TASKS = {
     "tank_overfull": ({"controller.tank": {"capacity_J": 5.0, "initial_J": 8.0}}, "initial_J"),
     "unknown_field": ({"controller.lambda": 3.0}, "controller.lambda"),
     "unreachable_start": ({"start": {"position_m": [3.0, 0.0, 0.5]}}, "start.position_m"),
+    "bypass_not_bool": ({"controller.bypass_tank": "yes"}, "controller.bypass_tank"),
+    "version_2": ({"version": 2}, "version"),
+    "torque_above_model": (
+        {"limits.joint_torque_Nm": [1000.0, 320, 176, 176, 110, 40, 40]},
+        "limits.joint_torque_Nm",
+    ),
+    "posture_wrong_length": ({"posture.target_q_rad": [0.0, 0.1]}, "posture.target_q_rad"),
 }
 
 
@@ -129,6 +136,8 @@ def test_invalid_perturbation_and_files_exit_2(tmp_path: Path) -> None:
         (["sim", tmp_path / "missing.yaml"], "cannot read"),
         (["sim", not_yaml], "not valid YAML"),
         (["sim", task, "--seconds", "-1"], "--seconds"),
+        (["sim", task, "--seconds", "0.0001"], "--seconds"),
+        (["sim", tmp_path / "task.txt"], "expected a .json, .yaml or .yml file"),
     ]
     for args, expected in cases:
         out = tmp_path / "out"
@@ -146,3 +155,21 @@ def test_failed_run_keeps_a_previous_output(tmp_path: Path) -> None:
     result = _run("sim", tmp_path / "missing.yaml", "--out", out)
     assert result.returncode == 2
     assert (out / "keep.txt").read_text() == "previous run"
+
+
+def test_out_folder_that_is_not_a_run_is_never_replaced(tmp_path: Path) -> None:
+    precious = tmp_path / "precious"
+    precious.mkdir()
+    (precious / "thesis.tex").write_text("years of work")
+    task = EXAMPLES / "tasks" / "linear_conservative.yaml"
+    result = _run("sim", task, "--seconds", "0.01", "--no-figure", "--out", precious)
+    assert result.returncode == 2
+    assert "--out" in result.stderr and "not a pds run folder" in result.stderr
+    assert (precious / "thesis.tex").read_text() == "years of work"
+
+    previous_run = tmp_path / "run"
+    for _ in range(2):  # the second run replaces the first
+        result = _run("sim", task, "--seconds", "0.01", "--no-figure", "--out", previous_run)
+        assert result.returncode == 0, result.stderr
+    assert sorted(p.name for p in previous_run.iterdir()) == ["run.parquet", "summary.json"]
+    assert previous_run.stat().st_mode & 0o755 == 0o755

@@ -154,7 +154,7 @@ def test_all_example_files_load() -> None:
     assert (rnd.seed, rnd.max_force, rnd.bandwidth_hz, rnd.window_s) == (7, 20.0, 2.0, (0.5, 3.5))
     hand = load_perturbation_file(EXAMPLES / "hand_spring.yaml").profiles[0]
     assert isinstance(hand, HandSpringSpec)
-    assert (hand.stiffness, hand.end_s) == (200.0, 4.0)
+    assert (hand.stiffness, hand.end_s) == (1000.0, 3.0)
 
 
 def test_json_file_loads(tmp_path: Path) -> None:

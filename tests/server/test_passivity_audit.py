@@ -12,6 +12,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from pds.server.control.robot_model import RobotModel
 from tests.conftest import Simulate
 
 NOMINAL_ATTRACTOR = np.array([0.55, 0.0, 0.35])
@@ -239,3 +240,29 @@ def test_baseline_held_back_while_its_reference_runs_is_caught_by_the_audit(
     assert summary["passive"] is False
     assert summary["max_passivity_residual_J"] > 1.0
     assert summary["energy_generated_J"] > 1.0
+
+
+def test_audit_storage_matches_an_independent_recomputation(
+    simulate: Simulate, robot: RobotModel
+) -> None:
+    """The logged storage equals ½q̇ᵀMq̇ + λ_1 V_C(x) + s recomputed from the logged state, and
+    the supplied energy equals Σ τ_extᵀΔq: the audit does not just echo the controller."""
+    a = -1.5 * np.eye(3) + 2.0 * _skew(np.array([1.0, 0.0, 0.0]))
+    lambda_1 = 25.0
+    task = {
+        "ds": {"type": "linear", "A": a.tolist(), "attractor": NOMINAL_ATTRACTOR.tolist()},
+        "controller": {"type": "passive_ds", "lambdas_Ns_per_m": [lambda_1, 150.0, 150.0]},
+        "start": {"position_m": (NOMINAL_ATTRACTOR + np.array([0.0, 0.2, 0.15])).tolist()},
+    }
+    push = {"type": "step", "start_s": 0.5, "end_s": 1.5, "force": [5.0, 10.0, 0.0]}
+    data = simulate(task, [push], seconds=3.0).log.data
+    symmetric = 0.5 * (a + a.T)
+    for k in range(0, 3000, 97):
+        q, dq = data["q"][k], data["dq"][k]
+        kinetic = 0.5 * dq @ robot.compute(q, dq).mass_matrix @ dq
+        e = robot.forward_position(q) - NOMINAL_ATTRACTOR
+        potential = lambda_1 * (-0.5 * e @ symmetric @ e)
+        assert data["storage"][k] == pytest.approx(kinetic + potential + data["tank"][k], abs=1e-9)
+    work = np.einsum("ij,ij->i", data["tau_ext"][:-1], np.diff(data["q"], axis=0))
+    np.testing.assert_allclose(data["supplied"][1:], np.cumsum(work), atol=1e-9)
+    assert np.abs(data["supplied"]).max() > 0.1

@@ -25,8 +25,9 @@ def test_smooth_step_is_quintic_with_flat_ends() -> None:
         assert abs(slope) < 1e-5
 
 
-@pytest.mark.parametrize("s", [S_BAR, S_BAR + 0.5, 100.0])
+@pytest.mark.parametrize("s", [S_BAR - 1.0, S_BAR, S_BAR + 0.5, 100.0])
 def test_alpha_is_zero_when_full(s: float) -> None:
+    """Zero at s̄ (Table I), and already a band δ below it (see the tank module)."""
     for z in (-1.0, -1e-5, 0.0, 1e-5, 1.0):
         assert flow_gates(z, s, PARAMS, Z_BAND).alpha == 0.0
 
@@ -60,7 +61,7 @@ def test_gates_are_within_unit_interval_and_beta_r_dominates() -> None:
 
 
 def test_gates_are_one_away_from_the_bands() -> None:
-    for s in (1.0, 5.0, 9.0):
+    for s in (1.0, 5.0, 8.0):
         for z in (-1.0, 0.0, 1.0):
             assert flow_gates(z, s, PARAMS, Z_BAND) == (1.0, 1.0, 1.0)
 

@@ -345,7 +345,7 @@ def test_example_files_build_and_behave() -> None:
         "push_then_release.yaml": 2.5,
         "impulse.yaml": 1.05,
         "ramp.yaml": 3.0,
-        "hand_spring.yaml": 4.0,
+        "hand_spring.yaml": 3.0,
         "random.yaml": 3.5,
     }
     for name, end in expected_end.items():
