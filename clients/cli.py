@@ -113,7 +113,11 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("task", help="task file (YAML or JSON)")
     sim.add_argument("--perturbation", help="perturbation file (YAML or JSON); default none")
     sim.add_argument("--seconds", type=float, default=10.0, help="simulated time [s]")
-    sim.add_argument("--out", required=True, help="output folder (replaced if it exists)")
+    sim.add_argument(
+        "--out",
+        required=True,
+        help="output folder: new, empty, or a previous run's folder (which is replaced)",
+    )
     sim.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
     sim.add_argument("--quiet", action="store_true", help="no progress or verdict on stderr")
     sim.set_defaults(handler=_sim)

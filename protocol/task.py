@@ -12,7 +12,15 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    field_validator,
+    model_validator,
+)
 
 from pds.protocol.ds import DSSpec, LPVDSSpec, PotentialSpec, SEDSSpec, load_ds_spec
 from pds.protocol.errors import SpecError, spec_error_from_validation
@@ -224,7 +232,7 @@ class FrameSpec(_Spec):
 class TaskSpec(_Spec):
     """A task: what to do (the DS), with what controller and gains, within what limits."""
 
-    version: Annotated[int, Field(strict=True, ge=1, le=1, description="Format version: 1")] = 1
+    version: Literal[1] = Field(1, description="Format version: 1")
     name: str = Field("task", min_length=1, max_length=200)
     ds: DSSpec
     ds_frame: FrameSpec | None = Field(
@@ -235,6 +243,13 @@ class TaskSpec(_Spec):
     posture: PostureSpec = Field(default_factory=PostureSpec)
     limits: LimitsSpec = Field(default_factory=LimitsSpec)
     start: StartSpec = Field(default_factory=StartSpec)
+
+    @field_validator("version", mode="before")
+    @classmethod
+    def _version_is_the_integer_one(cls, value: Any) -> Any:
+        if isinstance(value, bool) or not isinstance(value, int) or value != 1:
+            raise ValueError(f"expected 1, got {value!r}")
+        return value
 
     @model_validator(mode="after")
     def _dimensions_agree(self) -> TaskSpec:

@@ -14,7 +14,6 @@ shows in them — compare ratios within one run, not absolute values across runs
 from __future__ import annotations
 
 import datetime
-import json
 import os
 import platform
 import resource
@@ -35,6 +34,8 @@ from pds.sim_backend.mujoco_backend import MujocoBackend
 _ATTRACTOR = np.array([0.55, 0.0, 0.35])
 _START = [0.55, 0.25, 0.55]
 _TIMED_SECONDS = 10.0
+CONTROLLER_TO_STEP_TARGET = 3.0
+REALTIME_FACTOR_TARGET = 30.0
 
 
 def _linear_task() -> TaskSpec:
@@ -165,19 +166,23 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
-    header = (
-        "" if path.exists() else "# Benchmarks\n\nFigures appended by the benchmark commands.\n"
-    )
+    header = "" if path.exists() else "# Benchmarks\n\nFigures appended by `pds bench`.\n"
     machine = report["machine"]
+    ratio_met = report["controller_to_mj_step_ratio"] <= CONTROLLER_TO_STEP_TARGET
+    realtime_met = report["realtime_factor"] >= REALTIME_FACTOR_TARGET
+    rows = "".join(
+        f"| {key} | {value} |\n" for key, value in report.items() if key not in ("machine", "date")
+    )
     section = (
-        f"\n## `pds bench tick` — {report['date']}\n\n"
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}, "
-        f"numpy {machine['numpy']}, mujoco {machine['mujoco']}, pinocchio {machine['pin']}.\n\n"
-        f"| figure | value |\n|---|---|\n"
-        + "".join(
-            f"| {key} | {value} |\n" for key, value in report.items() if key not in ("machine",)
-        )
-        + f"\n```json\n{json.dumps(report, indent=2)}\n```\n"
+        f"\n## `pds bench tick`, {report['date']}\n\n"
+        f"Machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}, "
+        f"Python {machine['python']}, numpy {machine['numpy']}, mujoco {machine['mujoco']}, "
+        f"pinocchio {machine['pin']}.\n\n"
+        f"Targets: controller p50 ≤ {CONTROLLER_TO_STEP_TARGET:g} × mj_step p50: "
+        f"{'met' if ratio_met else 'not met'} ({report['controller_to_mj_step_ratio']}); "
+        f"realtime factor ≥ {REALTIME_FACTOR_TARGET:g}: "
+        f"{'met' if realtime_met else 'not met'} ({report['realtime_factor']}).\n\n"
+        f"| figure | value |\n|---|---|\n{rows}"
     )
     with path.open("a") as stream:
         stream.write(header + section)

@@ -116,8 +116,18 @@ def write_run(
 
             draw_run_figure(result, staging / FIGURE_FILE, title=task.name)
         if out_dir.exists():
-            shutil.rmtree(out_dir)
-        os.replace(staging, out_dir)
+            # Keep the previous run until the new one is in place.
+            previous = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.old.", dir=out_dir.parent))
+            os.replace(out_dir, previous / out_dir.name)
+            try:
+                os.replace(staging, out_dir)
+            except BaseException:
+                os.replace(previous / out_dir.name, out_dir)
+                raise
+            finally:
+                shutil.rmtree(previous, ignore_errors=True)
+        else:
+            os.replace(staging, out_dir)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
