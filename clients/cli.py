@@ -90,6 +90,52 @@ def _sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _controller(args: argparse.Namespace) -> int:
+    import signal
+    import threading
+
+    from pds.protocol.errors import SpecError
+    from pds.protocol.keys import check_robot_id
+    from pds.protocol.task import load_task
+
+    try:
+        check_robot_id(args.robot)
+        task = load_task(args.task)
+    except (SpecError, ValueError) as err:
+        return _fail(str(err))
+
+    from pds.server.control.robot_model import RobotModel
+    from pds.server.service.controller_node import ControllerNode, open_session
+    from pds.sim_backend.mujoco_backend import MujocoBackend
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    session = open_session(args.listen, args.connect)
+    try:
+        try:
+            node = ControllerNode(
+                args.robot, task, session, MujocoBackend(), RobotModel(), paced=not args.lockstep
+            )
+        except ValueError as err:
+            return _fail(f"{args.task}: {err}")
+        print(f"pds controller: {args.robot} running {task.name!r}", flush=True)
+        try:
+            node.run(stop, seconds=args.seconds)
+        finally:
+            status = node.status()
+            node.close()
+        print(
+            f"pds controller: {args.robot} stopped after {status.sequence} ticks "
+            f"({status.deadline_misses} deadline misses, {status.rejected_wrenches} rejected "
+            f"wrench messages), mode {status.mode}",
+            file=sys.stderr,
+        )
+        return EXIT_RUN_FAILED if status.mode == "fault" else 0
+    finally:
+        session.close()
+
+
 def _bench(args: argparse.Namespace) -> int:
     from pds.server.runtime.bench import run_tick_benchmark
 
@@ -121,6 +167,23 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
     sim.add_argument("--quiet", action="store_true", help="no progress or verdict on stderr")
     sim.set_defaults(handler=_sim)
+
+    controller = verbs.add_parser(
+        "controller", help="run one robot's 1 kHz controller as a Zenoh node (MuJoCo backend)"
+    )
+    controller.add_argument("--robot", required=True, help="robot id (A-Z a-z 0-9 _ -)")
+    controller.add_argument("--task", required=True, help="task file to run from the start")
+    controller.add_argument(
+        "--listen", action="append", default=[], help="Zenoh endpoint to listen on (repeatable)"
+    )
+    controller.add_argument(
+        "--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)"
+    )
+    controller.add_argument(
+        "--lockstep", action="store_true", help="run ticks back to back instead of at 1 kHz"
+    )
+    controller.add_argument("--seconds", type=float, help="stop after this controller time [s]")
+    controller.set_defaults(handler=_controller)
 
     bench = verbs.add_parser("bench", help="benchmarks")
     bench_kind = bench.add_subparsers(dest="kind", required=True)

@@ -1,0 +1,75 @@
+"""Zenoh key expressions of the service, in one place.
+
+pds/<robot>/alive               liveliness token of a running controller
+pds/<robot>/state               state frame every tick (binary, see state_wire)
+pds/<robot>/state/viz           the same frames decimated for visualisers
+pds/<robot>/events              events (task switch, limit hit, fault), JSON
+pds/<robot>/control/<verb>      queryables: status, hold, resume, task, session
+pds/<robot>/wrench/<session>    virtual human forces of one perturbation session (binary)
+"""
+
+from __future__ import annotations
+
+import re
+
+PREFIX = "pds"
+ROBOT_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+SESSION_ID_PATTERN = ROBOT_ID_PATTERN
+CONTROL_VERBS = ("status", "hold", "resume", "task", "session")
+
+ALL_ALIVE = f"{PREFIX}/*/alive"
+
+
+def check_robot_id(robot: str) -> str:
+    """`robot` if it is a valid robot id, else ValueError saying what is accepted."""
+    if not ROBOT_ID_PATTERN.match(robot):
+        raise ValueError(f"robot id: expected 1-64 characters from A-Z a-z 0-9 _ -, got {robot!r}")
+    return robot
+
+
+def alive(robot: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/alive"
+
+
+def state(robot: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/state"
+
+
+def state_decimated(robot: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/state/viz"
+
+
+def events(robot: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/events"
+
+
+def control(robot: str, verb: str) -> str:
+    if verb not in CONTROL_VERBS:
+        raise ValueError(f"control verb: expected one of {', '.join(CONTROL_VERBS)}, got {verb!r}")
+    return f"{PREFIX}/{check_robot_id(robot)}/control/{verb}"
+
+
+def wrench(robot: str, session: str) -> str:
+    if not SESSION_ID_PATTERN.match(session):
+        raise ValueError(
+            f"session id: expected 1-64 characters from A-Z a-z 0-9 _ -, got {session!r}"
+        )
+    return f"{PREFIX}/{check_robot_id(robot)}/wrench/{session}"
+
+
+def wrench_all(robot: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/wrench/*"
+
+
+def robot_of(key: str) -> str | None:
+    """The robot id in a `pds/<robot>/...` key, or None."""
+    parts = key.split("/")
+    return parts[1] if len(parts) >= 3 and parts[0] == PREFIX else None
+
+
+def session_of(key: str) -> str | None:
+    """The session id in a `pds/<robot>/wrench/<session>` key, or None."""
+    parts = key.split("/")
+    if len(parts) == 4 and parts[0] == PREFIX and parts[2] == "wrench":
+        return parts[3]
+    return None

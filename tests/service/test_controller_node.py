@@ -1,0 +1,279 @@
+"""`pds controller` as a real process, driven and disturbed over Zenoh from other processes."""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import textwrap
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pds.protocol import keys
+from pds.protocol.commands import ControlReply
+from pds.protocol.state_wire import StateFrame, decode_state, encode_wrench
+from pds.server.service.controller_node import open_session
+from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
+from tests.conftest import REPO_ROOT
+
+ROBOT = "arm1"
+TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+class Peer:
+    """The test's own Zenoh peer: collects state frames and events, sends queries."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = open_session(listen=[], connect=[endpoint])
+        self.frames: list[StateFrame] = []
+        self.events: list[dict] = []
+        self._subscribers = [
+            self.session.declare_subscriber(
+                keys.state(ROBOT), lambda s: self.frames.append(decode_state(s.payload.to_bytes()))
+            ),
+            self.session.declare_subscriber(
+                keys.events(ROBOT), lambda s: self.events.append(json.loads(s.payload.to_bytes()))
+            ),
+        ]
+
+    def query(self, verb: str, body: dict | None = None) -> ControlReply:
+        payload = json.dumps(body).encode() if body is not None else None
+        for reply in self.session.get(keys.control(ROBOT, verb), payload=payload, timeout=5.0):
+            return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
+        raise AssertionError(f"no reply to {verb}")
+
+    def wait_frames(self, count: int, timeout_s: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        target = len(self.frames) + count
+        while len(self.frames) < target:
+            assert time.monotonic() < deadline, "state frames stopped arriving"
+            time.sleep(0.01)
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self.session.close()
+
+
+@pytest.fixture
+def controller() -> Iterator[tuple[str, subprocess.Popen[str]]]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "controller",
+            "--robot",
+            ROBOT,
+            "--task",
+            str(TASK),
+            "--listen",
+            endpoint,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    assert process.stdout is not None
+    ready = process.stdout.readline()
+    assert "running" in ready, process.stderr.read() if process.stderr else ready
+    yield endpoint, process
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+
+
+@pytest.fixture
+def peer(controller: tuple[str, subprocess.Popen[str]]) -> Iterator[Peer]:
+    endpoint, _ = controller
+    peer = Peer(endpoint)
+    deadline = time.monotonic() + 10
+    while not peer.frames:
+        assert time.monotonic() < deadline, "no state frame from the controller"
+        time.sleep(0.02)
+    yield peer
+    peer.close()
+
+
+def _pusher(endpoint: str, session: str, force: list[float]) -> subprocess.Popen[str]:
+    """Another process that pushes `force` at 200 Hz until killed."""
+    script = textwrap.dedent(
+        f"""
+        import time
+        from pds.protocol import keys
+        from pds.protocol.state_wire import encode_wrench
+        from pds.server.service.controller_node import open_session
+        session = open_session(listen=[], connect=[{endpoint!r}])
+        publisher = session.declare_publisher(keys.wrench({ROBOT!r}, {session!r}))
+        print("pushing", flush=True)
+        sequence = 0
+        while True:
+            sequence += 1
+            publisher.put(encode_wrench(sequence, time.time(), tuple({force!r}) + (0.0, 0.0, 0.0)))
+            time.sleep(0.005)
+        """
+    )
+    process = subprocess.Popen(
+        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    assert process.stdout is not None and "pushing" in process.stdout.readline()
+    return process
+
+
+def test_liveliness_token_announces_the_robot(peer: Peer) -> None:
+    replies = list(peer.session.liveliness().get(keys.ALL_ALIVE, timeout=5.0))
+    assert [str(r.ok.key_expr) for r in replies] == [keys.alive(ROBOT)]
+
+
+def test_state_frames_arrive_every_tick_and_status_answers(peer: Peer) -> None:
+    peer.wait_frames(200)
+    sequences = [f.sequence for f in peer.frames]
+    assert sequences == list(range(sequences[0], sequences[0] + len(sequences)))
+    frame = peer.frames[-1]
+    assert frame.q.shape == (7,) and frame.mode == "running"
+    assert frame.energy["residual"] <= frame.energy["tolerance"]
+    reply = peer.query("status")
+    assert reply.ok and reply.status is not None
+    assert reply.status.robot == ROBOT and reply.status.mode == "running"
+
+
+def test_a_push_from_another_process_moves_the_arm_and_stops_when_the_pusher_dies(
+    controller: tuple[str, subprocess.Popen[str]], peer: Peer
+) -> None:
+    endpoint, _ = controller
+    opened = peer.query(
+        "session", {"action": "open", "session": "hand", "limits": {"max_force_N": 30.0}}
+    )
+    assert opened.ok, opened.detail
+    peer.wait_frames(1500)  # let the arm settle on the attractor
+    before = peer.frames[-1].ee_position.copy()
+    pusher = _pusher(endpoint, "hand", [0.0, 20.0, 0.0])
+    try:
+        deadline = time.monotonic() + 10
+        while peer.frames[-1].external_wrench[1] < 19.9:
+            assert time.monotonic() < deadline, "the push never arrived"
+            time.sleep(0.01)
+        peer.wait_frames(800)
+    finally:
+        pusher.kill()
+        pusher.wait()
+    pushed = peer.frames[-1].ee_position
+    assert pushed[1] - before[1] > 0.02  # the arm yields to 20 N
+    peer.wait_frames(500)
+
+    forces = np.array([f.external_wrench[1] for f in peer.frames])
+    times = np.array([f.time_s for f in peer.frames])
+    last_full = int(np.flatnonzero(forces >= 19.99)[-1])
+    first_zero = last_full + int(np.flatnonzero(forces[last_full:] == 0.0)[0])
+    # In controller time: at most SILENCE_S + RAMP_S (+ one tick) after the last full-force tick.
+    assert times[first_zero] - times[last_full] <= SILENCE_S + RAMP_S + 2e-3
+    status = peer.query("status").status
+    assert status is not None and [s.state for s in status.sessions] == ["silent"]
+    assert status.max_passivity_residual_J <= status.passivity_tolerance_J
+
+
+def test_malformed_wrench_messages_are_counted_and_change_nothing(peer: Peer) -> None:
+    assert peer.query("session", {"action": "open", "session": "fuzz"}).ok
+    publisher = peer.session.declare_publisher(keys.wrench(ROBOT, "fuzz"))
+    good = encode_wrench(1, 0.0, (0.0, 0.0, 5.0, 0.0, 0.0, 0.0))
+    publisher.put(good)
+    peer.wait_frames(50)
+    bad = [
+        b"",
+        b"garbage",
+        good[:-1],
+        good + b"\x00",
+        b"XXXX" + good[4:],
+        encode_wrench(2, 0.0, (float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0)),
+        encode_wrench(3, 0.0, (0.0, 1e6, 0.0, 0.0, 0.0, 0.0)),  # above the 30 N default limit
+        encode_wrench(1, 0.0, (0.0, 0.0, 9.0, 0.0, 0.0, 0.0)),  # stale sequence
+    ]
+    for payload in bad:
+        publisher.put(payload)
+    publisher.put(b"\x00" * 72)  # right size, wrong magic
+    peer.session.put(keys.wrench(ROBOT, "never-opened"), good)
+    peer.wait_frames(100)
+    status = peer.query("status").status
+    assert status is not None and status.mode == "running"
+    assert status.rejected_wrenches == len(bad) + 2
+    (fuzz,) = [s for s in status.sessions if s.session == "fuzz"]
+    # Only the first message was taken; the rejects changed nothing (the force then went
+    # silent by the watchdog, as no further valid message came).
+    assert fuzz.messages == 1 and fuzz.rejected == len(bad) + 1
+    assert max(f.external_wrench[2] for f in peer.frames) == 5.0
+    assert peer.frames[-1].rejected_wrenches == len(bad) + 2
+    assert any(e["type"] == "wrench_rejected" for e in peer.events)
+    publisher.undeclare()
+
+
+def test_invalid_control_requests_are_refused_with_a_detail(peer: Peer) -> None:
+    for body, expected in [
+        ({"action": "explode"}, "action"),
+        ({"action": "open", "session": "bad id!"}, "session"),
+        ({"action": "open", "session": "s", "limits": {"max_force_N": -1.0}}, "max_force_N"),
+        ({"action": "close", "session": "nobody"}, "no open session"),
+    ]:
+        reply = peer.query("session", body)
+        assert not reply.ok and reply.detail is not None and expected in reply.detail, reply
+    for raw in (b"not json", b"[1, 2]"):
+        replies = list(peer.session.get(keys.control(ROBOT, "session"), payload=raw, timeout=5.0))
+        reply = ControlReply.model_validate_json(replies[0].ok.payload.to_bytes())
+        assert not reply.ok and "JSON" in (reply.detail or "")
+    status = peer.query("status").status
+    assert status is not None and status.rejected_commands == 6 and status.sessions == []
+
+
+def test_bad_task_file_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(
+        "ds: {type: linear, A: [[1, 0, 0], [0, -1, 0], [0, 0, -1]], attractor: [0.5, 0, 0.4]}\n"
+    )
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "controller",
+            "--robot",
+            ROBOT,
+            "--task",
+            str(bad),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2 and "ds.A" in result.stderr
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "controller",
+            "--robot",
+            "bad/id",
+            "--task",
+            str(TASK),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 2 and "robot id" in result.stderr
