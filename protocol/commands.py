@@ -11,7 +11,6 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-
 SessionId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
@@ -51,6 +50,29 @@ class CloseSession(_Message):
 SessionRequest = Annotated[OpenSession | CloseSession, Field(discriminator="action")]
 
 
+class GainsUpdate(_Message):
+    """New gains for the running passive-DS task; fields left out keep their value.
+
+    The change is passive: the storage it adds (λ_1 V_C with the new λ_1) is paid from the tank,
+    waiting up to `SWITCH_WAIT_S` until the tank can pay; otherwise it is refused.
+    """
+
+    lambdas_Ns_per_m: (
+        Annotated[
+            list[Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=False)]],
+            Field(min_length=1),
+        ]
+        | None
+    ) = Field(None, description="λ_1..λ_N [N·s/m], or one value for all")
+    capacity_J: Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)] | None = Field(
+        None, description="Tank capacity s̄ [J]"
+    )
+
+
+SWITCH_WAIT_S = 5.0
+"""How long a task switch or gain change may wait for the tank to afford it [s]."""
+
+
 class SessionStatus(_Message):
     """One session as the controller sees it."""
 
@@ -80,6 +102,9 @@ class ControllerStatus(_Message):
     rejected_commands: int
     deadline_misses: int
     sessions: list[SessionStatus]
+    pending_change: str | None = Field(
+        None, description="A task switch or gain change waiting for the tank, if any"
+    )
     fault: str | None = None
 
 

@@ -15,7 +15,7 @@ import re
 PREFIX = "pds"
 ROBOT_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
 SESSION_ID_PATTERN = ROBOT_ID_PATTERN
-CONTROL_VERBS = ("status", "hold", "resume", "task", "session")
+CONTROL_VERBS = ("status", "hold", "resume", "task", "gains", "session")
 
 ALL_ALIVE = f"{PREFIX}/*/alive"
 

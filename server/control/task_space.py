@@ -267,26 +267,12 @@ class TaskSpaceController(ABC):
             gravity_potential_J: The model's gravity potential at q [J] (g = ∂V_g/∂q).
             time_s: Controller time [s].
         """
-        if self._posture_target is None:
-            self._posture_target = q.copy()
-        if self._target_rotation is None:
-            self._target_rotation = kin.rotation.copy()
-
-        potential = self._prepare(kin, time_s)
+        potential, posture_error, rotation_error, wall_offset = self._potential_terms(
+            kin, q, time_s
+        )
         k_q = self._posture_stiffness
-        posture_error: FloatArray | None = None
-        if k_q > 0.0:
-            posture_error = q - self._posture_target
-            potential += 0.5 * k_q * float(posture_error @ posture_error)
         k_r = self._rotation_stiffness
-        rotation_error: FloatArray | None = None
-        if k_r > 0.0:
-            rotation_error = _log_rotation(self._target_rotation.T @ kin.rotation)
-            potential += 0.5 * k_r * float(rotation_error @ rotation_error)
         k_w = self._wall_stiffness
-        wall_offset = self._wall_offset(kin.position)
-        if wall_offset is not None:
-            potential += 0.5 * k_w * float(wall_offset @ wall_offset)
         # Gravity compensation τ_g = +∂V_g/∂q is the gradient of −V_g: its potential is −V_g.
         potential_with_gravity = potential - gravity_potential_J
         self._settle(q, potential_with_gravity)
@@ -357,7 +343,74 @@ class TaskSpaceController(ABC):
         force = wrenches[:, :3].sum(axis=0)  # every role's force part
         return Command(torque=applied, force=force, clipped=clipped)
 
+    def potential_at(self, kin: RobotKinematics, q: FloatArray, time_s: float) -> float:
+        """The controller potential [J] (gravity excluded) this controller would have at (q, kin):
+        what taking over at this state would add to the storage."""
+        return self._potential_terms(kin, q, time_s)[0]
+
+    def take_over_from(self, previous: TaskSpaceController) -> float:
+        """Continue `previous`'s energy bookkeeping: its last held torques, totals and tank.
+
+        The next `compute` settles the period `previous` started with this controller's potential
+        at the new state, so the storage change of the switch (new potential − old potential) is
+        paid from the tank like any other energy the controller adds. The tank keeps its level,
+        up to this controller's capacity (the excess is dissipated; a tankless controller drops
+        it). Returns the tank level taken over [J].
+        """
+        self._held = previous._held
+        self._previous_q = previous._previous_q
+        self._previous_torque = previous._previous_torque
+        self._potential_no_gravity_J = previous._potential_no_gravity_J
+        self._dissipated_J = previous._dissipated_J
+        self._generated_J = previous._generated_J
+        self._deficit_J = previous._deficit_J
+        level = previous._tank_level
+        if self._tank_params is None:
+            self._dissipated_J += level
+            self._tank_level = 0.0
+        else:
+            kept = min(level, self._tank_params.capacity_J)
+            self._dissipated_J += level - kept
+            self._tank_level = kept
+        return self._tank_level
+
+    def resume_from(self, previous: TaskSpaceController, paid_J: float) -> None:
+        """Start fresh after a hold: keep `previous`'s totals and its tank less `paid_J`, the
+        storage this controller's potential adds at the resume pose [J]."""
+        self._dissipated_J = previous._dissipated_J
+        self._generated_J = previous._generated_J
+        self._deficit_J = previous._deficit_J
+        level = previous._tank_level - paid_J
+        if self._tank_params is None:
+            self._generated_J += max(0.0, paid_J - previous._tank_level)
+            self._tank_level = 0.0
+        else:
+            self._tank_level = min(max(level, 0.0), self._tank_params.capacity_J)
+
     # -- pieces -------------------------------------------------------------------------------
+
+    def _potential_terms(
+        self, kin: RobotKinematics, q: FloatArray, time_s: float
+    ) -> tuple[float, FloatArray | None, FloatArray | None, FloatArray | None]:
+        """(potential [J], posture error, rotation error, wall offset) at the current state;
+        errors are None for springs that are off."""
+        if self._posture_target is None:
+            self._posture_target = q.copy()
+        if self._target_rotation is None:
+            self._target_rotation = kin.rotation.copy()
+        potential = self._prepare(kin, time_s)
+        posture_error: FloatArray | None = None
+        if self._posture_stiffness > 0.0:
+            posture_error = q - self._posture_target
+            potential += 0.5 * self._posture_stiffness * float(posture_error @ posture_error)
+        rotation_error: FloatArray | None = None
+        if self._rotation_stiffness > 0.0:
+            rotation_error = _log_rotation(self._target_rotation.T @ kin.rotation)
+            potential += 0.5 * self._rotation_stiffness * float(rotation_error @ rotation_error)
+        wall_offset = self._wall_offset(kin.position)
+        if wall_offset is not None:
+            potential += 0.5 * self._wall_stiffness * float(wall_offset @ wall_offset)
+        return potential, posture_error, rotation_error, wall_offset
 
     def _settle(self, q: FloatArray, potential_after_J: float) -> None:
         if self._held is None or self._previous_q is None:

@@ -3,21 +3,28 @@
 The loop owns its process. Zenoh callbacks only append to bounded deques; the loop drains them
 at the start of a tick. Each tick:
 
-1. apply queued control requests (status, session open/close) and wrench messages;
+1. apply queued control requests (status, sessions, hold) and wrench messages;
 2. read the backend; a non-finite state or a backend error → fault: safe hold (gravity
    compensation and joint damping) and an event;
-3. kinematics, controller, energy audit (the sessions' forces are the ports);
+3. kinematics; a ready task switch, gain change or resume is made once the tank can pay the
+   storage it adds (else it waits, up to SWITCH_WAIT_S); controller (or the safe hold);
+   energy audit (the sessions' forces are the ports);
 4. write torques and the summed session wrench, step (lockstep) or wait for the period (paced);
 5. publish the state frame (every tick) and the decimated frame, without blocking.
+
+Task switches, gain changes and resumes are validated and built in a worker thread (a large
+LPV model is slow to parse and to precompute), never in the tick.
 """
 
 from __future__ import annotations
 
 import json
 import logging
+import queue
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -26,9 +33,11 @@ from pydantic import TypeAdapter, ValidationError
 
 from pds.protocol import keys
 from pds.protocol.commands import (
+    SWITCH_WAIT_S,
     CloseSession,
     ControllerStatus,
     ControlReply,
+    GainsUpdate,
     OpenSession,
     SessionRequest,
     as_json,
@@ -36,9 +45,10 @@ from pds.protocol.commands import (
 )
 from pds.protocol.errors import format_validation_error
 from pds.protocol.state_wire import StateEncoder
-from pds.protocol.task import TaskSpec
+from pds.protocol.task import PassiveDSControllerSpec, TaskSpec, parse_task
 from pds.server.control.factory import build_controller
-from pds.server.control.robot_model import FloatArray, RobotModel
+from pds.server.control.robot_model import FloatArray, RobotKinematics, RobotModel
+from pds.server.control.task_space import EnergyState, TaskSpaceController
 from pds.server.runtime.energy_audit import EnergyAudit
 from pds.server.runtime.lockstep import start_configuration
 from pds.server.service.wrench_sessions import SessionTable
@@ -52,6 +62,40 @@ HOLD_DAMPING_NMS_PER_RAD = 5.0
 MAX_CONTROL_REQUESTS_PER_TICK = 4
 _SESSION_ADAPTER: TypeAdapter[OpenSession | CloseSession] = TypeAdapter(SessionRequest)
 _MODE_CODES = {"running": 0, "holding": 1, "fault": 2}
+# Kept in the tank beyond a change's cost, for the discretisation of the first period [J].
+_CHANGE_MARGIN_J = 1e-3
+
+
+@dataclass
+class _Change:
+    """A task switch, gain change or resume, built and waiting to be made."""
+
+    verb: str
+    query: zenoh.Query
+    task: TaskSpec
+    controller: TaskSpaceController
+    deadline_s: float = float("inf")
+
+
+def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
+    """`task` with the gains of `update`; ValueError if the task has no passive-DS controller."""
+    controller = task.controller
+    if not isinstance(controller, PassiveDSControllerSpec):
+        raise ValueError(
+            f"gains: the running task uses the {controller.type} controller; gains apply to "
+            "passive_ds"
+        )
+    changes: dict[str, Any] = {}
+    if update.lambdas_Ns_per_m is not None:
+        changes["lambdas_Ns_per_m"] = update.lambdas_Ns_per_m
+    if update.capacity_J is not None:
+        tank = controller.tank.model_dump()
+        tank["capacity_J"] = update.capacity_J
+        tank["initial_J"] = min(tank["initial_J"], update.capacity_J)
+        changes["tank"] = tank
+    data = task.model_dump()
+    data["controller"] = {**controller.model_dump(), **changes}
+    return parse_task(data)
 
 
 def open_session(listen: list[str], connect: list[str]) -> zenoh.Session:
@@ -105,7 +149,14 @@ class ControllerNode:
         self._time_s = 0.0
         self._deadline_misses = 0
         self._rejected_commands = 0
+        self._rejected_by_worker = 0
         self._last_event_s: dict[str, float] = {}
+        self._hold_energy: EnergyState | None = None
+        self._pending: _Change | None = None
+        self._ready: deque[_Change] = deque()
+        self._build_requests: queue.Queue[tuple[str, zenoh.Query] | None] = queue.Queue(16)
+        self._worker = threading.Thread(target=self._build_changes, daemon=True)
+        self._worker.start()
 
         # Filled by Zenoh's threads, drained by the loop. deque.append is atomic.
         self._wrench_inbox: deque[tuple[str, bytes]] = deque(maxlen=10_000)
@@ -125,7 +176,7 @@ class ControllerNode:
         self._wrench_sub = session.declare_subscriber(keys.wrench_all(robot_id), self._on_wrench)
         self._queryables = [
             session.declare_queryable(keys.control(robot_id, verb), self._queued(verb))
-            for verb in ("status", "session")
+            for verb in keys.CONTROL_VERBS
         ]
         self._alive = session.liveliness().declare_token(keys.alive(robot_id))
 
@@ -166,6 +217,7 @@ class ControllerNode:
                     self._enter_fault(str(err))
                     break
                 kin = self._robot.compute(q, dq)
+                self._advance_change(kin, q, now)
                 port_work = 0.0
                 if previous_q is not None and previous_jacobian is not None:
                     displacement = q - previous_q
@@ -175,11 +227,16 @@ class ControllerNode:
                     ):
                         self._event("session_exhausted", f"session {name}: energy budget spent")
 
-                torque = self._controller.compute(
-                    kin, q, dq, self._robot.gravity_potential(q), now
-                ).torque
+                if self._hold_energy is None:
+                    torque = self._controller.compute(
+                        kin, q, dq, self._robot.gravity_potential(q), now
+                    ).torque
+                    energy = self._controller.energy_state()
+                else:
+                    torque = kin.gravity_torque - HOLD_DAMPING_NMS_PER_RAD * dq
+                    energy = self._hold_energy
                 kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
-                sample = self._audit.record(kinetic, self._controller.energy_state(), port_work)
+                sample = self._audit.record(kinetic, energy, port_work)
 
                 applied = self._sessions.wrenches(now)
                 wrench = np.zeros(6)
@@ -228,6 +285,7 @@ class ControllerNode:
                     next_deadline += self._period
                     next_deadline = self._wait_until(next_deadline)
         finally:
+            self._build_requests.put(None)
             self._answer_remaining()
 
     def _wait_until(self, deadline: float) -> float:
@@ -265,11 +323,30 @@ class ControllerNode:
         for _ in range(min(MAX_CONTROL_REQUESTS_PER_TICK, len(self._control_inbox))):
             verb, query = self._control_inbox.popleft()
             reply = self._handle(verb, query, now_s)
-            query.reply(query.key_expr, as_json(reply))
+            if reply is not None:
+                query.reply(query.key_expr, as_json(reply))
 
-    def _handle(self, verb: str, query: zenoh.Query, now_s: float) -> ControlReply:
+    def _handle(self, verb: str, query: zenoh.Query, now_s: float) -> ControlReply | None:
+        """The reply, or None when the request went on to the worker (which replies)."""
         if verb == "status":
             return ControlReply(ok=True, status=self.status())
+        if verb == "hold":
+            return self._hold()
+        if verb in ("task", "gains", "resume"):
+            refusal = self._refuse_change(verb)
+            if refusal is not None:
+                self._rejected_commands += 1
+                return ControlReply(ok=False, detail=refusal, status=self.status())
+            if verb == "resume" and self._mode == "running":
+                return ControlReply(ok=True, detail="already running", status=self.status())
+            try:
+                self._build_requests.put_nowait((verb, query))
+            except queue.Full:
+                self._rejected_commands += 1
+                return ControlReply(
+                    ok=False, detail=f"{verb}: too many requests queued", status=self.status()
+                )
+            return None
         payload = query.payload.to_bytes() if query.payload is not None else b""
         try:
             request = _SESSION_ADAPTER.validate_python(parse_json_object(payload))
@@ -293,13 +370,120 @@ class ControllerNode:
             self._event("session_closed", request.session)
         return ControlReply(ok=True, status=self.status())
 
-    def _answer_remaining(self) -> None:
-        while self._control_inbox:
-            _verb, query = self._control_inbox.popleft()
-            query.reply(
-                query.key_expr,
-                as_json(ControlReply(ok=False, detail="controller stopping", status=self.status())),
+    def _refuse_change(self, verb: str) -> str | None:
+        if self._mode == "fault":
+            return f"{verb}: the controller is in fault ({self._fault})"
+        if self._mode == "holding" and verb != "resume":
+            return f"{verb}: the robot is holding; resume first"
+        if self._pending is not None or self._ready:
+            return f"{verb}: another change is pending ({self._describe_pending()})"
+        return None
+
+    def _describe_pending(self) -> str:
+        change = self._pending or (self._ready[0] if self._ready else None)
+        return "none" if change is None else f"{change.verb} to task {change.task.name!r}"
+
+    def _hold(self) -> ControlReply:
+        """Safe hold: gravity compensation and joint damping; the tank keeps its level."""
+        if self._mode == "fault":
+            self._rejected_commands += 1
+            return ControlReply(
+                ok=False, detail="hold: the controller is in fault", status=self.status()
             )
+        if self._mode == "running":
+            if self._pending is not None:
+                self._reply(self._pending.query, False, "cancelled: the robot was told to hold")
+                self._pending = None
+            energy = self._controller.energy_state()
+            # The task's potential leaves the storage (nothing acts on it any more).
+            self._hold_energy = energy._replace(potential_J=0.0)
+            self._mode = "holding"
+            self._event("hold", "holding: gravity compensation and damping")
+        return ControlReply(ok=True, status=self.status())
+
+    def _build_changes(self) -> None:
+        """Worker thread: validate and build what task/gains/resume requests ask for."""
+        while (item := self._build_requests.get()) is not None:
+            self._build_change(*item)
+            # A query is answered for good only once every reference to it is gone: drop ours
+            # now rather than when the next request arrives.
+            del item
+
+    def _build_change(self, verb: str, query: zenoh.Query) -> None:
+        try:
+            body = parse_json_object(query.payload.to_bytes() if query.payload else b"")
+            if verb == "task":
+                unknown = set(body) - {"task"}
+                if "task" not in body or unknown:
+                    raise ValueError('task: expected {"task": <task>} and nothing else')
+                task = parse_task(body["task"])
+            elif verb == "gains":
+                task = with_gains(self._task, GainsUpdate.model_validate(body))
+            else:
+                task = self._task
+            controller = build_controller(task, self._robot.tau_max, self._period)
+        except ValidationError as err:
+            self._rejected_by_worker += 1
+            self._reply(query, False, f"{verb}: {format_validation_error(err)}")
+            return
+        except ValueError as err:
+            self._rejected_by_worker += 1
+            message = str(err)
+            self._reply(query, False, message if message.startswith(verb) else f"{verb}: {message}")
+            return
+        self._ready.append(_Change(verb, query, task, controller))
+
+    def _advance_change(self, kin: RobotKinematics, q: FloatArray, now_s: float) -> None:
+        """Make the pending change once the tank can pay the storage it adds."""
+        if self._pending is None:
+            if not self._ready:
+                return
+            self._pending = self._ready.popleft()
+            self._pending.deadline_s = now_s + SWITCH_WAIT_S
+        change = self._pending
+        new_potential = change.controller.potential_at(kin, q, now_s)
+        if self._hold_energy is not None:
+            cost = new_potential
+            level = self._hold_energy.tank_J
+        else:
+            cost = new_potential - self._controller.potential_at(kin, q, now_s)
+            level = self._controller.energy_state().tank_J
+        if cost <= 0.0 or cost + _CHANGE_MARGIN_J <= level:
+            if self._hold_energy is not None:
+                change.controller.resume_from(self._controller, max(cost, 0.0))
+                self._hold_energy = None
+                self._mode = "running"
+            else:
+                change.controller.take_over_from(self._controller)
+            self._controller = change.controller
+            self._task = change.task
+            self._pending = None
+            detail = f"{change.verb}: task {change.task.name!r} active, {cost:.3f} J paid"
+            self._event("task_switched" if change.verb != "resume" else "resume", detail)
+            self._reply(change.query, True, detail)
+        elif now_s >= change.deadline_s:
+            self._pending = None
+            self._rejected_commands += 1
+            detail = (
+                f"{change.verb}: refused, it would add {cost:.3f} J to the storage and the tank "
+                f"holds {level:.3f} J (waited {SWITCH_WAIT_S:g} s for it to afford the change)"
+            )
+            self._event("change_refused", detail)
+            self._reply(change.query, False, detail)
+
+    def _reply(self, query: zenoh.Query, ok: bool, detail: str) -> None:
+        query.reply(
+            query.key_expr, as_json(ControlReply(ok=ok, detail=detail, status=self.status()))
+        )
+
+    def _answer_remaining(self) -> None:
+        pending = [c.query for c in ([self._pending] if self._pending else []) + list(self._ready)]
+        pending += [query for _verb, query in self._control_inbox]
+        self._control_inbox.clear()
+        self._ready.clear()
+        self._pending = None
+        for query in pending:
+            self._reply(query, False, "controller stopping")
 
     def _drain_wrenches(self, now_s: float) -> None:
         inbox = self._wrench_inbox
@@ -328,7 +512,7 @@ class ControllerNode:
 
     def status(self) -> ControllerStatus:
         """The controller's status now."""
-        energy = self._controller.energy_state()
+        energy = self._hold_energy or self._controller.energy_state()
         return ControllerStatus(
             robot=self._robot_id,
             mode=self._mode,
@@ -339,9 +523,10 @@ class ControllerNode:
             max_passivity_residual_J=max(self._audit.max_residual_J, 0.0),
             passivity_tolerance_J=self._audit.tolerance_J,
             rejected_wrenches=self._sessions.rejected_total,
-            rejected_commands=self._rejected_commands,
+            rejected_commands=self._rejected_commands + self._rejected_by_worker,
             deadline_misses=self._deadline_misses,
             sessions=self._sessions.statuses(self._time_s),
+            pending_change=None if self._pending is None else self._describe_pending(),
             fault=self._fault,
         )
 
