@@ -1,10 +1,10 @@
-# The two commands of the README: `make run` and `make test`. Both bootstrap .venv first.
+# The two commands of the README: `make up` and `make test`. Both bootstrap .venv first.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint bench lock clean
+.PHONY: up run test lint bench lock clean
 
 $(STAMP): pyproject.toml requirements.lock
 	$(PYTHON) -m venv $(VENV)
@@ -13,6 +13,11 @@ $(STAMP): pyproject.toml requirements.lock
 	$(BIN)/pip install --quiet --no-deps -e .
 	touch $(STAMP)
 
+# The whole local deployment: controller (MuJoCo) + REST API; prints the URLs and the token.
+up: $(STAMP)
+	$(BIN)/pds up
+
+# A headless simulation of the example task under a push, written to runs/demo/.
 run: $(STAMP)
 	$(BIN)/pds sim examples/tasks/linear_rotational.yaml \
 		--perturbation examples/perturbations/push_then_release.yaml \

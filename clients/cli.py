@@ -6,6 +6,10 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from pds.protocol.task import TaskSpec
 
 EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -90,6 +94,25 @@ def _sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _home_task() -> TaskSpec:
+    """The task a controller starts with when none is given: stay at the home pose."""
+    from pds.protocol.task import TaskSpec
+    from pds.server.control.inverse_kinematics import HOME_Q_RAD
+    from pds.server.control.robot_model import RobotModel
+
+    home = RobotModel().forward_position(HOME_Q_RAD)
+    return TaskSpec.model_validate(
+        {
+            "name": "home",
+            "ds": {
+                "type": "linear",
+                "A": [[-1.5, 0.0, 0.0], [0.0, -1.5, 0.0], [0.0, 0.0, -1.5]],
+                "attractor": [round(float(v), 6) for v in home],
+            },
+        }
+    )
+
+
 def _controller(args: argparse.Namespace) -> int:
     import signal
     import threading
@@ -100,12 +123,13 @@ def _controller(args: argparse.Namespace) -> int:
 
     try:
         check_robot_id(args.robot)
-        task = load_task(args.task)
+        task = load_task(args.task) if args.task else _home_task()
     except (SpecError, ValueError) as err:
         return _fail(str(err))
 
+    from pds.protocol.transport import open_session
     from pds.server.control.robot_model import RobotModel
-    from pds.server.service.controller_node import ControllerNode, open_session
+    from pds.server.service.controller_node import ControllerNode
     from pds.sim_backend.mujoco_backend import MujocoBackend
 
     stop = threading.Event()
@@ -134,6 +158,96 @@ def _controller(args: argparse.Namespace) -> int:
         return EXIT_RUN_FAILED if status.mode == "fault" else 0
     finally:
         session.close()
+
+
+def _api(args: argparse.Namespace) -> int:
+    import secrets
+
+    from pydantic import ValidationError
+
+    from pds.protocol.errors import format_validation_error
+    from pds.server.api.settings import TOKEN_ENV, Settings
+    from pds.server.api.store import StoreError, TaskStore
+
+    values: dict[str, object] = {"host": args.host, "port": args.port, "connect": args.connect}
+    if args.token is not None:
+        values["token"] = args.token
+    if args.db is not None:
+        values["database_path"] = Path(args.db)
+    try:
+        settings = Settings.from_env(**values)
+    except ValidationError as err:
+        return _fail(format_validation_error(err))
+    generated = settings.token is None
+    if generated:
+        # Never serve the mutating routes open: make a token and show it once.
+        settings = settings.model_copy(update={"token": secrets.token_urlsafe(32)})
+    try:
+        TaskStore(settings.database_path).open()
+    except StoreError as err:
+        return _fail(str(err))
+
+    import uvicorn
+
+    from pds.server.api.main import create_app
+
+    host = f"[{settings.host}]" if ":" in settings.host else settings.host
+    print(
+        f"pds api: serving http://{host}:{settings.port} (docs at /docs), "
+        f"tasks in {settings.database_path}",
+        flush=True,
+    )
+    if generated:
+        print(f"pds api: token (set {TOKEN_ENV} to choose one): {settings.token}", flush=True)
+    uvicorn.run(create_app(settings), host=settings.host, port=settings.port)
+    return 0
+
+
+def _state(args: argparse.Namespace) -> int:
+    from pds.clients.live import print_states
+    from pds.clients.robot_link import LinkError, RobotLink
+
+    try:
+        with RobotLink.connect(args.robot, args.connect) as link:
+            print_states(link, None if args.follow else args.count)
+    except (LinkError, ValueError) as err:
+        return _fail(str(err))
+    except KeyboardInterrupt:
+        pass
+    return 0
+
+
+def _perturb(args: argparse.Namespace) -> int:
+    from pds.clients.live import run_profile
+    from pds.clients.robot_link import ControllerRefusedError, LinkError, RobotLink
+    from pds.protocol.commands import SessionLimits
+    from pds.protocol.errors import SpecError
+    from pds.protocol.perturbation import load_perturbation_file
+    from pds.sim_backend.perturbations import ForceProfile
+
+    try:
+        profile = ForceProfile(load_perturbation_file(args.profile))
+        limits = SessionLimits(max_force_N=args.max_force, energy_budget_J=args.budget)
+    except (SpecError, ValueError) as err:
+        return _fail(str(err))
+    try:
+        with RobotLink.connect(args.robot, args.connect) as link:
+            print(json.dumps(run_profile(link, profile, limits)))
+    except (LinkError, ControllerRefusedError, ValueError) as err:
+        return _fail(str(err))
+    return 0
+
+
+def _up(args: argparse.Namespace) -> int:
+    from pds.clients.up import run_up
+
+    return run_up(
+        args.robot,
+        Path(args.task) if args.task else None,
+        args.api_port,
+        args.zenoh_port,
+        Path(args.db) if args.db else None,
+    )
 
 
 def _bench(args: argparse.Namespace) -> int:
@@ -172,7 +286,9 @@ def build_parser() -> argparse.ArgumentParser:
         "controller", help="run one robot's 1 kHz controller as a Zenoh node (MuJoCo backend)"
     )
     controller.add_argument("--robot", required=True, help="robot id (A-Z a-z 0-9 _ -)")
-    controller.add_argument("--task", required=True, help="task file to run from the start")
+    controller.add_argument(
+        "--task", help="task file to run from the start (default: hold the home pose)"
+    )
     controller.add_argument(
         "--listen", action="append", default=[], help="Zenoh endpoint to listen on (repeatable)"
     )
@@ -184,6 +300,47 @@ def build_parser() -> argparse.ArgumentParser:
     )
     controller.add_argument("--seconds", type=float, help="stop after this controller time [s]")
     controller.set_defaults(handler=_controller)
+
+    api = verbs.add_parser("api", help="serve the REST API (tasks, robots, perturbation sessions)")
+    api.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    api.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
+    api.add_argument("--db", help="SQLite file of the stored tasks (default .pds/api.sqlite3)")
+    api.add_argument(
+        "--connect", action="append", default=[], help="Zenoh endpoint to connect to (repeatable)"
+    )
+    api.add_argument(
+        "--token",
+        help="bearer token of POST/PUT/DELETE (default: $PDS_API_TOKEN, else one is generated "
+        "and printed); prefer the variable, a flag shows in the process list",
+    )
+    api.set_defaults(handler=_api)
+
+    state = verbs.add_parser("state", help="print a robot's state (50 Hz stream) as JSON lines")
+    state.add_argument("--robot", required=True)
+    state.add_argument("--connect", action="append", required=True, help="Zenoh endpoint")
+    state.add_argument("--count", type=int, default=1, help="frames to print (default 1)")
+    state.add_argument("--follow", action="store_true", help="print until interrupted")
+    state.set_defaults(handler=_state)
+
+    perturb = verbs.add_parser(
+        "perturb", help="play a perturbation file live on a robot through a perturbation session"
+    )
+    perturb.add_argument("profile", help="perturbation file (the scripted profiles of pds sim)")
+    perturb.add_argument("--robot", required=True)
+    perturb.add_argument("--connect", action="append", required=True, help="Zenoh endpoint")
+    perturb.add_argument("--max-force", type=float, default=30.0, help="session limit [N]")
+    perturb.add_argument("--budget", type=float, default=20.0, help="session energy budget [J]")
+    perturb.set_defaults(handler=_perturb)
+
+    up = verbs.add_parser(
+        "up", help="start a local deployment: controller (MuJoCo) + REST API; Ctrl-C stops it"
+    )
+    up.add_argument("--robot", default="arm1", help="robot id (default arm1)")
+    up.add_argument("--task", help="task to start with (default: hold the home pose)")
+    up.add_argument("--api-port", type=int, default=8000, help="REST API port (default 8000)")
+    up.add_argument("--zenoh-port", type=int, default=7447, help="Zenoh port (default 7447)")
+    up.add_argument("--db", help="SQLite file of the stored tasks")
+    up.set_defaults(handler=_up)
 
     bench = verbs.add_parser("bench", help="benchmarks")
     bench_kind = bench.add_subparsers(dest="kind", required=True)

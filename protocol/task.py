@@ -34,6 +34,16 @@ Positive = Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)]
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 
 
+def _check_quaternion(values: list[float], name: str) -> None:
+    """A usable (w, x, y, z): components bounded, norm not tiny (it is normalised when used)."""
+    if max(abs(v) for v in values) > 1e6:
+        raise ValueError(
+            f"{name}: components must lie within ±1e6 (it is normalised), got {values}"
+        )
+    if float(np.linalg.norm(values)) < 1e-9:
+        raise ValueError(f"{name}: must be a non-zero quaternion (w, x, y, z), got {values}")
+
+
 class _Spec(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
@@ -89,11 +99,7 @@ class OrientationSpec(_Spec):
     @model_validator(mode="after")
     def _unit_quaternion(self) -> OrientationSpec:
         if self.target_quaternion_wxyz is not None:
-            norm = float(np.linalg.norm(self.target_quaternion_wxyz))
-            if norm < 1e-9:
-                raise ValueError(
-                    "target_quaternion_wxyz: must be a non-zero quaternion (w, x, y, z)"
-                )
+            _check_quaternion(self.target_quaternion_wxyz, "target_quaternion_wxyz")
         return self
 
 
@@ -224,8 +230,7 @@ class FrameSpec(_Spec):
 
     @model_validator(mode="after")
     def _unit_quaternion(self) -> FrameSpec:
-        if float(np.linalg.norm(self.quaternion_wxyz)) < 1e-9:
-            raise ValueError("quaternion_wxyz: must be a non-zero quaternion (w, x, y, z)")
+        _check_quaternion(self.quaternion_wxyz, "quaternion_wxyz")
         return self
 
 

@@ -98,16 +98,6 @@ def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
     return parse_task(data)
 
 
-def open_session(listen: list[str], connect: list[str]) -> zenoh.Session:
-    """A Zenoh peer on the given endpoints, multicast scouting off (explicit topology)."""
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(listen))
-    config.insert_json5("connect/endpoints", json.dumps(connect))
-    return zenoh.open(config)
-
-
 class ControllerNode:
     """One robot: a controller on a backend, with its Zenoh ports.
 

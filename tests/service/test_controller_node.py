@@ -17,7 +17,7 @@ import pytest
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply
 from pds.protocol.state_wire import StateFrame, decode_state, encode_wrench
-from pds.server.service.controller_node import open_session
+from pds.protocol.transport import open_session
 from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
 from tests.conftest import REPO_ROOT
 
@@ -117,7 +117,7 @@ def _pusher(endpoint: str, session: str, force: list[float]) -> subprocess.Popen
         import time
         from pds.protocol import keys
         from pds.protocol.state_wire import encode_wrench
-        from pds.server.service.controller_node import open_session
+        from pds.protocol.transport import open_session
         session = open_session(listen=[], connect=[{endpoint!r}])
         publisher = session.declare_publisher(keys.wrench({ROBOT!r}, {session!r}))
         print("pushing", flush=True)
@@ -348,3 +348,73 @@ def test_hold_then_resume(peer: Peer) -> None:
     peer.wait_frames(3000)
     assert peer.frames[-1].mode == "running"
     assert max(f.energy["residual"] - f.energy["tolerance"] for f in peer.frames) <= 0.0
+
+
+def test_robot_link_client_and_pds_perturb(
+    controller: tuple[str, subprocess.Popen[str]], peer: Peer, tmp_path: Path
+) -> None:
+    """The typed client (base install only) and the `pds perturb` / `pds state` verbs."""
+    from pds.clients.robot_link import ControllerRefusedError, RobotLink
+    from pds.protocol.commands import SessionLimits
+
+    endpoint, _ = controller
+    with RobotLink.connect(ROBOT, [endpoint]) as link:
+        assert link.status().mode == "running"
+        frames = list(link.states(count=5))
+        assert [f.sequence % 20 for f in frames] == [0] * 5  # the 50 Hz stream
+        with link.open_perturbation(SessionLimits(max_force_N=15.0)) as push:
+            for _ in range(40):
+                push.send((0.0, 0.0, 10.0, 0.0, 0.0, 0.0))
+                time.sleep(0.005)
+            assert [s.session for s in link.status().sessions] == [push.name]
+        assert link.status().sessions == []
+        with pytest.raises(ControllerRefusedError, match="no open session"):
+            link.request("session", {"action": "close", "session": "nobody"})
+    assert max(f.external_wrench[2] for f in peer.frames) == 10.0
+
+    profile = tmp_path / "push.yaml"
+    profile.write_text(
+        "profiles:\n  - {type: step, start_s: 0.1, end_s: 0.6, force: [0.0, -12.0, 0.0]}\n"
+    )
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "perturb",
+            "--robot",
+            ROBOT,
+            "--connect",
+            endpoint,
+            str(profile),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    assert json.loads(result.stdout)["peak_force_N"] == pytest.approx(12.0)
+    assert min(f.external_wrench[1] for f in peer.frames) == -12.0
+
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "state",
+            "--robot",
+            ROBOT,
+            "--connect",
+            endpoint,
+            "--count",
+            "3",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=False,
+    )
+    assert result.returncode == 0, result.stderr
+    lines = [json.loads(line) for line in result.stdout.splitlines()]
+    assert len(lines) == 3 and set(lines[0]) >= {"sequence", "q", "energy", "ee_position"}

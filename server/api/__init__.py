@@ -1,0 +1,1 @@
+"""The REST API of the service (`pds api`): tasks, robots, perturbation sessions, metrics."""

@@ -1,0 +1,221 @@
+"""The API's door to the controllers: Zenoh queries, robot discovery and the latest state.
+
+Zenoh calls block, so every query runs in a worker thread and the event loop never waits on
+the network. Queries are bounded by a timeout: an absent or stuck controller costs a request
+at most `timeout_s`, then becomes a `ControllerUnreachableError` that the routes answer with 503.
+"""
+
+from __future__ import annotations
+
+import json
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import anyio
+import anyio.to_thread
+import numpy as np
+import zenoh
+from pydantic import ValidationError
+
+from pds.protocol import keys
+from pds.protocol.commands import ControlReply
+from pds.protocol.state_wire import StateFrame, WireError, decode_state
+from pds.protocol.transport import open_session
+
+STATE_KEYS = f"{keys.PREFIX}/*/state/viz"
+"""The decimated state frames of every robot (50 Hz each): enough for a REST snapshot."""
+
+MAX_CONCURRENT_QUERIES = 32
+"""Worker threads that may wait on controller queries at once. A separate pool from the one
+that serves the database routes, so a stuck controller cannot starve them."""
+
+
+class GatewayError(Exception):
+    """A controller query without a usable answer; `str(err)` is the HTTP detail.
+
+    Attributes:
+        kind: A short label for metrics: "unreachable", "timeout", "invalid_reply",
+            "unsupported_verb".
+    """
+
+    kind = "error"
+
+
+class ControllerUnreachableError(GatewayError):
+    """Nothing answers the robot's queryable, or nothing answered in time."""
+
+    def __init__(self, detail: str, kind: str) -> None:
+        super().__init__(detail)
+        self.kind = kind
+
+
+class InvalidReplyError(GatewayError):
+    """A reply that is not a `ControlReply`, or a Zenoh error reply."""
+
+    kind = "invalid_reply"
+
+
+class UnsupportedVerbError(GatewayError):
+    """A verb the protocol version of this install has no key expression for."""
+
+    kind = "unsupported_verb"
+
+
+@dataclass(frozen=True)
+class ReceivedFrame:
+    """A state frame and when the API received it (monotonic clock [s])."""
+
+    frame: StateFrame
+    received_s: float
+
+    @property
+    def age_s(self) -> float:
+        """Seconds since it arrived: a stopped controller's last frame stays, and ages."""
+        return time.monotonic() - self.received_s
+
+
+class Gateway(Protocol):
+    """What the routes need from the controllers (a fake in tests)."""
+
+    async def query(
+        self, robot: str, verb: str, body: dict[str, Any] | None = None
+    ) -> ControlReply: ...
+
+    async def robots(self) -> list[str]: ...
+
+    def latest_frame(self, robot: str) -> ReceivedFrame | None: ...
+
+
+class ZenohGateway:
+    """A Zenoh peer of the API process.
+
+    Args:
+        connect: Endpoints to connect to (a controller's or a router's).
+        timeout_s: Longest wait for a controller's reply [s].
+        max_robots: Most robots whose latest frame is kept.
+    """
+
+    def __init__(self, connect: list[str], timeout_s: float, max_robots: int) -> None:
+        self._connect = connect
+        self._timeout_s = timeout_s
+        self._max_robots = max_robots
+        self._limiter = anyio.CapacityLimiter(MAX_CONCURRENT_QUERIES)
+        self._frames: dict[str, ReceivedFrame] = {}
+        self._frames_lock = threading.Lock()
+        self._session: zenoh.Session | None = None
+        self._subscriber: zenoh.Subscriber[None] | None = None
+
+    def open(self) -> None:
+        """Join the Zenoh network and start collecting state frames."""
+        self._session = open_session(listen=[], connect=self._connect)
+        self._subscriber = self._session.declare_subscriber(STATE_KEYS, self._on_state)
+
+    def close(self) -> None:
+        if self._subscriber is not None:
+            self._subscriber.undeclare()
+            self._subscriber = None
+        if self._session is not None:
+            self._session.close()
+            self._session = None
+
+    async def query(
+        self, robot: str, verb: str, body: dict[str, Any] | None = None
+    ) -> ControlReply:
+        """The controller's reply to `verb` with `body` (JSON); GatewayError without one."""
+        try:
+            key = keys.control(robot, verb)
+        except ValueError as err:
+            raise UnsupportedVerbError(str(err)) from err
+        payload = None if body is None else json.dumps(body).encode()
+        return await anyio.to_thread.run_sync(
+            self._query_blocking, robot, verb, key, payload, limiter=self._limiter
+        )
+
+    async def robots(self) -> list[str]:
+        """Ids of the robots whose controllers hold a liveliness token now."""
+        return await anyio.to_thread.run_sync(self._robots_blocking, limiter=self._limiter)
+
+    def latest_frame(self, robot: str) -> ReceivedFrame | None:
+        return self._frames.get(robot)
+
+    def _query_blocking(
+        self, robot: str, verb: str, key: str, payload: bytes | None
+    ) -> ControlReply:
+        started = time.monotonic()
+        errors: list[str] = []
+        for reply in self._open_session().get(key, payload=payload, timeout=self._timeout_s):
+            if reply.ok is None:
+                if reply.err is not None:
+                    errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
+                continue
+            try:
+                return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
+            except ValidationError as err:
+                raise InvalidReplyError(
+                    f"controller {robot!r} sent an invalid reply to {verb!r} "
+                    f"({err.error_count()} validation errors)"
+                ) from err
+        waited = time.monotonic() - started
+        # Zenoh ends a query at once when no queryable matches, and with an error reply when the
+        # timeout expires: the time waited tells the two apart, whatever the error's text.
+        if waited >= 0.9 * self._timeout_s:
+            raise ControllerUnreachableError(
+                f"controller {robot!r} unreachable (no reply within {self._timeout_s:g} s)",
+                kind="timeout",
+            )
+        if errors:
+            raise InvalidReplyError(
+                f"controller {robot!r} answered {verb!r} with an error: {errors[0]}"
+            )
+        raise ControllerUnreachableError(
+            f"controller {robot!r} unreachable (nothing answers {key})", kind="unreachable"
+        )
+
+    def _robots_blocking(self) -> list[str]:
+        found = set()
+        liveliness = self._open_session().liveliness()
+        for reply in liveliness.get(keys.ALL_ALIVE, timeout=self._timeout_s):
+            if reply.ok is not None:
+                robot = keys.robot_of(str(reply.ok.key_expr))
+                if robot is not None:
+                    found.add(robot)
+        return sorted(found)
+
+    def _open_session(self) -> zenoh.Session:
+        if self._session is None:
+            raise ControllerUnreachableError(
+                "the API is not connected to Zenoh", kind="unreachable"
+            )
+        return self._session
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: keep the newest valid frame per robot (cheap: 50 Hz per robot)."""
+        robot = keys.robot_of(str(sample.key_expr))
+        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+            return
+        try:
+            frame = decode_state(sample.payload.to_bytes())
+        except WireError:
+            return  # not a frame of this protocol version: nothing to show
+        if not _is_finite(frame):
+            return  # JSON has no NaN; a controller faults before publishing one anyway
+        with self._frames_lock:
+            if robot in self._frames or len(self._frames) < self._max_robots:
+                self._frames[robot] = ReceivedFrame(frame, time.monotonic())
+
+
+def _is_finite(frame: StateFrame) -> bool:
+    arrays = (
+        frame.q,
+        frame.dq,
+        frame.tau,
+        frame.ee_position,
+        frame.ee_quaternion_wxyz,
+        frame.ee_twist,
+        frame.external_wrench,
+    )
+    return all(bool(np.isfinite(a).all()) for a in arrays) and all(
+        np.isfinite(v) for v in frame.energy.values()
+    )

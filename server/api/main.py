@@ -1,0 +1,54 @@
+"""`create_app`: the FastAPI application of `pds api`, and nothing else."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+from importlib.metadata import version
+
+import anyio.to_thread
+from fastapi import FastAPI
+
+from pds.server.api.deps import Services
+from pds.server.api.gateway import ZenohGateway
+from pds.server.api.metrics import ApiMetrics, MetricsMiddleware
+from pds.server.api.routes import health, perturbations, robots, tasks
+from pds.server.api.settings import Settings
+from pds.server.api.store import TaskStore
+
+DESCRIPTION = """\
+Tasks, gains and perturbation sessions of passive-DS robot controllers.
+
+POST, PUT and DELETE need `Authorization: Bearer <token>`. Errors carry a `detail`: 404 unknown
+resource, 409 refused by the controller in its current state, 422 invalid request, 503 no
+controller answered in time. See docs/api.md.
+"""
+
+
+def create_app(settings: Settings) -> FastAPI:
+    """The app; its lifespan opens the task store and joins the Zenoh network."""
+    store = TaskStore(settings.database_path)
+    gateway = ZenohGateway(settings.connect, settings.query_timeout_s, settings.max_robots)
+
+    @asynccontextmanager
+    async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
+        # Both block (file system, Zenoh's handshake with the endpoints): off the event loop.
+        await anyio.to_thread.run_sync(store.open)
+        await anyio.to_thread.run_sync(gateway.open)
+        try:
+            yield
+        finally:
+            await anyio.to_thread.run_sync(gateway.close)
+
+    app = FastAPI(
+        title="pds",
+        description=DESCRIPTION,
+        version=version("pds"),
+        lifespan=lifespan,
+    )
+    metrics = ApiMetrics()
+    app.state.services = Services(settings, store, gateway, metrics)
+    app.add_middleware(MetricsMiddleware, metrics=metrics)
+    for module in (health, tasks, robots, perturbations):
+        app.include_router(module.router)
+    return app

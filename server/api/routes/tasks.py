@@ -1,0 +1,80 @@
+"""Stored tasks: create, list, read, replace, delete.
+
+Plain `def` routes: FastAPI runs them in its thread pool, so SQLite never blocks the event loop.
+"""
+
+from __future__ import annotations
+
+from typing import Annotated
+
+from fastapi import APIRouter, HTTPException, Query, status
+
+from pds.server.api.deps import AUTH_ERRORS, NOT_FOUND, Authorized, StoreDep
+from pds.server.api.schemas import TaskCreate, TaskPublic, TasksPublic, TaskUpdate
+from pds.server.api.store import StoredTask
+
+router = APIRouter(prefix="/v1/tasks", tags=["tasks"])
+
+
+def _public(task: StoredTask) -> TaskPublic:
+    return TaskPublic(
+        id=task.id,
+        name=task.name,
+        spec=task.spec,
+        created_at=task.created_at,
+        updated_at=task.updated_at,
+    )
+
+
+def _not_found(task_id: str) -> HTTPException:
+    return HTTPException(status.HTTP_404_NOT_FOUND, f"no task with id {task_id!r}")
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    dependencies=[Authorized],
+    responses=AUTH_ERRORS,
+)
+def create_task(body: TaskCreate, store: StoreDep) -> TaskPublic:
+    """Store a validated task; it can then be sent to any robot."""
+    return _public(store.create(body.name or body.spec.name, body.spec))
+
+
+@router.get("")
+def list_tasks(
+    store: StoreDep,
+    skip: Annotated[int, Query(ge=0, le=1_000_000)] = 0,
+    limit: Annotated[int, Query(ge=1, le=1000)] = 100,
+) -> TasksPublic:
+    """Stored tasks in creation order, one page."""
+    tasks, count = store.page(skip, limit)
+    return TasksPublic(data=[_public(task) for task in tasks], count=count)
+
+
+@router.get("/{task_id}", responses=NOT_FOUND)
+def read_task(task_id: str, store: StoreDep) -> TaskPublic:
+    task = store.get(task_id)
+    if task is None:
+        raise _not_found(task_id)
+    return _public(task)
+
+
+@router.put("/{task_id}", dependencies=[Authorized], responses={**AUTH_ERRORS, **NOT_FOUND})
+def replace_task(task_id: str, body: TaskUpdate, store: StoreDep) -> TaskPublic:
+    """Replace a task's name and spec (robots running it keep their copy)."""
+    task = store.update(task_id, body.name or body.spec.name, body.spec)
+    if task is None:
+        raise _not_found(task_id)
+    return _public(task)
+
+
+@router.delete(
+    "/{task_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    dependencies=[Authorized],
+    responses={**AUTH_ERRORS, **NOT_FOUND},
+)
+def delete_task(task_id: str, store: StoreDep) -> None:
+    if not store.delete(task_id):
+        raise _not_found(task_id)

@@ -1,0 +1,145 @@
+"""SQLite persistence of the API's tasks.
+
+Only the API process touches this file; no controller loop ever waits on SQLite. Every call
+opens its own connection, so the store is safe to use from the server's worker threads, and
+SQLite's own locking serialises writers (with a busy timeout instead of an immediate error).
+"""
+
+from __future__ import annotations
+
+import sqlite3
+import uuid
+from collections.abc import Iterator
+from contextlib import closing, contextmanager
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from pathlib import Path
+
+from pds.protocol.task import TaskSpec
+
+SCHEMA_VERSION = 1
+_BUSY_TIMEOUT_S = 5.0
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS tasks (
+    id TEXT PRIMARY KEY,
+    name TEXT NOT NULL,
+    spec TEXT NOT NULL,
+    created_at TEXT NOT NULL,
+    updated_at TEXT NOT NULL
+)
+"""
+
+
+class StoreError(RuntimeError):
+    """The database file cannot be used (wrong schema version, not a database, unwritable)."""
+
+
+@dataclass(frozen=True)
+class StoredTask:
+    """One stored task. Times are UTC."""
+
+    id: str
+    name: str
+    spec: TaskSpec
+    created_at: datetime
+    updated_at: datetime
+
+
+class TaskStore:
+    """Tasks in one SQLite file; ids are uuid4 hex strings.
+
+    Args:
+        path: The database file; its folder is created if missing.
+    """
+
+    def __init__(self, path: Path) -> None:
+        self._path = path
+
+    @property
+    def path(self) -> Path:
+        return self._path
+
+    def open(self) -> None:
+        """Create the file and its table if needed, and check the schema version."""
+        try:
+            self._path.parent.mkdir(parents=True, exist_ok=True)
+            with self._connection() as db:
+                version = int(db.execute("PRAGMA user_version").fetchone()[0])
+                if version not in (0, SCHEMA_VERSION):
+                    raise StoreError(
+                        f"{self._path}: schema version {version}, expected {SCHEMA_VERSION}"
+                    )
+                db.execute(_SCHEMA)
+                db.execute(f"PRAGMA user_version = {SCHEMA_VERSION}")
+        except (OSError, sqlite3.DatabaseError) as err:
+            raise StoreError(f"{self._path}: cannot open the task database ({err})") from err
+
+    def create(self, name: str, spec: TaskSpec) -> StoredTask:
+        now = _now()
+        task = StoredTask(uuid.uuid4().hex, name, spec, now, now)
+        with self._connection() as db:
+            db.execute(
+                "INSERT INTO tasks (id, name, spec, created_at, updated_at) VALUES (?, ?, ?, ?, ?)",
+                (task.id, name, spec.model_dump_json(), _text(now), _text(now)),
+            )
+        return task
+
+    def get(self, task_id: str) -> StoredTask | None:
+        with self._connection() as db:
+            row = db.execute(
+                "SELECT id, name, spec, created_at, updated_at FROM tasks WHERE id = ?", (task_id,)
+            ).fetchone()
+        return None if row is None else _task(row)
+
+    def page(self, offset: int, limit: int) -> tuple[list[StoredTask], int]:
+        """Tasks in creation order from `offset`, at most `limit`, and the total count."""
+        with self._connection() as db:
+            rows = db.execute(
+                "SELECT id, name, spec, created_at, updated_at FROM tasks "
+                "ORDER BY created_at, id LIMIT ? OFFSET ?",
+                (limit, offset),
+            ).fetchall()
+            count = int(db.execute("SELECT COUNT(*) FROM tasks").fetchone()[0])
+        return [_task(row) for row in rows], count
+
+    def update(self, task_id: str, name: str, spec: TaskSpec) -> StoredTask | None:
+        """Replace a task's name and spec; None if there is no such task."""
+        now = _text(_now())
+        with self._connection() as db:
+            changed = db.execute(
+                "UPDATE tasks SET name = ?, spec = ?, updated_at = ? WHERE id = ?",
+                (name, spec.model_dump_json(), now, task_id),
+            ).rowcount
+        return self.get(task_id) if changed else None
+
+    def delete(self, task_id: str) -> bool:
+        """Remove a task; False if there was none."""
+        with self._connection() as db:
+            return db.execute("DELETE FROM tasks WHERE id = ?", (task_id,)).rowcount > 0
+
+    @contextmanager
+    def _connection(self) -> Iterator[sqlite3.Connection]:
+        """A connection whose changes are committed on success and rolled back on error."""
+        with closing(sqlite3.connect(self._path, timeout=_BUSY_TIMEOUT_S)) as db, db:
+            yield db
+
+
+def _now() -> datetime:
+    return datetime.now(UTC)
+
+
+def _text(moment: datetime) -> str:
+    """A fixed-width ISO 8601 time, so that text order is time order in SQL."""
+    return moment.isoformat(timespec="microseconds")
+
+
+def _task(row: tuple[str, str, str, str, str]) -> StoredTask:
+    task_id, name, spec, created_at, updated_at = row
+    return StoredTask(
+        id=task_id,
+        name=name,
+        spec=TaskSpec.model_validate_json(spec),
+        created_at=datetime.fromisoformat(created_at),
+        updated_at=datetime.fromisoformat(updated_at),
+    )

@@ -1,0 +1,305 @@
+"""`pds api` and `pds controller` as real processes, driven over HTTP and Zenoh."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+
+from pds.protocol import keys
+from pds.protocol.state_wire import encode_wrench
+from pds.protocol.transport import open_session
+from tests.conftest import REPO_ROOT
+
+ROBOT = "arm1"
+TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
+TOKEN = "end-to-end-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+SPEC = {
+    "ds": {
+        "type": "linear",
+        "A": [[-1.0, 0.0, 0.0], [0.0, -1.0, 0.0], [0.0, 0.0, -1.0]],
+        "attractor": [0.5, 0.0, 0.4],
+    }
+}
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _stop(process: subprocess.Popen[Any]) -> None:
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+def _eventually(probe: Callable[[], Any], what: str, timeout_s: float = 15.0) -> Any:
+    """probe()'s first truthy result, polling until `timeout_s`."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        result = probe()
+        if result:
+            return result
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.05)
+
+
+@pytest.fixture
+def controller_endpoint() -> Iterator[str]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "controller",
+            "--robot",
+            ROBOT,
+            "--task",
+            str(TASK),
+            "--listen",
+            endpoint,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None
+        ready = process.stdout.readline()
+        assert "running" in ready, process.stderr.read() if process.stderr else ready
+        yield endpoint
+    finally:
+        _stop(process)
+
+
+@pytest.fixture
+def api(controller_endpoint: str, tmp_path: Path) -> Iterator[httpx.Client]:
+    """A `pds api` process connected to the controller, and an HTTP client of it."""
+    port = _free_port()
+    # Files, not pipes: uvicorn logs every request, and a full pipe would stall the server.
+    with (tmp_path / "api.log").open("w") as log:
+        process = subprocess.Popen(
+            [
+                sys.executable,
+                "-m",
+                "pds.clients.cli",
+                "api",
+                "--port",
+                str(port),
+                "--db",
+                str(tmp_path / "api.sqlite3"),
+                "--connect",
+                controller_endpoint,
+            ],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env={**os.environ, "PDS_API_TOKEN": TOKEN},
+        )
+    try:
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as client:
+
+            def healthy() -> bool:
+                assert process.poll() is None, (tmp_path / "api.log").read_text()
+                try:
+                    return client.get("/healthz").status_code == 200
+                except httpx.TransportError:
+                    return False
+
+            _eventually(healthy, "/healthz", timeout_s=30.0)
+            yield client
+    finally:
+        _stop(process)
+    log_text = (tmp_path / "api.log").read_text()
+    assert f"pds api: serving http://127.0.0.1:{port}" in log_text
+    assert "pds api: token" not in log_text  # given in PDS_API_TOKEN: never printed
+
+
+def test_the_api_sees_and_drives_a_running_controller(api: httpx.Client) -> None:
+    robots = _eventually(lambda: api.get("/v1/robots").json()["data"], "the robot's token")
+    assert robots == [ROBOT]
+
+    status = api.get(f"/v1/robots/{ROBOT}/status")
+    assert status.status_code == 200, status.text
+    assert status.json()["robot"] == ROBOT and status.json()["mode"] == "running"
+
+    state = _eventually(
+        lambda: (r := api.get(f"/v1/robots/{ROBOT}/state")).status_code == 200 and r.json(),
+        "a state frame",
+    )
+    assert len(state["q"]) == 7 and state["mode"] == "running" and state["age_s"] < 5.0
+    energy = api.get(f"/v1/robots/{ROBOT}/energy")
+    assert energy.status_code == 200, energy.text
+    assert energy.json()["passive"] is True and set(energy.json()["energy"]) >= {"tank", "residual"}
+
+    metrics = api.get("/metrics").text
+    assert 'route="/v1/robots/{robot}/status",status="200"' in metrics
+
+
+def test_a_perturbation_session_pushes_the_arm_over_zenoh(
+    api: httpx.Client, controller_endpoint: str
+) -> None:
+    path = f"/v1/robots/{ROBOT}/perturbations"
+    assert api.post(path).status_code == 401
+    assert api.post(path, headers={"Authorization": "Bearer wrong"}).status_code == 403
+
+    limits = {"max_force_N": 30.0, "energy_budget_J": 20.0, "ttl_s": 60.0}
+    response = api.post(path, json={"limits": limits}, headers=AUTH)
+    assert response.status_code == 201, response.text
+    opened = response.json()
+    session = opened["session"]
+    assert opened["wrench_key"] == keys.wrench(ROBOT, session)
+    assert 59.0 < opened["expires_in_s"] <= 60.0
+
+    pusher = open_session(listen=[], connect=[controller_endpoint])
+    publisher = pusher.declare_publisher(opened["wrench_key"])
+    try:
+        sequence = 0
+
+        def pushed() -> bool:
+            nonlocal sequence
+            sequence += 1
+            publisher.put(encode_wrench(sequence, time.time(), (0.0, 10.0, 0.0, 0.0, 0.0, 0.0)))
+            state = api.get(f"/v1/robots/{ROBOT}/state").json()
+            return state.get("external_wrench", [0.0, 0.0])[1] == 10.0
+
+        _eventually(pushed, "the pushed force in the state")
+    finally:
+        publisher.undeclare()
+        pusher.close()
+
+    sessions = api.get(f"/v1/robots/{ROBOT}/status").json()["sessions"]
+    assert [(s["session"], s["messages"] > 0) for s in sessions] == [(session, True)]
+
+    assert api.delete(f"{path}/{session}").status_code == 401
+    assert api.delete(f"{path}/{session}", headers=AUTH).status_code == 204
+    again = api.delete(f"{path}/{session}", headers=AUTH)
+    assert again.status_code == 404, again.text
+    assert api.get(f"/v1/robots/{ROBOT}/status").json()["sessions"] == []
+
+
+def test_tasks_are_stored_and_unknown_ones_are_not_sent(api: httpx.Client) -> None:
+    assert api.post("/v1/tasks", json={"spec": SPEC}).status_code == 401
+    created = api.post("/v1/tasks", json={"spec": SPEC}, headers=AUTH)
+    assert created.status_code == 201, created.text
+    assert api.get("/v1/tasks").json()["count"] == 1
+    unknown = api.put(f"/v1/robots/{ROBOT}/task", json={"task_id": "nope"}, headers=AUTH)
+    assert unknown.status_code == 404
+
+
+def test_a_robot_without_a_controller_is_503_quickly(api: httpx.Client) -> None:
+    started = time.monotonic()
+    response = api.get("/v1/robots/arm2/status")
+    assert response.status_code == 503
+    assert response.json()["detail"].startswith("controller 'arm2' unreachable")
+    assert time.monotonic() - started < 3.0
+
+
+def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> None:
+    port = _free_port()
+    environment = {k: v for k, v in os.environ.items() if k != "PDS_API_TOKEN"}
+    log_path = tmp_path / "api.log"
+    with log_path.open("w") as log:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "pds.clients.cli", "api", "--port", str(port)],
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            env=environment,
+            cwd=tmp_path,
+        )
+    try:
+        line = _eventually(
+            lambda: next(
+                (x for x in log_path.read_text().splitlines() if x.startswith("pds api: token")),
+                None,
+            ),
+            "the token line",
+            timeout_s=30.0,
+        )
+        token = line.rsplit(" ", 1)[1]
+        assert len(token) >= 32
+        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as client:
+
+            def healthy() -> bool:
+                try:
+                    return client.get("/healthz").status_code == 200
+                except httpx.TransportError:
+                    return False
+
+            _eventually(healthy, "/healthz", timeout_s=30.0)
+            response = client.post(
+                "/v1/tasks",
+                json={"spec": SPEC},
+                headers={"Authorization": f"Bearer {token}"},
+            )
+            assert response.status_code == 201, response.text
+    finally:
+        _stop(process)
+    assert (tmp_path / ".pds" / "api.sqlite3").is_file()  # the default database, under the cwd
+
+
+def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
+    api: httpx.Client, controller_endpoint: str
+) -> None:
+    """The issue's first must-show, end to end: REST task → attractor; Zenoh push from another
+    process → the arm yields; release → it recovers; the audit stays within tolerance."""
+    attractor = [0.5, 0.1, 0.4]
+    spec = {"name": "reach", "ds": {**SPEC["ds"], "attractor": attractor}}
+    created = api.post("/v1/tasks", json={"spec": spec}, headers=AUTH)
+    assert created.status_code == 201, created.text
+    activated = api.put(
+        f"/v1/robots/{ROBOT}/task", json={"task_id": created.json()["id"]}, headers=AUTH
+    )
+    assert activated.status_code == 200, activated.text
+
+    def position() -> list[float]:
+        return api.get(f"/v1/robots/{ROBOT}/state").json()["ee_position"]
+
+    def near_attractor() -> bool:
+        return sum((a - b) ** 2 for a, b in zip(position(), attractor, strict=True)) < 5e-3**2
+
+    _eventually(near_attractor, "the arm at the REST task's attractor", timeout_s=20.0)
+
+    opened = api.post(f"/v1/robots/{ROBOT}/perturbations", json={}, headers=AUTH).json()
+    pusher = subprocess.Popen(
+        [
+            sys.executable,
+            "-c",
+            (
+                "import time, sys\n"
+                "from pds.protocol.state_wire import encode_wrench\n"
+                "from pds.protocol.transport import open_session\n"
+                f"s = open_session(listen=[], connect=[{controller_endpoint!r}])\n"
+                f"p = s.declare_publisher({opened['wrench_key']!r})\n"
+                "print('pushing', flush=True)\n"
+                "for i in range(1, 300):\n"
+                "    p.put(encode_wrench(i, time.time(), (0.0, 0.0, 15.0, 0.0, 0.0, 0.0)))\n"
+                "    time.sleep(0.005)\n"
+            ),
+        ],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert pusher.stdout is not None and "pushing" in pusher.stdout.readline()
+        _eventually(lambda: position()[2] > attractor[2] + 0.02, "the arm yielding upward")
+    finally:
+        pusher.wait(timeout=30)
+    _eventually(near_attractor, "the arm back at the attractor", timeout_s=20.0)
+    energy = api.get(f"/v1/robots/{ROBOT}/energy").json()
+    assert energy["passive"] is True, energy

@@ -1,0 +1,71 @@
+"""`pds up` starts the whole local deployment and stops all of it on SIGTERM."""
+
+from __future__ import annotations
+
+import json
+import signal
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from pathlib import Path
+
+
+def _free_port() -> int:
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def _get(url: str) -> dict:
+    with urllib.request.urlopen(url, timeout=5) as response:
+        return json.loads(response.read())
+
+
+def test_up_serves_the_api_with_the_robot_and_stops_cleanly(tmp_path: Path) -> None:
+    api_port, zenoh_port = _free_port(), _free_port()
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "up",
+            "--api-port",
+            str(api_port),
+            "--zenoh-port",
+            str(zenoh_port),
+            "--db",
+            str(tmp_path / "tasks.sqlite3"),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None
+        lines = []
+        deadline = time.monotonic() + 90
+        while not any("Ctrl-C stops everything" in line for line in lines):
+            assert time.monotonic() < deadline and process.poll() is None, lines
+            lines.append(process.stdout.readline())
+        printed = "".join(lines)
+        assert f"http://127.0.0.1:{api_port}" in printed and "API token" in printed
+        base = f"http://127.0.0.1:{api_port}"
+        assert _get(f"{base}/healthz") == {"status": "ok"}
+        deadline = time.monotonic() + 10
+        while _get(f"{base}/v1/robots")["data"] != ["arm1"]:
+            assert time.monotonic() < deadline
+            time.sleep(0.2)
+    finally:
+        process.send_signal(signal.SIGTERM)
+        output, _ = process.communicate(timeout=30)
+    assert process.returncode == 0, output
+    assert "pds up: stopped" in output
+    leftovers = subprocess.run(
+        ["pgrep", "-f", f"--zenoh-port {zenoh_port}|tcp/127.0.0.1:{zenoh_port}"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert leftovers.stdout.strip() == ""
