@@ -9,6 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
+    from pds.clients.rest import ApiClient
     from pds.protocol.task import TaskSpec
 
 EXIT_RUN_FAILED = 1
@@ -250,6 +251,53 @@ def _up(args: argparse.Namespace) -> int:
     )
 
 
+def _api_client(args: argparse.Namespace) -> ApiClient:
+    import os
+
+    from pds.clients.rest import ApiClient
+
+    return ApiClient(args.api, token=args.token or os.environ.get("PDS_API_TOKEN"))
+
+
+def _task(args: argparse.Namespace) -> int:
+    from pds.clients.rest import ApiError
+    from pds.protocol.errors import SpecError
+    from pds.protocol.task import load_task
+
+    client = _api_client(args)
+    try:
+        if args.action == "submit":
+            task = load_task(args.file)
+            print(json.dumps({"id": client.submit_task(task), "name": task.name}))
+        elif args.action == "activate":
+            print(client.activate_task(args.robot, args.task_id).model_dump_json(indent=2))
+        else:
+            print(json.dumps(client.tasks(), indent=2))
+    except SpecError as err:
+        return _fail(str(err))
+    except ApiError as err:
+        return _fail(str(err))
+    return 0
+
+
+def _gains(args: argparse.Namespace) -> int:
+    from pydantic import ValidationError
+
+    from pds.clients.rest import ApiError
+    from pds.protocol.commands import GainsUpdate
+    from pds.protocol.errors import format_validation_error
+
+    client = _api_client(args)
+    try:
+        update = GainsUpdate(lambdas_Ns_per_m=args.lambdas, capacity_J=args.capacity)
+        print(client.update_gains(args.robot, update).model_dump_json(indent=2))
+    except ValidationError as err:
+        return _fail(format_validation_error(err))
+    except ApiError as err:
+        return _fail(str(err))
+    return 0
+
+
 def _bench(args: argparse.Namespace) -> int:
     from pds.server.runtime.bench import run_tick_benchmark
 
@@ -341,6 +389,29 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--zenoh-port", type=int, default=7447, help="Zenoh port (default 7447)")
     up.add_argument("--db", help="SQLite file of the stored tasks")
     up.set_defaults(handler=_up)
+
+    api_options = argparse.ArgumentParser(add_help=False)
+    api_options.add_argument("--api", default="http://127.0.0.1:8000", help="the API's URL")
+    api_options.add_argument("--token", help="API token (default: $PDS_API_TOKEN)")
+    task = verbs.add_parser("task", help="stored tasks on the API: submit, list, activate")
+    task_actions = task.add_subparsers(dest="action", required=True)
+    submit = task_actions.add_parser("submit", parents=[api_options], help="store a task file")
+    submit.add_argument("file")
+    task_actions.add_parser("list", parents=[api_options], help="list the stored tasks")
+    activate = task_actions.add_parser(
+        "activate", parents=[api_options], help="switch a robot to a stored task"
+    )
+    activate.add_argument("task_id")
+    activate.add_argument("--robot", required=True)
+    task.set_defaults(handler=_task)
+
+    gains = verbs.add_parser("gains", parents=[api_options], help="change a robot's gains")
+    gains.add_argument("--robot", required=True)
+    gains.add_argument(
+        "--lambdas", type=float, nargs="+", help="λ_1..λ_N [N·s/m] (one value for all)"
+    )
+    gains.add_argument("--capacity", type=float, help="tank capacity s̄ [J]")
+    gains.set_defaults(handler=_gains)
 
     bench = verbs.add_parser("bench", help="benchmarks")
     bench_kind = bench.add_subparsers(dest="kind", required=True)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -303,3 +304,49 @@ def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
     _eventually(near_attractor, "the arm back at the attractor", timeout_s=20.0)
     energy = api.get(f"/v1/robots/{ROBOT}/energy").json()
     assert energy["passive"] is True, energy
+
+
+def test_rest_client_and_cli_verbs(api: httpx.Client, tmp_path: Path) -> None:
+    """The standard-library SDK and `pds task submit|list|activate`, `pds gains`."""
+    from pds.clients.rest import ApiClient, ApiError
+    from pds.protocol.task import TaskSpec
+
+    base = str(api.base_url)
+    client = ApiClient(base, token=TOKEN)
+    assert client.health() and client.robots() == [ROBOT]
+    task_id = client.submit_task(TaskSpec.model_validate(SPEC), name="sdk")
+    status = client.activate_task(ROBOT, task_id)
+    assert status.task == "task" and status.mode == "running"
+    with pytest.raises(ApiError) as refused:
+        ApiClient(base, token="wrong").submit_task(TaskSpec.model_validate(SPEC))
+    assert refused.value.status == 403
+
+    task_file = tmp_path / "reach.yaml"
+    task_file.write_text(
+        "name: cli-reach\n"
+        "ds: {type: linear, A: [[-1.5, 0, 0], [0, -1.5, 0], [0, 0, -1.5]],"
+        " attractor: [0.5, 0.05, 0.4]}\n"
+    )
+    env = {**os.environ, "PDS_API_TOKEN": TOKEN}
+
+    def pds(*args: str) -> subprocess.CompletedProcess[str]:
+        return subprocess.run(
+            [sys.executable, "-m", "pds.clients.cli", *args, "--api", base],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            check=False,
+            env=env,
+        )
+
+    submitted = pds("task", "submit", str(task_file))
+    assert submitted.returncode == 0, submitted.stderr
+    new_id = json.loads(submitted.stdout)["id"]
+    assert new_id in [t["id"] for t in json.loads(pds("task", "list").stdout)]
+    activated = pds("task", "activate", new_id, "--robot", ROBOT)
+    assert activated.returncode == 0, activated.stderr
+    assert json.loads(activated.stdout)["task"] == "cli-reach"
+    gains = pds("gains", "--robot", ROBOT, "--lambdas", "25", "180", "180")
+    assert gains.returncode == 0, gains.stderr
+    bad = pds("gains", "--robot", ROBOT, "--capacity", "-1")
+    assert bad.returncode == 2 and "capacity_J" in bad.stderr
