@@ -162,7 +162,10 @@ class ControllerNode:
         self._viz_pub = session.declare_publisher(
             keys.state_decimated(robot_id), congestion_control=zenoh.CongestionControl.DROP
         )
-        self._event_pub = session.declare_publisher(keys.events(robot_id))
+        # Events are rare and matter: a queue of their own, apart from the state frames.
+        self._event_pub = session.declare_publisher(
+            keys.events(robot_id), priority=zenoh.Priority.INTERACTIVE_HIGH
+        )
         self._wrench_sub = session.declare_subscriber(keys.wrench_all(robot_id), self._on_wrench)
         self._queryables = [
             session.declare_queryable(keys.control(robot_id, verb), self._queued(verb))
