@@ -149,7 +149,10 @@ def _controller(args: argparse.Namespace) -> int:
             node.run(stop, seconds=args.seconds)
         finally:
             status = node.status()
+            timing = node.timing_report()
             node.close()
+        if args.timing_out:
+            Path(args.timing_out).write_text(json.dumps(timing, indent=2) + "\n")
         print(
             f"pds controller: {args.robot} stopped after {status.sequence} ticks "
             f"({status.deadline_misses} deadline misses, {status.rejected_wrenches} rejected "
@@ -347,6 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
         "--lockstep", action="store_true", help="run ticks back to back instead of at 1 kHz"
     )
     controller.add_argument("--seconds", type=float, help="stop after this controller time [s]")
+    controller.add_argument("--timing-out", help="write the pacing figures (JSON) here at exit")
     controller.set_defaults(handler=_controller)
 
     api = verbs.add_parser("api", help="serve the REST API (tasks, robots, perturbation sessions)")
