@@ -11,6 +11,8 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from pds.protocol.task import GainScheduleSpec
+
 SessionId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
 
@@ -51,7 +53,8 @@ SessionRequest = Annotated[OpenSession | CloseSession, Field(discriminator="acti
 
 
 class GainsUpdate(_Message):
-    """New gains for the running passive-DS task; fields left out keep their value.
+    """New gains (or a gain schedule) for the running passive-DS task; fields left out keep
+    their value.
 
     The change is passive: the storage it adds (λ_1 V_C with the new λ_1) is paid from the tank,
     waiting up to `SWITCH_WAIT_S` until the tank can pay; otherwise it is refused.
@@ -66,6 +69,11 @@ class GainsUpdate(_Message):
     ) = Field(None, description="λ_1..λ_N [N·s/m], or one value for all")
     capacity_J: Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)] | None = Field(
         None, description="Tank capacity s̄ [J]"
+    )
+    schedule: GainScheduleSpec | None = Field(
+        None,
+        description="Gains piecewise linear in time since the change or in the distance to the "
+        "attractor; λ_1 rises only as fast as the tank can pay",
     )
 
 

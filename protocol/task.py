@@ -6,6 +6,7 @@ its description. Validation happens here, so nothing invalid reaches a controlle
 
 from __future__ import annotations
 
+import itertools
 import json
 from pathlib import Path
 from typing import Annotated, Any, Literal
@@ -153,6 +154,42 @@ class LimitsSpec(_Spec):
     workspace: WorkspaceBoxSpec | None = None
 
 
+class GainPointSpec(_Spec):
+    """One breakpoint of a gain schedule."""
+
+    at: NonNegative = Field(description="Value of the schedule's variable here ([s] or [m])")
+    lambdas_Ns_per_m: Annotated[list[NonNegative], Field(min_length=1)] = Field(
+        description="λ_1..λ_N [N·s/m] at this point (one value for all)"
+    )
+
+
+class GainScheduleSpec(_Spec):
+    """Gains piecewise linear in time since activation or in the distance to the attractor.
+
+    Between breakpoints the gains are interpolated linearly; beyond the ends they are held.
+    Passive by construction: an increase of λ_1 raises the storage λ_1 V_C, so each tick the
+    controller moves λ_1 toward the schedule only as far as the tank can pay; the schedule
+    completes once that is affordable. λ_2..λ_N only change damping and apply at once.
+    """
+
+    variable: Literal["time", "distance"] = Field(
+        description="time: seconds since the task became active; distance: ‖x − x*‖ [m]"
+    )
+    points: Annotated[list[GainPointSpec], Field(min_length=1, max_length=64)]
+
+    @model_validator(mode="after")
+    def _increasing(self) -> GainScheduleSpec:
+        ats = [p.at for p in self.points]
+        if any(b <= a for a, b in itertools.pairwise(ats)):
+            raise ValueError(f"points: `at` must increase strictly, got {ats}")
+        sizes = {len(p.lambdas_Ns_per_m) for p in self.points}
+        if len(sizes) > 1:
+            raise ValueError(
+                f"points: every point needs as many lambdas, got sizes {sorted(sizes)}"
+            )
+        return self
+
+
 class PassiveDSControllerSpec(_Spec):
     """The passive-DS controller of Kronander & Billard (paper eq. 8)."""
 
@@ -168,6 +205,9 @@ class PassiveDSControllerSpec(_Spec):
         "eigenvalues, where the direction of f is undefined [m/s]",
     )
     tank: TankSpec = Field(default_factory=TankSpec)
+    schedule: GainScheduleSpec | None = Field(
+        None, description="Gains over time or distance; overrides lambdas_Ns_per_m as it runs"
+    )
     bypass_tank: Annotated[bool, Field(strict=True)] = Field(
         False,
         description="UNSAFE, for demonstration: apply f_R in full without the tank "
@@ -269,6 +309,11 @@ class TaskSpec(_Spec):
                 raise ValueError(
                     f"controller.lambdas_Ns_per_m: give {dim} values (λ_1..λ_{dim}) or one "
                     f"for all, got {len(lambdas)}"
+                )
+            schedule = self.controller.schedule
+            if schedule is not None and len(schedule.points[0].lambdas_Ns_per_m) not in (1, dim):
+                raise ValueError(
+                    f"controller.schedule.points: give {dim} lambdas per point or one for all"
                 )
         return self
 

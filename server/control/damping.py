@@ -34,17 +34,26 @@ class DampingMatrix:
     """
 
     def __init__(self, lambdas: FloatArray, flow_speed_epsilon: float) -> None:
-        self._lambdas = np.asarray(lambdas, dtype=float).copy()
-        if self._lambdas.ndim != 1 or np.any(self._lambdas < 0.0):
-            raise ValueError(f"lambdas: need a vector of values ≥ 0, got {self._lambdas}")
+        values = np.asarray(lambdas, dtype=float)
+        if values.ndim != 1 or values.size == 0:
+            raise ValueError(f"lambdas: need a vector of values ≥ 0, got {values}")
         self._epsilon = float(flow_speed_epsilon)
-        dim = self._lambdas.size
-        orthogonal = self._lambdas[1:]
+        self._lambdas = np.zeros(values.size)
+        self._basis = np.eye(values.size)
+        self.set_lambdas(values)
+
+    def set_lambdas(self, lambdas: FloatArray) -> None:
+        """New eigenvalues, keeping the carried basis (so D stays continuous in its directions)."""
+        values = np.asarray(lambdas, dtype=float)
+        if values.shape != self._lambdas.shape or np.any(values < 0.0):
+            raise ValueError(f"lambdas: need {self._lambdas.size} values ≥ 0, got {values}")
+        self._lambdas = values.copy()
+        dim = values.size
+        orthogonal = values[1:]
         self._isotropic = dim == 1 or bool(np.ptp(orthogonal) == 0.0)
-        self._rest = float(orthogonal.mean()) if dim > 1 else float(self._lambdas[0])
-        self._along_excess = float(self._lambdas[0]) - self._rest  # λ_1 − λ̄
+        self._rest = float(orthogonal.mean()) if dim > 1 else float(values[0])
+        self._along_excess = float(values[0]) - self._rest  # λ_1 − λ̄
         self._rest_matrix = self._rest * np.eye(dim)
-        self._basis = np.eye(dim)
 
     @property
     def lambdas(self) -> FloatArray:

@@ -12,12 +12,43 @@ from __future__ import annotations
 
 import numpy as np
 
-from pds.protocol.task import LimitsSpec, OrientationSpec, PassiveDSControllerSpec, PostureSpec
+from pds.protocol.task import (
+    GainScheduleSpec,
+    LimitsSpec,
+    OrientationSpec,
+    PassiveDSControllerSpec,
+    PostureSpec,
+)
 from pds.server.control.damping import DampingMatrix
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
 from pds.server.control.robot_model import RobotKinematics
 from pds.server.control.tank import TankGates, TankParameters, flow_gates
-from pds.server.control.task_space import TaskForces, TaskSpaceController
+from pds.server.control.task_space import Command, TaskForces, TaskSpaceController
+
+# Least tank energy a gain schedule leaves untouched [J].
+_SCHEDULE_RESERVE_J = 1e-3
+
+
+class _Schedule:
+    """A `GainScheduleSpec`, ready to interpolate (np.interp per eigenvalue)."""
+
+    def __init__(self, spec: GainScheduleSpec, dim: int) -> None:
+        self._by_distance = spec.variable == "distance"
+        self._at = np.array([p.at for p in spec.points])
+        self._lambdas = np.array(
+            [np.broadcast_to(p.lambdas_Ns_per_m, (dim,)) for p in spec.points], dtype=float
+        )
+
+    def variable(self, position: FloatArray, elapsed_s: float, ds: DynamicalSystem) -> float:
+        if self._by_distance:
+            return float(np.linalg.norm(position - ds.attractor))
+        return elapsed_s
+
+    def lambdas_at(self, value: float) -> FloatArray:
+        return np.array(
+            [np.interp(value, self._at, column) for column in self._lambdas.T], dtype=float
+        )
+
 
 # Smallest width of the β switch in z [m²/s²], where f_R itself vanishes.
 _Z_BAND_FLOOR = 1e-8
@@ -59,6 +90,8 @@ class PassiveDSController(TaskSpaceController):
         self._lambdas = spec.lambdas(ds.dim)
         self._lambda_1 = float(self._lambdas[0])
         self._damping = DampingMatrix(self._lambdas, spec.flow_speed_epsilon_m_per_s)
+        self._schedule = _Schedule(spec.schedule, ds.dim) if spec.schedule is not None else None
+        self._activated_s: float | None = None
         self._value: DSValue | None = None
         self.last_gates = TankGates(1.0, 1.0, 1.0)
         self.last_z = 0.0
@@ -67,6 +100,52 @@ class PassiveDSController(TaskSpaceController):
     def ds(self) -> DynamicalSystem:
         """The DS being followed."""
         return self._ds
+
+    @property
+    def lambdas(self) -> FloatArray:
+        """λ_1..λ_N in force now [N·s/m] (a schedule moves them)."""
+        return self._lambdas.copy()
+
+    def compute(
+        self,
+        kin: RobotKinematics,
+        q: FloatArray,
+        dq: FloatArray,
+        gravity_potential_J: float,
+        time_s: float,
+    ) -> Command:
+        if self._activated_s is None:
+            self._activated_s = time_s
+        if self._schedule is not None:
+            self._follow_schedule(kin.position, time_s)
+        return super().compute(kin, q, dq, gravity_potential_J, time_s)
+
+    def _follow_schedule(self, position: FloatArray, time_s: float) -> None:
+        """Move the gains toward the schedule, λ_1 only as far as the tank can pay.
+
+        Raising λ_1 by Δ raises the storage by Δ·V_C(x), which the next settle pays from the
+        tank; so the rise is capped at what the tank holds beyond a small reserve. Lowering λ_1
+        releases storage and is always allowed.
+        """
+        if self._schedule is None or self._activated_s is None:
+            return
+        value = self._schedule.variable(position, time_s - self._activated_s, self._ds)
+        target = self._schedule.lambdas_at(value)
+        lambda_1 = target[0]
+        rise = lambda_1 - self._lambda_1
+        if rise > 0.0 and self._tank_params is not None:
+            potential = self._ds.evaluate(position).potential
+            # Keep the tank's empty band δ: below it the gates cut f_R, and each period's own
+            # small costs still need paying.
+            reserve = max(_SCHEDULE_RESERVE_J, self._tank_params.band_J)
+            affordable = max(self._tank_level - reserve, 0.0)
+            if rise * potential > affordable:
+                lambda_1 = self._lambda_1 + affordable / potential
+        target[0] = lambda_1
+        if not np.array_equal(target, self._lambdas):
+            self._lambdas = target
+            self._lambda_1 = float(lambda_1)
+            self._damping.set_lambdas(target)
 
     def _prepare(self, kin: RobotKinematics, time_s: float) -> float:
         self._value = self._ds.evaluate(kin.position)

@@ -90,6 +90,8 @@ def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
     changes: dict[str, Any] = {}
     if update.lambdas_Ns_per_m is not None:
         changes["lambdas_Ns_per_m"] = update.lambdas_Ns_per_m
+    if update.schedule is not None:
+        changes["schedule"] = update.schedule.model_dump()
     if update.capacity_J is not None:
         tank = controller.tank.model_dump()
         tank["capacity_J"] = update.capacity_J

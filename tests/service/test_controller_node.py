@@ -332,6 +332,9 @@ def test_gain_change_and_invalid_requests(peer: Peer) -> None:
     peer.wait_frames(2000)
     reply = peer.query("gains", {"lambdas_Ns_per_m": [30.0, 150.0, 150.0]})
     assert reply.ok, reply.detail
+    points = [{"at": 0.0, "lambdas_Ns_per_m": [30.0]}, {"at": 1.0, "lambdas_Ns_per_m": [45.0]}]
+    scheduled = peer.query("gains", {"schedule": {"variable": "time", "points": points}})
+    assert scheduled.ok, scheduled.detail
     for verb, body, expected in [
         ("gains", {"lambdas_Ns_per_m": [-1.0]}, "lambdas_Ns_per_m"),
         ("gains", {"capacity": 3.0}, "capacity"),
