@@ -311,6 +311,16 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_loop(args: argparse.Namespace) -> int:
+    from pds.server.runtime.bench_service import run_loop_benchmark
+
+    report = run_loop_benchmark(
+        seconds=args.seconds, record=None if args.no_record else Path(args.record)
+    )
+    print(json.dumps(report, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `pds` and its verbs."""
     parser = argparse.ArgumentParser(
@@ -426,6 +436,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     tick.add_argument("--no-record", action="store_true", help="print only")
     tick.set_defaults(handler=_bench)
+    loop = bench_kind.add_parser(
+        "loop", help="paced loop, idle and under API and subscriber load (real processes)"
+    )
+    loop.add_argument(
+        "--seconds", type=float, default=60.0, help="controller time per scenario [s]"
+    )
+    loop.add_argument(
+        "--record", default="docs/benchmarks.md", help="markdown file the figures are appended to"
+    )
+    loop.add_argument("--no-record", action="store_true", help="print only")
+    loop.set_defaults(handler=_bench_loop)
     return parser
 
 

@@ -1,0 +1,683 @@
+"""`pds bench loop`: the paced 1 kHz loop as real processes on loopback, idle and under load.
+
+Scenarios (each starts its own processes on free loopback ports, and stops them all at the end,
+also on error):
+
+1. idle: `pds controller --robot bench` alone, paced. Its `--timing-out` JSON gives the lateness
+   of each tick's start after its scheduled time (p50/p99/p99.9/max [µs]) and the deadline
+   misses.
+2. loaded: the same controller, plus `pds api` serving ~200 requests/s (GET status and GET state,
+   half each, from a thread pool in this process) and three subscriber processes taking the
+   full-rate `pds/bench/state` stream. Same pacing figures, the API's request latency, and the
+   ratio of loaded to idle p99 lateness.
+3. state latency (in the loaded run): one subscriber records `time.monotonic()` at each frame's
+   arrival; minus the tick's scheduled start (clock_origin + sequence·period, from the
+   controller's timing JSON; CLOCK_MONOTONIC is shared by the processes of one machine). This is
+   tick-scheduled-start → delivered in another process, so it includes the tick's own compute
+   time and its start lateness. After a tick more than a period late the loop resynchronises,
+   and every later tick starts later than clock_origin + k·period by the accumulated slip; the
+   slip is reported, and the latency is also given with it removed (an estimate).
+4. REST (a fresh controller and API): task submit → active (POST /v1/tasks then PUT
+   /v1/robots/bench/task, alternating two attractors 1 cm apart), and GET status under 50
+   concurrent clients.
+
+The other processes are started before the controller, so that their start-up (imports) does not
+fall in the controller's run; they join it through Zenoh's connect retry (up to a few seconds),
+which is reported (`loaded_full_load_after_s`).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime
+import http.client
+import json
+import os
+import secrets
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+ROBOT = "bench"
+LOAD_REQUESTS_PER_S = 200.0
+LOAD_THREADS = 4
+SUBSCRIBERS = 3
+SWITCHES = 20
+CONCURRENT_CLIENTS = 50
+REQUESTS_PER_CLIENT = 10
+READY_TIMEOUT_S = 60.0
+
+MISS_RATE_TARGET = 1e-3
+LATENESS_P99_TARGET_US = 200.0
+STATE_LATENCY_P99_TARGET_US = 1000.0
+UNCHANGED_RATIO = 1.2
+"""'API load leaves the loop's figures unchanged', read as: loaded p99 lateness within this
+factor of idle, and the loaded run itself within the miss and p99 targets."""
+
+
+# -- processes ---------------------------------------------------------------------------------
+
+
+def _free_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+class _Processes:
+    """The processes of one scenario; `stop_all` terminates (then kills) every one still up."""
+
+    def __init__(self, env: dict[str, str]) -> None:
+        self._env = env
+        self._running: list[tuple[str, subprocess.Popen[str]]] = []
+
+    def start(self, name: str, args: list[str]) -> subprocess.Popen[str]:
+        process = subprocess.Popen(
+            [sys.executable, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=self._env,
+        )
+        self._running.append((name, process))
+        return process
+
+    def stop_all(self) -> None:
+        for _name, process in reversed(self._running):
+            if process.poll() is None:
+                process.send_signal(signal.SIGTERM)
+        for _name, process in reversed(self._running):
+            try:
+                process.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                process.kill()
+                process.wait()
+            if process.stdout is not None:
+                process.stdout.close()
+        self._running.clear()
+
+
+@contextlib.contextmanager
+def _scenario(env: dict[str, str]) -> Iterator[_Processes]:
+    processes = _Processes(env)
+    try:
+        yield processes
+    finally:
+        processes.stop_all()
+
+
+def _wait_for_line(process: subprocess.Popen[str], marker: str, what: str) -> None:
+    assert process.stdout is not None
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        line = process.stdout.readline()
+        if marker in line:
+            threading.Thread(target=_drain, args=(process,), daemon=True).start()
+            return
+        if not line and process.poll() is not None:
+            raise RuntimeError(f"{what} exited with code {process.returncode} before it was ready")
+    raise RuntimeError(f"{what} was not ready within {READY_TIMEOUT_S:g} s")
+
+
+def _drain(process: subprocess.Popen[str]) -> None:
+    assert process.stdout is not None
+    with contextlib.suppress(ValueError, OSError):
+        for _line in process.stdout:
+            pass
+
+
+def _cli(*args: str) -> list[str]:
+    return ["-m", "pds.clients.cli", *args]
+
+
+def _controller_args(endpoint: str, seconds: float, timing: Path) -> list[str]:
+    return _cli(
+        "controller",
+        "--robot",
+        ROBOT,
+        "--listen",
+        endpoint,
+        "--seconds",
+        f"{seconds:g}",
+        "--timing-out",
+        str(timing),
+    )
+
+
+def _wait_exit(process: subprocess.Popen[str], timeout_s: float, what: str) -> None:
+    try:
+        code = process.wait(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        raise RuntimeError(f"{what} did not stop within {timeout_s:g} s") from None
+    if code != 0:
+        raise RuntimeError(f"{what} exited with code {code}")
+
+
+# -- HTTP --------------------------------------------------------------------------------------
+
+
+def _request(
+    connection: http.client.HTTPConnection,
+    method: str,
+    path: str,
+    body: dict[str, Any] | None = None,
+    token: str | None = None,
+) -> tuple[int, bytes]:
+    headers = {"Accept": "application/json"}
+    data = None
+    if body is not None:
+        data = json.dumps(body).encode()
+        headers["Content-Type"] = "application/json"
+    if token is not None:
+        headers["Authorization"] = f"Bearer {token}"
+    connection.request(method, path, body=data, headers=headers)
+    response = connection.getresponse()
+    return response.status, response.read()
+
+
+def _wait_for_robot(port: int, api: subprocess.Popen[str]) -> None:
+    """Until the API answers the robot's status (API up and joined to the controller)."""
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if api.poll() is not None:
+            raise RuntimeError(f"the API exited with code {api.returncode}")
+        try:
+            connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+            status, _ = _request(connection, "GET", f"/v1/robots/{ROBOT}/status")
+            connection.close()
+            if status == 200:
+                return
+        except OSError:
+            pass
+        time.sleep(0.05)
+    raise RuntimeError(f"the API did not reach robot {ROBOT!r} within {READY_TIMEOUT_S:g} s")
+
+
+def _wait_for_http(port: int, api: subprocess.Popen[str]) -> None:
+    deadline = time.monotonic() + READY_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if api.poll() is not None:
+            raise RuntimeError(f"the API exited with code {api.returncode}")
+        try:
+            connection = http.client.HTTPConnection("127.0.0.1", port, timeout=2)
+            status, _ = _request(connection, "GET", "/healthz")
+            connection.close()
+            if status == 200:
+                return
+        except OSError:
+            pass
+        time.sleep(0.1)
+    raise RuntimeError(f"the API did not answer /healthz within {READY_TIMEOUT_S:g} s")
+
+
+def _load(port: int, stop: threading.Event) -> dict[str, Any]:
+    """GET status / GET state, alternating, at LOAD_REQUESTS_PER_S over LOAD_THREADS threads
+    (each on its own schedule and keep-alive connection) until `stop`."""
+    interval = LOAD_THREADS / LOAD_REQUESTS_PER_S
+    latencies: list[list[float]] = [[] for _ in range(LOAD_THREADS)]
+    errors = [0] * LOAD_THREADS
+    error_kinds: dict[str, int] = {}
+    slowest_error_s = [0.0]
+    first_no_answer_s: list[float] = []
+    paths = (f"/v1/robots/{ROBOT}/status", f"/v1/robots/{ROBOT}/state")
+
+    def worker(index: int) -> None:
+        connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+        next_at = time.monotonic() + index * interval / LOAD_THREADS
+        count = 0
+        while not stop.is_set():
+            wait = next_at - time.monotonic()
+            if wait > 0 and stop.wait(wait):
+                break
+            next_at += interval
+            started = time.monotonic()
+            try:
+                status, _ = _request(connection, "GET", paths[(count + index) % 2])
+            except (OSError, http.client.HTTPException):
+                status = 0
+                connection.close()
+                connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
+            if status == 200:
+                latencies[index].append(time.monotonic() - started)
+            else:
+                errors[index] += 1
+                kind = f"{paths[(count + index) % 2].rsplit('/', 1)[1]} {status or 'no answer'}"
+                error_kinds[kind] = error_kinds.get(kind, 0) + 1
+                slowest_error_s[0] = max(slowest_error_s[0], time.monotonic() - started)
+                if not status:
+                    first_no_answer_s.append(started - load_started)
+            count += 1
+        connection.close()
+
+    threads = [threading.Thread(target=worker, args=(i,), daemon=True) for i in range(LOAD_THREADS)]
+    load_started = started = time.monotonic()
+    for thread in threads:
+        thread.start()
+    stop.wait()
+    for thread in threads:
+        thread.join(timeout=15)
+    elapsed = time.monotonic() - started
+    samples = np.concatenate([np.asarray(x) for x in latencies]) * 1e3
+    report: dict[str, Any] = {
+        "requests": int(samples.size),
+        "errors": sum(errors),
+        "error_kinds": error_kinds,
+        "slowest_error_s": round(slowest_error_s[0], 2),
+        "first_unanswered_request_after_s": (
+            round(min(first_no_answer_s), 2) if first_no_answer_s else None
+        ),
+        "rate_per_s": round((samples.size + sum(errors)) / max(elapsed, 1e-9), 1),
+    }
+    if samples.size:
+        p50, p99 = np.percentile(samples, [50, 99])
+        report |= {"p50_ms": round(float(p50), 2), "p99_ms": round(float(p99), 2)}
+    return report
+
+
+# -- subscriber process ------------------------------------------------------------------------
+
+
+def _subscriber_main(endpoint: str, out: Path) -> int:
+    """A process taking the full-rate state stream; on SIGTERM it writes (arrival, sequence)."""
+    from pds.protocol import keys
+    from pds.protocol.transport import open_session
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    arrivals: list[float] = []
+    sequences: list[int] = []
+    clock = time.monotonic
+
+    def on_state(sample: Any) -> None:
+        arrived = clock()
+        payload = sample.payload.to_bytes()
+        arrivals.append(arrived)
+        sequences.append(int.from_bytes(payload[16:24], "little"))
+
+    session = open_session([], [endpoint])
+    subscriber = session.declare_subscriber(keys.state(ROBOT), on_state)
+    print("subscriber ready", flush=True)
+    while not stop.wait(0.2):
+        pass
+    subscriber.undeclare()
+    session.close()
+    count = min(len(arrivals), len(sequences))
+    np.savez(
+        out,
+        arrival=np.asarray(arrivals[:count]),
+        sequence=np.asarray(sequences[:count], dtype=np.int64),
+    )
+    return 0
+
+
+def _state_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
+    with np.load(data) as loaded:
+        arrival, sequence = loaded["arrival"], loaded["sequence"]
+    ticks = int(timing["ticks"])
+    report: dict[str, Any] = {"frames": int(sequence.size)}
+    if not sequence.size:
+        return report | {"delivered_fraction": 0.0}
+    order = np.argsort(sequence, kind="stable")
+    arrival, sequence = arrival[order], sequence[order]
+    scheduled = timing["clock_origin_monotonic_s"] + sequence * timing["period_s"]
+    latency_us = 1e6 * (arrival - scheduled)
+    # After a tick more than a period late the loop resynchronises: every later tick starts that
+    # much after clock_origin + k·period. That slip only grows, so the smallest latency of the
+    # frames from k on bounds it (from above, by the fastest delivery). Latency above it is the
+    # delivery with the slips removed; it understates by about that fastest delivery.
+    later_min_us = np.minimum.accumulate(latency_us[::-1])[::-1]
+    above_us = latency_us - later_min_us
+    first = int(sequence.min())
+    p50, p99, p999 = np.percentile(latency_us, [50, 99, 99.9])
+    a50, a99 = np.percentile(above_us, [50, 99])
+    return report | {
+        "first_sequence": first,
+        "delivered_fraction": round(np.unique(sequence).size / max(ticks - first, 1), 5),
+        "latency_p50_us": round(float(p50), 1),
+        "latency_p99_us": round(float(p99), 1),
+        "latency_p999_us": round(float(p999), 1),
+        "latency_max_us": round(float(latency_us.max()), 1),
+        "min_latency_us": round(float(latency_us.min()), 1),
+        "schedule_slip_at_end_ms": round(float(later_min_us[-1]) / 1e3, 1),
+        "latency_above_later_min_p50_us": round(float(a50), 1),
+        "latency_above_later_min_p99_us": round(float(a99), 1),
+    }
+
+
+# -- scenarios ---------------------------------------------------------------------------------
+
+
+def _pacing(timing: dict[str, Any]) -> dict[str, Any]:
+    keys = (
+        "ticks",
+        "deadline_misses",
+        "miss_rate",
+        "lateness_p50_us",
+        "lateness_p99_us",
+        "lateness_p999_us",
+        "lateness_max_us",
+    )
+    return {key: timing.get(key) for key in keys}
+
+
+def _idle(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    timing_path = work / "idle_timing.json"
+    with _scenario(env) as processes:
+        controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
+        _wait_for_line(controller, "running", "the controller")
+        _wait_exit(controller, seconds + READY_TIMEOUT_S, "the idle controller")
+    return _pacing(json.loads(timing_path.read_text()))
+
+
+def _api_args(endpoint: str, port: int, work: Path, tag: str) -> list[str]:
+    return _cli(
+        "api", "--port", str(port), "--connect", endpoint, "--db", str(work / f"{tag}.sqlite3")
+    )
+
+
+def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    port = _free_port()
+    timing_path = work / "loaded_timing.json"
+    outputs = [work / f"subscriber{i}.npz" for i in range(SUBSCRIBERS)]
+    with _scenario(env) as processes:
+        api = processes.start("api", _api_args(endpoint, port, work, "loaded"))
+        subscribers = [
+            processes.start(
+                f"subscriber{i}",
+                [
+                    "-m",
+                    "pds.server.runtime.bench_service",
+                    "--subscribe",
+                    endpoint,
+                    str(out),
+                ],
+            )
+            for i, out in enumerate(outputs)
+        ]
+        for i, subscriber in enumerate(subscribers):
+            _wait_for_line(subscriber, "subscriber ready", f"subscriber {i}")
+        _wait_for_http(port, api)
+        controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
+        _wait_for_line(controller, "running", "the controller")
+        _wait_for_robot(port, api)
+        load_started = time.monotonic()
+        stop = threading.Event()
+        result: dict[str, Any] = {}
+        loader = threading.Thread(target=lambda: result.update(_load(port, stop)), daemon=True)
+        loader.start()
+        try:
+            _wait_exit(controller, seconds + READY_TIMEOUT_S, "the loaded controller")
+        finally:
+            stop.set()
+            loader.join(timeout=30)
+        for subscriber in subscribers:
+            subscriber.send_signal(signal.SIGTERM)
+        for i, subscriber in enumerate(subscribers):
+            _wait_exit(subscriber, 30, f"subscriber {i}")
+    timing = json.loads(timing_path.read_text())
+    streams = [_state_figures(out, timing) for out in outputs]
+    origin = timing["clock_origin_monotonic_s"]
+    first_frames = [s["first_sequence"] * timing["period_s"] for s in streams if s["frames"]]
+    return {
+        "pacing": _pacing(timing),
+        "api": result,
+        "load_started_after_s": round(load_started - origin, 2),
+        "subscribers_first_frame_after_s": [round(t, 2) for t in first_frames],
+        "state": streams[0],
+        "delivered_fraction_per_subscriber": [s["delivered_fraction"] for s in streams],
+    }
+
+
+def _switch_tasks() -> list[dict[str, Any]]:
+    from pds.clients.cli import _home_task
+
+    home = _home_task()
+    specs = []
+    for offset, name in ((0.01, "bench-near"), (0.0, "bench-home")):
+        spec = home.model_dump(mode="json")
+        spec["name"] = name
+        attractor = list(spec["ds"]["attractor"])
+        attractor[1] = round(attractor[1] + offset, 6)
+        spec["ds"]["attractor"] = attractor
+        specs.append(spec)
+    return specs
+
+
+def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    port = _free_port()
+    token = env["PDS_API_TOKEN"]
+    timing_path = work / "rest_timing.json"
+    with _scenario(env) as processes:
+        api = processes.start("api", _api_args(endpoint, port, work, "rest"))
+        _wait_for_http(port, api)
+        # Long enough for the measurements; stopped with SIGTERM once they are done.
+        controller = processes.start("controller", _controller_args(endpoint, 600, timing_path))
+        _wait_for_line(controller, "running", "the controller")
+        _wait_for_robot(port, api)
+
+        specs = _switch_tasks()
+        switch_ms: list[float] = []
+        refused = 0
+        connection = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+        for index in range(SWITCHES):
+            started = time.monotonic()
+            status, body = _request(
+                connection, "POST", "/v1/tasks", {"spec": specs[index % 2]}, token
+            )
+            if status not in (200, 201):
+                raise RuntimeError(f"POST /v1/tasks: {status}: {body[:200]!r}")
+            task_id = json.loads(body)["id"]
+            status, body = _request(
+                connection, "PUT", f"/v1/robots/{ROBOT}/task", {"task_id": task_id}, token
+            )
+            elapsed = time.monotonic() - started
+            if status == 200:
+                switch_ms.append(1e3 * elapsed)
+            else:
+                refused += 1
+            time.sleep(0.3)  # let the arm move toward the new attractor
+        connection.close()
+
+        barrier = threading.Barrier(CONCURRENT_CLIENTS)
+        latencies: list[list[float]] = [[] for _ in range(CONCURRENT_CLIENTS)]
+        errors = [0] * CONCURRENT_CLIENTS
+
+        def client(index: int) -> None:
+            http_connection = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+            barrier.wait(timeout=30)
+            for _ in range(REQUESTS_PER_CLIENT):
+                begun = time.monotonic()
+                try:
+                    code, _ = _request(http_connection, "GET", f"/v1/robots/{ROBOT}/status")
+                except (OSError, http.client.HTTPException):
+                    code = 0
+                    http_connection.close()
+                    http_connection = http.client.HTTPConnection("127.0.0.1", port, timeout=30)
+                if code == 200:
+                    latencies[index].append(1e3 * (time.monotonic() - begun))
+                else:
+                    errors[index] += 1
+            http_connection.close()
+
+        threads = [
+            threading.Thread(target=client, args=(i,), daemon=True)
+            for i in range(CONCURRENT_CLIENTS)
+        ]
+        for thread in threads:
+            thread.start()
+        for thread in threads:
+            thread.join(timeout=120)
+        controller.send_signal(signal.SIGTERM)
+        _wait_exit(controller, 30, "the REST controller")
+    timing = json.loads(timing_path.read_text())
+    status_ms = np.concatenate([np.asarray(x) for x in latencies])
+    report: dict[str, Any] = {"switches": SWITCHES, "switches_refused": refused}
+    if switch_ms:
+        p50, p99 = np.percentile(switch_ms, [50, 99])
+        report |= {"submit_to_active_p50_ms": round(float(p50), 2)}
+        report |= {"submit_to_active_p99_ms": round(float(p99), 2)}
+    report["concurrent_clients"] = CONCURRENT_CLIENTS
+    report["status_requests"] = int(status_ms.size)
+    report["status_errors"] = sum(errors)
+    if status_ms.size:
+        p50, p99 = np.percentile(status_ms, [50, 99])
+        report |= {"status_p50_ms": round(float(p50), 2), "status_p99_ms": round(float(p99), 2)}
+    report["controller_deadline_misses"] = timing["deadline_misses"]
+    report["controller_ticks"] = timing["ticks"]
+    return report
+
+
+# -- the benchmark -----------------------------------------------------------------------------
+
+
+def _verdicts(report: dict[str, Any]) -> dict[str, bool]:
+    idle, loaded = report["idle"], report["loaded"]["pacing"]
+    state = report["loaded"]["state"]
+
+    def within(pacing: dict[str, Any]) -> bool:
+        return bool(
+            pacing["miss_rate"] < MISS_RATE_TARGET
+            and pacing["lateness_p99_us"] < LATENESS_P99_TARGET_US
+        )
+
+    load_achieved = report["loaded"]["api"].get("rate_per_s", 0.0) >= 0.9 * LOAD_REQUESTS_PER_S
+    return {
+        "api_load_achieved": load_achieved,
+        "idle_misses_and_p99": within(idle),
+        "loaded_misses_and_p99": within(loaded),
+        "api_load_leaves_loop_unchanged": load_achieved
+        and within(loaded)
+        and report["loaded_to_idle_p99_lateness_ratio"] <= UNCHANGED_RATIO,
+        "state_latency_p99": state.get("latency_p99_us", float("inf"))
+        < STATE_LATENCY_P99_TARGET_US,
+        "state_latency_p99_slip_removed": state.get("latency_above_later_min_p99_us", float("inf"))
+        < STATE_LATENCY_P99_TARGET_US,
+    }
+
+
+def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
+    """Run the scenarios (`seconds` of controller time each for idle and loaded), append a
+    section to `record` (markdown) and return the figures."""
+    from pds.server.runtime.bench import _machine
+
+    env = dict(os.environ)
+    env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)
+    report: dict[str, Any] = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "seconds_per_scenario": seconds,
+    }
+    with tempfile.TemporaryDirectory(prefix="pds-bench-loop-") as folder:
+        work = Path(folder)
+        report["idle"] = _idle(seconds, env, work)
+        report["loaded"] = _loaded(seconds, env, work)
+        report["rest"] = _rest(env, work)
+    idle_p99 = report["idle"]["lateness_p99_us"]
+    loaded_p99 = report["loaded"]["pacing"]["lateness_p99_us"]
+    report["loaded_to_idle_p99_lateness_ratio"] = round(loaded_p99 / max(idle_p99, 1e-9), 2)
+    report["targets_met"] = _verdicts(report)
+    report["machine"] = _machine()
+    if record is not None:
+        _append_record(record, report)
+    return report
+
+
+def _append_record(path: Path, report: dict[str, Any]) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    header = "" if path.exists() else "# Benchmarks\n\nFigures appended by `pds bench`.\n"
+    machine = report["machine"]
+    idle, loaded = report["idle"], report["loaded"]
+    pacing, api, state, rest = loaded["pacing"], loaded["api"], loaded["state"], report["rest"]
+    met = report["targets_met"]
+
+    def verdict(key: str) -> str:
+        return "met" if met[key] else "not met"
+
+    def row(name: str, idle_value: Any, loaded_value: Any) -> str:
+        return f"| {name} | {idle_value} | {loaded_value} |\n"
+
+    pacing_rows = "".join(
+        row(key, idle[key], pacing[key])
+        for key in (
+            "ticks",
+            "deadline_misses",
+            "miss_rate",
+            "lateness_p50_us",
+            "lateness_p99_us",
+            "lateness_p999_us",
+            "lateness_max_us",
+        )
+    )
+    section = (
+        f"\n## `pds bench loop`, {report['date']}\n\n"
+        f"Machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}, "
+        f"Python {machine['python']}, numpy {machine['numpy']}, mujoco {machine['mujoco']}, "
+        f"pinocchio {machine['pin']}. {report['seconds_per_scenario']:g} s of controller time "
+        "per scenario; every part a separate process on loopback.\n\n"
+        "Targets:\n\n"
+        f"- misses < {100 * MISS_RATE_TARGET:g} % and p99 lateness < "
+        f"{LATENESS_P99_TARGET_US:g} µs: idle {verdict('idle_misses_and_p99')}, loaded "
+        f"{verdict('loaded_misses_and_p99')};\n"
+        f"- API load leaves the loop's figures unchanged (read as: the load achieved, at least "
+        f"90 % of {LOAD_REQUESTS_PER_S:g} requests/s: {verdict('api_load_achieved')}; loaded "
+        f"within the targets above; loaded p99 ≤ {UNCHANGED_RATIO:g} × idle p99): "
+        f"{verdict('api_load_leaves_loop_unchanged')} (ratio "
+        f"{report['loaded_to_idle_p99_lateness_ratio']});\n"
+        f"- state latency p99 < {STATE_LATENCY_P99_TARGET_US / 1000:g} ms: "
+        f"{verdict('state_latency_p99')} ({state.get('latency_p99_us')} µs); with the "
+        f"schedule's slip removed (below): {verdict('state_latency_p99_slip_removed')} "
+        f"({state.get('latency_above_later_min_p99_us')} µs).\n\n"
+        "Pacing: lateness of each tick's start after its scheduled time; a miss is a tick whose "
+        "work ends after the next tick's scheduled start (`controller_node.py`).\n\n"
+        f"| figure | idle | loaded |\n|---|---|---|\n{pacing_rows}\n"
+        f"Load: `pds api` at {api.get('rate_per_s')} requests/s (GET status and GET state, "
+        f"{LOAD_THREADS} threads) and {SUBSCRIBERS} subscriber processes on the full-rate "
+        f"state stream. API latency p50 {api.get('p50_ms')} ms, p99 {api.get('p99_ms')} ms "
+        f"({api.get('requests')} requests, {api.get('errors')} errors: "
+        f"{api.get('error_kinds')}; the first request left unanswered (10 s timeout) was sent "
+        f"{api.get('first_unanswered_request_after_s')} s into the load). The load began "
+        f"{loaded['load_started_after_s']} s into the controller's run, the subscribers' first "
+        f"frames at {loaded['subscribers_first_frame_after_s']} s (Zenoh's connect retry).\n\n"
+        "State latency (one subscriber): arrival in the subscriber process minus the tick's "
+        "scheduled start, on the shared CLOCK_MONOTONIC. It includes the tick's start lateness "
+        f"and its compute time. p50 {state.get('latency_p50_us')} µs, p99 "
+        f"{state.get('latency_p99_us')} µs, p99.9 {state.get('latency_p999_us')} µs, max "
+        f"{state.get('latency_max_us')} µs; delivered {state.get('delivered_fraction')} of the "
+        "frames published after its first (per subscriber: "
+        f"{loaded['delivered_fraction_per_subscriber']}). Caveat: after a tick more than one "
+        "period late the loop resynchronises, so later ticks start after clock_origin + "
+        "k·period by the accumulated slip, and the figures above include it (slip at the end "
+        f"≈ {state.get('schedule_slip_at_end_ms')} ms, smallest latency "
+        f"{state.get('min_latency_us')} µs). With the slip removed (latency above the smallest "
+        "latency of the frames after it; understates by about the fastest delivery): p50 "
+        f"{state.get('latency_above_later_min_p50_us')} µs, p99 "
+        f"{state.get('latency_above_later_min_p99_us')} µs.\n\n"
+        f"REST (fresh controller and API, no other load): task submit → active (POST /v1/tasks "
+        f"then PUT /v1/robots/{ROBOT}/task, {rest['switches']} switches between attractors 1 cm "
+        f"apart, {rest['switches_refused']} refused): p50 {rest.get('submit_to_active_p50_ms')} "
+        f"ms, p99 {rest.get('submit_to_active_p99_ms')} ms. GET status with "
+        f"{rest['concurrent_clients']} concurrent clients × {REQUESTS_PER_CLIENT}: p50 "
+        f"{rest.get('status_p50_ms')} ms, p99 {rest.get('status_p99_ms')} ms "
+        f"({rest['status_errors']} errors); the controller missed "
+        f"{rest['controller_deadline_misses']} of {rest['controller_ticks']} deadlines meanwhile.\n"
+    )
+    with path.open("a") as stream:
+        stream.write(header + section)
+
+
+if __name__ == "__main__":
+    if len(sys.argv) == 4 and sys.argv[1] == "--subscribe":
+        sys.exit(_subscriber_main(sys.argv[2], Path(sys.argv[3])))
+    sys.exit("usage: python -m pds.server.runtime.bench_service --subscribe ENDPOINT OUT.npz")
