@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import contextlib
+import socket
+import subprocess
+import sys
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -37,3 +41,52 @@ def simulate(robot: RobotModel) -> Simulate:
         return run_lockstep(spec, perturbation, seconds, MujocoBackend(), robot)
 
     return run
+
+
+def free_port() -> int:
+    """A TCP port free on loopback now."""
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def stop_process(process: subprocess.Popen[Any]) -> None:
+    """SIGTERM, then SIGKILL if it does not stop within 10 s."""
+    process.terminate()
+    try:
+        process.wait(timeout=10)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+
+
+@contextlib.contextmanager
+def running_controller(robot: str, task: Path) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+    """A `pds controller` process listening on a free loopback port, until the block ends:
+    (its Zenoh endpoint, the process)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "controller",
+            "--robot",
+            robot,
+            "--task",
+            str(task),
+            "--listen",
+            endpoint,
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None
+        ready = process.stdout.readline()
+        assert "running" in ready, process.stderr.read() if process.stderr else ready
+        yield endpoint, process
+    finally:
+        stop_process(process)

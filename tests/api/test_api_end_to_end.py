@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 import time
@@ -18,7 +17,7 @@ import pytest
 from pds.protocol import keys
 from pds.protocol.state_wire import encode_wrench
 from pds.protocol.transport import open_session
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, free_port, running_controller, stop_process
 
 ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
@@ -31,22 +30,6 @@ SPEC = {
         "attractor": [0.5, 0.0, 0.4],
     }
 }
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def _stop(process: subprocess.Popen[Any]) -> None:
-    process.terminate()
-    try:
-        process.wait(timeout=10)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
 
 
 def _eventually(probe: Callable[[], Any], what: str, timeout_s: float = 15.0) -> Any:
@@ -62,37 +45,14 @@ def _eventually(probe: Callable[[], Any], what: str, timeout_s: float = 15.0) ->
 
 @pytest.fixture
 def controller_endpoint() -> Iterator[str]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "controller",
-            "--robot",
-            ROBOT,
-            "--task",
-            str(TASK),
-            "--listen",
-            endpoint,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    try:
-        assert process.stdout is not None
-        ready = process.stdout.readline()
-        assert "running" in ready, process.stderr.read() if process.stderr else ready
+    with running_controller(ROBOT, TASK) as (endpoint, _process):
         yield endpoint
-    finally:
-        _stop(process)
 
 
 @pytest.fixture
 def api(controller_endpoint: str, tmp_path: Path) -> Iterator[httpx.Client]:
     """A `pds api` process connected to the controller, and an HTTP client of it."""
-    port = _free_port()
+    port = free_port()
     # Files, not pipes: uvicorn logs every request, and a full pipe would stall the server.
     with (tmp_path / "api.log").open("w") as log:
         process = subprocess.Popen(
@@ -125,7 +85,7 @@ def api(controller_endpoint: str, tmp_path: Path) -> Iterator[httpx.Client]:
             _eventually(healthy, "/healthz", timeout_s=30.0)
             yield client
     finally:
-        _stop(process)
+        stop_process(process)
     log_text = (tmp_path / "api.log").read_text()
     assert f"pds api: serving http://127.0.0.1:{port}" in log_text
     assert "pds api: token" not in log_text  # given in PDS_API_TOKEN: never printed
@@ -212,7 +172,7 @@ def test_a_robot_without_a_controller_is_503_quickly(api: httpx.Client) -> None:
 
 
 def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> None:
-    port = _free_port()
+    port = free_port()
     environment = {k: v for k, v in os.environ.items() if k != "PDS_API_TOKEN"}
     log_path = tmp_path / "api.log"
     with log_path.open("w") as log:
@@ -250,7 +210,7 @@ def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> 
             )
             assert response.status_code == 201, response.text
     finally:
-        _stop(process)
+        stop_process(process)
     assert (tmp_path / ".pds" / "api.sqlite3").is_file()  # the default database, under the cwd
 
 

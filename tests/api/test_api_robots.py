@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 import time
 from collections.abc import Iterator
 
@@ -13,6 +12,7 @@ from pds.protocol import keys
 from pds.protocol.transport import open_session
 from tests.api.conftest import MakeApp
 from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
+from tests.conftest import free_port
 
 
 def test_robots_are_listed(client: TestClient, fake_gateway: FakeGateway) -> None:
@@ -225,7 +225,7 @@ def test_without_a_controller_routes_answer_503_at_once(lonely_client: TestClien
 
 
 def test_a_controller_that_never_replies_is_503_after_the_timeout(make_app: MakeApp) -> None:
-    port = _free_port()
+    port = free_port()
     silent = open_session(listen=[f"tcp/127.0.0.1:{port}"], connect=[])
     held: list[object] = []  # keeping the queries unanswered, as a stuck controller would
     queryable = silent.declare_queryable(keys.control("arm1", "status"), held.append)
@@ -247,9 +247,3 @@ def test_a_controller_that_never_replies_is_503_after_the_timeout(make_app: Make
     finally:
         queryable.undeclare()
         silent.close()
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])

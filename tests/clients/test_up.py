@@ -4,18 +4,13 @@ from __future__ import annotations
 
 import json
 import signal
-import socket
 import subprocess
 import sys
 import time
 import urllib.request
 from pathlib import Path
 
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
+from tests.conftest import free_port
 
 
 def _get(url: str) -> dict:
@@ -24,7 +19,7 @@ def _get(url: str) -> dict:
 
 
 def test_up_serves_the_api_with_the_robot_and_stops_cleanly(tmp_path: Path) -> None:
-    api_port, zenoh_port = _free_port(), _free_port()
+    api_port, zenoh_port = free_port(), free_port()
     process = subprocess.Popen(
         [
             sys.executable,

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import socket
 import subprocess
 import sys
 import textwrap
@@ -19,16 +18,10 @@ from pds.protocol.commands import ControlReply
 from pds.protocol.state_wire import StateFrame, decode_state, encode_wrench
 from pds.protocol.transport import open_session
 from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, running_controller
 
 ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
-
-
-def _free_port() -> int:
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
 
 
 class Peer:
@@ -77,34 +70,8 @@ class Peer:
 
 @pytest.fixture
 def controller() -> Iterator[tuple[str, subprocess.Popen[str]]]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "controller",
-            "--robot",
-            ROBOT,
-            "--task",
-            str(TASK),
-            "--listen",
-            endpoint,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
-    assert process.stdout is not None
-    ready = process.stdout.readline()
-    assert "running" in ready, process.stderr.read() if process.stderr else ready
-    yield endpoint, process
-    process.terminate()
-    try:
-        process.wait(timeout=10)
-    finally:
-        if process.poll() is None:
-            process.kill()
+    with running_controller(ROBOT, TASK) as running:
+        yield running
 
 
 @pytest.fixture
