@@ -184,39 +184,23 @@ def _request(
     return response.status, response.read()
 
 
-def _wait_for_robot(port: int, api: subprocess.Popen[str]) -> None:
-    """Until the API answers the robot's status (API up and joined to the controller)."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if api.poll() is not None:
-            raise RuntimeError(f"the API exited with code {api.returncode}")
-        try:
-            connection = http.client.HTTPConnection("127.0.0.1", port, timeout=10)
-            status, _ = _request(connection, "GET", f"/v1/robots/{ROBOT}/status")
-            connection.close()
-            if status == 200:
-                return
-        except OSError:
-            pass
-        time.sleep(0.05)
-    raise RuntimeError(f"the API did not reach robot {ROBOT!r} within {READY_TIMEOUT_S:g} s")
-
-
-def _wait_for_http(port: int, api: subprocess.Popen[str]) -> None:
+def _wait_for_ok(port: int, api: subprocess.Popen[str], path: str) -> None:
+    """Until the API answers GET `path` with 200 (for /v1/robots/<robot>/status: up and joined
+    to the controller)."""
     deadline = time.monotonic() + READY_TIMEOUT_S
     while time.monotonic() < deadline:
         if api.poll() is not None:
             raise RuntimeError(f"the API exited with code {api.returncode}")
         try:
             connection = http.client.HTTPConnection("127.0.0.1", port, timeout=2)
-            status, _ = _request(connection, "GET", "/healthz")
+            status, _ = _request(connection, "GET", path)
             connection.close()
             if status == 200:
                 return
         except OSError:
-            pass
-        time.sleep(0.1)
-    raise RuntimeError(f"the API did not answer /healthz within {READY_TIMEOUT_S:g} s")
+            pass  # not listening yet
+        time.sleep(0.05)
+    raise RuntimeError(f"the API did not answer {path} within {READY_TIMEOUT_S:g} s")
 
 
 def _load(port: int, stop: threading.Event) -> dict[str, Any]:
@@ -408,10 +392,10 @@ def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
         ]
         for i, subscriber in enumerate(subscribers):
             _wait_for_line(subscriber, "subscriber ready", f"subscriber {i}")
-        _wait_for_http(port, api)
+        _wait_for_ok(port, api, "/healthz")
         controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
         _wait_for_line(controller, "running", "the controller")
-        _wait_for_robot(port, api)
+        _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
         load_started = time.monotonic()
         stop = threading.Event()
         result: dict[str, Any] = {}
@@ -462,11 +446,11 @@ def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
     timing_path = work / "rest_timing.json"
     with _scenario(env) as processes:
         api = processes.start("api", _api_args(endpoint, port, work, "rest"))
-        _wait_for_http(port, api)
+        _wait_for_ok(port, api, "/healthz")
         # Long enough for the measurements; stopped with SIGTERM once they are done.
         controller = processes.start("controller", _controller_args(endpoint, 600, timing_path))
         _wait_for_line(controller, "running", "the controller")
-        _wait_for_robot(port, api)
+        _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
 
         specs = _switch_tasks()
         switch_ms: list[float] = []

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
+import pinocchio as pin
 import zenoh
 from pydantic import TypeAdapter, ValidationError
 
@@ -322,7 +323,7 @@ class ControllerNode:
                 )
             self._backend.apply_external_wrench(np.zeros(6))
         except BackendError:
-            pass
+            pass  # the backend refuses even the hold: nothing more can be commanded
 
     # -- control requests ---------------------------------------------------------------------
 
@@ -570,18 +571,6 @@ class ControllerNode:
 
 
 def _quaternion_wxyz(rotation: FloatArray) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a rotation matrix (Shepperd's method, numerically stable)."""
-    m = rotation
-    trace = m[0, 0] + m[1, 1] + m[2, 2]
-    if trace > 0.0:
-        s = 2.0 * np.sqrt(trace + 1.0)
-        return (0.25 * s, (m[2, 1] - m[1, 2]) / s, (m[0, 2] - m[2, 0]) / s, (m[1, 0] - m[0, 1]) / s)
-    i = int(np.argmax(np.diag(m)))
-    j, k = (i + 1) % 3, (i + 2) % 3
-    s = 2.0 * np.sqrt(1.0 + m[i, i] - m[j, j] - m[k, k])
-    q = [0.0, 0.0, 0.0, 0.0]
-    q[0] = (m[k, j] - m[j, k]) / s
-    q[i + 1] = 0.25 * s
-    q[j + 1] = (m[j, i] + m[i, j]) / s
-    q[k + 1] = (m[k, i] + m[i, k]) / s
-    return (q[0], q[1], q[2], q[3])
+    """(w, x, y, z) of a rotation matrix."""
+    quaternion = pin.Quaternion(rotation)
+    return (quaternion.w, quaternion.x, quaternion.y, quaternion.z)
