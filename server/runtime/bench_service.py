@@ -10,16 +10,19 @@ also on error):
    half each, from a thread pool in this process) and three subscriber processes taking the
    full-rate `pds/bench/state` stream. Same pacing figures, the API's request latency, and the
    ratio of loaded to idle p99 lateness.
+0. floor: the controller's pacer (`pds.server.service.pacing`) with no work between ticks, in
+   a process of its own: what this machine's scheduler alone costs, measured in the same run.
 3. state latency (in the loaded run): one subscriber records `time.monotonic()` at each frame's
-   arrival; minus the tick's scheduled start (clock_origin + sequence·period, from the
-   controller's timing JSON; CLOCK_MONOTONIC is shared by the processes of one machine). This is
-   tick-scheduled-start → delivered in another process, so it includes the tick's own compute
-   time and its start lateness. After a tick more than a period late the loop resynchronises,
-   and every later tick starts later than clock_origin + k·period by the accumulated slip; the
-   slip is reported, and the latency is also given with it removed (an estimate).
+   arrival; minus the tick's scheduled start (from the controller's timing JSON: its origin and
+   its resynchronisations after late ticks; CLOCK_MONOTONIC is shared by the processes of one
+   machine). This is tick-scheduled-start → delivered in another process, so it includes the
+   tick's own compute time and its start lateness.
 4. REST (a fresh controller and API): task submit → active (POST /v1/tasks then PUT
    /v1/robots/bench/task, alternating two attractors 1 cm apart), and GET status under 50
    concurrent clients.
+5. force command → applied torque (a fresh controller): another process flips a force over a
+   perturbation session and takes the full-rate state; per flip, the first tick whose applied
+   wrench has the new sign, counted in ticks after the tick running when the flip was sent.
 
 The other processes are started before the controller, so that their start-up (imports) does not
 fall in the controller's run; they join it through Zenoh's connect retry (up to a few seconds),
@@ -33,6 +36,7 @@ import datetime
 import http.client
 import json
 import os
+import queue
 import secrets
 import signal
 import socket
@@ -51,6 +55,10 @@ ROBOT = "bench"
 LOAD_REQUESTS_PER_S = 200.0
 LOAD_THREADS = 4
 SUBSCRIBERS = 3
+FORCE_FLIPS = 100
+FORCE_FLIP_INTERVAL_S = 0.02
+FORCE_PROBE_N = 5.0
+_SELF = ["-m", "pds.server.runtime.bench_service"]
 SWITCHES = 20
 CONCURRENT_CLIENTS = 50
 REQUESTS_PER_CLIENT = 10
@@ -73,21 +81,56 @@ def _free_port() -> int:
         return int(probe.getsockname()[1])
 
 
+class _Child(subprocess.Popen[str]):
+    """A process whose stdout is read from the start by a thread of its own.
+
+    A pipe nobody reads fills after ~64 KiB and then blocks the child's next write: `pds api`
+    logs every request to stdout, so an unread pipe froze it a few seconds into the loaded run.
+    """
+
+    def __init__(self, args: list[str], env: dict[str, str]) -> None:
+        super().__init__(
+            [sys.executable, *args],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.DEVNULL,
+            text=True,
+            env=env,
+        )
+        self.lines: queue.Queue[str | None] = queue.Queue()
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        assert self.stdout is not None
+        with contextlib.suppress(ValueError, OSError):
+            for line in self.stdout:
+                self.lines.put(line)
+        self.lines.put(None)  # end of output
+
+    def wait_for_line(self, marker: str, what: str) -> None:
+        """Until a line containing `marker`; RuntimeError if the child exits or is too slow."""
+        deadline = time.monotonic() + READY_TIMEOUT_S
+        while (left := deadline - time.monotonic()) > 0:
+            try:
+                line = self.lines.get(timeout=left)
+            except queue.Empty:
+                break
+            if line is None:
+                self.wait(timeout=READY_TIMEOUT_S)
+                raise RuntimeError(f"{what} exited with code {self.returncode} before it was ready")
+            if marker in line:
+                return
+        raise RuntimeError(f"{what} was not ready within {READY_TIMEOUT_S:g} s")
+
+
 class _Processes:
     """The processes of one scenario; `stop_all` terminates (then kills) every one still up."""
 
     def __init__(self, env: dict[str, str]) -> None:
         self._env = env
-        self._running: list[tuple[str, subprocess.Popen[str]]] = []
+        self._running: list[tuple[str, _Child]] = []
 
-    def start(self, name: str, args: list[str]) -> subprocess.Popen[str]:
-        process = subprocess.Popen(
-            [sys.executable, *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            env=self._env,
-        )
+    def start(self, name: str, args: list[str]) -> _Child:
+        process = _Child(args, self._env)
         self._running.append((name, process))
         return process
 
@@ -101,8 +144,6 @@ class _Processes:
             except subprocess.TimeoutExpired:
                 process.kill()
                 process.wait()
-            if process.stdout is not None:
-                process.stdout.close()
         self._running.clear()
 
 
@@ -113,26 +154,6 @@ def _scenario(env: dict[str, str]) -> Iterator[_Processes]:
         yield processes
     finally:
         processes.stop_all()
-
-
-def _wait_for_line(process: subprocess.Popen[str], marker: str, what: str) -> None:
-    assert process.stdout is not None
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if marker in line:
-            threading.Thread(target=_drain, args=(process,), daemon=True).start()
-            return
-        if not line and process.poll() is not None:
-            raise RuntimeError(f"{what} exited with code {process.returncode} before it was ready")
-    raise RuntimeError(f"{what} was not ready within {READY_TIMEOUT_S:g} s")
-
-
-def _drain(process: subprocess.Popen[str]) -> None:
-    assert process.stdout is not None
-    with contextlib.suppress(ValueError, OSError):
-        for _line in process.stdout:
-            pass
 
 
 def _cli(*args: str) -> list[str]:
@@ -212,6 +233,7 @@ def _load(port: int, stop: threading.Event) -> dict[str, Any]:
     error_kinds: dict[str, int] = {}
     slowest_error_s = [0.0]
     first_no_answer_s: list[float] = []
+    error_at_s: list[float] = []
     paths = (f"/v1/robots/{ROBOT}/status", f"/v1/robots/{ROBOT}/state")
 
     def worker(index: int) -> None:
@@ -237,6 +259,7 @@ def _load(port: int, stop: threading.Event) -> dict[str, Any]:
                 kind = f"{paths[(count + index) % 2].rsplit('/', 1)[1]} {status or 'no answer'}"
                 error_kinds[kind] = error_kinds.get(kind, 0) + 1
                 slowest_error_s[0] = max(slowest_error_s[0], time.monotonic() - started)
+                error_at_s.append(started)
                 if not status:
                     first_no_answer_s.append(started - load_started)
             count += 1
@@ -256,6 +279,7 @@ def _load(port: int, stop: threading.Event) -> dict[str, Any]:
         "errors": sum(errors),
         "error_kinds": error_kinds,
         "slowest_error_s": round(slowest_error_s[0], 2),
+        "error_times_monotonic_s": error_at_s,
         "first_unanswered_request_after_s": (
             round(min(first_no_answer_s), 2) if first_no_answer_s else None
         ),
@@ -305,25 +329,18 @@ def _subscriber_main(endpoint: str, out: Path) -> int:
 
 
 def _state_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
+    from pds.server.service.pacing import scheduled_start
+
     with np.load(data) as loaded:
         arrival, sequence = loaded["arrival"], loaded["sequence"]
     ticks = int(timing["ticks"])
     report: dict[str, Any] = {"frames": int(sequence.size)}
     if not sequence.size:
         return report | {"delivered_fraction": 0.0}
-    order = np.argsort(sequence, kind="stable")
-    arrival, sequence = arrival[order], sequence[order]
-    scheduled = timing["clock_origin_monotonic_s"] + sequence * timing["period_s"]
-    latency_us = 1e6 * (arrival - scheduled)
-    # After a tick more than a period late the loop resynchronises: every later tick starts that
-    # much after clock_origin + k·period. That slip only grows, so the smallest latency of the
-    # frames from k on bounds it (from above, by the fastest delivery). Latency above it is the
-    # delivery with the slips removed; it understates by about that fastest delivery.
-    later_min_us = np.minimum.accumulate(latency_us[::-1])[::-1]
-    above_us = latency_us - later_min_us
+    # Each tick's scheduled start, resynchronisations included (the controller's timing report).
+    latency_us = 1e6 * (arrival - scheduled_start(timing, sequence))
     first = int(sequence.min())
     p50, p99, p999 = np.percentile(latency_us, [50, 99, 99.9])
-    a50, a99 = np.percentile(above_us, [50, 99])
     return report | {
         "first_sequence": first,
         "delivered_fraction": round(np.unique(sequence).size / max(ticks - first, 1), 5),
@@ -332,10 +349,83 @@ def _state_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
         "latency_p999_us": round(float(p999), 1),
         "latency_max_us": round(float(latency_us.max()), 1),
         "min_latency_us": round(float(latency_us.min()), 1),
-        "schedule_slip_at_end_ms": round(float(later_min_us[-1]) / 1e3, 1),
-        "latency_above_later_min_p50_us": round(float(a50), 1),
-        "latency_above_later_min_p99_us": round(float(a99), 1),
     }
+
+
+def _force_probe_main(endpoint: str, out: Path) -> int:
+    """Opens a perturbation session and flips a 5 N force along x every 20 ms, FORCE_FLIPS
+    times, while taking the full-rate state; writes when each flip was sent and every frame's
+    (arrival, sequence, applied fx)."""
+    from pds.clients.robot_link import RobotLink
+    from pds.protocol import keys
+    from pds.protocol.commands import SessionLimits
+    from pds.protocol.state_wire import decode_state
+
+    arrivals: list[tuple[float, int, float]] = []
+
+    def on_state(sample: Any) -> None:
+        arrived = time.monotonic()
+        frame = decode_state(sample.payload.to_bytes())
+        arrivals.append((arrived, frame.sequence, float(frame.external_wrench[0])))
+
+    sent: list[tuple[float, float]] = []
+    with RobotLink.connect(ROBOT, [endpoint]) as link:
+        subscriber = link.session.declare_subscriber(keys.state(ROBOT), on_state)
+        with link.open_perturbation(SessionLimits(max_force_N=10.0)) as session:
+            for flip in range(FORCE_FLIPS):
+                sign = 1.0 if flip % 2 == 0 else -1.0
+                sent.append((time.monotonic(), sign))
+                session.send((sign * FORCE_PROBE_N, 0.0, 0.0, 0.0, 0.0, 0.0))
+                time.sleep(FORCE_FLIP_INTERVAL_S)
+        subscriber.undeclare()
+    frames = np.asarray(arrivals, dtype=float).reshape(-1, 3)
+    np.savez(out, sent=np.asarray(sent, dtype=float), frames=frames)
+    return 0
+
+
+def _force_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
+    """Per flip: the first tick that applies the new sign, in ticks after the tick running when
+    it was sent, and its scheduled start minus the send time [ms]."""
+    from pds.server.service.pacing import scheduled_start
+
+    with np.load(data) as loaded:
+        sent, frames = loaded["sent"], loaded["frames"]
+    order = np.argsort(frames[:, 1], kind="stable")
+    sequence = frames[order, 1].astype(np.int64)
+    applied_fx = frames[order, 2]
+    starts = scheduled_start(timing, sequence)
+    ticks_after: list[int] = []
+    delays_ms: list[float] = []
+    for sent_s, sign in sent:
+        running = np.nonzero(starts <= sent_s)[0]
+        applying = np.nonzero((starts > sent_s) & (np.sign(applied_fx) == sign))[0]
+        if not running.size or not applying.size:
+            continue
+        first = applying[0]
+        ticks_after.append(int(sequence[first] - sequence[running[-1]]))
+        delays_ms.append(1e3 * float(starts[first] - sent_s))
+    report: dict[str, Any] = {"flips": int(sent.shape[0]), "flips_seen": len(ticks_after)}
+    if ticks_after:
+        counts = np.asarray(ticks_after)
+        t50, t99 = np.percentile(counts, [50, 99])
+        d50, d99 = np.percentile(delays_ms, [50, 99])
+        report |= {
+            "ticks_p50": float(t50),
+            "ticks_p99": float(t99),
+            "ticks_max": int(counts.max()),
+            "within_two_ticks_fraction": round(float(np.mean(counts <= 2)), 4),
+            "send_to_applied_p50_ms": round(float(d50), 3),
+            "send_to_applied_p99_ms": round(float(d99), 3),
+        }
+    return report
+
+
+def _floor_main(seconds: float, out: Path) -> int:
+    """The controller's pacer with no work between ticks: what the machine alone costs."""
+    from pds.server.service.pacing import run_bare
+
+    out.write_text(json.dumps(run_bare(seconds)) + "\n")
+    return 0
 
 
 # -- scenarios ---------------------------------------------------------------------------------
@@ -354,12 +444,35 @@ def _pacing(timing: dict[str, Any]) -> dict[str, Any]:
     return {key: timing.get(key) for key in keys}
 
 
+def _floor(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
+    out = work / "floor_timing.json"
+    with _scenario(env) as processes:
+        floor = processes.start("floor", [*_SELF, "--floor", str(seconds), str(out)])
+        _wait_exit(floor, seconds + READY_TIMEOUT_S, "the bare pacing loop")
+    return _pacing(json.loads(out.read_text()))
+
+
+def _force(env: dict[str, str], work: Path) -> dict[str, Any]:
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    timing_path = work / "force_timing.json"
+    out = work / "force_probe.npz"
+    with _scenario(env) as processes:
+        # Long enough for the probe; stopped with SIGTERM once it is done.
+        controller = processes.start("controller", _controller_args(endpoint, 600, timing_path))
+        controller.wait_for_line("running", "the controller")
+        probe = processes.start("force probe", [*_SELF, "--force-probe", endpoint, str(out)])
+        _wait_exit(probe, READY_TIMEOUT_S + FORCE_FLIPS * FORCE_FLIP_INTERVAL_S, "the probe")
+        controller.send_signal(signal.SIGTERM)
+        _wait_exit(controller, 30, "the force controller")
+    return _force_figures(out, json.loads(timing_path.read_text()))
+
+
 def _idle(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     timing_path = work / "idle_timing.json"
     with _scenario(env) as processes:
         controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
-        _wait_for_line(controller, "running", "the controller")
+        controller.wait_for_line("running", "the controller")
         _wait_exit(controller, seconds + READY_TIMEOUT_S, "the idle controller")
     return _pacing(json.loads(timing_path.read_text()))
 
@@ -371,6 +484,8 @@ def _api_args(endpoint: str, port: int, work: Path, tag: str) -> list[str]:
 
 
 def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
+    from pds.server.service.pacing import scheduled_start
+
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     port = _free_port()
     timing_path = work / "loaded_timing.json"
@@ -381,8 +496,7 @@ def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
             processes.start(
                 f"subscriber{i}",
                 [
-                    "-m",
-                    "pds.server.runtime.bench_service",
+                    *_SELF,
                     "--subscribe",
                     endpoint,
                     str(out),
@@ -391,10 +505,10 @@ def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
             for i, out in enumerate(outputs)
         ]
         for i, subscriber in enumerate(subscribers):
-            _wait_for_line(subscriber, "subscriber ready", f"subscriber {i}")
+            subscriber.wait_for_line("subscriber ready", f"subscriber {i}")
         _wait_for_ok(port, api, "/healthz")
         controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
-        _wait_for_line(controller, "running", "the controller")
+        controller.wait_for_line("running", "the controller")
         _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
         load_started = time.monotonic()
         stop = threading.Event()
@@ -413,6 +527,11 @@ def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
     timing = json.loads(timing_path.read_text())
     streams = [_state_figures(out, timing) for out in outputs]
     origin = timing["clock_origin_monotonic_s"]
+    # The load runs on until the controller has exited: errors after its run are expected (503).
+    run_end = float(scheduled_start(timing, np.asarray([timing["ticks"]]))[0])
+    error_times = np.asarray(result.pop("error_times_monotonic_s", []))
+    result["errors_during_run"] = int(np.sum(error_times < run_end))
+    result["errors_after_run"] = int(np.sum(error_times >= run_end))
     first_frames = [s["first_sequence"] * timing["period_s"] for s in streams if s["frames"]]
     return {
         "pacing": _pacing(timing),
@@ -449,7 +568,7 @@ def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
         _wait_for_ok(port, api, "/healthz")
         # Long enough for the measurements; stopped with SIGTERM once they are done.
         controller = processes.start("controller", _controller_args(endpoint, 600, timing_path))
-        _wait_for_line(controller, "running", "the controller")
+        controller.wait_for_line("running", "the controller")
         _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
 
         specs = _switch_tasks()
@@ -547,8 +666,6 @@ def _verdicts(report: dict[str, Any]) -> dict[str, bool]:
         and report["loaded_to_idle_p99_lateness_ratio"] <= UNCHANGED_RATIO,
         "state_latency_p99": state.get("latency_p99_us", float("inf"))
         < STATE_LATENCY_P99_TARGET_US,
-        "state_latency_p99_slip_removed": state.get("latency_above_later_min_p99_us", float("inf"))
-        < STATE_LATENCY_P99_TARGET_US,
     }
 
 
@@ -565,12 +682,16 @@ def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     }
     with tempfile.TemporaryDirectory(prefix="pds-bench-loop-") as folder:
         work = Path(folder)
+        report["floor"] = _floor(seconds, env, work)
         report["idle"] = _idle(seconds, env, work)
         report["loaded"] = _loaded(seconds, env, work)
         report["rest"] = _rest(env, work)
+        report["force"] = _force(env, work)
     idle_p99 = report["idle"]["lateness_p99_us"]
     loaded_p99 = report["loaded"]["pacing"]["lateness_p99_us"]
     report["loaded_to_idle_p99_lateness_ratio"] = round(loaded_p99 / max(idle_p99, 1e-9), 2)
+    floor_p99 = report["floor"]["lateness_p99_us"]
+    report["idle_to_floor_p99_lateness_ratio"] = round(idle_p99 / max(floor_p99, 1e-9), 2)
     report["targets_met"] = _verdicts(report)
     report["machine"] = _machine()
     if record is not None:
@@ -582,18 +703,18 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     header = "" if path.exists() else "# Benchmarks\n\nFigures appended by `pds bench`.\n"
     machine = report["machine"]
-    idle, loaded = report["idle"], report["loaded"]
+    floor, idle, loaded, force = report["floor"], report["idle"], report["loaded"], report["force"]
     pacing, api, state, rest = loaded["pacing"], loaded["api"], loaded["state"], report["rest"]
     met = report["targets_met"]
 
     def verdict(key: str) -> str:
         return "met" if met[key] else "not met"
 
-    def row(name: str, idle_value: Any, loaded_value: Any) -> str:
-        return f"| {name} | {idle_value} | {loaded_value} |\n"
+    def row(name: str, *values: Any) -> str:
+        return f"| {name} | {' | '.join(str(v) for v in values)} |\n"
 
     pacing_rows = "".join(
-        row(key, idle[key], pacing[key])
+        row(key, floor[key], idle[key], pacing[key])
         for key in (
             "ticks",
             "deadline_misses",
@@ -620,17 +741,20 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         f"{verdict('api_load_leaves_loop_unchanged')} (ratio "
         f"{report['loaded_to_idle_p99_lateness_ratio']});\n"
         f"- state latency p99 < {STATE_LATENCY_P99_TARGET_US / 1000:g} ms: "
-        f"{verdict('state_latency_p99')} ({state.get('latency_p99_us')} µs); with the "
-        f"schedule's slip removed (below): {verdict('state_latency_p99_slip_removed')} "
-        f"({state.get('latency_above_later_min_p99_us')} µs).\n\n"
+        f"{verdict('state_latency_p99')} ({state.get('latency_p99_us')} µs).\n\n"
         "Pacing: lateness of each tick's start after its scheduled time; a miss is a tick whose "
         "work ends after the next tick's scheduled start (`controller_node.py`).\n\n"
-        f"| figure | idle | loaded |\n|---|---|---|\n{pacing_rows}\n"
+        "The floor is the same pacer with no work between ticks, in a process of its own, "
+        "measured in the same run: what this machine's scheduler costs by itself (idle p99 / "
+        f"floor p99 = {report['idle_to_floor_p99_lateness_ratio']}).\n\n"
+        f"| figure | floor (bare pacer) | idle | loaded |\n|---|---|---|---|\n{pacing_rows}\n"
         f"Load: `pds api` at {api.get('rate_per_s')} requests/s (GET status and GET state, "
         f"{LOAD_THREADS} threads) and {SUBSCRIBERS} subscriber processes on the full-rate "
         f"state stream. API latency p50 {api.get('p50_ms')} ms, p99 {api.get('p99_ms')} ms "
-        f"({api.get('requests')} requests, {api.get('errors')} errors: "
-        f"{api.get('error_kinds')}; the first request left unanswered (10 s timeout) was sent "
+        f"({api.get('requests')} requests; errors while the controller ran: "
+        f"{api.get('errors_during_run')}, after it stopped: {api.get('errors_after_run')}, "
+        f"by kind: {api.get('error_kinds')}; the first request left unanswered (10 s "
+        "timeout) was sent "
         f"{api.get('first_unanswered_request_after_s')} s into the load). The load began "
         f"{loaded['load_started_after_s']} s into the controller's run, the subscribers' first "
         f"frames at {loaded['subscribers_first_frame_after_s']} s (Zenoh's connect retry).\n\n"
@@ -640,14 +764,8 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         f"{state.get('latency_p99_us')} µs, p99.9 {state.get('latency_p999_us')} µs, max "
         f"{state.get('latency_max_us')} µs; delivered {state.get('delivered_fraction')} of the "
         "frames published after its first (per subscriber: "
-        f"{loaded['delivered_fraction_per_subscriber']}). Caveat: after a tick more than one "
-        "period late the loop resynchronises, so later ticks start after clock_origin + "
-        "k·period by the accumulated slip, and the figures above include it (slip at the end "
-        f"≈ {state.get('schedule_slip_at_end_ms')} ms, smallest latency "
-        f"{state.get('min_latency_us')} µs). With the slip removed (latency above the smallest "
-        "latency of the frames after it; understates by about the fastest delivery): p50 "
-        f"{state.get('latency_above_later_min_p50_us')} µs, p99 "
-        f"{state.get('latency_above_later_min_p99_us')} µs.\n\n"
+        f"{loaded['delivered_fraction_per_subscriber']}). A tick's scheduled start counts the "
+        "loop's resynchronisations after late ticks (`resync_schedule`).\n\n"
         f"REST (fresh controller and API, no other load): task submit → active (POST /v1/tasks "
         f"then PUT /v1/robots/{ROBOT}/task, {rest['switches']} switches between attractors 1 cm "
         f"apart, {rest['switches_refused']} refused): p50 {rest.get('submit_to_active_p50_ms')} "
@@ -655,7 +773,16 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         f"{rest['concurrent_clients']} concurrent clients × {REQUESTS_PER_CLIENT}: p50 "
         f"{rest.get('status_p50_ms')} ms, p99 {rest.get('status_p99_ms')} ms "
         f"({rest['status_errors']} errors); the controller missed "
-        f"{rest['controller_deadline_misses']} of {rest['controller_ticks']} deadlines meanwhile.\n"
+        f"{rest['controller_deadline_misses']} of {rest['controller_ticks']} deadlines "
+        "meanwhile.\n\n"
+        f"Force command → applied torque (a fresh controller; another process flips a "
+        f"{FORCE_PROBE_N:g} N force along x every {1e3 * FORCE_FLIP_INTERVAL_S:g} ms over a "
+        f"perturbation session, {force['flips']} flips, {force['flips_seen']} seen): the first "
+        f"tick applying the new sign comes {force.get('ticks_p50')} ticks (p50), "
+        f"{force.get('ticks_p99')} (p99), {force.get('ticks_max')} (max) after the tick running "
+        f"when it was sent; {force.get('within_two_ticks_fraction')} within 2 ticks. Send → "
+        f"that tick's scheduled start: p50 {force.get('send_to_applied_p50_ms')} ms, p99 "
+        f"{force.get('send_to_applied_p99_ms')} ms.\n"
     )
     with path.open("a") as stream:
         stream.write(header + section)
@@ -664,4 +791,11 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
 if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "--subscribe":
         sys.exit(_subscriber_main(sys.argv[2], Path(sys.argv[3])))
-    sys.exit("usage: python -m pds.server.runtime.bench_service --subscribe ENDPOINT OUT.npz")
+    if len(sys.argv) == 4 and sys.argv[1] == "--force-probe":
+        sys.exit(_force_probe_main(sys.argv[2], Path(sys.argv[3])))
+    if len(sys.argv) == 4 and sys.argv[1] == "--floor":
+        sys.exit(_floor_main(float(sys.argv[2]), Path(sys.argv[3])))
+    sys.exit(
+        "usage: python -m pds.server.runtime.bench_service "
+        "--subscribe ENDPOINT OUT.npz | --force-probe ENDPOINT OUT.npz | --floor SECONDS OUT.json"
+    )

@@ -22,7 +22,6 @@ import json
 import logging
 import queue
 import threading
-import time
 from collections import deque
 from dataclasses import dataclass
 from typing import Any, Literal
@@ -52,6 +51,7 @@ from pds.server.control.robot_model import FloatArray, RobotKinematics, RobotMod
 from pds.server.control.task_space import EnergyState, TaskSpaceController
 from pds.server.runtime.energy_audit import EnergyAudit
 from pds.server.runtime.lockstep import start_configuration
+from pds.server.service.pacing import TickPacer
 from pds.server.service.wrench_sessions import SessionTable
 from pds.sim_backend.backend import Backend
 from pds.sim_backend.errors import BackendError
@@ -63,8 +63,6 @@ HOLD_DAMPING_NMS_PER_RAD = 5.0
 MAX_CONTROL_REQUESTS_PER_TICK = 4
 _SESSION_ADAPTER: TypeAdapter[OpenSession | CloseSession] = TypeAdapter(SessionRequest)
 _MODE_CODES = {"running": 0, "holding": 1, "fault": 2}
-_TIMING_SAMPLES = 600_000
-"""Tick start lateness samples kept for the timing report (the last 10 minutes at 1 kHz)."""
 # Kept in the tank beyond a change's cost, for the discretisation of the first period [J].
 _CHANGE_MARGIN_J = 1e-3
 
@@ -142,9 +140,7 @@ class ControllerNode:
         self._fault: str | None = None
         self._sequence = 0
         self._time_s = 0.0
-        self._deadline_misses = 0
-        self._lateness_s = np.zeros(_TIMING_SAMPLES)
-        self._clock_origin_s = 0.0
+        self._pacer = TickPacer(self._period)
         self._rejected_commands = 0
         self._rejected_by_worker = 0
         self._last_event_s: dict[str, float] = {}
@@ -196,11 +192,8 @@ class ControllerNode:
     def run(self, stop: threading.Event, seconds: float | None = None) -> None:
         """Tick until `stop` is set (or `seconds` of controller time have passed)."""
         ticks = None if seconds is None else round(seconds / self._period)
-        # CLOCK_MONOTONIC is shared by every process on the machine: other processes can relate
-        # their arrival times to tick k's scheduled start, clock_origin + k·period.
-        clock = time.monotonic
-        next_deadline = clock()
-        self._clock_origin_s = next_deadline
+        if self._paced:
+            self._pacer.start()
         previous_q: FloatArray | None = None
         previous_jacobian: FloatArray | None = None
         previous_external = np.zeros(self._robot.dof)
@@ -208,8 +201,7 @@ class ControllerNode:
         try:
             while not stop.is_set() and (ticks is None or self._sequence < ticks):
                 if self._paced:
-                    started = clock()
-                    self._lateness_s[self._sequence % _TIMING_SAMPLES] = started - next_deadline
+                    self._pacer.tick_started()
                 now = self._sequence * self._period
                 self._time_s = now
                 self._drain_control(now)
@@ -288,25 +280,10 @@ class ControllerNode:
                     self._viz_pub.put(frame)
                 self._sequence += 1
                 if self._paced:
-                    next_deadline += self._period
-                    next_deadline = self._wait_until(next_deadline)
+                    self._pacer.wait_for_next_tick()
         finally:
             self._build_requests.put(None)
             self._answer_remaining()
-
-    def _wait_until(self, deadline: float) -> float:
-        """Sleep, then spin, until `deadline`. A tick whose work ends after it is a miss; one
-        more than a period late resynchronises the schedule instead of bursting to catch up."""
-        now = time.monotonic()
-        if now > deadline:
-            self._deadline_misses += 1
-            if now > deadline + self._period:
-                return now
-        if deadline - now > 3e-4:
-            time.sleep(deadline - now - 3e-4)
-        while time.monotonic() < deadline:
-            pass
-        return deadline
 
     def _enter_fault(self, reason: str) -> None:
         """Fault: hold with gravity compensation and damping if the backend still takes it."""
@@ -518,27 +495,9 @@ class ControllerNode:
             ).encode()
         )
 
-    def timing_report(self) -> dict[str, float | int]:
-        """Pacing figures of the run so far (paced mode): lateness of each tick's start after
-        its scheduled time, and the deadline misses (ticks whose work overran the period)."""
-        count = min(self._sequence, _TIMING_SAMPLES)
-        lateness_us = 1e6 * self._lateness_s[:count] if self._paced else np.zeros(0)
-        report: dict[str, float | int] = {
-            "clock_origin_monotonic_s": self._clock_origin_s,
-            "period_s": self._period,
-            "ticks": self._sequence,
-            "deadline_misses": self._deadline_misses,
-            "miss_rate": self._deadline_misses / max(self._sequence, 1),
-        }
-        if lateness_us.size:
-            p50, p99, p999 = np.percentile(lateness_us, [50, 99, 99.9])
-            report |= {
-                "lateness_p50_us": round(float(p50), 1),
-                "lateness_p99_us": round(float(p99), 1),
-                "lateness_p999_us": round(float(p999), 1),
-                "lateness_max_us": round(float(lateness_us.max()), 1),
-            }
-        return report
+    def timing_report(self) -> dict[str, Any]:
+        """Pacing figures of the run so far (paced mode; see `TickPacer.report`)."""
+        return self._pacer.report()
 
     def status(self) -> ControllerStatus:
         """The controller's status now."""
@@ -554,7 +513,7 @@ class ControllerNode:
             passivity_tolerance_J=self._audit.tolerance_J,
             rejected_wrenches=self._sessions.rejected_total,
             rejected_commands=self._rejected_commands + self._rejected_by_worker,
-            deadline_misses=self._deadline_misses,
+            deadline_misses=self._pacer.deadline_misses,
             sessions=self._sessions.statuses(self._time_s),
             pending_change=None if self._pending is None else self._describe_pending(),
             fault=self._fault,
