@@ -33,7 +33,7 @@ lint: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 	rm -rf $(TYPECHECK) && mkdir -p $(TYPECHECK)/pds
-	for pkg in protocol server sim_backend clients; do ln -s $(CURDIR)/$$pkg $(TYPECHECK)/pds/$$pkg; done
+	for pkg in protocol server sim_backend clients web; do ln -s $(CURDIR)/$$pkg $(TYPECHECK)/pds/$$pkg; done
 	cd $(TYPECHECK) && $(CURDIR)/$(BIN)/mypy --config-file $(CURDIR)/pyproject.toml -p pds
 
 bench: $(STAMP)

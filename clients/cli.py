@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -173,7 +175,12 @@ def _api(args: argparse.Namespace) -> int:
     from pds.server.api.settings import TOKEN_ENV, Settings
     from pds.server.api.store import StoreError, TaskStore
 
-    values: dict[str, object] = {"host": args.host, "port": args.port, "connect": args.connect}
+    values: dict[str, object] = {
+        "host": args.host,
+        "port": args.port,
+        "connect": args.connect,
+        "meshcat_url": args.meshcat_url,
+    }
     if args.token is not None:
         values["token"] = args.token
     if args.db is not None:
@@ -204,6 +211,21 @@ def _api(args: argparse.Namespace) -> int:
     if generated:
         print(f"pds api: token (set {TOKEN_ENV} to choose one): {settings.token}", flush=True)
     uvicorn.run(create_app(settings), host=settings.host, port=settings.port)
+    return 0
+
+
+def _viz(args: argparse.Namespace) -> int:
+    if not 1.0 <= args.rate <= 120.0:
+        return _fail(f"--rate: expected 1 to 120 updates per second, got {args.rate:g}")
+    from pds.server.viz.app import run_viz
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    try:
+        run_viz(args.connect, args.host, args.port, args.zmq_port, args.rate, stop)
+    except (RuntimeError, OSError) as err:
+        return _fail(f"viz: {err}")
     return 0
 
 
@@ -243,14 +265,18 @@ def _perturb(args: argparse.Namespace) -> int:
 
 
 def _up(args: argparse.Namespace) -> int:
-    from pds.clients.up import run_up
+    from pds.clients.up import Deployment, run_up
 
     return run_up(
-        args.robot,
-        Path(args.task) if args.task else None,
-        args.api_port,
-        args.zenoh_port,
-        Path(args.db) if args.db else None,
+        Deployment(
+            robot=args.robot,
+            task=Path(args.task) if args.task else None,
+            api_port=args.api_port,
+            zenoh_port=args.zenoh_port,
+            viz_port=None if args.no_viz else args.viz_port,
+            zmq_port=args.zmq_port,
+            database=Path(args.db) if args.db else None,
+        )
     )
 
 
@@ -321,6 +347,19 @@ def _bench_loop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_viz(args: argparse.Namespace) -> int:
+    from pds.server.runtime.bench_viz import run_viz_benchmark
+
+    try:
+        report = run_viz_benchmark(
+            seconds=args.seconds, record=None if args.no_record else Path(args.record)
+        )
+    except RuntimeError as err:
+        return _fail(str(err))
+    print(json.dumps(report, indent=2))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `pds` and its verbs."""
     parser = argparse.ArgumentParser(
@@ -375,7 +414,22 @@ def build_parser() -> argparse.ArgumentParser:
         help="bearer token of POST/PUT/DELETE (default: $PDS_API_TOKEN, else one is generated "
         "and printed); prefer the variable, a flag shows in the process list",
     )
+    api.add_argument(
+        "--meshcat-url", help="URL of the meshcat view (pds viz) for the dashboard to embed"
+    )
     api.set_defaults(handler=_api)
+
+    viz = verbs.add_parser("viz", help="serve the meshcat view of the robots on the network")
+    viz.add_argument(
+        "--connect", action="append", required=True, help="Zenoh endpoint (repeatable)"
+    )
+    viz.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
+    viz.add_argument("--port", type=int, default=7000, help="HTTP port of the viewer (7000)")
+    viz.add_argument(
+        "--zmq-port", type=int, default=6000, help="meshcat's command port, loopback (6000)"
+    )
+    viz.add_argument("--rate", type=float, default=30.0, help="scene updates per second (30)")
+    viz.set_defaults(handler=_viz)
 
     state = verbs.add_parser("state", help="print a robot's state (50 Hz stream) as JSON lines")
     state.add_argument("--robot", required=True)
@@ -395,12 +449,17 @@ def build_parser() -> argparse.ArgumentParser:
     perturb.set_defaults(handler=_perturb)
 
     up = verbs.add_parser(
-        "up", help="start a local deployment: controller (MuJoCo) + REST API; Ctrl-C stops it"
+        "up",
+        help="start a local deployment: controller (MuJoCo), visualiser, REST API and dashboard; "
+        "Ctrl-C stops it",
     )
     up.add_argument("--robot", default="arm1", help="robot id (default arm1)")
     up.add_argument("--task", help="task to start with (default: hold the home pose)")
     up.add_argument("--api-port", type=int, default=8000, help="REST API port (default 8000)")
     up.add_argument("--zenoh-port", type=int, default=7447, help="Zenoh port (default 7447)")
+    up.add_argument("--viz-port", type=int, default=7000, help="meshcat viewer port (7000)")
+    up.add_argument("--zmq-port", type=int, default=6000, help="meshcat command port (6000)")
+    up.add_argument("--no-viz", action="store_true", help="start no visualiser")
     up.add_argument("--db", help="SQLite file of the stored tasks")
     up.set_defaults(handler=_up)
 
@@ -447,6 +506,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     loop.add_argument("--no-record", action="store_true", help="print only")
     loop.set_defaults(handler=_bench_loop)
+    viz_bench = bench_kind.add_parser(
+        "viz", help="paced loop alone, with viz and API, and with a browser on the dashboard"
+    )
+    viz_bench.add_argument(
+        "--seconds", type=float, default=60.0, help="controller time per scenario [s]"
+    )
+    viz_bench.add_argument(
+        "--record", default="docs/benchmarks.md", help="markdown file the figures are appended to"
+    )
+    viz_bench.add_argument("--no-record", action="store_true", help="print only")
+    viz_bench.set_defaults(handler=_bench_viz)
     return parser
 
 

@@ -1,6 +1,7 @@
-"""`pds up`: the whole local deployment as processes: a controller with the MuJoCo backend and
-the REST API, joined over Zenoh on loopback. Prints the URLs and the API token, and stops
-everything on Ctrl-C or SIGTERM (or when one part dies)."""
+"""`pds up`: the whole local deployment as processes: a controller with the MuJoCo backend, the
+meshcat visualiser and the REST API (which serves the dashboard), joined over Zenoh on loopback.
+Prints the URLs and the API token, and stops everything on Ctrl-C or SIGTERM (or when one part
+dies)."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import sys
 import threading
 import time
 import urllib.request
+from dataclasses import dataclass
 from pathlib import Path
 
 READY_TIMEOUT_S = 60.0
@@ -60,20 +62,46 @@ def _drain(process: subprocess.Popen[str]) -> None:
         pass
 
 
-def run_up(
-    robot: str, task: Path | None, api_port: int, zenoh_port: int, database: Path | None
-) -> int:
+@dataclass(frozen=True)
+class Deployment:
+    """What `pds up` starts, and on which loopback ports."""
+
+    robot: str = "arm1"
+    task: Path | None = None
+    api_port: int = 8000
+    zenoh_port: int = 7447
+    viz_port: int | None = 7000
+    """The meshcat viewer's port; None: no visualiser."""
+    zmq_port: int = 6000
+    database: Path | None = None
+
+
+def run_up(deployment: Deployment) -> int:
     """Start the deployment and block until it is stopped; the exit code."""
-    endpoint = f"tcp/127.0.0.1:{zenoh_port}"
+    robot = deployment.robot
+    endpoint = f"tcp/127.0.0.1:{deployment.zenoh_port}"
     env = dict(os.environ)
     token = env.get("PDS_API_TOKEN") or secrets.token_urlsafe(32)
     env["PDS_API_TOKEN"] = token
     controller_args = ["controller", "--robot", robot, "--listen", endpoint]
-    if task is not None:
-        controller_args += ["--task", str(task)]
-    api_args = ["api", "--port", str(api_port), "--connect", endpoint]
-    if database is not None:
-        api_args += ["--db", str(database)]
+    if deployment.task is not None:
+        controller_args += ["--task", str(deployment.task)]
+    api_args = ["api", "--port", str(deployment.api_port), "--connect", endpoint]
+    if deployment.database is not None:
+        api_args += ["--db", str(deployment.database)]
+    viz_url = None
+    if deployment.viz_port is not None:
+        viz_url = f"http://127.0.0.1:{deployment.viz_port}/static/"
+        api_args += ["--meshcat-url", viz_url]
+    viz_args = [
+        "viz",
+        "--connect",
+        endpoint,
+        "--port",
+        str(deployment.viz_port),
+        "--zmq-port",
+        str(deployment.zmq_port),
+    ]
 
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
@@ -83,14 +111,20 @@ def run_up(
         controller = _spawn(controller_args, env)
         parts.append(("controller", controller))
         _wait_for_line(controller, "running", "the controller")
+        if viz_url is not None:
+            viz = _spawn(viz_args, env)
+            parts.append(("viz", viz))
+            _wait_for_line(viz, "pds viz: serving", "the visualiser")
         api = _spawn(api_args, env)
         parts.append(("api", api))
-        base = f"http://127.0.0.1:{api_port}"
+        base = f"http://127.0.0.1:{deployment.api_port}"
         _wait_for_http(f"{base}/healthz", api)
         for _name, process in parts:
             threading.Thread(target=_drain, args=(process,), daemon=True).start()
         print(
             f"pds up: robot {robot!r} on Zenoh {endpoint}\n"
+            f"pds up: dashboard  {base}/ui/\n"
+            f"pds up: 3-D view   {viz_url or '(off: --no-viz)'}\n"
             f"pds up: API        {base}\n"
             f"pds up: API docs   {base}/docs\n"
             f"pds up: API token  {token}\n"

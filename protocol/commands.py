@@ -11,7 +11,7 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from pds.protocol.task import GainScheduleSpec
+from pds.protocol.task import GainScheduleSpec, TaskSpec
 
 SessionId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
 
@@ -92,6 +92,13 @@ class SessionStatus(_Message):
     force_N: list[float] = Field(description="Force currently applied, world axes [N]")
     state: Literal["active", "silent", "exhausted"]
     expires_in_s: float
+
+
+class ActiveTask(_Message):
+    """The task a controller runs now, gains included (the `active_task` queryable)."""
+
+    robot: str
+    task: TaskSpec
 
 
 class ControllerStatus(_Message):

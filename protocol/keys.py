@@ -43,6 +43,11 @@ def events(robot: str) -> str:
     return f"{PREFIX}/{check_robot_id(robot)}/events"
 
 
+def active_task(robot: str) -> str:
+    """The queryable answering the task a controller runs now (JSON, `ActiveTask`)."""
+    return f"{PREFIX}/{check_robot_id(robot)}/active_task"
+
+
 def control(robot: str, verb: str) -> str:
     if verb not in CONTROL_VERBS:
         raise ValueError(f"control verb: expected one of {', '.join(CONTROL_VERBS)}, got {verb!r}")

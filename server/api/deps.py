@@ -17,12 +17,13 @@ import secrets
 from dataclasses import dataclass
 from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Path, Request, status
+from fastapi import Depends, HTTPException, Path, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from pydantic import BaseModel
+from starlette.requests import HTTPConnection
 
 from pds.protocol import keys
-from pds.protocol.commands import ControllerStatus, ControlReply
+from pds.protocol.commands import ActiveTask, ControllerStatus, ControlReply
 from pds.server.api.gateway import (
     ControllerUnreachableError,
     Gateway,
@@ -31,6 +32,7 @@ from pds.server.api.gateway import (
     UnsupportedVerbError,
 )
 from pds.server.api.metrics import ApiMetrics
+from pds.server.api.pulses import PulsePlayer
 from pds.server.api.settings import Settings
 from pds.server.api.store import TaskStore
 
@@ -67,34 +69,41 @@ class Services:
     store: TaskStore
     gateway: Gateway
     metrics: ApiMetrics
+    pulses: PulsePlayer
 
 
-def _services(request: Request) -> Services:
-    services: Services = request.app.state.services
+def _services(connection: HTTPConnection) -> Services:
+    services: Services = connection.app.state.services
     return services
 
 
+# HTTPConnection: the same dependencies serve HTTP routes and WebSockets.
 # async: FastAPI runs plain-def dependencies in the thread pool, a needless hop for a lookup.
-async def get_settings(request: Request) -> Settings:
-    return _services(request).settings
+async def get_settings(connection: HTTPConnection) -> Settings:
+    return _services(connection).settings
 
 
-async def get_store(request: Request) -> TaskStore:
-    return _services(request).store
+async def get_store(connection: HTTPConnection) -> TaskStore:
+    return _services(connection).store
 
 
-async def get_gateway(request: Request) -> Gateway:
-    return _services(request).gateway
+async def get_gateway(connection: HTTPConnection) -> Gateway:
+    return _services(connection).gateway
 
 
-async def get_metrics(request: Request) -> ApiMetrics:
-    return _services(request).metrics
+async def get_metrics(connection: HTTPConnection) -> ApiMetrics:
+    return _services(connection).metrics
+
+
+async def get_pulses(connection: HTTPConnection) -> PulsePlayer:
+    return _services(connection).pulses
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[TaskStore, Depends(get_store)]
 GatewayDep = Annotated[Gateway, Depends(get_gateway)]
 MetricsDep = Annotated[ApiMetrics, Depends(get_metrics)]
+PulsesDep = Annotated[PulsePlayer, Depends(get_pulses)]
 
 # auto_error=False: a missing token is 401 and a wrong one 403, told apart below.
 _bearer = HTTPBearer(auto_error=False, description="The token `pds api` printed or was given")
@@ -132,6 +141,14 @@ async def robot_id(
 RobotIdDep = Annotated[str, Depends(robot_id)]
 
 
+def _gateway_error_status(err: GatewayError) -> int:
+    if isinstance(err, ControllerUnreachableError):
+        return status.HTTP_503_SERVICE_UNAVAILABLE
+    if isinstance(err, UnsupportedVerbError):
+        return status.HTTP_501_NOT_IMPLEMENTED
+    return status.HTTP_502_BAD_GATEWAY
+
+
 class RobotController:
     """One robot's controller as the routes see it: failed queries become HTTP errors."""
 
@@ -146,13 +163,15 @@ class RobotController:
             return await self._gateway.query(self.robot, verb, body)
         except GatewayError as err:
             self._metrics.gateway_errors.labels(verb, err.kind).inc()
-            if isinstance(err, ControllerUnreachableError):
-                code = status.HTTP_503_SERVICE_UNAVAILABLE
-            elif isinstance(err, UnsupportedVerbError):
-                code = status.HTTP_501_NOT_IMPLEMENTED
-            else:
-                code = status.HTTP_502_BAD_GATEWAY
-            raise HTTPException(code, str(err)) from err
+            raise HTTPException(_gateway_error_status(err), str(err)) from err
+
+    async def active_task(self) -> ActiveTask:
+        """The task the controller runs now; HTTP 5xx without a usable answer."""
+        try:
+            return await self._gateway.active_task(self.robot)
+        except GatewayError as err:
+            self._metrics.gateway_errors.labels("active_task", err.kind).inc()
+            raise HTTPException(_gateway_error_status(err), str(err)) from err
 
     async def request(self, verb: str, body: dict[str, Any] | None = None) -> ControllerStatus:
         """The controller's status after an accepted request; 409 if it refused."""

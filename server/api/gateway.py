@@ -20,8 +20,8 @@ import zenoh
 from pydantic import ValidationError
 
 from pds.protocol import keys
-from pds.protocol.commands import ControlReply
-from pds.protocol.state_wire import StateFrame, WireError, decode_state
+from pds.protocol.commands import ActiveTask, ControlReply
+from pds.protocol.state_wire import StateFrame, WireError, decode_state, encode_wrench
 from pds.protocol.transport import open_session
 
 STATE_KEYS = f"{keys.PREFIX}/*/state/viz"
@@ -85,7 +85,11 @@ class Gateway(Protocol):
 
     async def robots(self) -> list[str]: ...
 
+    async def active_task(self, robot: str) -> ActiveTask: ...
+
     def latest_frame(self, robot: str) -> ReceivedFrame | None: ...
+
+    def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None: ...
 
 
 class ZenohGateway:
@@ -137,12 +141,46 @@ class ZenohGateway:
         """Ids of the robots whose controllers hold a liveliness token now."""
         return await anyio.to_thread.run_sync(self._robots_blocking, limiter=self._limiter)
 
+    async def active_task(self, robot: str) -> ActiveTask:
+        """The task the robot's controller runs now; GatewayError without an answer."""
+        key = keys.active_task(robot)
+        payload = await anyio.to_thread.run_sync(
+            self._get_blocking, robot, "active_task", key, None, limiter=self._limiter
+        )
+        try:
+            return ActiveTask.model_validate_json(payload)
+        except ValidationError as err:
+            raise InvalidReplyError(
+                f"controller {robot!r} sent an invalid active task "
+                f"({err.error_count()} validation errors)"
+            ) from err
+
+    def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None:
+        """Put one wrench message on a perturbation session's key (non-blocking).
+
+        The sequence is the wall clock in µs: increasing across messages and API restarts, as
+        the controller requires, without keeping a counter per session.
+        """
+        message = encode_wrench(time.time_ns() // 1000, time.time(), wrench)
+        self._open_session().put(keys.wrench(robot, session), message)
+
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return self._frames.get(robot)
 
     def _query_blocking(
         self, robot: str, verb: str, key: str, payload: bytes | None
     ) -> ControlReply:
+        answer = self._get_blocking(robot, verb, key, payload)
+        try:
+            return ControlReply.model_validate_json(answer)
+        except ValidationError as err:
+            raise InvalidReplyError(
+                f"controller {robot!r} sent an invalid reply to {verb!r} "
+                f"({err.error_count()} validation errors)"
+            ) from err
+
+    def _get_blocking(self, robot: str, verb: str, key: str, payload: bytes | None) -> bytes:
+        """The first successful reply's payload to a query on `key`; GatewayError without."""
         started = time.monotonic()
         errors: list[str] = []
         for reply in self._open_session().get(key, payload=payload, timeout=self._timeout_s):
@@ -150,13 +188,7 @@ class ZenohGateway:
                 if reply.err is not None:
                     errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
                 continue
-            try:
-                return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
-            except ValidationError as err:
-                raise InvalidReplyError(
-                    f"controller {robot!r} sent an invalid reply to {verb!r} "
-                    f"({err.error_count()} validation errors)"
-                ) from err
+            return bytes(reply.ok.payload.to_bytes())
         waited = time.monotonic() - started
         # Zenoh ends a query at once when no queryable matches, and with an error reply when the
         # timeout expires: the time waited tells the two apart, whatever the error's text.

@@ -8,20 +8,24 @@ from importlib.metadata import version
 
 import anyio.to_thread
 from fastapi import FastAPI
+from fastapi.responses import RedirectResponse
+from fastapi.staticfiles import StaticFiles
 
 from pds.server.api.deps import Services
 from pds.server.api.gateway import ZenohGateway
 from pds.server.api.metrics import ApiMetrics, MetricsMiddleware
-from pds.server.api.routes import health, perturbations, robots, tasks
+from pds.server.api.pulses import PulsePlayer
+from pds.server.api.routes import health, live, perturbations, robots, tasks
 from pds.server.api.settings import Settings
 from pds.server.api.store import TaskStore
+from pds.web import DASHBOARD_DIR
 
 DESCRIPTION = """\
 Tasks, gains and perturbation sessions of passive-DS robot controllers.
 
-POST, PUT and DELETE need `Authorization: Bearer <token>`. Errors carry a `detail`: 404 unknown
-resource, 409 refused by the controller in its current state, 422 invalid request, 503 no
-controller answered in time. See docs/api.md.
+The dashboard is at `/ui/`. POST, PUT and DELETE need `Authorization: Bearer <token>`. Errors
+carry a `detail`: 404 unknown resource, 409 refused by the controller in its current state, 422
+invalid request, 503 no controller answered in time. See docs/api.md.
 """
 
 
@@ -29,6 +33,7 @@ def create_app(settings: Settings) -> FastAPI:
     """The app; its lifespan opens the task store and joins the Zenoh network."""
     store = TaskStore(settings.database_path)
     gateway = ZenohGateway(settings.connect, settings.query_timeout_s, settings.max_robots)
+    pulses = PulsePlayer()
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -38,6 +43,7 @@ def create_app(settings: Settings) -> FastAPI:
         try:
             yield
         finally:
+            await pulses.close()
             await anyio.to_thread.run_sync(gateway.close)
 
     app = FastAPI(
@@ -47,8 +53,14 @@ def create_app(settings: Settings) -> FastAPI:
         lifespan=lifespan,
     )
     metrics = ApiMetrics()
-    app.state.services = Services(settings, store, gateway, metrics)
+    app.state.services = Services(settings, store, gateway, metrics, pulses)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
-    for module in (health, tasks, robots, perturbations):
+    for module in (health, tasks, robots, live, perturbations):
         app.include_router(module.router)
+    app.mount("/ui", StaticFiles(directory=DASHBOARD_DIR, html=True), name="dashboard")
+
+    @app.get("/", include_in_schema=False)
+    async def to_dashboard() -> RedirectResponse:
+        return RedirectResponse("/ui/")
+
     return app

@@ -86,6 +86,38 @@ class PerturbationPublic(BaseModel):
     expires_in_s: float = Field(description="The session closes itself after this long [s]")
 
 
+_Component = Annotated[float, Field(strict=True, ge=-1000.0, le=1000.0, allow_inf_nan=False)]
+
+
+class PulseCreate(_Request):
+    """A force held for a while through a session: the API sends it for you at 100 Hz."""
+
+    force_N: Annotated[list[_Component], Field(min_length=3, max_length=3)] = Field(
+        description="(fx, fy, fz) [N], world axes"
+    )
+    torque_Nm: Annotated[list[_Component], Field(min_length=3, max_length=3)] = Field(
+        default_factory=lambda: [0.0, 0.0, 0.0], description="(mx, my, mz) [N·m], world axes"
+    )
+    duration_s: Annotated[float, Field(strict=True, gt=0.0, le=10.0, allow_inf_nan=False)] = Field(
+        description="How long the force is held [s]; then it stops at once"
+    )
+
+
+class PulsePublic(BaseModel):
+    session: str
+    force_N: list[float]
+    torque_Nm: list[float]
+    duration_s: float
+    message_rate_hz: float = Field(description="Wrench messages per second the API sends")
+
+
+class ConfigPublic(BaseModel):
+    """What a dashboard needs to know about this deployment."""
+
+    version: str
+    meshcat_url: str | None = Field(description="The 3-D view (pds viz), if one is running")
+
+
 class StatePublic(BaseModel):
     """The newest state frame the API received from the robot (decimated stream, 50 Hz)."""
 

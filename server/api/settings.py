@@ -45,6 +45,11 @@ class Settings(BaseModel):
         description="How long a controller query may take [s]; a task switch may wait up to "
         "5 s in the controller until the tank can pay for it",
     )
+    meshcat_url: str | None = Field(
+        None,
+        description="URL of the meshcat view `pds viz` serves, shown in the dashboard (None: "
+        "no 3-D view)",
+    )
     max_robots: Annotated[int, Field(ge=1)] = Field(
         1024,
         description="Most robots whose latest state frame is kept; bounds memory against a "

@@ -13,15 +13,21 @@ from pds.server.control.passive_ds import PassiveDSController
 from pds.server.control.task_space import TaskSpaceController, quaternion_wxyz_to_matrix
 
 
-def build_controller(
-    task: TaskSpec, torque_limits: FloatArray, period_s: float
-) -> TaskSpaceController:
-    """The controller the task names, following the task's DS."""
+def build_task_ds(task: TaskSpec) -> DynamicalSystem:
+    """The task's DS in world coordinates (placed by `ds_frame` when the task has one)."""
     ds: DynamicalSystem = build_ds(task.ds)
     if task.ds_frame is not None:
         frame = task.ds_frame
         rotation = quaternion_wxyz_to_matrix(frame.quaternion_wxyz)
         ds = FramedDS(ds, np.asarray(frame.position_m), rotation)
+    return ds
+
+
+def build_controller(
+    task: TaskSpec, torque_limits: FloatArray, period_s: float
+) -> TaskSpaceController:
+    """The controller the task names, following the task's DS."""
+    ds = build_task_ds(task)
     common = (task.orientation, task.posture, task.limits, torque_limits, period_s)
     if isinstance(task.controller, PassiveDSControllerSpec):
         return PassiveDSController(ds, task.controller, *common)

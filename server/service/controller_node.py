@@ -34,6 +34,7 @@ from pydantic import TypeAdapter, ValidationError
 from pds.protocol import keys
 from pds.protocol.commands import (
     SWITCH_WAIT_S,
+    ActiveTask,
     CloseSession,
     ControllerStatus,
     ControlReply,
@@ -75,6 +76,7 @@ class _Change:
     query: zenoh.Query
     task: TaskSpec
     controller: TaskSpaceController
+    task_reply: bytes
     deadline_s: float = float("inf")
 
 
@@ -132,6 +134,7 @@ class ControllerNode:
         self._decimation = decimation
         self._period = backend.period_s
         self._controller = build_controller(task, robot.tau_max, self._period)
+        self._active_task_reply = _active_task_reply(robot_id, task)
         backend.reset(start_configuration(robot, task.start))
         self._audit = EnergyAudit()
         self._sessions = SessionTable()
@@ -174,12 +177,19 @@ class ControllerNode:
             session.declare_queryable(keys.control(robot_id, verb), self._queued(verb))
             for verb in keys.CONTROL_VERBS
         ]
+        self._task_queryable = session.declare_queryable(
+            keys.active_task(robot_id), self._on_active_task
+        )
         self._alive = session.liveliness().declare_token(keys.alive(robot_id))
 
     # -- Zenoh callbacks: enqueue only --------------------------------------------------------
 
     def _on_wrench(self, sample: zenoh.Sample) -> None:
         self._wrench_inbox.append((str(sample.key_expr), sample.payload.to_bytes()))
+
+    def _on_active_task(self, query: zenoh.Query) -> None:
+        # Read-only and prebuilt: the reply is an immutable bytes object the tick swaps whole.
+        query.reply(query.key_expr, self._active_task_reply)
 
     def _queued(self, verb: str) -> Any:
         def enqueue(query: zenoh.Query) -> None:
@@ -407,6 +417,8 @@ class ControllerNode:
             else:
                 task = self._task
             controller = build_controller(task, self._robot.tau_max, self._period)
+            # JSON of a large model is slow: made here, swapped in by the tick when it switches.
+            task_reply = _active_task_reply(self._robot_id, task)
         except ValidationError as err:
             self._rejected_by_worker += 1
             self._reply(query, False, f"{verb}: {format_validation_error(err)}")
@@ -416,7 +428,7 @@ class ControllerNode:
             message = str(err)
             self._reply(query, False, message if message.startswith(verb) else f"{verb}: {message}")
             return
-        self._ready.append(_Change(verb, query, task, controller))
+        self._ready.append(_Change(verb, query, task, controller, task_reply))
 
     def _advance_change(self, kin: RobotKinematics, q: FloatArray, now_s: float) -> None:
         """Make the pending change once the tank can pay the storage it adds."""
@@ -442,6 +454,7 @@ class ControllerNode:
                 change.controller.take_over_from(self._controller)
             self._controller = change.controller
             self._task = change.task
+            self._active_task_reply = change.task_reply
             self._pending = None
             detail = f"{change.verb}: task {change.task.name!r} active, {cost:.3f} J paid"
             self._event("task_switched" if change.verb != "resume" else "resume", detail)
@@ -522,11 +535,15 @@ class ControllerNode:
     def close(self) -> None:
         """Undeclare everything (the session itself belongs to the caller)."""
         self._alive.undeclare()
-        for queryable in self._queryables:
+        for queryable in (*self._queryables, self._task_queryable):
             queryable.undeclare()
         self._wrench_sub.undeclare()
         for publisher in (self._state_pub, self._viz_pub, self._event_pub):
             publisher.undeclare()
+
+
+def _active_task_reply(robot_id: str, task: TaskSpec) -> bytes:
+    return ActiveTask(robot=robot_id, task=task).model_dump_json().encode()
 
 
 def _quaternion_wxyz(rotation: FloatArray) -> tuple[float, float, float, float]:

@@ -7,9 +7,16 @@ from typing import Any
 
 import numpy as np
 
-from pds.protocol.commands import ControllerStatus, ControlReply, SessionLimits, SessionStatus
+from pds.protocol.commands import (
+    ActiveTask,
+    ControllerStatus,
+    ControlReply,
+    SessionLimits,
+    SessionStatus,
+)
 from pds.protocol.state_wire import ENERGY_FIELDS, StateFrame
-from pds.server.api.gateway import ReceivedFrame
+from pds.protocol.task import TaskSpec, parse_task
+from pds.server.api.gateway import ControllerUnreachableError, ReceivedFrame
 
 TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -71,6 +78,10 @@ class FakeGateway:
         self.refuse: dict[str, str] = {}
         self.frames: dict[str, ReceivedFrame] = {}
         self.alive = ["arm1"]
+        self.tasks: dict[str, TaskSpec] = {}
+        self.absent: set[str] = set()
+        self.sessions: dict[str, SessionStatus] = {}
+        self.wrenches: list[tuple[str, str, tuple[float, ...]]] = []
 
     async def query(
         self, robot: str, verb: str, body: dict[str, Any] | None = None
@@ -78,28 +89,38 @@ class FakeGateway:
         self.calls.append((robot, verb, body))
         if verb in self.refuse:
             return ControlReply(ok=False, detail=self.refuse[verb], status=controller_status(robot))
-        sessions = []
         if verb == "session" and body is not None and body.get("action") == "open":
             limits = SessionLimits.model_validate(body["limits"])
-            sessions = [
-                SessionStatus(
-                    session=body["session"],
-                    limits=limits,
-                    messages=0,
-                    rejected=0,
-                    work_J=0.0,
-                    force_N=[0.0, 0.0, 0.0],
-                    state="active",
-                    expires_in_s=limits.ttl_s - 0.001,
-                )
-            ]
-        return ControlReply(ok=True, status=controller_status(robot, sessions))
+            self.sessions[body["session"]] = SessionStatus(
+                session=body["session"],
+                limits=limits,
+                messages=0,
+                rejected=0,
+                work_J=0.0,
+                force_N=[0.0, 0.0, 0.0],
+                state="active",
+                expires_in_s=limits.ttl_s - 0.001,
+            )
+        closing = verb == "session" and body is not None and body.get("action") == "close"
+        if closing and body is not None and self.sessions.pop(body["session"], None) is None:
+            detail = f"session: no open session {body['session']!r}"
+            return ControlReply(ok=False, detail=detail, status=controller_status(robot))
+        return ControlReply(ok=True, status=controller_status(robot, list(self.sessions.values())))
 
     async def robots(self) -> list[str]:
         return list(self.alive)
 
+    async def active_task(self, robot: str) -> ActiveTask:
+        """`tasks[robot]`, TASK by default; `absent` robots are unreachable."""
+        if robot in self.absent:
+            raise ControllerUnreachableError(f"controller {robot!r} unreachable", "unreachable")
+        return ActiveTask(robot=robot, task=self.tasks.get(robot) or parse_task(TASK))
+
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return self.frames.get(robot)
+
+    def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None:
+        self.wrenches.append((robot, session, wrench))
 
 
 def received(frame: StateFrame) -> ReceivedFrame:

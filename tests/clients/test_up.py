@@ -18,8 +18,8 @@ def _get(url: str) -> dict:
         return json.loads(response.read())
 
 
-def test_up_serves_the_api_with_the_robot_and_stops_cleanly(tmp_path: Path) -> None:
-    api_port, zenoh_port = free_port(), free_port()
+def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path) -> None:
+    api_port, zenoh_port, viz_port, zmq_port = free_port(), free_port(), free_port(), free_port()
     process = subprocess.Popen(
         [
             sys.executable,
@@ -30,6 +30,10 @@ def test_up_serves_the_api_with_the_robot_and_stops_cleanly(tmp_path: Path) -> N
             str(api_port),
             "--zenoh-port",
             str(zenoh_port),
+            "--viz-port",
+            str(viz_port),
+            "--zmq-port",
+            str(zmq_port),
             "--db",
             str(tmp_path / "tasks.sqlite3"),
         ],
@@ -45,9 +49,16 @@ def test_up_serves_the_api_with_the_robot_and_stops_cleanly(tmp_path: Path) -> N
             assert time.monotonic() < deadline and process.poll() is None, lines
             lines.append(process.stdout.readline())
         printed = "".join(lines)
-        assert f"http://127.0.0.1:{api_port}" in printed and "API token" in printed
+        assert f"http://127.0.0.1:{api_port}/ui/" in printed and "API token" in printed
+        viewer = f"http://127.0.0.1:{viz_port}/static/"
+        assert viewer in printed
         base = f"http://127.0.0.1:{api_port}"
         assert _get(f"{base}/healthz") == {"status": "ok"}
+        assert _get(f"{base}/v1/config")["meshcat_url"] == viewer
+        with urllib.request.urlopen(f"{base}/ui/", timeout=5) as page:
+            assert b"pds dashboard" in page.read()
+        with urllib.request.urlopen(viewer, timeout=5) as page:
+            assert b"<html" in page.read().lower()
         deadline = time.monotonic() + 10
         while _get(f"{base}/v1/robots")["data"] != ["arm1"]:
             assert time.monotonic() < deadline

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+from importlib.metadata import version
+
 from fastapi import APIRouter, Response
 
-from pds.server.api.deps import MetricsDep
-from pds.server.api.schemas import Health
+from pds.server.api.deps import MetricsDep, SettingsDep
+from pds.server.api.schemas import ConfigPublic, Health
 
 router = APIRouter(tags=["health"])
 
@@ -20,3 +22,9 @@ async def healthz() -> Health:
 async def metrics(metrics: MetricsDep) -> Response:
     """Prometheus text format: requests per route, latency, failed controller queries."""
     return Response(metrics.render(), media_type=metrics.content_type)
+
+
+@router.get("/v1/config")
+async def read_config(settings: SettingsDep) -> ConfigPublic:
+    """What a dashboard needs: the version, and where the 3-D view is (if any)."""
+    return ConfigPublic(version=version("pds"), meshcat_url=settings.meshcat_url)

@@ -1,0 +1,183 @@
+"""`pds bench viz`: does watching the robot slow its controller?
+
+The paced controller (`seconds` each, the same task) in four scenarios, every part a separate
+process on loopback, measured in one run:
+
+1. floor: the bare pacer with no work (what the machine alone costs; `bench_service`);
+2. alone: `pds controller`;
+3. served: the controller with `pds viz` and `pds api` running, nobody watching;
+4. watched: the same, with headless Chromium showing the dashboard: its WebSocket state stream,
+   its plots, and the embedded meshcat view, which renders the scene in software WebGL.
+
+Figures: the controller's tick-start lateness p50/p99/p99.9/max and deadline misses per
+scenario, and the ratio of each scenario's p99 to the controller-alone p99. On a 2-core machine
+the browser competes for the cores with the controller; the figures say how much that costs.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import os
+import secrets
+import shutil
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+from pds.server.runtime.bench_service import (
+    READY_TIMEOUT_S,
+    ROBOT,
+    _controller_args,
+    _floor,
+    _free_port,
+    _pacing,
+    _scenario,
+    _wait_exit,
+    _wait_for_ok,
+)
+
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+
+def _run(seconds: float, env: dict[str, str], work: Path, tag: str, watch: bool | None) -> dict:
+    """The controller for `seconds`; with viz and API unless `watch` is None; with a browser
+    on the dashboard if `watch`."""
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    timing_path = work / f"{tag}_timing.json"
+    with _scenario(env) as processes:
+        controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
+        controller.wait_for_line("running", "the controller")
+        browser_report: dict[str, Any] = {}
+        if watch is None:
+            _wait_exit(controller, seconds + READY_TIMEOUT_S, f"the {tag} controller")
+        else:
+            viz_port, api_port = _free_port(), _free_port()
+            viz = processes.start(
+                "viz",
+                [
+                    "-m",
+                    "pds.clients.cli",
+                    "viz",
+                    "--connect",
+                    endpoint,
+                    "--port",
+                    str(viz_port),
+                    "--zmq-port",
+                    str(_free_port()),
+                ],
+            )
+            viz.wait_for_line("pds viz: serving", "the visualiser")
+            api = processes.start(
+                "api",
+                [
+                    "-m",
+                    "pds.clients.cli",
+                    "api",
+                    "--port",
+                    str(api_port),
+                    "--connect",
+                    endpoint,
+                    "--db",
+                    str(work / f"{tag}.sqlite3"),
+                    "--meshcat-url",
+                    f"http://127.0.0.1:{viz_port}/static/",
+                ],
+            )
+            _wait_for_ok(api_port, api, f"/v1/robots/{ROBOT}/status")
+            if watch:
+                browser_report = _watch(
+                    f"http://127.0.0.1:{api_port}/ui/?robot={ROBOT}", controller
+                )
+            _wait_exit(controller, seconds + READY_TIMEOUT_S, f"the {tag} controller")
+    return _pacing(json.loads(timing_path.read_text())) | browser_report
+
+
+def _watch(url: str, controller: Any) -> dict[str, Any]:
+    """Show the dashboard in headless Chromium until the controller exits."""
+    from playwright.sync_api import sync_playwright
+
+    chromium = shutil.which("chromium") or shutil.which("chromium-browser")
+    if chromium is None:
+        raise RuntimeError("pds bench viz needs Chromium (apt-get install chromium)")
+    with sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=chromium, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 1100})
+        page.goto(url)
+        page.wait_for_function("window.pdsDashboard && window.pdsDashboard.messages > 0")
+        page.frame_locator("#viewer").locator("canvas").first.wait_for(timeout=30_000)
+        started = time.monotonic()
+        first = int(page.evaluate("window.pdsDashboard.messages"))
+        while controller.poll() is None:
+            page.wait_for_timeout(500)
+        messages = int(page.evaluate("window.pdsDashboard.messages")) - first
+        elapsed = time.monotonic() - started
+        browser.close()
+    return {"dashboard_messages_per_s": round(messages / max(elapsed, 1e-9), 1)}
+
+
+def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
+    """Run the four scenarios, append a section to `record` (markdown), return the figures."""
+    from pds.server.runtime.bench import _machine
+
+    env = dict(os.environ)
+    env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)
+    report: dict[str, Any] = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "seconds_per_scenario": seconds,
+    }
+    with tempfile.TemporaryDirectory(prefix="pds-bench-viz-") as folder:
+        work = Path(folder)
+        report["floor"] = _floor(seconds, env, work)
+        report["alone"] = _run(seconds, env, work, "alone", None)
+        report["served"] = _run(seconds, env, work, "served", False)
+        report["watched"] = _run(seconds, env, work, "watched", True)
+    alone_p99 = max(report["alone"]["lateness_p99_us"], 1e-9)
+    for name in ("floor", "served", "watched"):
+        report[f"{name}_to_alone_p99_ratio"] = round(report[name]["lateness_p99_us"] / alone_p99, 2)
+    report["machine"] = _machine()
+    if record is not None:
+        _append_record(record, report)
+    return report
+
+
+def _append_record(path: Path, report: dict[str, Any]) -> None:
+    machine = report["machine"]
+    names = ("floor", "alone", "served", "watched")
+    keys = (
+        "ticks",
+        "deadline_misses",
+        "miss_rate",
+        "lateness_p50_us",
+        "lateness_p99_us",
+        "lateness_p999_us",
+        "lateness_max_us",
+    )
+    rows = "".join(
+        f"| {key} | {' | '.join(str(report[name][key]) for name in names)} |\n" for key in keys
+    )
+    ratios = " | ".join(
+        "1" if name == "alone" else str(report[f"{name}_to_alone_p99_ratio"]) for name in names
+    )
+    section = (
+        f"\n## `pds bench viz`, {report['date']}\n\n"
+        f"Machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}, "
+        f"Python {machine['python']}. {report['seconds_per_scenario']:g} s of paced controller "
+        "time per scenario, every part a separate process on loopback. floor: the bare pacer "
+        "alone; alone: `pds controller`; served: with `pds viz` and `pds api`; watched: also "
+        "headless Chromium on the dashboard (state stream at "
+        f"{report['watched'].get('dashboard_messages_per_s')} messages/s, plots, and the "
+        "embedded meshcat view in software WebGL).\n\n"
+        f"| figure | {' | '.join(names)} |\n|---|{'---|' * len(names)}\n{rows}"
+        f"| p99 / alone p99 | {ratios} |\n"
+    )
+    with path.open("a") as stream:
+        stream.write(section)

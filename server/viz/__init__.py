@@ -1,0 +1,1 @@
+"""`pds viz`: the meshcat view of the robots on the network."""

@@ -1,0 +1,269 @@
+"""`pds viz`: the meshcat scene of every robot on the Zenoh network, kept at `rate_hz`.
+
+Three threads, none of them a controller's:
+
+- meshcat's web server (tornado, its own asyncio loop), serving the viewer from the installed
+  meshcat package (offline) on loopback, and forwarding scene commands to the browsers;
+- a poller asking each robot's controller for its active task (every `TASK_POLL_S`) and its
+  status (every `STATUS_POLL_S`, for the forces of its perturbation sessions);
+- the main loop: each period, it adds the robots whose liveliness token appeared, removes those
+  whose token went, and redraws each robot that sent a new frame on its 50 Hz stream.
+
+Zenoh callbacks only store the newest frame and the liveliness changes.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import meshcat
+import meshcat.transformations as tf
+import mujoco
+import numpy as np
+import tornado.ioloop
+import zenoh
+from meshcat.servers.tree import SceneTree
+from meshcat.servers.zmqserver import ZMQWebSocketBridge
+from pydantic import ValidationError
+
+from pds.protocol import keys
+from pds.protocol.commands import ActiveTask, ControlReply
+from pds.protocol.state_wire import StateFrame, WireError, decode_state
+from pds.protocol.transport import open_session
+from pds.server.control.dynamical_system import FloatArray
+from pds.server.viz.scene import RobotScene
+from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH
+
+_LOG = logging.getLogger(__name__)
+
+TASK_POLL_S = 1.0
+STATUS_POLL_S = 0.1
+QUERY_TIMEOUT_S = 1.0
+STATE_KEYS = f"{keys.PREFIX}/*/state/viz"
+
+
+class _LoopbackBridge(ZMQWebSocketBridge):
+    """meshcat's bridge, bound to `host` only (meshcat binds every interface) and to given
+    ports. Sets the attributes the base class's methods use (meshcat 0.3.2)."""
+
+    def __init__(self, zmq_url: str, host: str, port: int) -> None:
+        self.host = host
+        self.websocket_pool: set[Any] = set()
+        self.app = self.make_app()
+        self.ioloop = tornado.ioloop.IOLoop.current()
+        self.zmq_socket, self.zmq_stream, self.zmq_url = self.setup_zmq(zmq_url)
+        self.app.listen(port, address=host)
+        self.fileserver_port = port
+        self.web_url = f"http://{host}:{port}/static/"
+        self.tree = SceneTree()
+
+
+class MeshcatServer:
+    """meshcat's web server in a thread of this process."""
+
+    def __init__(self, host: str, port: int, zmq_port: int) -> None:
+        self._host, self._port, self._zmq_port = host, port, zmq_port
+        self._bridge: _LoopbackBridge | None = None
+        self._ready = threading.Event()
+        self._error: BaseException | None = None
+        self._thread = threading.Thread(target=self._serve, name="meshcat", daemon=True)
+
+    @property
+    def web_url(self) -> str:
+        return f"http://{self._host}:{self._port}/static/"
+
+    @property
+    def zmq_url(self) -> str:
+        return f"tcp://127.0.0.1:{self._zmq_port}"
+
+    def start(self) -> None:
+        self._thread.start()
+        self._ready.wait(10.0)
+        if self._error is not None:
+            raise RuntimeError(f"meshcat server: {self._error}") from self._error
+        if self._bridge is None:
+            raise RuntimeError("meshcat server did not start within 10 s")
+
+    def stop(self) -> None:
+        if self._bridge is not None:
+            self._bridge.ioloop.add_callback(self._bridge.ioloop.stop)
+        self._thread.join(timeout=5.0)
+
+    def _serve(self) -> None:
+        asyncio.set_event_loop(asyncio.new_event_loop())
+        try:
+            self._bridge = _LoopbackBridge(self.zmq_url, self._host, self._port)
+        except BaseException as err:
+            self._error = err
+            self._ready.set()
+            return
+        self._ready.set()
+        self._bridge.run()
+
+
+class VizNode:
+    """The Zenoh side of `pds viz`: newest frames, alive robots, tasks and session forces."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self._session = session
+        self._lock = threading.Lock()
+        self.frames: dict[str, StateFrame] = {}
+        self.alive: set[str] = set()
+        self.tasks: dict[str, ActiveTask] = {}
+        self.forces: dict[str, dict[str, FloatArray]] = {}
+        self._subscriber = session.declare_subscriber(STATE_KEYS, self._on_frame)
+        self._liveliness = session.liveliness().declare_subscriber(
+            keys.ALL_ALIVE, self._on_alive, history=True
+        )
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        robot = keys.robot_of(str(sample.key_expr))
+        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+            return
+        try:
+            frame = decode_state(sample.payload.to_bytes())
+        except WireError:
+            return
+        with self._lock:
+            if robot in self.alive:
+                self.frames[robot] = frame
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        robot = keys.robot_of(str(sample.key_expr))
+        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+            return
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.alive.add(robot)
+            else:
+                self.alive.discard(robot)
+                self.frames.pop(robot, None)
+                self.tasks.pop(robot, None)
+                self.forces.pop(robot, None)
+
+    def snapshot(
+        self,
+    ) -> tuple[set[str], dict[str, StateFrame], dict[str, ActiveTask], dict[str, dict[str, Any]]]:
+        with self._lock:
+            return set(self.alive), dict(self.frames), dict(self.tasks), dict(self.forces)
+
+    def poll(self, stop: threading.Event) -> None:
+        """Poller thread: active tasks and session forces of the alive robots."""
+        task_checked = 0.0
+        while not stop.wait(STATUS_POLL_S):
+            robots = self.snapshot()[0]
+            check_tasks = time.monotonic() - task_checked >= TASK_POLL_S
+            if check_tasks:
+                task_checked = time.monotonic()
+            for robot in robots:
+                forces = self._session_forces(robot)
+                with self._lock:
+                    if robot in self.alive and forces is not None:
+                        self.forces[robot] = forces
+                if check_tasks:
+                    active = self._active_task(robot)
+                    with self._lock:
+                        if robot in self.alive and active is not None:
+                            self.tasks[robot] = active
+
+    def _get(self, key: str) -> bytes | None:
+        for reply in self._session.get(key, timeout=QUERY_TIMEOUT_S):
+            if reply.ok is not None:
+                return bytes(reply.ok.payload.to_bytes())
+        return None
+
+    def _active_task(self, robot: str) -> ActiveTask | None:
+        payload = self._get(keys.active_task(robot))
+        if payload is None:
+            return None
+        try:
+            return ActiveTask.model_validate_json(payload)
+        except ValidationError:
+            return None
+
+    def _session_forces(self, robot: str) -> dict[str, FloatArray] | None:
+        payload = self._get(keys.control(robot, "status"))
+        if payload is None:
+            return None
+        try:
+            reply = ControlReply.model_validate_json(payload)
+        except ValidationError:
+            return None
+        if reply.status is None:
+            return None
+        return {s.session: np.asarray(s.force_N, dtype=float) for s in reply.status.sessions}
+
+    def close(self) -> None:
+        self._liveliness.undeclare()
+        self._subscriber.undeclare()
+
+
+def _frame_the_arm(visualizer: meshcat.Visualizer) -> None:
+    """Aim the default camera at a 1.3 m arm from the front-left: meshcat's default view is
+    made for a 3 m scene. Its camera node is three.js's y-up frame: position (x, up, −y)."""
+    visualizer["/Cameras/default"].set_transform(tf.translation_matrix([0.0, 0.0, 0.45]))
+    visualizer["/Cameras/default/rotated/<object>"].set_property("position", [1.8, 1.1, 1.4])
+
+
+def run_viz(
+    connect: list[str],
+    host: str,
+    port: int,
+    zmq_port: int,
+    rate_hz: float,
+    stop: threading.Event,
+    model_path: Path = DEFAULT_MODEL_PATH,
+) -> None:
+    """Serve the scene until `stop` is set; prints the viewer's URL once it serves."""
+    server = MeshcatServer(host, port, zmq_port)
+    server.start()
+    visualizer = meshcat.Visualizer(zmq_url=server.zmq_url)
+    visualizer["pds"].delete()
+    _frame_the_arm(visualizer)
+    model = mujoco.MjModel.from_xml_path(str(model_path))
+    session = open_session(listen=[], connect=connect)
+    node = VizNode(session)
+    poller = threading.Thread(target=node.poll, args=(stop,), name="viz-poller", daemon=True)
+    poller.start()
+    print(f"pds viz: serving meshcat at {server.web_url}", flush=True)
+    scenes: dict[str, RobotScene] = {}
+    drawn: dict[str, int] = {}
+    slots: dict[str, int] = {}
+    period = 1.0 / rate_hz
+    try:
+        next_draw = time.monotonic()
+        while not stop.is_set():
+            alive, frames, tasks, forces = node.snapshot()
+            for robot in sorted(alive - scenes.keys()):
+                slot = slots.setdefault(robot, len(slots))
+                scenes[robot] = RobotScene(visualizer, robot, model, slot)
+            for robot in sorted(scenes.keys() - alive):
+                scenes.pop(robot).remove()
+                drawn.pop(robot, None)
+            for robot, scene in scenes.items():
+                if robot in tasks:
+                    scene.set_task(tasks[robot].task)
+                frame = frames.get(robot)
+                if frame is not None and drawn.get(robot) != frame.sequence:
+                    drawn[robot] = frame.sequence
+                    scene.update(frame)
+                    scene.set_forces(forces.get(robot, {}), frame.ee_position)
+            next_draw += period
+            wait = next_draw - time.monotonic()
+            if wait < 0:
+                next_draw = time.monotonic()  # behind: skip, do not burst
+            elif stop.wait(wait):
+                break
+    finally:
+        stop.set()
+        poller.join(timeout=5.0)
+        node.close()
+        session.close()
+        with contextlib.suppress(Exception):
+            server.stop()

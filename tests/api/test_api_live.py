@@ -1,0 +1,173 @@
+"""Live routes against the fake gateway: the active task, the WebSocket state stream, pulses
+through a perturbation session, the dashboard's static files and its config."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+from fastapi.testclient import TestClient
+from starlette.websockets import WebSocketDisconnect
+
+from pds.protocol.commands import ActiveTask
+from pds.protocol.task import parse_task
+from pds.server.api.deps import get_gateway
+from pds.server.api.routes.live import _view, stream_message
+from tests.api.conftest import MakeApp
+from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
+
+
+def test_the_active_task_is_the_controllers(client: TestClient, fake_gateway: FakeGateway) -> None:
+    response = client.get("/v1/robots/arm1/task")
+    assert response.status_code == 200
+    assert response.json()["task"]["ds"]["attractor"] == TASK["ds"]["attractor"]
+    fake_gateway.absent.add("arm2")
+    unreachable = client.get("/v1/robots/arm2/task")
+    assert unreachable.status_code == 503
+    assert unreachable.json()["detail"] == "controller 'arm2' unreachable"
+
+
+def test_a_stream_message_carries_plots_and_tracking() -> None:
+    frame = state_frame()
+    frame.ee_twist[:3] = [0.1, 0.0, 0.0]
+    frame.ee_position[:] = [0.65, 0.0, 0.35]
+    frame.external_wrench[:3] = [3.0, 4.0, 0.0]
+    view = _view(ActiveTask(robot="arm1", task=parse_task(TASK)))
+    message = stream_message("arm1", received(frame), view)
+    assert message["type"] == "state" and message["task"] == "reach"
+    assert message["external_force_N"] == pytest.approx(5.0)
+    assert message["attractor"] == [0.55, 0.0, 0.35]
+    assert message["distance_to_attractor_m"] == pytest.approx(0.1)
+    # f(x) = −1.5 (x − x*) = (−0.15, 0, 0); ẋ = (0.1, 0, 0): ‖ẋ − f‖ = 0.25.
+    assert message["velocity_error_m_s"] == pytest.approx(0.25)
+    assert set(message["energy"]) >= {"tank_J", "storage_J", "residual_J", "tolerance_J"}
+
+
+def test_a_stream_message_without_a_task_has_no_tracking() -> None:
+    message = stream_message("arm1", received(state_frame()), None)
+    assert message["task"] is None and message["velocity_error_m_s"] is None
+
+
+def test_the_stream_sends_new_frames(client: TestClient, fake_gateway: FakeGateway) -> None:
+    with client.websocket_connect("/v1/robots/arm1/stream") as socket:
+        assert socket.receive_json()["type"] == "waiting"
+        fake_gateway.frames["arm1"] = received(state_frame(sequence=7))
+        message = socket.receive_json()
+        while message["type"] == "waiting":
+            message = socket.receive_json()
+        assert message["type"] == "state" and message["sequence"] == 7
+        assert message["task"] == "reach"
+        fake_gateway.frames["arm1"] = received(state_frame(sequence=8))
+        message = socket.receive_json()
+        assert message["sequence"] == 8  # a frame is sent once: the next message is the new one
+
+
+def test_the_stream_says_when_frames_stop(client: TestClient, fake_gateway: FakeGateway) -> None:
+    old = received(state_frame())
+    fake_gateway.frames["arm1"] = type(old)(old.frame, time.monotonic() - 2.0)
+    with client.websocket_connect("/v1/robots/arm1/stream") as socket:
+        message = socket.receive_json()
+        assert message["type"] == "stale" and message["age_s"] >= 2.0
+
+
+def test_the_stream_refuses_an_invalid_robot_id(client: TestClient) -> None:
+    with (
+        pytest.raises(WebSocketDisconnect) as closed,
+        client.websocket_connect("/v1/robots/bad!id/stream") as socket,
+    ):
+        socket.receive_json()
+    assert closed.value.code == 1008
+
+
+def _open_session(client: TestClient, max_force_N: float = 30.0) -> str:
+    response = client.post(
+        "/v1/robots/arm1/perturbations", json={"limits": {"max_force_N": max_force_N}}, headers=AUTH
+    )
+    assert response.status_code == 201, response.text
+    return str(response.json()["session"])
+
+
+def test_a_pulse_holds_the_force_then_stops(client: TestClient, fake_gateway: FakeGateway) -> None:
+    session = _open_session(client)
+    response = client.post(
+        f"/v1/robots/arm1/perturbations/{session}/pulses",
+        json={"force_N": [0.0, 10.0, 0.0], "duration_s": 0.1},
+        headers=AUTH,
+    )
+    assert response.status_code == 202, response.text
+    assert response.json()["message_rate_hz"] == 100.0
+    deadline = time.monotonic() + 2.0
+    while not fake_gateway.wrenches or fake_gateway.wrenches[-1][2] != (0.0,) * 6:
+        assert time.monotonic() < deadline, fake_gateway.wrenches[-3:]
+        client.get("/healthz")  # lets the app's event loop run the pulse
+        time.sleep(0.02)
+    pushed = [w for _robot, s, w in fake_gateway.wrenches if s == session and any(w)]
+    assert pushed and all(w == (0.0, 10.0, 0.0, 0.0, 0.0, 0.0) for w in pushed)
+    # 0.1 s at 100 Hz: about 10 messages (the loop may run a little late, never early).
+    assert 3 <= len(pushed) <= 12
+
+
+@pytest.mark.parametrize(
+    ("body", "code", "detail"),
+    [
+        ({"force_N": [0.0, 40.0, 0.0], "duration_s": 1.0}, 422, "above the session's limit 30 N"),
+        ({"force_N": [0.0, 1.0], "duration_s": 1.0}, 422, None),
+        ({"force_N": [0.0, 1.0, 0.0], "duration_s": 0.0}, 422, None),
+        ({"force_N": [0.0, 1.0, 0.0], "duration_s": 11.0}, 422, None),
+        ({"force_N": [0.0, 1.0, 0.0], "duration_s": 1.0, "extra": 1}, 422, None),
+    ],
+)
+def test_invalid_pulses_are_refused_and_send_nothing(
+    client: TestClient, fake_gateway: FakeGateway, body: dict, code: int, detail: str | None
+) -> None:
+    session = _open_session(client)
+    response = client.post(
+        f"/v1/robots/arm1/perturbations/{session}/pulses", json=body, headers=AUTH
+    )
+    assert response.status_code == code, response.text
+    if detail is not None:
+        assert detail in response.json()["detail"]
+    assert fake_gateway.wrenches == []
+
+
+def test_a_pulse_needs_an_open_session_and_the_token(
+    client: TestClient, fake_gateway: FakeGateway
+) -> None:
+    body = {"force_N": [0.0, 1.0, 0.0], "duration_s": 1.0}
+    missing = client.post("/v1/robots/arm1/perturbations/nosuch/pulses", json=body, headers=AUTH)
+    assert missing.status_code == 404
+    assert missing.json()["detail"] == "no open session 'nosuch' on robot 'arm1'"
+    session = _open_session(client)
+    unauthorised = client.post(f"/v1/robots/arm1/perturbations/{session}/pulses", json=body)
+    assert unauthorised.status_code == 401
+    assert fake_gateway.wrenches == []
+
+
+def test_closing_a_session_stops_its_pulse(client: TestClient, fake_gateway: FakeGateway) -> None:
+    session = _open_session(client)
+    client.post(
+        f"/v1/robots/arm1/perturbations/{session}/pulses",
+        json={"force_N": [5.0, 0.0, 0.0], "duration_s": 5.0},
+        headers=AUTH,
+    )
+    assert (
+        client.delete(f"/v1/robots/arm1/perturbations/{session}", headers=AUTH).status_code == 204
+    )
+    time.sleep(0.05)
+    client.get("/healthz")
+    count = len(fake_gateway.wrenches)
+    assert fake_gateway.wrenches[-1][2] == (0.0,) * 6
+    time.sleep(0.1)
+    client.get("/healthz")
+    assert len(fake_gateway.wrenches) == count
+
+
+def test_the_dashboard_and_its_config_are_served(make_app: MakeApp) -> None:
+    app = make_app(meshcat_url="http://127.0.0.1:7000/static/")
+    app.dependency_overrides[get_gateway] = FakeGateway
+    with TestClient(app) as client:
+        assert client.get("/", follow_redirects=False).headers["location"] == "/ui/"
+        page = client.get("/ui/")
+        assert page.status_code == 200 and "pds dashboard" in page.text
+        assert client.get("/ui/app.js").status_code == 200
+        assert client.get("/v1/config").json()["meshcat_url"] == "http://127.0.0.1:7000/static/"

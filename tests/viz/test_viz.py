@@ -1,0 +1,192 @@
+"""`pds viz`: the scene's helpers, and the real process against a real controller, read through
+meshcat's own WebSocket protocol as a browser would receive it."""
+
+from __future__ import annotations
+
+import contextlib
+import re
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import meshcat.transformations as tf
+import numpy as np
+import pytest
+import umsgpack
+from websockets.sync.client import connect
+
+from pds.clients.robot_link import RobotLink
+from pds.protocol.commands import SessionLimits
+from pds.protocol.task import parse_task
+from pds.server.control.factory import build_task_ds
+from pds.server.viz.scene import (
+    _arrow_transform,
+    _obstacles,
+    _segments,
+    integral_curve,
+    streamline_seeds,
+)
+from tests.conftest import REPO_ROOT, free_port, running_controller, stop_process
+
+TASK_FILE = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
+LINEAR = {
+    "name": "reach",
+    "ds": {
+        "type": "linear",
+        "A": [[-1.5, 0, 0], [0, -1.5, 0], [0, 0, -1.5]],
+        "attractor": [0.55, 0.0, 0.35],
+    },
+}
+
+
+def test_an_integral_curve_ends_at_the_attractor() -> None:
+    ds = build_task_ds(parse_task(LINEAR))
+    curve = integral_curve(ds, np.array([0.55, 0.2, 0.55]))
+    assert curve.shape[1] == 3
+    assert np.linalg.norm(curve[-1] - ds.attractor) < 2e-3
+    # A linear DS with A = −1.5 I runs straight at the attractor.
+    offsets = curve - ds.attractor
+    directions = offsets[:-1] / np.linalg.norm(offsets[:-1], axis=1, keepdims=True)
+    assert np.allclose(directions, directions[0], atol=1e-9)
+
+
+def test_seeds_surround_the_attractor_and_segments_pair_points() -> None:
+    attractor = np.array([0.5, 0.0, 0.4])
+    seeds = streamline_seeds(attractor)
+    assert seeds.shape == (26, 3)
+    assert not np.any(np.all(np.isclose(seeds, attractor), axis=1))
+    curve = np.array([[0.0, 0, 0], [1, 0, 0], [1, 1, 0]])
+    segments = _segments([curve, curve[:1]])
+    assert segments.shape == (3, 4)  # two segments; a one-point curve adds none
+    np.testing.assert_allclose(segments.T, [[0, 0, 0], [1, 0, 0], [1, 0, 0], [1, 1, 0]])
+
+
+@pytest.mark.parametrize("vector", [[0.0, 0.2, 0.0], [0.0, -0.2, 0.0], [0.1, 0.0, 0.05]])
+def test_an_arrow_spans_its_vector(vector: list[float]) -> None:
+    origin = np.array([0.3, -0.1, 0.5])
+    pose = _arrow_transform(origin, np.asarray(vector))
+    # The unit cylinder along y, centred: its ends at y = ±1/2.
+    ends = [pose @ np.array([0.0, y, 0.0, 1.0]) for y in (-0.5, 0.5)]
+    np.testing.assert_allclose(ends[1][:3] - ends[0][:3], vector, atol=1e-12)
+    np.testing.assert_allclose((ends[0][:3] + ends[1][:3]) / 2, origin, atol=1e-12)
+
+
+def test_obstacles_are_placed_by_the_ds_frame() -> None:
+    task = parse_task(
+        {
+            "name": "around",
+            "ds": {
+                "type": "modulated",
+                "base": LINEAR["ds"] | {"attractor": [0.0, 0.0, 0.0]},
+                "modulations": [
+                    {
+                        "type": "ellipsoid_obstacle",
+                        "center": [0.1, 0.0, 0.0],
+                        "semi_axes": [0.05, 0.1, 0.05],
+                    }
+                ],
+            },
+            "ds_frame": {
+                "position_m": [0.5, 0.0, 0.4],
+                "quaternion_wxyz": [0.7071067811865476, 0, 0, 0.7071067811865476],
+            },
+        }
+    )
+    ((pose, semi_axes),) = _obstacles(task)
+    np.testing.assert_allclose(pose[:3, 3], [0.5, 0.1, 0.4], atol=1e-12)  # x turned onto y
+    np.testing.assert_allclose(
+        pose[:3, :3], tf.rotation_matrix(np.pi / 2, [0, 0, 1])[:3, :3], atol=1e-12
+    )
+    np.testing.assert_allclose(semi_axes, [0.05, 0.1, 0.05])
+
+
+# -- the process ---------------------------------------------------------------------------------
+
+
+@contextlib.contextmanager
+def _viz(endpoint: str) -> Iterator[int]:
+    port, zmq_port = free_port(), free_port()
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "viz",
+            "--connect",
+            endpoint,
+            "--port",
+            str(port),
+            "--zmq-port",
+            str(zmq_port),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert process.stdout is not None
+        deadline = time.monotonic() + 60
+        while "pds viz: serving meshcat" not in process.stdout.readline():
+            assert time.monotonic() < deadline and process.poll() is None
+        yield port
+    finally:
+        stop_process(process)
+
+
+def _commands(socket: Any, seconds: float) -> list[dict[str, Any]]:
+    """meshcat commands received over `seconds` (msgpack, as the viewer decodes them)."""
+    received = []
+    deadline = time.monotonic() + seconds
+    while (left := deadline - time.monotonic()) > 0:
+        try:
+            message = socket.recv(timeout=left)
+        except TimeoutError:
+            break
+        received.append(umsgpack.unpackb(message))
+    return received
+
+
+def _paths(commands: list[dict[str, Any]], kind: str) -> list[str]:
+    return [c["path"] for c in commands if c.get("type") == kind]
+
+
+def test_the_viewer_draws_a_running_robot_its_task_and_its_forces() -> None:
+    with (
+        running_controller("vizarm", TASK_FILE) as (endpoint, controller),
+        _viz(endpoint) as port,
+        connect(f"ws://127.0.0.1:{port}/") as socket,
+    ):
+        first = _commands(socket, 3.0)
+        objects = set(_paths(first, "set_object"))
+        root = "/meshcat/pds/vizarm"
+        assert {
+            f"{root}/attractor",
+            f"{root}/streamlines",
+            f"{root}/tank_frame/level",
+        } <= objects
+        assert any(path.startswith(f"{root}/links/") for path in objects)
+        assert f"{root}/trail" in objects and f"{root}/nominal" in objects
+        # The links are posed at the scene rate: ~30 updates a second of each link.
+        link = next(
+            p for p in _paths(first, "set_transform") if re.fullmatch(rf"{root}/links/\d+", p)
+        )
+        updates = _paths(_commands(socket, 1.0), "set_transform").count(link)
+        assert updates >= 10, updates
+
+        with (
+            RobotLink.connect("vizarm", [endpoint]) as link_,
+            link_.open_perturbation(SessionLimits(max_force_N=20.0), name="viztest") as session,
+        ):
+            pushing: list[dict[str, Any]] = []
+            deadline = time.monotonic() + 2.0
+            while time.monotonic() < deadline:
+                session.send((0.0, 10.0, 0.0, 0.0, 0.0, 0.0))
+                pushing += _commands(socket, 0.02)
+        arrows = set(_paths(pushing, "set_object")) | set(_paths(pushing, "set_transform"))
+        assert f"{root}/forces/viztest/shaft" in arrows
+
+        stop_process(controller)  # the robot leaves: its liveliness token goes
+        leaving = _commands(socket, 5.0)
+        assert root in _paths(leaving, "delete")

@@ -1,0 +1,250 @@
+"""The dashboard in a real headless Chromium, against a real `pds up` deployment (controller
+with MuJoCo, `pds viz`, `pds api`): it loads, plots live, submits and activates tasks, shows
+the API's validation errors, and its push buttons move the robot. Results are checked through
+the REST API, not through the page alone. A screenshot is written to test-artifacts/."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import pytest
+
+from tests.conftest import REPO_ROOT, free_port
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARTIFACTS = REPO_ROOT / "test-artifacts"
+TOKEN = "dashboard-test-token"
+ROBOT = "arm1"
+# Without the background-networking flags Chromium keeps trying Google's hosts, which this
+# machine's closed network refuses.
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+
+if CHROMIUM is None:
+    if os.environ.get("CI"):
+        pytest.fail("chromium is missing: .ci/run installs it", pytrace=False)
+    pytest.skip("chromium is not installed (apt-get install chromium)", allow_module_level=True)
+
+
+@dataclass(frozen=True)
+class Deployment:
+    base: str
+    viewer: str
+
+
+def _get(url: str) -> Any:
+    with urllib.request.urlopen(url, timeout=5) as response:
+        return json.loads(response.read())
+
+
+@pytest.fixture(scope="module")
+def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]:
+    api_port, zenoh_port, viz_port, zmq_port = (free_port() for _ in range(4))
+    env = dict(os.environ, PDS_API_TOKEN=TOKEN)
+    database = tmp_path_factory.mktemp("dashboard") / "tasks.sqlite3"
+    process = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "up",
+            "--robot",
+            ROBOT,
+            "--task",
+            str(REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"),
+            "--api-port",
+            str(api_port),
+            "--zenoh-port",
+            str(zenoh_port),
+            "--viz-port",
+            str(viz_port),
+            "--zmq-port",
+            str(zmq_port),
+            "--db",
+            str(database),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        env=env,
+    )
+    try:
+        assert process.stdout is not None
+        lines: list[str] = []
+        deadline = time.monotonic() + 90
+        while not any("Ctrl-C stops everything" in line for line in lines):
+            assert time.monotonic() < deadline and process.poll() is None, lines
+            lines.append(process.stdout.readline())
+        base = f"http://127.0.0.1:{api_port}"
+        deadline = time.monotonic() + 20
+        while not _has_state(base):
+            assert time.monotonic() < deadline, "no state frame reached the API"
+            time.sleep(0.2)
+        yield Deployment(base, f"http://127.0.0.1:{viz_port}/static/")
+    finally:
+        process.send_signal(signal.SIGTERM)
+        process.communicate(timeout=30)
+
+
+def _has_state(base: str) -> bool:
+    try:
+        _get(f"{base}/v1/robots/{ROBOT}/state")
+    except OSError:
+        return False
+    return True
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Any]:
+    with playwright_api.sync_playwright() as playwright:
+        chromium = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        yield chromium
+        chromium.close()
+
+
+@pytest.fixture
+def page(browser: Any, deployment: Deployment) -> Iterator[Any]:
+    context = browser.new_context(viewport={"width": 1400, "height": 1100})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda error: errors.append(str(error)))
+    page.goto(f"{deployment.base}/")
+    page.wait_for_function("window.pdsDashboard && window.pdsDashboard.messages > 0")
+    yield page
+    context.close()
+    assert errors == [], errors
+
+
+def _answer_token_prompt(page: Any) -> None:
+    page.locator("#token-dialog").wait_for(state="visible")
+    page.fill("#token-input", TOKEN)
+    page.click("#token-save")
+
+
+def _samples(page: Any, plot: str) -> int:
+    return int(page.get_attribute(f"#plot-{plot}", "data-samples"))
+
+
+def test_the_page_loads_and_plots_update_live(page: Any, deployment: Deployment) -> None:
+    assert page.title() == "pds dashboard"
+    assert page.text_content("#connection") == "connected"
+    assert page.input_value("#robot") == ROBOT
+    before = {plot: _samples(page, plot) for plot in ("tank", "energy", "force", "tracking")}
+    page.wait_for_timeout(1000)
+    after = {plot: _samples(page, plot) for plot in before}
+    # 25 messages a second: at least 10 new samples in one second, on every plot.
+    assert all(after[plot] - before[plot] >= 10 for plot in before), (before, after)
+    assert page.text_content("#task-name") == "linear_conservative"
+    assert "passive" in page.text_content("#residual-value")
+    # The 3-D view is embedded, and its page (served by pds viz) draws into a WebGL canvas.
+    viewer = page.frame_locator("#viewer")
+    assert page.get_attribute("#viewer", "src") == deployment.viewer
+    viewer.locator("canvas").first.wait_for(timeout=15_000)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.wait_for_timeout(1500)  # let the viewer draw the arm
+    page.screenshot(path=str(ARTIFACTS / "dashboard.png"), full_page=True)
+
+
+def test_submitting_a_task_changes_the_robot_target(page: Any, deployment: Deployment) -> None:
+    attractor = [0.5, 0.12, 0.45]
+    spec = {
+        "name": "browser-reach",
+        "ds": {
+            "type": "linear",
+            "A": [[-1.5, 0, 0], [0, -1.5, 0], [0, 0, -1.5]],
+            "attractor": attractor,
+        },
+    }
+    page.fill("#task-spec", json.dumps(spec))
+    page.click("#task-submit-activate")
+    _answer_token_prompt(page)
+    page.wait_for_function(
+        "document.querySelector('#task-message').textContent.includes('runs browser-reach')",
+        timeout=15_000,
+    )
+    active = _get(f"{deployment.base}/v1/robots/{ROBOT}/task")
+    assert active["task"]["name"] == "browser-reach"
+    assert active["task"]["ds"]["attractor"] == attractor
+    stored = _get(f"{deployment.base}/v1/tasks")["data"]
+    assert "browser-reach" in [task["name"] for task in stored]
+    page.wait_for_function(
+        "document.querySelector('#task-name').textContent === 'browser-reach'", timeout=5_000
+    )
+    # The arm heads for the new attractor (the DS is stable; 2 s of it closes most of 13 cm).
+    deadline = time.monotonic() + 10
+    while True:
+        position = np.asarray(_get(f"{deployment.base}/v1/robots/{ROBOT}/state")["ee_position"])
+        if np.linalg.norm(position - attractor) < 0.02:
+            break
+        assert time.monotonic() < deadline, f"the arm is at {position}, not near {attractor}"
+        time.sleep(0.2)
+
+
+def test_an_invalid_task_shows_the_api_error(page: Any, deployment: Deployment) -> None:
+    tasks_before = _get(f"{deployment.base}/v1/tasks")["count"]
+    invalid = {
+        "name": "bad",
+        "ds": {"type": "linear", "A": [[-1, 0, 0], [0, -1, 0], [0, 0, -1]], "attractor": [0, 0]},
+    }
+    page.fill("#task-spec", json.dumps(invalid))
+    page.click("#task-submit")
+    _answer_token_prompt(page)  # a new page: the token is asked for once
+    error = page.locator("#task-error")
+    error.wait_for(state="visible", timeout=10_000)
+    text = error.text_content()
+    assert text.startswith("422: ")
+    assert "attractor: expected 3 entries" in text
+    assert _get(f"{deployment.base}/v1/tasks")["count"] == tasks_before
+    page.fill("#task-spec", "{not json")
+    page.click("#task-submit")
+    page.wait_for_function(
+        "document.querySelector('#task-error').textContent.startsWith('not JSON')"
+    )
+
+
+def test_a_push_button_moves_the_robot(page: Any, deployment: Deployment) -> None:
+    state_url = f"{deployment.base}/v1/robots/{ROBOT}/state"
+    start = np.asarray(_get(state_url)["ee_position"])
+    page.fill("#push-force", "20")
+    page.fill("#push-duration", "1.5")
+    page.click("button.push[data-axis='1'][data-sign='-1']")
+    _answer_token_prompt(page)  # a new page: the token is asked for once
+    page.wait_for_function(
+        "document.querySelector('#push-message').textContent.startsWith('pushing')",
+        timeout=10_000,
+    )
+    deadline = time.monotonic() + 5
+    largest_force, largest_shift = 0.0, 0.0
+    while time.monotonic() < deadline:
+        state = _get(state_url)
+        largest_force = max(largest_force, float(np.linalg.norm(state["external_wrench"][:3])))
+        shift = float(start[1] - state["ee_position"][1])
+        largest_shift = max(largest_shift, shift)
+        if largest_force > 15 and largest_shift > 0.01:
+            break
+        time.sleep(0.05)
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.screenshot(path=str(ARTIFACTS / "dashboard-push.png"), full_page=True)
+    assert largest_force == pytest.approx(20.0, abs=1e-6), largest_force
+    assert largest_shift > 0.01, f"the arm moved {largest_shift:.4f} m along −y"
+    energy = _get(f"{deployment.base}/v1/robots/{ROBOT}/energy")
+    assert energy["passive"], energy

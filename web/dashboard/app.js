@@ -1,0 +1,507 @@
+// The pds dashboard: one robot's live state over the API's WebSocket, and the API's REST routes
+// for tasks, gains, hold/resume and pushes. Plain JavaScript, no build step, no network access
+// beyond the API that serves it.
+"use strict";
+
+const PLOT_WINDOW_S = 20;
+const ROBOTS_POLL_MS = 2000;
+const RECONNECT_MS = 1000;
+const TOKEN_KEY = "pds-api-token";
+const IMPULSE = { axis: 1, force_N: 25, duration_s: 0.05 };
+
+const SAMPLE_TASK = {
+  name: "reach-front",
+  ds: {
+    type: "linear",
+    A: [[-1.5, 0, 0], [0, -1.5, 0], [0, 0, -1.5]],
+    attractor: [0.5, 0.1, 0.45],
+  },
+  controller: { type: "passive_ds", lambdas_Ns_per_m: [100, 100, 100] },
+};
+
+const $ = (id) => document.getElementById(id);
+
+const dashboard = {
+  robot: null,
+  socket: null,
+  token: sessionStorage.getItem(TOKEN_KEY),
+  sessions: new Map(), // robot → perturbation session id
+  activeTask: null, // the task name the stream reports
+  messages: 0, // state messages received (for tests and the curious)
+  last: null,
+};
+window.pdsDashboard = dashboard;
+
+// -- REST -------------------------------------------------------------------------------------
+
+class ApiError extends Error {
+  constructor(status, detail) {
+    super(detail);
+    this.status = status;
+  }
+}
+
+function formatDetail(detail) {
+  if (Array.isArray(detail)) {
+    // FastAPI's request validation: one line per error, the field path without "body".
+    return detail
+      .map((error) => {
+        const path = (error.loc || []).filter((part) => part !== "body").join(".");
+        return path ? `${path}: ${error.msg}` : error.msg;
+      })
+      .join("\n");
+  }
+  return typeof detail === "string" ? detail : JSON.stringify(detail);
+}
+
+async function api(method, path, body, { auth = false } = {}) {
+  for (let attempt = 0; attempt < 2; attempt += 1) {
+    const headers = { Accept: "application/json" };
+    if (body !== undefined) headers["Content-Type"] = "application/json";
+    if (auth) {
+      if (!dashboard.token && !(await askToken())) {
+        throw new ApiError(401, "this action needs the API token");
+      }
+      headers.Authorization = `Bearer ${dashboard.token}`;
+    }
+    const response = await fetch(path, {
+      method,
+      headers,
+      body: body === undefined ? undefined : JSON.stringify(body),
+    });
+    const text = await response.text();
+    let data = null;
+    try {
+      data = text ? JSON.parse(text) : null;
+    } catch {
+      data = { detail: text };
+    }
+    if (auth && (response.status === 401 || response.status === 403) && attempt === 0) {
+      forgetToken();
+      continue; // ask once more, then give up
+    }
+    if (!response.ok) {
+      throw new ApiError(response.status, formatDetail(data && data.detail !== undefined ? data.detail : text));
+    }
+    return data;
+  }
+  throw new ApiError(403, "the API refused the token");
+}
+
+function forgetToken() {
+  dashboard.token = null;
+  sessionStorage.removeItem(TOKEN_KEY);
+}
+
+function askToken() {
+  const dialog = $("token-dialog");
+  $("token-input").value = "";
+  return new Promise((resolve) => {
+    dialog.addEventListener(
+      "close",
+      () => {
+        const token = $("token-input").value.trim();
+        if (dialog.returnValue === "save" && token) {
+          dashboard.token = token;
+          sessionStorage.setItem(TOKEN_KEY, token);
+          resolve(true);
+        } else {
+          resolve(false);
+        }
+      },
+      { once: true },
+    );
+    dialog.showModal();
+  });
+}
+
+function say(id, text, isError = false) {
+  const element = $(id);
+  element.textContent = text;
+  element.classList.toggle("error", isError);
+}
+
+async function attempt(messageId, action) {
+  try {
+    say(messageId, await action());
+  } catch (error) {
+    say(messageId, `${error.status ? `${error.status}: ` : ""}${error.message}`, true);
+  }
+}
+
+// -- plots ------------------------------------------------------------------------------------
+
+class Plot {
+  constructor(canvas, series) {
+    this.canvas = canvas;
+    this.series = series; // [{label, color}]
+    this.times = [];
+    this.values = series.map(() => []);
+    this.dirty = true;
+    this.canvas.dataset.samples = "0";
+  }
+
+  clear() {
+    this.times = [];
+    this.values = this.series.map(() => []);
+    this.canvas.dataset.samples = "0";
+    this.dirty = true;
+  }
+
+  push(time, values) {
+    if (this.times.length && time < this.times[this.times.length - 1]) this.clear(); // restarted
+    this.times.push(time);
+    values.forEach((value, i) => this.values[i].push(value));
+    while (this.times.length && this.times[0] < time - PLOT_WINDOW_S) {
+      this.times.shift();
+      this.values.forEach((column) => column.shift());
+    }
+    this.canvas.dataset.samples = String(Number(this.canvas.dataset.samples) + 1);
+    this.dirty = true;
+  }
+
+  draw() {
+    if (!this.dirty) return;
+    this.dirty = false;
+    const ratio = window.devicePixelRatio || 1;
+    const width = this.canvas.clientWidth;
+    const height = this.canvas.clientHeight;
+    if (!width || !height) return;
+    this.canvas.width = width * ratio;
+    this.canvas.height = height * ratio;
+    const context = this.canvas.getContext("2d");
+    context.setTransform(ratio, 0, 0, ratio, 0, 0);
+    context.clearRect(0, 0, width, height);
+    const left = 48;
+    const bottom = height - 16;
+    const finite = this.values.flat().filter((v) => v !== null && Number.isFinite(v));
+    let low = finite.length ? Math.min(...finite) : 0;
+    let high = finite.length ? Math.max(...finite) : 1;
+    // At least 5 % of the values' magnitude: a nearly constant series (a full tank) draws as a
+    // flat line, not as rounding noise blown up to the whole height.
+    const span = Math.max(0.05 * Math.max(Math.abs(high), Math.abs(low)), 1e-3);
+    if (high - low < span) {
+      const middle = (high + low) / 2;
+      high = middle + span / 2;
+      low = middle - span / 2;
+    }
+    const end = this.times.length ? this.times[this.times.length - 1] : PLOT_WINDOW_S;
+    const start = end - PLOT_WINDOW_S;
+    const x = (t) => left + ((t - start) / PLOT_WINDOW_S) * (width - left - 4);
+    const y = (v) => bottom - ((v - low) / (high - low)) * (bottom - 6);
+    context.strokeStyle = "#d9d9d4";
+    context.fillStyle = "#6b6b66";
+    context.font = "10px system-ui, sans-serif";
+    context.beginPath();
+    context.moveTo(left, 4);
+    context.lineTo(left, bottom);
+    context.lineTo(width - 4, bottom);
+    context.stroke();
+    context.fillText(formatNumber(high), 2, 12);
+    context.fillText(formatNumber(low), 2, bottom);
+    context.fillText(`${formatNumber(end)} s`, width - 48, height - 3);
+    this.series.forEach((series, i) => {
+      context.strokeStyle = series.color;
+      context.lineWidth = 1.5;
+      context.beginPath();
+      let drawing = false;
+      this.times.forEach((t, k) => {
+        const v = this.values[i][k];
+        if (v === null || !Number.isFinite(v)) {
+          drawing = false;
+          return;
+        }
+        if (drawing) context.lineTo(x(t), y(v));
+        else context.moveTo(x(t), y(v));
+        drawing = true;
+      });
+      context.stroke();
+      context.fillStyle = series.color;
+      context.fillText(series.label, left + 6 + i * 72, 12);
+    });
+  }
+}
+
+function formatNumber(value) {
+  if (value === null || value === undefined || !Number.isFinite(value)) return "–";
+  const magnitude = Math.abs(value);
+  if (magnitude !== 0 && (magnitude < 1e-3 || magnitude >= 1e4)) return value.toExponential(2);
+  return value.toFixed(magnitude < 1 ? 4 : 2);
+}
+
+const plots = {
+  tank: new Plot($("plot-tank"), [{ label: "tank", color: "#e8690a" }]),
+  energy: new Plot($("plot-energy"), [
+    { label: "storage", color: "#1565c0" },
+    { label: "supplied", color: "#2e7d32" },
+    { label: "dissipated", color: "#6a1b9a" },
+    { label: "residual", color: "#c62828" },
+  ]),
+  force: new Plot($("plot-force"), [{ label: "‖f‖", color: "#c62828" }]),
+  tracking: new Plot($("plot-tracking"), [
+    { label: "distance", color: "#1565c0" },
+    { label: "‖ẋ − f‖", color: "#e8690a" },
+  ]),
+};
+
+function drawPlots() {
+  Object.values(plots).forEach((plot) => plot.draw());
+  requestAnimationFrame(drawPlots);
+}
+
+// -- the live stream --------------------------------------------------------------------------
+
+function setBadge(id, state, text) {
+  const badge = $(id);
+  badge.dataset.state = state;
+  badge.textContent = text;
+}
+
+function onState(message) {
+  dashboard.messages += 1;
+  dashboard.last = message;
+  const energy = message.energy;
+  const t = message.time_s;
+  plots.tank.push(t, [energy.tank_J]);
+  plots.energy.push(t, [energy.storage_J, energy.supplied_J, energy.dissipated_J, energy.residual_J]);
+  plots.force.push(t, [message.external_force_N]);
+  plots.tracking.push(t, [message.distance_to_attractor_m, message.velocity_error_m_s]);
+  setBadge("connection", "connected", "connected");
+  setBadge("mode", message.mode, `mode: ${message.mode}`);
+  $("task-name").textContent = message.task || "–";
+  $("time").textContent = `${message.time_s.toFixed(2)} s (tick ${message.sequence})`;
+  $("tank-value").textContent = `${formatNumber(energy.tank_J)} J`;
+  const passive = energy.residual_J <= energy.tolerance_J;
+  $("residual-value").textContent =
+    `${formatNumber(energy.residual_J)} J (tolerance ${formatNumber(energy.tolerance_J)} J, ` +
+    `${passive ? "passive" : "NOT passive"})`;
+  $("force-value").textContent = `${formatNumber(message.external_force_N)} N`;
+  $("distance-value").textContent =
+    message.distance_to_attractor_m === null ? "–" : `${formatNumber(message.distance_to_attractor_m)} m`;
+  $("position-value").textContent = message.ee_position.map((v) => v.toFixed(3)).join(", ") + " m";
+  if (message.task !== dashboard.activeTask) {
+    dashboard.activeTask = message.task;
+    markActiveTask();
+  }
+}
+
+function connect(robot) {
+  if (dashboard.socket) {
+    dashboard.socket.onclose = null;
+    dashboard.socket.close();
+  }
+  Object.values(plots).forEach((plot) => plot.clear());
+  const scheme = location.protocol === "https:" ? "wss" : "ws";
+  const socket = new WebSocket(`${scheme}://${location.host}/v1/robots/${encodeURIComponent(robot)}/stream`);
+  dashboard.socket = socket;
+  setBadge("connection", "waiting", "connecting…");
+  socket.onmessage = (event) => {
+    const message = JSON.parse(event.data);
+    if (message.type === "state") onState(message);
+    else if (message.type === "waiting") setBadge("connection", "waiting", "waiting for state");
+    else if (message.type === "stale") setBadge("connection", "stale", `stale (${message.age_s} s)`);
+  };
+  socket.onclose = () => {
+    setBadge("connection", "disconnected", "disconnected");
+    setTimeout(() => {
+      if (dashboard.robot === robot && dashboard.socket === socket) connect(robot);
+    }, RECONNECT_MS);
+  };
+}
+
+async function pollRobots() {
+  try {
+    const robots = (await api("GET", "/v1/robots")).data;
+    const select = $("robot");
+    const shown = [...select.options].map((option) => option.value);
+    const wanted = dashboard.robot && !robots.includes(dashboard.robot) ? [...robots, dashboard.robot] : robots;
+    if (shown.join() !== wanted.join()) {
+      select.replaceChildren(...wanted.map((robot) => new Option(robot, robot)));
+    }
+    if (!dashboard.robot && robots.length) chooseRobot(new URLSearchParams(location.search).get("robot") || robots[0]);
+    else if (dashboard.robot) select.value = dashboard.robot;
+  } catch (error) {
+    setBadge("connection", "disconnected", `API: ${error.message}`);
+  }
+  setTimeout(pollRobots, ROBOTS_POLL_MS);
+}
+
+function chooseRobot(robot) {
+  dashboard.robot = robot;
+  $("robot").value = robot;
+  connect(robot);
+}
+
+// -- tasks ------------------------------------------------------------------------------------
+
+async function loadTasks() {
+  const tasks = (await api("GET", "/v1/tasks?limit=1000")).data;
+  const rows = tasks.map((task) => {
+    const row = document.createElement("tr");
+    row.dataset.taskName = task.spec.name;
+    const name = document.createElement("td");
+    name.textContent = task.name;
+    const attractor = document.createElement("td");
+    attractor.textContent = task.spec.ds.attractor ? task.spec.ds.attractor.join(", ") : "(model)";
+    const cell = document.createElement("td");
+    const button = document.createElement("button");
+    button.type = "button";
+    button.textContent = "Activate";
+    button.className = "activate";
+    button.addEventListener("click", () => attempt("task-message", () => activate(task)));
+    cell.append(button);
+    row.append(name, attractor, cell);
+    return row;
+  });
+  $("tasks").tBodies[0].replaceChildren(...rows);
+  markActiveTask();
+}
+
+function markActiveTask() {
+  for (const row of $("tasks").tBodies[0].rows) {
+    row.classList.toggle("active", row.dataset.taskName === dashboard.activeTask);
+  }
+}
+
+async function activate(task) {
+  if (!dashboard.robot) throw new ApiError(0, "no robot selected");
+  say("task-message", `switching ${dashboard.robot} to ${task.name}…`);
+  const status = await api("PUT", `/v1/robots/${dashboard.robot}/task`, { task_id: task.id }, { auth: true });
+  return `${dashboard.robot} runs ${status.task}`;
+}
+
+async function submitTask(andActivate) {
+  const error = $("task-error");
+  error.hidden = true;
+  let spec;
+  try {
+    spec = JSON.parse($("task-spec").value);
+  } catch (syntax) {
+    error.textContent = `not JSON: ${syntax.message}`;
+    error.hidden = false;
+    return;
+  }
+  try {
+    const task = await api("POST", "/v1/tasks", { spec }, { auth: true });
+    await loadTasks();
+    say("task-message", `stored ${task.name} (${task.id})`);
+    if (andActivate) await attempt("task-message", () => activate(task));
+  } catch (failure) {
+    error.textContent = `${failure.status}: ${failure.message}`;
+    error.hidden = false;
+  }
+}
+
+// -- gains, hold, pushes ----------------------------------------------------------------------
+
+async function sendGains() {
+  const lambda1 = Number($("lambda1").value);
+  const lambda2 = Number($("lambda2").value);
+  const ramp = Number($("gain-ramp").value);
+  const target = [lambda1, lambda2, lambda2];
+  let body = { lambdas_Ns_per_m: target };
+  if (ramp > 0) {
+    const active = await api("GET", `/v1/robots/${dashboard.robot}/task`);
+    const controller = active.task.controller;
+    const now = controller.lambdas_Ns_per_m || target;
+    const from = now.length === 1 ? [now[0], now[0], now[0]] : now;
+    body = {
+      schedule: {
+        variable: "time",
+        points: [
+          { at: 0, lambdas_Ns_per_m: from },
+          { at: ramp, lambdas_Ns_per_m: target },
+        ],
+      },
+    };
+  }
+  await api("PUT", `/v1/robots/${dashboard.robot}/gains`, body, { auth: true });
+  return ramp > 0 ? `gains ramp to ${target.join(", ")} over ${ramp} s` : `gains ${target.join(", ")}`;
+}
+
+async function session(robot) {
+  if (!dashboard.sessions.has(robot)) {
+    const opened = await api("POST", `/v1/robots/${robot}/perturbations`, { limits: { max_force_N: 100 } }, { auth: true });
+    dashboard.sessions.set(robot, opened.session);
+  }
+  return dashboard.sessions.get(robot);
+}
+
+async function push(axis, magnitude, duration) {
+  const robot = dashboard.robot;
+  if (!robot) throw new ApiError(0, "no robot selected");
+  const force = [0, 0, 0];
+  force[axis] = magnitude;
+  const body = { force_N: force, duration_s: duration };
+  for (let tries = 0; tries < 2; tries += 1) {
+    const id = await session(robot);
+    try {
+      await api("POST", `/v1/robots/${robot}/perturbations/${id}/pulses`, body, { auth: true });
+      return `pushing ${force.join(", ")} N for ${duration} s`;
+    } catch (error) {
+      // An expired, closed or exhausted session: open a new one once.
+      if ((error.status === 404 || error.status === 409) && tries === 0) dashboard.sessions.delete(robot);
+      else throw error;
+    }
+  }
+  throw new ApiError(0, "no perturbation session");
+}
+
+// -- start ------------------------------------------------------------------------------------
+
+async function start() {
+  $("task-spec").value = JSON.stringify(SAMPLE_TASK, null, 2);
+  $("robot").addEventListener("change", (event) => chooseRobot(event.target.value));
+  $("token-button").addEventListener("click", () => askToken());
+  $("hold").addEventListener("click", () =>
+    attempt("robot-message", async () => {
+      const status = await api("POST", `/v1/robots/${dashboard.robot}/hold`, {}, { auth: true });
+      return `${dashboard.robot}: ${status.mode}`;
+    }),
+  );
+  $("resume").addEventListener("click", () =>
+    attempt("robot-message", async () => {
+      const status = await api("POST", `/v1/robots/${dashboard.robot}/resume`, {}, { auth: true });
+      return `${dashboard.robot}: ${status.mode}`;
+    }),
+  );
+  document.querySelectorAll("button.push").forEach((button) =>
+    button.addEventListener("click", () =>
+      attempt("push-message", () =>
+        push(
+          Number(button.dataset.axis),
+          Number(button.dataset.sign) * Number($("push-force").value),
+          Number($("push-duration").value),
+        ),
+      ),
+    ),
+  );
+  $("impulse").addEventListener("click", () =>
+    attempt("push-message", () => push(IMPULSE.axis, IMPULSE.force_N, IMPULSE.duration_s)),
+  );
+  $("gains").addEventListener("click", () => attempt("gains-message", sendGains));
+  $("task-form").addEventListener("submit", (event) => {
+    event.preventDefault();
+    submitTask(false);
+  });
+  $("task-submit-activate").addEventListener("click", () => submitTask(true));
+
+  try {
+    const config = await api("GET", "/v1/config");
+    if (config.meshcat_url) {
+      $("viewer").src = config.meshcat_url;
+      $("viewer").hidden = false;
+      $("viewer-missing").hidden = true;
+    }
+  } catch (error) {
+    setBadge("connection", "disconnected", `API: ${error.message}`);
+  }
+  await attempt("task-message", async () => {
+    await loadTasks();
+    return "";
+  });
+  pollRobots();
+  requestAnimationFrame(drawPlots);
+}
+
+start();
