@@ -129,6 +129,8 @@ def _controller(args: argparse.Namespace) -> int:
         task = load_task(args.task) if args.task else _home_task()
     except (SpecError, ValueError) as err:
         return _fail(str(err))
+    if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
+        return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
 
     from pds.protocol.transport import open_session
     from pds.server.control.robot_model import RobotModel
@@ -146,6 +148,16 @@ def _controller(args: argparse.Namespace) -> int:
             )
         except ValueError as err:
             return _fail(f"{args.task}: {err}")
+        if args.realtime_priority is not None:
+            from pds.server.service.pacing import use_realtime_scheduling
+
+            # Now, in the loop's thread: Zenoh's and the worker's threads, started above, keep
+            # the ordinary scheduler (threads inherit their creator's policy).
+            try:
+                use_realtime_scheduling(args.realtime_priority)
+            except OSError as err:
+                node.close()
+                return _fail(f"--realtime-priority: {err.strerror} (needs root or CAP_SYS_NICE)")
         print(f"pds controller: {args.robot} running {task.name!r}", flush=True)
         try:
             node.run(stop, seconds=args.seconds)
@@ -276,6 +288,7 @@ def _up(args: argparse.Namespace) -> int:
             viz_port=None if args.no_viz else args.viz_port,
             zmq_port=args.zmq_port,
             database=Path(args.db) if args.db else None,
+            realtime_priority=args.realtime_priority,
         )
     )
 
@@ -400,6 +413,12 @@ def build_parser() -> argparse.ArgumentParser:
     )
     controller.add_argument("--seconds", type=float, help="stop after this controller time [s]")
     controller.add_argument("--timing-out", help="write the pacing figures (JSON) here at exit")
+    controller.add_argument(
+        "--realtime-priority",
+        type=int,
+        help="run the loop thread under SCHED_FIFO at this priority (1-99; needs root or "
+        "CAP_SYS_NICE); default: the ordinary scheduler",
+    )
     controller.set_defaults(handler=_controller)
 
     api = verbs.add_parser("api", help="serve the REST API (tasks, robots, perturbation sessions)")
@@ -460,6 +479,11 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument("--viz-port", type=int, default=7000, help="meshcat viewer port (7000)")
     up.add_argument("--zmq-port", type=int, default=6000, help="meshcat command port (6000)")
     up.add_argument("--no-viz", action="store_true", help="start no visualiser")
+    up.add_argument(
+        "--realtime-priority",
+        type=int,
+        help="run the controller's loop under SCHED_FIFO (1-99; root or CAP_SYS_NICE)",
+    )
     up.add_argument("--db", help="SQLite file of the stored tasks")
     up.set_defaults(handler=_up)
 

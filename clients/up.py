@@ -74,6 +74,8 @@ class Deployment:
     """The meshcat viewer's port; None: no visualiser."""
     zmq_port: int = 6000
     database: Path | None = None
+    realtime_priority: int | None = None
+    """SCHED_FIFO priority of the controller's loop; None: the ordinary scheduler."""
 
 
 def run_up(deployment: Deployment) -> int:
@@ -86,6 +88,8 @@ def run_up(deployment: Deployment) -> int:
     controller_args = ["controller", "--robot", robot, "--listen", endpoint]
     if deployment.task is not None:
         controller_args += ["--task", str(deployment.task)]
+    if deployment.realtime_priority is not None:
+        controller_args += ["--realtime-priority", str(deployment.realtime_priority)]
     api_args = ["api", "--port", str(deployment.api_port), "--connect", endpoint]
     if deployment.database is not None:
         api_args += ["--db", str(deployment.database)]

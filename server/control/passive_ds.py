@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from pds.protocol.task import (
+    GainPointSpec,
     GainScheduleSpec,
     LimitsSpec,
     OrientationSpec,
@@ -146,6 +147,36 @@ class PassiveDSController(TaskSpaceController):
             self._lambdas = target
             self._lambda_1 = float(lambda_1)
             self._damping.set_lambdas(target)
+
+    def fit_potential(
+        self, kin: RobotKinematics, q: FloatArray, time_s: float, budget_J: float
+    ) -> float:
+        """Lower λ_1 so that this controller's potential at (q, kin) fits in `budget_J`, and let
+        it rise back to the task's λ_1 as the tank can pay, like a schedule's rise.
+
+        What resuming far from the attractor needs: the full potential λ_1 V_C(x) may exceed
+        the tank, but moving toward the attractor under a smaller λ_1 releases potential that
+        the damping dissipates into the tank, which pays for the next rise. Returns the
+        potential [J] at the state after lowering (unchanged if it already fits, or if the
+        other springs alone exceed the budget)."""
+        total = self.potential_at(kin, q, time_s)
+        value = self._value
+        if total <= budget_J or value is None or value.potential <= 0.0:
+            return total
+        others = total - self._lambda_1 * value.potential
+        if others >= budget_J or self._tank_params is None:
+            return total
+        if self._schedule is None:
+            # Hold the task's own gains as the target that λ_1 climbs back to.
+            point = GainPointSpec(at=0.0, lambdas_Ns_per_m=[float(v) for v in self._lambdas])
+            spec = GainScheduleSpec(variable="time", points=[point])
+            self._schedule = _Schedule(spec, self._ds.dim)
+        lowered = self._lambdas.copy()
+        lowered[0] = (budget_J - others) / value.potential
+        self._lambdas = lowered
+        self._lambda_1 = float(lowered[0])
+        self._damping.set_lambdas(lowered)
+        return self.potential_at(kin, q, time_s)
 
     def _prepare(self, kin: RobotKinematics, time_s: float) -> float:
         self._value = self._ds.evaluate(kin.position)

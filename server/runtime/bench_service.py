@@ -59,6 +59,9 @@ FORCE_FLIPS = 100
 FORCE_FLIP_INTERVAL_S = 0.02
 FORCE_PROBE_N = 5.0
 _SELF = ["-m", "pds.server.runtime.bench_service"]
+REALTIME_PRIORITY = 80
+"""SCHED_FIFO priority of the controller in the loaded-realtime scenario: above the kernel's
+threaded interrupt handlers (50), where real-time control loops usually run."""
 SWITCHES = 20
 CONCURRENT_CLIENTS = 50
 REQUESTS_PER_CLIENT = 10
@@ -160,8 +163,10 @@ def _cli(*args: str) -> list[str]:
     return ["-m", "pds.clients.cli", *args]
 
 
-def _controller_args(endpoint: str, seconds: float, timing: Path) -> list[str]:
-    return _cli(
+def _controller_args(
+    endpoint: str, seconds: float, timing: Path, realtime_priority: int | None = None
+) -> list[str]:
+    args = _cli(
         "controller",
         "--robot",
         ROBOT,
@@ -172,6 +177,9 @@ def _controller_args(endpoint: str, seconds: float, timing: Path) -> list[str]:
         "--timing-out",
         str(timing),
     )
+    if realtime_priority is not None:
+        args += ["--realtime-priority", str(realtime_priority)]
+    return args
 
 
 def _wait_exit(process: subprocess.Popen[str], timeout_s: float, what: str) -> None:
@@ -444,6 +452,25 @@ def _pacing(timing: dict[str, Any]) -> dict[str, Any]:
     return {key: timing.get(key) for key in keys}
 
 
+def _realtime_permitted() -> bool:
+    """Whether this user may put a thread under SCHED_FIFO (tried on a throwaway thread)."""
+    from pds.server.service.pacing import use_realtime_scheduling
+
+    allowed: list[bool] = []
+
+    def attempt() -> None:
+        try:
+            use_realtime_scheduling(REALTIME_PRIORITY)
+            allowed.append(True)
+        except OSError:
+            allowed.append(False)
+
+    thread = threading.Thread(target=attempt)
+    thread.start()
+    thread.join()
+    return allowed == [True]
+
+
 def _floor(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
     out = work / "floor_timing.json"
     with _scenario(env) as processes:
@@ -483,15 +510,18 @@ def _api_args(endpoint: str, port: int, work: Path, tag: str) -> list[str]:
     )
 
 
-def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
+def _loaded(
+    seconds: float, env: dict[str, str], work: Path, realtime_priority: int | None = None
+) -> dict[str, Any]:
     from pds.server.service.pacing import scheduled_start
 
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     port = _free_port()
-    timing_path = work / "loaded_timing.json"
-    outputs = [work / f"subscriber{i}.npz" for i in range(SUBSCRIBERS)]
+    tag = "loaded" if realtime_priority is None else "loaded_realtime"
+    timing_path = work / f"{tag}_timing.json"
+    outputs = [work / f"{tag}_subscriber{i}.npz" for i in range(SUBSCRIBERS)]
     with _scenario(env) as processes:
-        api = processes.start("api", _api_args(endpoint, port, work, "loaded"))
+        api = processes.start("api", _api_args(endpoint, port, work, tag))
         subscribers = [
             processes.start(
                 f"subscriber{i}",
@@ -507,7 +537,9 @@ def _loaded(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
         for i, subscriber in enumerate(subscribers):
             subscriber.wait_for_line("subscriber ready", f"subscriber {i}")
         _wait_for_ok(port, api, "/healthz")
-        controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
+        controller = processes.start(
+            "controller", _controller_args(endpoint, seconds, timing_path, realtime_priority)
+        )
         controller.wait_for_line("running", "the controller")
         _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
         load_started = time.monotonic()
@@ -661,6 +693,8 @@ def _verdicts(report: dict[str, Any]) -> dict[str, bool]:
         "api_load_achieved": load_achieved,
         "idle_misses_and_p99": within(idle),
         "loaded_misses_and_p99": within(loaded),
+        "loaded_realtime_misses_and_p99": bool(report["loaded_realtime"])
+        and within(report["loaded_realtime"]["pacing"]),
         "api_load_leaves_loop_unchanged": load_achieved
         and within(loaded)
         and report["loaded_to_idle_p99_lateness_ratio"] <= UNCHANGED_RATIO,
@@ -685,6 +719,10 @@ def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
         report["floor"] = _floor(seconds, env, work)
         report["idle"] = _idle(seconds, env, work)
         report["loaded"] = _loaded(seconds, env, work)
+        if _realtime_permitted():
+            report["loaded_realtime"] = _loaded(seconds, env, work, REALTIME_PRIORITY)
+        else:
+            report["loaded_realtime"] = None  # needs root or CAP_SYS_NICE
         report["rest"] = _rest(env, work)
         report["force"] = _force(env, work)
     idle_p99 = report["idle"]["lateness_p99_us"]
@@ -705,6 +743,7 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
     machine = report["machine"]
     floor, idle, loaded, force = report["floor"], report["idle"], report["loaded"], report["force"]
     pacing, api, state, rest = loaded["pacing"], loaded["api"], loaded["state"], report["rest"]
+    realtime = report["loaded_realtime"]["pacing"] if report["loaded_realtime"] else None
     met = report["targets_met"]
 
     def verdict(key: str) -> str:
@@ -714,7 +753,7 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         return f"| {name} | {' | '.join(str(v) for v in values)} |\n"
 
     pacing_rows = "".join(
-        row(key, floor[key], idle[key], pacing[key])
+        row(key, floor[key], idle[key], pacing[key], realtime[key] if realtime else "not permitted")
         for key in (
             "ticks",
             "deadline_misses",
@@ -734,7 +773,8 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         "Targets:\n\n"
         f"- misses < {100 * MISS_RATE_TARGET:g} % and p99 lateness < "
         f"{LATENESS_P99_TARGET_US:g} µs: idle {verdict('idle_misses_and_p99')}, loaded "
-        f"{verdict('loaded_misses_and_p99')};\n"
+        f"{verdict('loaded_misses_and_p99')}, loaded with the controller under SCHED_FIFO "
+        f"{verdict('loaded_realtime_misses_and_p99')};\n"
         f"- API load leaves the loop's figures unchanged (read as: the load achieved, at least "
         f"90 % of {LOAD_REQUESTS_PER_S:g} requests/s: {verdict('api_load_achieved')}; loaded "
         f"within the targets above; loaded p99 ≤ {UNCHANGED_RATIO:g} × idle p99): "
@@ -747,7 +787,9 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         "The floor is the same pacer with no work between ticks, in a process of its own, "
         "measured in the same run: what this machine's scheduler costs by itself (idle p99 / "
         f"floor p99 = {report['idle_to_floor_p99_lateness_ratio']}).\n\n"
-        f"| figure | floor (bare pacer) | idle | loaded |\n|---|---|---|---|\n{pacing_rows}\n"
+        "| figure | floor (bare pacer) | idle | loaded | loaded, controller under SCHED_FIFO "
+        f"{REALTIME_PRIORITY} |\n"
+        f"|---|---|---|---|---|\n{pacing_rows}\n"
         f"Load: `pds api` at {api.get('rate_per_s')} requests/s (GET status and GET state, "
         f"{LOAD_THREADS} threads) and {SUBSCRIBERS} subscriber processes on the full-rate "
         f"state stream. API latency p50 {api.get('p50_ms')} ms, p99 {api.get('p99_ms')} ms "

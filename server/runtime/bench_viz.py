@@ -7,7 +7,9 @@ process on loopback, measured in one run:
 2. alone: `pds controller`;
 3. served: the controller with `pds viz` and `pds api` running, nobody watching;
 4. watched: the same, with headless Chromium showing the dashboard: its WebSocket state stream,
-   its plots, and the embedded meshcat view, which renders the scene in software WebGL.
+   its plots, and the embedded meshcat view, which renders the scene in software WebGL;
+5. watched_realtime: the same, with the controller's loop under SCHED_FIFO
+   (`pds controller --realtime-priority`), where this user may.
 
 Figures: the controller's tick-start lateness p50/p99/p99.9/max and deadline misses per
 scenario, and the ratio of each scenario's p99 to the controller-alone p99. On a 2-core machine
@@ -28,11 +30,13 @@ from typing import Any
 
 from pds.server.runtime.bench_service import (
     READY_TIMEOUT_S,
+    REALTIME_PRIORITY,
     ROBOT,
     _controller_args,
     _floor,
     _free_port,
     _pacing,
+    _realtime_permitted,
     _scenario,
     _wait_exit,
     _wait_for_ok,
@@ -48,13 +52,22 @@ CHROMIUM_ARGS = [
 ]
 
 
-def _run(seconds: float, env: dict[str, str], work: Path, tag: str, watch: bool | None) -> dict:
+def _run(
+    seconds: float,
+    env: dict[str, str],
+    work: Path,
+    tag: str,
+    watch: bool | None,
+    realtime_priority: int | None = None,
+) -> dict[str, Any]:
     """The controller for `seconds`; with viz and API unless `watch` is None; with a browser
-    on the dashboard if `watch`."""
+    on the dashboard if `watch`; under SCHED_FIFO if `realtime_priority`."""
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     timing_path = work / f"{tag}_timing.json"
     with _scenario(env) as processes:
-        controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
+        controller = processes.start(
+            "controller", _controller_args(endpoint, seconds, timing_path, realtime_priority)
+        )
         controller.wait_for_line("running", "the controller")
         browser_report: dict[str, Any] = {}
         if watch is None:
@@ -140,8 +153,15 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
         report["alone"] = _run(seconds, env, work, "alone", None)
         report["served"] = _run(seconds, env, work, "served", False)
         report["watched"] = _run(seconds, env, work, "watched", True)
+        report["watched_realtime"] = (
+            _run(seconds, env, work, "watched_realtime", True, REALTIME_PRIORITY)
+            if _realtime_permitted()
+            else None  # needs root or CAP_SYS_NICE
+        )
     alone_p99 = max(report["alone"]["lateness_p99_us"], 1e-9)
-    for name in ("floor", "served", "watched"):
+    for name in ("floor", "served", "watched", "watched_realtime"):
+        if report[name] is None:
+            continue
         report[f"{name}_to_alone_p99_ratio"] = round(report[name]["lateness_p99_us"] / alone_p99, 2)
     report["machine"] = _machine()
     if record is not None:
@@ -151,7 +171,7 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
     machine = report["machine"]
-    names = ("floor", "alone", "served", "watched")
+    names = [n for n in ("floor", "alone", "served", "watched", "watched_realtime") if report[n]]
     keys = (
         "ticks",
         "deadline_misses",
@@ -175,7 +195,9 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         "alone; alone: `pds controller`; served: with `pds viz` and `pds api`; watched: also "
         "headless Chromium on the dashboard (state stream at "
         f"{report['watched'].get('dashboard_messages_per_s')} messages/s, plots, and the "
-        "embedded meshcat view in software WebGL).\n\n"
+        "embedded meshcat view in software WebGL); watched_realtime: the same with the "
+        f"controller under SCHED_FIFO {REALTIME_PRIORITY} (`--realtime-priority`)"
+        f"{'' if report['watched_realtime'] else ', not permitted here'}.\n\n"
         f"| figure | {' | '.join(names)} |\n|---|{'---|' * len(names)}\n{rows}"
         f"| p99 / alone p99 | {ratios} |\n"
     )

@@ -48,6 +48,7 @@ from pds.protocol.errors import format_validation_error
 from pds.protocol.state_wire import StateEncoder
 from pds.protocol.task import PassiveDSControllerSpec, TaskSpec, parse_task
 from pds.server.control.factory import build_controller
+from pds.server.control.passive_ds import PassiveDSController
 from pds.server.control.robot_model import FloatArray, RobotKinematics, RobotModel
 from pds.server.control.task_space import EnergyState, TaskSpaceController
 from pds.server.runtime.energy_audit import EnergyAudit
@@ -442,6 +443,13 @@ class ControllerNode:
         if self._hold_energy is not None:
             cost = new_potential
             level = self._hold_energy.tank_J
+            if cost + _CHANGE_MARGIN_J > level and isinstance(
+                change.controller, PassiveDSController
+            ):
+                # Far from the attractor after a hold the task's potential can exceed the
+                # tank: resume with a λ_1 the tank affords; it climbs back as the arm closes in.
+                budget = max(level - 2 * _CHANGE_MARGIN_J, 0.0)
+                cost = change.controller.fit_potential(kin, q, now_s, budget)
         else:
             cost = new_potential - self._controller.potential_at(kin, q, now_s)
             level = self._controller.energy_state().tank_J

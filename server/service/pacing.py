@@ -8,6 +8,7 @@ machine's scheduler alone costs.
 
 from __future__ import annotations
 
+import os
 import time
 from typing import Any
 
@@ -110,3 +111,17 @@ def run_bare(seconds: float, period_s: float = 1e-3) -> dict[str, Any]:
         pacer.tick_started()
         pacer.wait_for_next_tick()
     return pacer.report()
+
+
+def use_realtime_scheduling(priority: int) -> None:
+    """Put the calling thread under SCHED_FIFO at `priority` (Linux: the thread, not the process;
+    threads started before keep the ordinary scheduler). ValueError for a priority outside
+    1..99; OSError (PermissionError) without root or CAP_SYS_NICE.
+
+    A FIFO thread preempts every ordinary one on its core, so the loop's spin before each
+    deadline (0.3 ms) briefly starves them; the kernel's RT throttling (95 % by default) keeps
+    a runaway loop from locking the machine.
+    """
+    if not 1 <= priority <= 99:
+        raise ValueError(f"expected a priority from 1 to 99, got {priority}")
+    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))

@@ -44,6 +44,12 @@ STREAMLINE_HALF_WIDTH_M = 0.25
 INTEGRATION_STEP_S = 0.02
 INTEGRATION_STEPS = 250
 ARRIVED_M = 2e-3
+TRAIL_HZ = 10.0
+NOMINAL_HZ = 5.0
+MOVED_RAD = 1e-5
+"""A joint moved less than this since the links were last posed: not worth sending [rad]."""
+MOVED_M = 5e-4
+"""The end effector moved less than this: no new trail point, no new nominal curve [m]."""
 
 _LINK_COLORS = {"orange": 0xFF6B0A, "default": 0xE5E5E0}
 
@@ -126,6 +132,11 @@ class RobotScene:
         self._ds: DynamicalSystem | None = None
         self._capacity_J = 10.0
         self._forces: set[str] = set()
+        self._drawn_q: FloatArray | None = None
+        self._drawn_level = -1.0
+        self._trail_drawn_s = -np.inf
+        self._nominal_drawn_s = -np.inf
+        self._nominal_from: FloatArray | None = None
         self._geoms = self._add_links()
         self._add_tank()
 
@@ -190,6 +201,7 @@ class RobotScene:
             self._capacity_J = task.controller.tank.capacity_J
         for name in ("attractor", "streamlines", "obstacles", "nominal"):
             self._root[name].delete()
+        self._nominal_from = None  # a new DS: redraw its curve from where the arm is
         try:
             self._ds = build_task_ds(task)
         except (ValueError, TypeError):
@@ -215,24 +227,33 @@ class RobotScene:
     # -- every frame --------------------------------------------------------------------------
 
     def update(self, frame: StateFrame) -> None:
-        """Pose the links, extend the trail, move the force arrows and the tank bar."""
-        self._data.qpos[: len(frame.q)] = frame.q
-        mujoco.mj_kinematics(self._model, self._data)
-        for geom in self._geoms:
-            pose = np.eye(4)
-            pose[:3, :3] = self._data.geom_xmat[geom].reshape(3, 3)
-            pose[:3, 3] = self._data.geom_xpos[geom]
-            self._root["links"][str(geom)].set_transform(pose)
+        """Pose the links, extend the trail, redraw the nominal curve and the tank bar.
+
+        Only what changed is sent (an arm at rest costs nothing), and the heavier parts at
+        lower rates: the trail at `TRAIL_HZ`, the nominal curve at `NOMINAL_HZ`.
+        """
+        if self._drawn_q is None or np.max(np.abs(frame.q - self._drawn_q)) > MOVED_RAD:
+            self._drawn_q = frame.q.copy()
+            self._data.qpos[: len(frame.q)] = frame.q
+            mujoco.mj_kinematics(self._model, self._data)
+            for geom in self._geoms:
+                pose = np.eye(4)
+                pose[:3, :3] = self._data.geom_xmat[geom].reshape(3, 3)
+                pose[:3, 3] = self._data.geom_xpos[geom]
+                self._root["links"][str(geom)].set_transform(pose)
         position = frame.ee_position
         if self._trail_times and frame.time_s < self._trail_times[-1]:
             self._trail.clear()  # the controller restarted
             self._trail_times.clear()
-        self._trail.append(position.copy())
-        self._trail_times.append(frame.time_s)
+            self._trail_drawn_s = self._nominal_drawn_s = -np.inf
+        if not self._trail or np.linalg.norm(position - self._trail[-1]) > MOVED_M:
+            self._trail.append(position.copy())
+            self._trail_times.append(frame.time_s)
         while self._trail_times and self._trail_times[0] < frame.time_s - TRAIL_S:
             self._trail.popleft()
             self._trail_times.popleft()
-        if len(self._trail) > 1:
+        if len(self._trail) > 1 and frame.time_s - self._trail_drawn_s >= 1.0 / TRAIL_HZ:
+            self._trail_drawn_s = frame.time_s
             self._root["trail"].set_object(
                 g.Line(
                     g.PointsGeometry(np.asarray(self._trail).T),
@@ -240,11 +261,19 @@ class RobotScene:
                 )
             )
         level = max(0.0, min(1.0, frame.energy["tank"] / max(self._capacity_J, 1e-9)))
-        height = max(level * TANK_BAR_HEIGHT_M, 1e-4)
-        self._root["tank_frame"]["level"].set_transform(
-            tf.translation_matrix([0.0, 0.0, height / 2]) @ np.diag([1.0, 1.0, height, 1.0])
+        if abs(level - self._drawn_level) > 0.002:
+            self._drawn_level = level
+            height = max(level * TANK_BAR_HEIGHT_M, 1e-4)
+            self._root["tank_frame"]["level"].set_transform(
+                tf.translation_matrix([0.0, 0.0, height / 2]) @ np.diag([1.0, 1.0, height, 1.0])
+            )
+        due = frame.time_s - self._nominal_drawn_s >= 1.0 / NOMINAL_HZ
+        moved = (
+            self._nominal_from is None or np.linalg.norm(position - self._nominal_from) > MOVED_M
         )
-        if self._ds is not None:
+        if self._ds is not None and due and moved:
+            self._nominal_drawn_s = frame.time_s
+            self._nominal_from = position.copy()
             nominal = integral_curve(self._ds, position)
             if len(nominal) > 1:
                 self._root["nominal"].set_object(

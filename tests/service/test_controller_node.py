@@ -398,3 +398,34 @@ def test_robot_link_client_and_pds_perturb(
     assert result.returncode == 0, result.stderr
     lines = [json.loads(line) for line in result.stdout.splitlines()]
     assert len(lines) == 3 and set(lines[0]) >= {"sequence", "q", "energy", "ee_position"}
+
+
+def test_resume_far_from_the_attractor_with_a_small_tank_climbs_back(peer: Peer) -> None:
+    """Pushed 0.2 m away during a hold, the task's potential (≈ 0.6 J) exceeds the 0.3 J tank.
+    The resume is made with a λ_1 the tank affords; λ_1 climbs back as the arm closes in, and
+    the arm reaches the attractor, passively."""
+    attractor = [0.55, 0.0, 0.35]
+    switched = peer.query("task", {"task": _task(attractor, capacity=0.3)})
+    assert switched.ok, switched.detail
+    peer.wait_frames(4000)
+    assert peer.query("hold").ok
+    opened = peer.query("session", {"action": "open", "session": "mover", "limits": {}})
+    assert opened.ok, opened.detail
+    publisher = peer.session.declare_publisher(keys.wrench(ROBOT, "mover"))
+    for sequence in range(1, 301):  # 20 N along +y for 1.5 s
+        publisher.put(encode_wrench(sequence, time.time(), (0.0, 20.0, 0.0, 0.0, 0.0, 0.0)))
+        time.sleep(0.005)
+    publisher.undeclare()
+    peer.wait_frames(1500)  # the watchdog ramps the force out; the hold damps the motion
+    away = peer.frames[-1].ee_position
+    distance = float(np.linalg.norm(away - attractor))
+    assert distance > 0.15, f"the push moved the arm only {distance:.3f} m"
+    # λ_1 V_C(x) with V_C = ½·1.5·d²: well above what the tank holds.
+    assert 20.0 * 0.75 * distance**2 > 0.3 + 0.1
+    resumed = peer.query("resume")
+    assert resumed.ok, resumed.detail
+    deadline = time.monotonic() + 30
+    while np.linalg.norm(peer.frames[-1].ee_position - attractor) > 5e-3:
+        assert time.monotonic() < deadline, peer.frames[-1].ee_position
+        time.sleep(0.1)
+    assert max(f.energy["residual"] - f.energy["tolerance"] for f in peer.frames) <= 0.0

@@ -2,12 +2,19 @@
 
 from __future__ import annotations
 
+import os
+import threading
 import time
 
 import numpy as np
 import pytest
 
-from pds.server.service.pacing import TickPacer, run_bare, scheduled_start
+from pds.server.service.pacing import (
+    TickPacer,
+    run_bare,
+    scheduled_start,
+    use_realtime_scheduling,
+)
 
 
 def test_bare_run_ticks_and_reports() -> None:
@@ -53,3 +60,30 @@ def test_scheduled_start_after_two_resyncs() -> None:
     }
     starts = scheduled_start(report, np.array([4, 5, 7, 8, 10]))
     np.testing.assert_allclose(starts, [0.004, 1.0, 1.002, 2.0, 2.002])
+
+
+def test_realtime_scheduling_checks_its_priority() -> None:
+    with pytest.raises(ValueError, match="1 to 99"):
+        use_realtime_scheduling(0)
+    with pytest.raises(ValueError, match="1 to 99"):
+        use_realtime_scheduling(100)
+
+
+def test_realtime_scheduling_applies_to_the_calling_thread_only() -> None:
+    outcome: dict[str, object] = {}
+
+    def attempt() -> None:
+        try:
+            use_realtime_scheduling(10)
+        except PermissionError as err:
+            outcome["refused"] = err
+            return
+        outcome["policy"] = os.sched_getscheduler(0)
+
+    thread = threading.Thread(target=attempt)
+    thread.start()
+    thread.join()
+    if "refused" in outcome:
+        pytest.skip("SCHED_FIFO needs root or CAP_SYS_NICE")
+    assert outcome["policy"] == os.SCHED_FIFO
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread is unchanged

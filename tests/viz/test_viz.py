@@ -168,13 +168,9 @@ def test_the_viewer_draws_a_running_robot_its_task_and_its_forces() -> None:
         } <= objects
         assert any(path.startswith(f"{root}/links/") for path in objects)
         assert f"{root}/trail" in objects and f"{root}/nominal" in objects
-        # The links are posed at the scene rate: ~30 updates a second of each link.
         link = next(
             p for p in _paths(first, "set_transform") if re.fullmatch(rf"{root}/links/\d+", p)
         )
-        updates = _paths(_commands(socket, 1.0), "set_transform").count(link)
-        assert updates >= 10, updates
-
         with (
             RobotLink.connect("vizarm", [endpoint]) as link_,
             link_.open_perturbation(SessionLimits(max_force_N=20.0), name="viztest") as session,
@@ -186,6 +182,9 @@ def test_the_viewer_draws_a_running_robot_its_task_and_its_forces() -> None:
                 pushing += _commands(socket, 0.02)
         arrows = set(_paths(pushing, "set_object")) | set(_paths(pushing, "set_transform"))
         assert f"{root}/forces/viztest/shaft" in arrows
+        # A moving arm is posed at the scene rate, ~30 times a second (an arm at rest, never).
+        updates = _paths(pushing, "set_transform").count(link)
+        assert updates >= 30, updates
 
         stop_process(controller)  # the robot leaves: its liveliness token goes
         leaving = _commands(socket, 5.0)

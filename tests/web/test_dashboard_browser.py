@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from tests.conftest import REPO_ROOT, free_port
+from tests.conftest import REPO_ROOT, free_port, stop_process
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -49,6 +49,7 @@ if CHROMIUM is None:
 class Deployment:
     base: str
     viewer: str
+    zenoh: str
 
 
 def _get(url: str) -> Any:
@@ -99,7 +100,9 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
         while not _has_state(base):
             assert time.monotonic() < deadline, "no state frame reached the API"
             time.sleep(0.2)
-        yield Deployment(base, f"http://127.0.0.1:{viz_port}/static/")
+        yield Deployment(
+            base, f"http://127.0.0.1:{viz_port}/static/", f"tcp/127.0.0.1:{zenoh_port}"
+        )
     finally:
         process.send_signal(signal.SIGTERM)
         process.communicate(timeout=30)
@@ -248,3 +251,44 @@ def test_a_push_button_moves_the_robot(page: Any, deployment: Deployment) -> Non
     assert largest_shift > 0.01, f"the arm moved {largest_shift:.4f} m along −y"
     energy = _get(f"{deployment.base}/v1/robots/{ROBOT}/energy")
     assert energy["passive"], energy
+
+
+def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deployment) -> None:
+    second = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "controller",
+            "--robot",
+            "arm2",
+            "--task",
+            str(REPO_ROOT / "examples" / "tasks" / "linear_rotational.yaml"),
+            # Its own endpoint, for Zenoh's gossip: the API and the visualiser, told of it by
+            # the first controller, connect to it directly (peers do not relay for others).
+            "--listen",
+            f"tcp/127.0.0.1:{free_port()}",
+            "--connect",
+            deployment.zenoh,
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    try:
+        page.wait_for_function(
+            "[...document.querySelectorAll('#robot option')].map(o => o.value).includes('arm2')",
+            timeout=20_000,
+        )
+        page.select_option("#robot", "arm2")
+        page.wait_for_function(
+            "document.querySelector('#task-name').textContent === 'linear_rotational'",
+            timeout=10_000,
+        )
+        assert page.text_content("#connection") == "connected"
+    finally:
+        stop_process(second)
+    # Gone from the network: the dashboard says the stream went stale.
+    page.wait_for_function(
+        "['stale', 'disconnected'].includes(document.querySelector('#connection').dataset.state)",
+        timeout=10_000,
+    )
