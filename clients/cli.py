@@ -279,6 +279,9 @@ def _perturb(args: argparse.Namespace) -> int:
 def _up(args: argparse.Namespace) -> int:
     from pds.clients.up import Deployment, run_up
 
+    if not 1 <= args.realtime_priority <= 99:
+        return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
+
     return run_up(
         Deployment(
             robot=args.robot,
@@ -288,7 +291,7 @@ def _up(args: argparse.Namespace) -> int:
             viz_port=None if args.no_viz else args.viz_port,
             zmq_port=args.zmq_port,
             database=Path(args.db) if args.db else None,
-            realtime_priority=args.realtime_priority,
+            realtime_priority=None if args.no_realtime else args.realtime_priority,
         )
     )
 
@@ -482,7 +485,12 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument(
         "--realtime-priority",
         type=int,
-        help="run the controller's loop under SCHED_FIFO (1-99; root or CAP_SYS_NICE)",
+        default=80,
+        help="SCHED_FIFO priority of the controller's loop where permitted (root or "
+        "CAP_SYS_NICE; default 80)",
+    )
+    up.add_argument(
+        "--no-realtime", action="store_true", help="keep the loop on the ordinary scheduler"
     )
     up.add_argument("--db", help="SQLite file of the stored tasks")
     up.set_defaults(handler=_up)

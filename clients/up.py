@@ -17,6 +17,9 @@ from dataclasses import dataclass
 from pathlib import Path
 
 READY_TIMEOUT_S = 60.0
+DEFAULT_REALTIME_PRIORITY = 80
+"""On a small machine the dashboard's browser and the visualiser compete with the loop for the
+cores; under SCHED_FIFO the loop keeps its pacing (docs/benchmarks.md, `pds bench viz`)."""
 
 
 def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen[str]:
@@ -74,8 +77,9 @@ class Deployment:
     """The meshcat viewer's port; None: no visualiser."""
     zmq_port: int = 6000
     database: Path | None = None
-    realtime_priority: int | None = None
-    """SCHED_FIFO priority of the controller's loop; None: the ordinary scheduler."""
+    realtime_priority: int | None = DEFAULT_REALTIME_PRIORITY
+    """SCHED_FIFO priority of the controller's loop, used where this user may (root or
+    CAP_SYS_NICE); None: the ordinary scheduler."""
 
 
 def run_up(deployment: Deployment) -> int:
@@ -88,8 +92,15 @@ def run_up(deployment: Deployment) -> int:
     controller_args = ["controller", "--robot", robot, "--listen", endpoint]
     if deployment.task is not None:
         controller_args += ["--task", str(deployment.task)]
+    scheduling = "ordinary scheduler"
     if deployment.realtime_priority is not None:
-        controller_args += ["--realtime-priority", str(deployment.realtime_priority)]
+        from pds.server.service.pacing import realtime_permitted
+
+        if realtime_permitted(deployment.realtime_priority):
+            controller_args += ["--realtime-priority", str(deployment.realtime_priority)]
+            scheduling = f"SCHED_FIFO {deployment.realtime_priority}"
+        else:
+            scheduling = "ordinary scheduler (SCHED_FIFO needs root or CAP_SYS_NICE)"
     api_args = ["api", "--port", str(deployment.api_port), "--connect", endpoint]
     if deployment.database is not None:
         api_args += ["--db", str(deployment.database)]
@@ -126,7 +137,7 @@ def run_up(deployment: Deployment) -> int:
         for _name, process in parts:
             threading.Thread(target=_drain, args=(process,), daemon=True).start()
         print(
-            f"pds up: robot {robot!r} on Zenoh {endpoint}\n"
+            f"pds up: robot {robot!r} on Zenoh {endpoint}, loop under the {scheduling}\n"
             f"pds up: dashboard  {base}/ui/\n"
             f"pds up: 3-D view   {viz_url or '(off: --no-viz)'}\n"
             f"pds up: API        {base}\n"

@@ -453,22 +453,9 @@ def _pacing(timing: dict[str, Any]) -> dict[str, Any]:
 
 
 def _realtime_permitted() -> bool:
-    """Whether this user may put a thread under SCHED_FIFO (tried on a throwaway thread)."""
-    from pds.server.service.pacing import use_realtime_scheduling
+    from pds.server.service.pacing import realtime_permitted
 
-    allowed: list[bool] = []
-
-    def attempt() -> None:
-        try:
-            use_realtime_scheduling(REALTIME_PRIORITY)
-            allowed.append(True)
-        except OSError:
-            allowed.append(False)
-
-    thread = threading.Thread(target=attempt)
-    thread.start()
-    thread.join()
-    return allowed == [True]
+    return realtime_permitted(REALTIME_PRIORITY)
 
 
 def _floor(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:

@@ -214,10 +214,13 @@ def run_lockstep(
     robot: RobotModel,
     progress: ProgressCallback | None = None,
     measure: bool = False,
+    observe: Callable[[int], None] | None = None,
 ) -> RunResult:
     """Run `task` for `seconds` of simulated time under the scripted external forces.
 
     With `measure`, each tick's parts are timed (a few hundred ns of overhead per tick).
+    `observe(k)`, if given, is called after tick k's step, to read what the log does not hold
+    (an experiment's contact forces, say) from the backend.
     """
     period = backend.period_s
     ticks = round(seconds / period)
@@ -289,6 +292,8 @@ def run_lockstep(
         previous_external = external
         t_before_step = clock()
         backend.step()
+        if observe is not None:
+            observe(k)
         if measure:
             t_end = clock()
             controller_ns[k] = t_controller - t_start

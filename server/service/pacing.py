@@ -125,3 +125,23 @@ def use_realtime_scheduling(priority: int) -> None:
     if not 1 <= priority <= 99:
         raise ValueError(f"expected a priority from 1 to 99, got {priority}")
     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def realtime_permitted(priority: int) -> bool:
+    """Whether this process may put a thread under SCHED_FIFO at `priority` (tried on a
+    throwaway thread, so the caller's own scheduling is untouched)."""
+    import threading
+
+    allowed: list[bool] = []
+
+    def attempt() -> None:
+        try:
+            use_realtime_scheduling(priority)
+            allowed.append(True)
+        except OSError:
+            allowed.append(False)
+
+    thread = threading.Thread(target=attempt)
+    thread.start()
+    thread.join()
+    return allowed == [True]

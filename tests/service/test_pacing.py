@@ -11,6 +11,7 @@ import pytest
 
 from pds.server.service.pacing import (
     TickPacer,
+    realtime_permitted,
     run_bare,
     scheduled_start,
     use_realtime_scheduling,
@@ -87,3 +88,10 @@ def test_realtime_scheduling_applies_to_the_calling_thread_only() -> None:
         pytest.skip("SCHED_FIFO needs root or CAP_SYS_NICE")
     assert outcome["policy"] == os.SCHED_FIFO
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # this thread is unchanged
+
+
+def test_realtime_permission_is_probed_without_changing_the_caller() -> None:
+    permitted = realtime_permitted(10)
+    if os.geteuid() == 0:
+        assert permitted  # root may; other users only with CAP_SYS_NICE
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER

@@ -1,0 +1,346 @@
+"""The paper's experiment (Kronander & Billard, section V): insert a plate into a dish rack whose
+slot is not where the task's DS expects it; passive DS (controller A) against the DS integrated
+open loop and tracked by impedance (controller B).
+
+The setup, in the world frame of the arm's base (x forward, z up); the motion runs in the YZ
+plane, as in the paper's Fig. 4:
+
+- **Plate**: a 0.18 × 0.18 × 0.01 m board held rigidly by the flange, 0.01 to 0.19 m beyond it,
+  its plane containing the tool's x and z axes. It weighs 1 g: the controller's model (pinocchio,
+  the plain arm file) and the simulated arm stay the same to within that.
+- **Rack**: a base board whose top is at `BASE_TOP_Z`, and four walls (rows of tines) across y,
+  0.01 m thick, 0.10 m tall, with 0.04 m slots between them; the middle slot is the target.
+  The rack is static; plate–rack and arm–rack contacts are MuJoCo's soft contacts.
+- **Start**: the flange pointing down with the plate's plane parallel to the walls (joint 7
+  turns it so), somewhere in a 4 × 4 × 2 cm box (seeded) around `START_CENTER`.
+- **Task DS**: a linear DS toward the attractor, reshaped by two LMDS local rotations about x
+  (`task_ds`): one near the start turns the flow level, so the plate first travels across y at
+  height; one above the slot turns it down, so the plate comes down into the slot. The result
+  is a parabola-like reaching motion into the slot from above.
+- **Three perturbed locations**: the rack is placed at three positions along y, and at each the
+  DS attractor lies behind the seated plate position: deeper (so the plate presses on the
+  rack's base, as in the paper's setup) and offset along y by a few millimetres.
+- **Controllers**: A, passive DS with s̄ = s(0) = 10 J, λ_1 = 20, λ_2 = λ_3 = 200 N·s/m. B, the
+  DS integrated open loop from the start and tracked with K = 100 N/m (D = 20 N·s/m). Rotation
+  damped at 4 N·m·s/rad in both; no posture spring.
+
+Measured per run: whether the plate ends in the target slot, the path's deviation from the
+nominal DS curve from the same start, the plate–rack contact force at impact, its peak, its
+final value (mean over the last 0.5 s), and the energy audit's residual.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from pds.protocol.perturbation import PerturbationFile
+from pds.protocol.task import TaskSpec, parse_task
+from pds.server.control.robot_model import FloatArray, RobotModel
+from pds.server.runtime.lockstep import RunResult, integrate_curve, run_lockstep
+from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH, MujocoBackend
+
+RACK_X_M = 0.6
+BASE_TOP_Z_M = 0.10
+WALL_HEIGHT_M = 0.10
+WALL_THICKNESS_M = 0.01
+SLOT_WIDTH_M = 0.04
+WALLS = 4
+RACK_LENGTH_X_M = 0.30
+
+PLATE_HALF_SIZE_M = (0.09, 0.005, 0.09)
+"""Half extents along the tool's x, y and z axes."""
+PLATE_CENTER_BEYOND_FLANGE_M = 0.10
+PLATE_BOTTOM_BELOW_FLANGE_M = PLATE_CENTER_BEYOND_FLANGE_M + PLATE_HALF_SIZE_M[2]
+PLATE_MASS_KG = 0.001
+
+START_CENTER_M = (0.6, -0.25, 0.62)
+START_HALF_RANGE_M = (0.01, 0.02, 0.02)
+SEATED_EE_Z_M = BASE_TOP_Z_M + PLATE_BOTTOM_BELOW_FLANGE_M
+"""Flange height with the plate standing on the rack's base."""
+INSERTED_DEPTH_M = 0.03
+"""The plate counts as placed when its lower edge is at least this far below the wall tops,
+between the target slot's walls."""
+
+
+@dataclass(frozen=True)
+class Location:
+    """One perturbed rack location and where the task's attractor lies behind it."""
+
+    name: str
+    slot_y_m: float
+    attractor_behind_m: tuple[float, float]
+    """(Δy, Δz) of the attractor from the seated flange position; Δz < 0 is deeper."""
+
+
+LOCATIONS = (
+    Location("location-1", 0.12, (0.0, -0.03)),
+    Location("location-2", 0.17, (0.006, -0.04)),
+    Location("location-3", 0.22, (-0.006, -0.05)),
+)
+
+CONTROLLERS = {
+    "A": {
+        "type": "passive_ds",
+        "lambdas_Ns_per_m": [20.0, 200.0, 200.0],
+        "tank": {"capacity_J": 10.0, "initial_J": 10.0},
+    },
+    "B": {"type": "baseline_impedance", "stiffness_N_per_m": 100.0, "damping_Ns_per_m": 20.0},
+}
+
+
+def slot_target(location: Location) -> FloatArray:
+    """The flange position with the plate seated in the middle of the target slot [m]."""
+    return np.array([RACK_X_M, location.slot_y_m, SEATED_EE_Z_M])
+
+
+def attractor(location: Location) -> FloatArray:
+    dy, dz = location.attractor_behind_m
+    return slot_target(location) + np.array([0.0, dy, dz])
+
+
+BASE_GAINS_PER_S = (0.4, 1.6, 0.4)
+"""−A of the base linear DS along x, y, z [1/s]: y converges 4× faster than z, so the plate
+crosses over at height and comes down into the slot nearly vertically (the path is the curve
+(y − y*) ∝ (z − z*)⁴)."""
+
+
+def task_ds(location: Location) -> dict[str, Any]:
+    """The task DS (JSON of a `ModulatedDSSpec`): a linear DS toward the attractor, and an LMDS
+    local rotation about x around the start region that lifts the first part of the motion,
+    so the path rises, crosses over at height, and descends into the slot."""
+    goal = attractor(location)
+    start = np.asarray(START_CENTER_M)
+    return {
+        "type": "modulated",
+        "base": {
+            "type": "linear",
+            "A": (-np.diag(BASE_GAINS_PER_S)).tolist(),
+            "attractor": goal.tolist(),
+        },
+        "modulations": [
+            {
+                "type": "local_rotation",
+                "center": (start + np.array([0.0, 0.05, 0.0])).tolist(),
+                "radius": 0.2,
+                "angle": 0.5,
+                "axis": [1.0, 0.0, 0.0],
+            }
+        ],
+    }
+
+
+def task(location: Location, controller: str, start_q: FloatArray) -> TaskSpec:
+    return parse_task(
+        {
+            "name": f"plate-insertion-{location.name}-{controller}",
+            "ds": task_ds(location),
+            "controller": CONTROLLERS[controller],
+            "orientation": {"damping_Nms_per_rad": 4.0},
+            "start": {"q_rad": [float(v) for v in start_q]},
+        }
+    )
+
+
+# -- the scene --------------------------------------------------------------------------------
+
+
+def scene_xml(location: Location, arm_file: Path = DEFAULT_MODEL_PATH) -> str:
+    """The arm's MJCF with the plate on its flange and the rack at `location`."""
+    text = arm_file.read_text()
+    flange_site = '<site name="ee" pos="0 0 0.045"'
+    if flange_site not in text:
+        raise ValueError(f"{arm_file}: no flange site {flange_site!r} to mount the plate on")
+    hx, hy, hz = PLATE_HALF_SIZE_M
+    plate = (
+        f'<geom name="plate" type="box" size="{hx} {hy} {hz}" '
+        f'pos="0 0 {0.045 + PLATE_CENTER_BEYOND_FLANGE_M}" mass="{PLATE_MASS_KG}" '
+        'contype="4" conaffinity="0" rgba="0.3 0.55 0.9 1"/>\n                    '
+    )
+    text = text.replace(flange_site, plate + flange_site, 1)
+    return text.replace("</worldbody>", _rack_xml(location) + "  </worldbody>", 1)
+
+
+def _rack_xml(location: Location) -> str:
+    """Static rack geoms; contype 1 / conaffinity 6: they touch the plate (4) and the arm (2)."""
+    geoms = []
+    base_center_z = BASE_TOP_Z_M - 0.01
+    half_y = 0.5 * (WALLS * WALL_THICKNESS_M + (WALLS - 1) * SLOT_WIDTH_M) + 0.03
+    geoms.append(
+        f'<geom name="rack_base" type="box" pos="{RACK_X_M} {location.slot_y_m} {base_center_z}" '
+        f'size="{RACK_LENGTH_X_M / 2 + 0.02} {half_y} 0.01"/>'
+    )
+    for y in wall_positions(location):
+        geoms.append(
+            f'<geom name="rack_wall_{len(geoms)}" type="box" '
+            f'pos="{RACK_X_M} {y} {BASE_TOP_Z_M + WALL_HEIGHT_M / 2}" '
+            f'size="{RACK_LENGTH_X_M / 2} {WALL_THICKNESS_M / 2} {WALL_HEIGHT_M / 2}"/>'
+        )
+    style = '<geom contype="1" conaffinity="6" rgba="0.55 0.55 0.6 1" '
+    body = "\n      ".join(g.replace("<geom ", style) for g in geoms)
+    return f'    <body name="rack" pos="0 0 0">\n      {body}\n    </body>\n'
+
+
+def wall_positions(location: Location) -> list[float]:
+    """The walls' centres along y, symmetric about the target slot (the middle one)."""
+    pitch = SLOT_WIDTH_M + WALL_THICKNESS_M
+    return [location.slot_y_m + (i - (WALLS - 1) / 2) * pitch for i in range(WALLS)]
+
+
+# -- one run ----------------------------------------------------------------------------------
+
+
+def start_configuration(robot: RobotModel, position: FloatArray) -> FloatArray:
+    """Joint angles with the flange at `position`, pointing down, and the plate's plane
+    parallel to the rack's walls (the tool's x axis along world ±x)."""
+    from pds.server.control.inverse_kinematics import solve_position
+
+    q = solve_position(robot, position)
+    for _ in range(3):  # joint 7 turns the tool about its own (vertical) axis
+        rotation = robot.compute(q, np.zeros(robot.dof)).rotation
+        yaw = math.atan2(rotation[1, 0], rotation[0, 0])
+        error = yaw - (math.pi if abs(yaw) > math.pi / 2 else 0.0)
+        error = math.atan2(math.sin(error), math.cos(error))
+        # The tool's z points down: turning joint 7 by +δ turns the tool's x by −δ in yaw.
+        q[6] += error
+    return q
+
+
+@dataclass
+class RunRecord:
+    location: str
+    controller: str
+    seed: int
+    result: RunResult
+    contact_force_N: FloatArray
+    plate_center_m: FloatArray
+    plate_bottom_z_m: float
+    nominal_m: FloatArray
+
+
+def _plate_and_rack_geoms(model: Any) -> tuple[int, set[int]]:
+    plate = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, "plate")
+    rack_body = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, "rack")
+    rack = {g for g in range(model.ngeom) if model.geom_bodyid[g] == rack_body}
+    return plate, rack
+
+
+def contact_force(model: Any, data: Any, plate: int, rack: set[int]) -> float:
+    """Norm of the total contact force between the plate and the rack [N]."""
+    total = np.zeros(3)
+    wrench = np.zeros(6)
+    for index in range(data.ncon):
+        contact = data.contact[index]
+        pair = {int(contact.geom1), int(contact.geom2)}
+        if plate not in pair or not (pair - {plate}) & rack:
+            continue
+        mujoco.mj_contactForce(model, data, index, wrench)
+        # The wrench is in the contact frame (rows of contact.frame): turn it into the world.
+        total += contact.frame.reshape(3, 3).T @ wrench[:3]
+    return float(np.linalg.norm(total))
+
+
+def run_one(
+    location: Location,
+    controller: str,
+    seed: int,
+    seconds: float,
+    robot: RobotModel,
+    scene: Path,
+) -> RunRecord:
+    """One execution from a seeded start in the start region."""
+    rng = np.random.default_rng(seed)
+    start = np.asarray(START_CENTER_M) + rng.uniform(-1.0, 1.0, 3) * np.asarray(START_HALF_RANGE_M)
+    q0 = start_configuration(robot, start)
+    spec = task(location, controller, q0)
+    backend = MujocoBackend(scene)
+    plate, rack = _plate_and_rack_geoms(backend.model)
+    ticks = round(seconds / backend.period_s)
+    forces = np.zeros(ticks)
+
+    def observe(k: int) -> None:
+        forces[k] = contact_force(backend.model, backend.data, plate, rack)
+
+    result = run_lockstep(spec, PerturbationFile(), seconds, backend, robot, observe=observe)
+    mujoco.mj_forward(backend.model, backend.data)
+    center = backend.data.geom_xpos[plate].copy()
+    corners = _box_corners(backend.data.geom_xpos[plate], backend.data.geom_xmat[plate])
+    x0 = result.log.data["ee_position"][0]
+    from pds.server.control.factory import build_task_ds
+
+    nominal = integrate_curve(build_task_ds(spec), x0, seconds, dt=0.01)
+    return RunRecord(
+        location.name, controller, seed, result, forces, center, float(corners[:, 2].min()), nominal
+    )
+
+
+def _box_corners(center: FloatArray, rotation: FloatArray) -> FloatArray:
+    half = np.asarray(PLATE_HALF_SIZE_M)
+    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
+    return center + (signs * half) @ rotation.reshape(3, 3).T
+
+
+# -- figures of merit ---------------------------------------------------------------------------
+
+
+def path_deviation(path: FloatArray, nominal: FloatArray) -> tuple[float, float]:
+    """(mean, max) distance [m] of each path point to the nominal polyline."""
+    starts, ends = nominal[:-1], nominal[1:]
+    segment = ends - starts
+    lengths = np.maximum((segment**2).sum(axis=1), 1e-18)
+    distances = np.empty(len(path))
+    for i, point in enumerate(path):
+        t = np.clip(((point - starts) * segment).sum(axis=1) / lengths, 0.0, 1.0)
+        closest = starts + t[:, None] * segment
+        distances[i] = np.sqrt(((closest - point) ** 2).sum(axis=1)).min()
+    return float(distances.mean()), float(distances.max())
+
+
+def placed(record: RunRecord, location: Location) -> bool:
+    """The plate stands in the target slot: between its walls, inserted at least
+    `INSERTED_DEPTH_M` below their tops, and within the rack's length."""
+    slot_low = location.slot_y_m - SLOT_WIDTH_M / 2
+    slot_high = location.slot_y_m + SLOT_WIDTH_M / 2
+    inside_y = slot_low < record.plate_center_m[1] < slot_high
+    inserted = record.plate_bottom_z_m < BASE_TOP_Z_M + WALL_HEIGHT_M - INSERTED_DEPTH_M
+    inside_x = abs(record.plate_center_m[0] - RACK_X_M) < RACK_LENGTH_X_M / 2
+    return bool(inside_y and inserted and inside_x)
+
+
+def figures(record: RunRecord, location: Location, period_s: float) -> dict[str, Any]:
+    path = record.result.log.data["ee_position"]
+    mean_dev, max_dev = path_deviation(path, record.nominal_m)
+    force = record.contact_force_N
+    touching = np.flatnonzero(force > 1e-6)
+    window = max(1, round(0.05 / period_s))
+    if touching.size:
+        first = int(touching[0])
+        impact = float(force[first : first + window].max())
+        impact_s = first * period_s
+    else:
+        impact, impact_s = 0.0, None
+    tail = force[-max(1, round(0.5 / period_s)) :]
+    summary = record.result.summary
+    return {
+        "seed": record.seed,
+        "placed": placed(record, location),
+        "mean_deviation_m": round(mean_dev, 5),
+        "max_deviation_m": round(max_dev, 5),
+        "impact_time_s": None if impact_s is None else round(impact_s, 3),
+        "impact_force_N": round(impact, 3),
+        "peak_contact_force_N": round(float(force.max()), 3),
+        "final_contact_force_N": round(float(tail.mean()), 3),
+        "final_plate_center_m": [round(float(v), 4) for v in record.plate_center_m],
+        "max_passivity_residual_J": summary["max_passivity_residual_J"],
+        "passivity_tolerance_J": summary["passivity_tolerance_J"],
+        "passive": summary["passive"],
+    }
+
+
+ProgressCallback = Callable[[str], None]
