@@ -376,6 +376,24 @@ def _bench_viz(args: argparse.Namespace) -> int:
     return 0
 
 
+def _experiment(args: argparse.Namespace) -> int:
+    if args.runs < 1 or args.seconds <= 0 or not 1 <= args.locations <= 3:
+        return _fail("expected --runs ≥ 1, --seconds > 0 and --locations from 1 to 3")
+    from pds.server.experiments.plate_insertion import LOCATIONS
+    from pds.server.experiments.plate_insertion_report import run_experiment
+
+    results = run_experiment(
+        Path(args.out),
+        runs=args.runs,
+        seconds=args.seconds,
+        locations=LOCATIONS[: args.locations],
+        progress=lambda line: print(f"pds experiment: {line}", file=sys.stderr, flush=True),
+    )
+    print(json.dumps(results["findings"], indent=2))
+    print(f"pds experiment: wrote {args.out}/README.md, results.json and the figures")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `pds` and its verbs."""
     parser = argparse.ArgumentParser(
@@ -517,6 +535,20 @@ def build_parser() -> argparse.ArgumentParser:
     )
     gains.add_argument("--capacity", type=float, help="tank capacity s̄ [J]")
     gains.set_defaults(handler=_gains)
+
+    experiment = verbs.add_parser("experiment", help="reproduce a published experiment")
+    experiments = experiment.add_subparsers(dest="experiment", required=True)
+    plate = experiments.add_parser(
+        "plate-insertion",
+        help="the paper's plate insertion: passive DS (A) vs open-loop impedance (B)",
+    )
+    plate.add_argument(
+        "--out", default="docs/experiments/plate-insertion", help="folder of the outputs"
+    )
+    plate.add_argument("--runs", type=int, default=5, help="runs per location and controller")
+    plate.add_argument("--seconds", type=float, default=10.0, help="length of each run [s]")
+    plate.add_argument("--locations", type=int, default=3, help="how many locations (1-3)")
+    plate.set_defaults(handler=_experiment)
 
     bench = verbs.add_parser("bench", help="benchmarks")
     bench_kind = bench.add_subparsers(dest="kind", required=True)

@@ -70,3 +70,36 @@ def _damped_least_squares(
         step = pinv @ error + 0.05 * (np.eye(q.size) - pinv @ jp) @ (posture - q)
         q = np.clip(q + step, robot.q_min, robot.q_max)
     return q, error_norm
+
+
+def solve_pose(
+    robot: RobotModel,
+    target_m: FloatArray,
+    target_rotation: FloatArray,
+    q_start: FloatArray,
+    tolerance: float = 1e-6,
+    max_iterations: int = 500,
+) -> FloatArray:
+    """q with the end effector at `target_m` [m] and orientation `target_rotation` (3×3,
+    world), by damped least squares on the 6-D error from `q_start` (a nearby solution, e.g.
+    `solve_position`'s); the redundancy stays near `q_start`."""
+    import pinocchio as pin
+
+    target = np.asarray(target_m, dtype=float)
+    q = np.asarray(q_start, dtype=float).copy()
+    damping = 1e-6
+    error_norm = np.inf
+    for _ in range(max_iterations):
+        kin = robot.compute(q, np.zeros_like(q))
+        error = np.concatenate((target - kin.position, pin.log3(target_rotation @ kin.rotation.T)))
+        error_norm = float(np.linalg.norm(error))
+        if error_norm < tolerance:
+            return q
+        jacobian = kin.jacobian
+        pinv = jacobian.T @ np.linalg.inv(jacobian @ jacobian.T + damping * np.eye(6))
+        step = pinv @ error + 0.05 * (np.eye(q.size) - pinv @ jacobian) @ (q_start - q)
+        q = np.clip(q + step, robot.q_min, robot.q_max)
+    raise InverseKinematicsError(
+        f"pose: {target.round(4).tolist()} m with the given orientation is not reachable "
+        f"(error {error_norm:.2e} after {max_iterations} iterations)"
+    )

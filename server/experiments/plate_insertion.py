@@ -5,14 +5,16 @@ open loop and tracked by impedance (controller B).
 The setup, in the world frame of the arm's base (x forward, z up); the motion runs in the YZ
 plane, as in the paper's Fig. 4:
 
-- **Plate**: a 0.18 × 0.18 × 0.01 m board held rigidly by the flange, 0.01 to 0.19 m beyond it,
-  its plane containing the tool's x and z axes. It weighs 1 g: the controller's model (pinocchio,
-  the plain arm file) and the simulated arm stay the same to within that.
+- **Plate**: a disk 0.20 m across and 0.01 m thick held rigidly by the flange, 0.01 to 0.21 m
+  beyond it, its plane containing the tool's x and z axes. It adds no mass (the arm file takes
+  inertias from its <inertial> elements only), so the controller's model (pinocchio, the plain
+  arm file) and the simulated arm stay identical.
 - **Rack**: a base board whose top is at `BASE_TOP_Z`, and four walls (rows of tines) across y,
-  0.01 m thick, 0.10 m tall, with 0.04 m slots between them; the middle slot is the target.
+  0.01 m thick, 0.10 m tall, with 0.05 m slots between them (a dish rack's tine spacing); the
+  middle slot is the target.
   The rack is static; plate–rack and arm–rack contacts are MuJoCo's soft contacts.
-- **Start**: the flange pointing down with the plate's plane parallel to the walls (joint 7
-  turns it so), somewhere in a 4 × 4 × 2 cm box (seeded) around `START_CENTER`.
+- **Start**: the flange pointing straight down with the plate's plane parallel to the walls
+  (solved by IK), somewhere in a 2 × 4 × 4 cm box (seeded) around `START_CENTER`.
 - **Task DS**: a linear DS toward the attractor, reshaped by two LMDS local rotations about x
   (`task_ds`): one near the start turns the flow level, so the plate first travels across y at
   height; one above the slot turns it down, so the plate comes down into the slot. The result
@@ -50,15 +52,15 @@ RACK_X_M = 0.6
 BASE_TOP_Z_M = 0.10
 WALL_HEIGHT_M = 0.10
 WALL_THICKNESS_M = 0.01
-SLOT_WIDTH_M = 0.04
+SLOT_WIDTH_M = 0.05
 WALLS = 4
 RACK_LENGTH_X_M = 0.30
 
-PLATE_HALF_SIZE_M = (0.09, 0.005, 0.09)
-"""Half extents along the tool's x, y and z axes."""
-PLATE_CENTER_BEYOND_FLANGE_M = 0.10
-PLATE_BOTTOM_BELOW_FLANGE_M = PLATE_CENTER_BEYOND_FLANGE_M + PLATE_HALF_SIZE_M[2]
-PLATE_MASS_KG = 0.001
+PLATE_RADIUS_M = 0.10
+PLATE_HALF_THICKNESS_M = 0.005
+PLATE_CENTER_BEYOND_FLANGE_M = 0.11
+"""The plate is a disk standing in the tool's XZ plane, its top edge 1 cm below the flange."""
+PLATE_BOTTOM_BELOW_FLANGE_M = PLATE_CENTER_BEYOND_FLANGE_M + PLATE_RADIUS_M
 
 START_CENTER_M = (0.6, -0.25, 0.62)
 START_HALF_RANGE_M = (0.01, 0.02, 0.02)
@@ -157,11 +159,12 @@ def scene_xml(location: Location, arm_file: Path = DEFAULT_MODEL_PATH) -> str:
     flange_site = '<site name="ee" pos="0 0 0.045"'
     if flange_site not in text:
         raise ValueError(f"{arm_file}: no flange site {flange_site!r} to mount the plate on")
-    hx, hy, hz = PLATE_HALF_SIZE_M
+    # A cylinder's axis is its local z: turned onto the tool's y, the disk is the tool's XZ plane.
     plate = (
-        f'<geom name="plate" type="box" size="{hx} {hy} {hz}" '
-        f'pos="0 0 {0.045 + PLATE_CENTER_BEYOND_FLANGE_M}" mass="{PLATE_MASS_KG}" '
-        'contype="4" conaffinity="0" rgba="0.3 0.55 0.9 1"/>\n                    '
+        f'<geom name="plate" type="cylinder" size="{PLATE_RADIUS_M} {PLATE_HALF_THICKNESS_M}" '
+        f'pos="0 0 {0.045 + PLATE_CENTER_BEYOND_FLANGE_M}" quat="0.70710678 0.70710678 0 0" '
+        'contype="4" conaffinity="0" rgba="0.3 0.55 0.9 1"/>\n'
+        "                    "
     )
     text = text.replace(flange_site, plate + flange_site, 1)
     return text.replace("</worldbody>", _rack_xml(location) + "  </worldbody>", 1)
@@ -196,20 +199,16 @@ def wall_positions(location: Location) -> list[float]:
 # -- one run ----------------------------------------------------------------------------------
 
 
-def start_configuration(robot: RobotModel, position: FloatArray) -> FloatArray:
-    """Joint angles with the flange at `position`, pointing down, and the plate's plane
-    parallel to the rack's walls (the tool's x axis along world ±x)."""
-    from pds.server.control.inverse_kinematics import solve_position
+TOOL_ROTATION = np.diag([1.0, -1.0, -1.0])
+"""The flange pointing straight down, its x axis along world x: the plate's plane is the
+world's XZ plane, parallel to the rack's walls."""
 
-    q = solve_position(robot, position)
-    for _ in range(3):  # joint 7 turns the tool about its own (vertical) axis
-        rotation = robot.compute(q, np.zeros(robot.dof)).rotation
-        yaw = math.atan2(rotation[1, 0], rotation[0, 0])
-        error = yaw - (math.pi if abs(yaw) > math.pi / 2 else 0.0)
-        error = math.atan2(math.sin(error), math.cos(error))
-        # The tool's z points down: turning joint 7 by +δ turns the tool's x by −δ in yaw.
-        q[6] += error
-    return q
+
+def start_configuration(robot: RobotModel, position: FloatArray) -> FloatArray:
+    """Joint angles with the flange at `position` in `TOOL_ROTATION`."""
+    from pds.server.control.inverse_kinematics import solve_pose, solve_position
+
+    return solve_pose(robot, position, TOOL_ROTATION, solve_position(robot, position))
 
 
 @dataclass
@@ -222,6 +221,7 @@ class RunRecord:
     plate_center_m: FloatArray
     plate_bottom_z_m: float
     nominal_m: FloatArray
+    plate_normal: FloatArray
 
 
 def _plate_and_rack_geoms(model: Any) -> tuple[int, set[int]]:
@@ -270,20 +270,28 @@ def run_one(
     result = run_lockstep(spec, PerturbationFile(), seconds, backend, robot, observe=observe)
     mujoco.mj_forward(backend.model, backend.data)
     center = backend.data.geom_xpos[plate].copy()
-    corners = _box_corners(backend.data.geom_xpos[plate], backend.data.geom_xmat[plate])
+    normal = backend.data.geom_xmat[plate].reshape(3, 3)[:, 2]
     x0 = result.log.data["ee_position"][0]
     from pds.server.control.factory import build_task_ds
 
     nominal = integrate_curve(build_task_ds(spec), x0, seconds, dt=0.01)
     return RunRecord(
-        location.name, controller, seed, result, forces, center, float(corners[:, 2].min()), nominal
+        location.name,
+        controller,
+        seed,
+        result,
+        forces,
+        center,
+        _lowest_z(center, normal),
+        nominal,
+        normal.copy(),
     )
 
 
-def _box_corners(center: FloatArray, rotation: FloatArray) -> FloatArray:
-    half = np.asarray(PLATE_HALF_SIZE_M)
-    signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)])
-    return center + (signs * half) @ rotation.reshape(3, 3).T
+def _lowest_z(center: FloatArray, normal: FloatArray) -> float:
+    """Height of the disk's lowest point: its rim, straight below the centre within its plane."""
+    down_in_plane = np.array([0.0, 0.0, -1.0]) - normal * -normal[2]
+    return float(center[2] - PLATE_RADIUS_M * np.linalg.norm(down_in_plane))
 
 
 # -- figures of merit ---------------------------------------------------------------------------
@@ -337,6 +345,10 @@ def figures(record: RunRecord, location: Location, period_s: float) -> dict[str,
         "peak_contact_force_N": round(float(force.max()), 3),
         "final_contact_force_N": round(float(tail.mean()), 3),
         "final_plate_center_m": [round(float(v), 4) for v in record.plate_center_m],
+        # The walls' normal is world y: yaw turns the disk's rim across a slot.
+        "final_plate_yaw_deg": round(
+            math.degrees(math.atan2(abs(record.plate_normal[0]), abs(record.plate_normal[1]))), 2
+        ),
         "max_passivity_residual_J": summary["max_passivity_residual_J"],
         "passivity_tolerance_J": summary["passivity_tolerance_J"],
         "passive": summary["passive"],

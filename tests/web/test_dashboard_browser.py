@@ -292,3 +292,34 @@ def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deploy
         "['stale', 'disconnected'].includes(document.querySelector('#connection').dataset.state)",
         timeout=10_000,
     )
+
+
+def test_gain_controls_send_a_schedule_and_hold_resume_work(
+    page: Any, deployment: Deployment
+) -> None:
+    page.fill("#lambda1", "40")
+    page.fill("#lambda2", "150")
+    page.fill("#gain-ramp", "1")
+    page.click("#gains")
+    _answer_token_prompt(page)
+    page.wait_for_function(
+        "document.querySelector('#gains-message').textContent.startsWith('gains ramp')",
+        timeout=15_000,
+    )
+    controller = _get(f"{deployment.base}/v1/robots/{ROBOT}/task")["task"]["controller"]
+    points = controller["schedule"]["points"]
+    assert controller["schedule"]["variable"] == "time"
+    assert [p["at"] for p in points] == [0.0, 1.0]
+    assert points[-1]["lambdas_Ns_per_m"] == [40.0, 150.0, 150.0]
+    page.click("#hold")
+    page.wait_for_function(
+        "document.querySelector('#robot-message').textContent.endsWith('holding')",
+        timeout=10_000,
+    )
+    assert _get(f"{deployment.base}/v1/robots/{ROBOT}/status")["mode"] == "holding"
+    page.click("#resume")
+    page.wait_for_function(
+        "document.querySelector('#robot-message').textContent.endsWith('running')",
+        timeout=15_000,
+    )
+    assert _get(f"{deployment.base}/v1/robots/{ROBOT}/status")["mode"] == "running"

@@ -1,0 +1,310 @@
+"""`pds experiment plate-insertion`: run the experiment of `plate_insertion`, then write its
+figures (in the spirit of the paper's Fig. 4), `results.json` and a `README.md` with the table.
+
+Per location and controller the table gives: placements (plate in the target slot), the mean
+and maximum deviation of the path from the nominal DS curve, the contact force at impact (the
+largest in the first 50 ms of contact), its peak, its final value, and the largest passivity
+residual against its tolerance. Means over the runs, with the spread (min–max) where it helps.
+"""
+
+from __future__ import annotations
+
+import datetime
+import json
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pds.server.control.robot_model import RobotModel
+from pds.server.experiments import plate_insertion as setup
+
+MOVING_AVERAGE_S = 0.1
+"""Window of the force's moving average in the force figure [s]."""
+COMMAND = "pds experiment plate-insertion --out docs/experiments/plate-insertion"
+
+
+def run_experiment(
+    out: Path,
+    runs: int = 5,
+    seconds: float = 10.0,
+    locations: tuple[setup.Location, ...] = setup.LOCATIONS,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """Every location × controller × seed; writes the outputs into `out` and returns results."""
+    out.mkdir(parents=True, exist_ok=True)
+    robot = RobotModel()
+    records: dict[tuple[str, str], list[setup.RunRecord]] = {}
+    table: dict[str, dict[str, Any]] = {}
+    started = time.monotonic()
+    total = len(locations) * len(setup.CONTROLLERS) * runs
+    done = 0
+    for location in locations:
+        scene = out / f"scene-{location.name}.xml"
+        scene.write_text(setup.scene_xml(location))
+        table[location.name] = {
+            "slot_y_m": location.slot_y_m,
+            "attractor_m": [round(float(v), 4) for v in setup.attractor(location)],
+            "seated_flange_m": [round(float(v), 4) for v in setup.slot_target(location)],
+        }
+        for controller in setup.CONTROLLERS:
+            runs_here = []
+            for seed in range(runs):
+                record = setup.run_one(location, controller, seed, seconds, robot, scene)
+                runs_here.append(record)
+                done += 1
+                if progress is not None:
+                    progress(
+                        f"{location.name} {controller} seed {seed}: {done}/{total} runs, "
+                        f"{time.monotonic() - started:.0f} s"
+                    )
+            records[(location.name, controller)] = runs_here
+            per_run = [setup.figures(r, location, 1e-3) for r in runs_here]
+            table[location.name][controller] = _aggregate(per_run)
+        scene.unlink()  # rebuilt from the code on every run; not an output
+    results = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "command": COMMAND,
+        "runs_per_location_and_controller": runs,
+        "seconds_per_run": seconds,
+        "controllers": setup.CONTROLLERS,
+        "locations": table,
+        "findings": findings(table),
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    trajectory_figure(records, locations, out / "trajectories.png")
+    force_figure(records, locations, out / "forces.png")
+    write_readme(results, out / "README.md")
+    return results
+
+
+def _aggregate(per_run: list[dict[str, Any]]) -> dict[str, Any]:
+    def stats(key: str) -> dict[str, float]:
+        values = np.array([run[key] for run in per_run], dtype=float)
+        return {
+            "mean": round(float(values.mean()), 5),
+            "min": round(float(values.min()), 5),
+            "max": round(float(values.max()), 5),
+        }
+
+    return {
+        "placed": sum(bool(run["placed"]) for run in per_run),
+        "runs": len(per_run),
+        "mean_deviation_m": stats("mean_deviation_m"),
+        "max_deviation_m": stats("max_deviation_m"),
+        "impact_force_N": stats("impact_force_N"),
+        "peak_contact_force_N": stats("peak_contact_force_N"),
+        "final_contact_force_N": stats("final_contact_force_N"),
+        "final_plate_yaw_deg": stats("final_plate_yaw_deg"),
+        "max_passivity_residual_J": max(run["max_passivity_residual_J"] for run in per_run),
+        "passivity_tolerance_J": min(run["passivity_tolerance_J"] for run in per_run),
+        "passive_runs": sum(bool(run["passive"]) for run in per_run),
+        "per_run": per_run,
+    }
+
+
+def findings(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The paper's three claims, checked location by location on the means."""
+    names = [name for name in table if "A" in table[name]]
+
+    def each(check: Callable[[dict[str, Any], dict[str, Any]], bool]) -> dict[str, bool]:
+        return {name: check(table[name]["A"], table[name]["B"]) for name in names}
+
+    shape = each(lambda a, b: a["mean_deviation_m"]["mean"] < b["mean_deviation_m"]["mean"])
+    placement = each(lambda a, _b: a["placed"] == a["runs"])
+    force = each(
+        lambda a, b: a["final_contact_force_N"]["mean"] < b["final_contact_force_N"]["mean"]
+    )
+    return {
+        "A_smaller_deviation_than_B": shape,
+        "A_places_every_run": placement,
+        "A_lower_final_contact_force": force,
+        "B_placed_runs": {name: table[name]["B"]["placed"] for name in names},
+    }
+
+
+# -- figures ----------------------------------------------------------------------------------
+
+
+def trajectory_figure(
+    records: dict[tuple[str, str], list[setup.RunRecord]],
+    locations: tuple[setup.Location, ...],
+    path: Path,
+) -> None:
+    """YZ paths (solid) against the nominal DS curves from the same starts (dotted), with the
+    rack's walls and base; one row per location, A left and B right."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
+
+    figure, axes = plt.subplots(
+        len(locations), 2, figsize=(10, 3.6 * len(locations)), squeeze=False, sharex=True
+    )
+    for row, location in enumerate(locations):
+        for column, controller in enumerate(setup.CONTROLLERS):
+            axis = axes[row][column]
+            for record in records[(location.name, controller)]:
+                ee = record.result.log.data["ee_position"]
+                (line,) = axis.plot(ee[:, 1], ee[:, 2], lw=1.2)
+                axis.plot(
+                    record.nominal_m[:, 1], record.nominal_m[:, 2], ":", color=line.get_color()
+                )
+            _draw_rack(axis, location, Rectangle)
+            axis.plot(*setup.attractor(location)[1:], "k+", ms=10)
+            axis.set_title(f"{location.name}, controller {controller}", fontsize=10)
+            axis.set_aspect("equal")
+            axis.set_ylabel("z of the flange [m]")
+            if row == len(locations) - 1:
+                axis.set_xlabel("y [m]")
+    figure.suptitle(
+        "Flange paths in the YZ plane: actual (solid) and nominal DS curve (dotted); rack "
+        "walls in grey as seen by the flange (shifted up by the plate), + attractor",
+        fontsize=9,
+    )
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+def _draw_rack(axis: Any, location: setup.Location, rectangle: Any) -> None:
+    # Drawn where the flange is when the plate's lower edge meets them.
+    lift = setup.PLATE_BOTTOM_BELOW_FLANGE_M
+    for y in setup.wall_positions(location):
+        axis.add_patch(
+            rectangle(
+                (y - setup.WALL_THICKNESS_M / 2, setup.BASE_TOP_Z_M + lift),
+                setup.WALL_THICKNESS_M,
+                setup.WALL_HEIGHT_M,
+                color="0.6",
+            )
+        )
+    axis.axhline(setup.BASE_TOP_Z_M + lift, color="0.6", lw=1)
+
+
+def force_figure(
+    records: dict[tuple[str, str], list[setup.RunRecord]],
+    locations: tuple[setup.Location, ...],
+    path: Path,
+) -> None:
+    """Plate–rack contact force norm over time: every run raw (grey) and their moving
+    average (black); one row per location, A left and B right."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axes = plt.subplots(
+        len(locations), 2, figsize=(10, 2.8 * len(locations)), squeeze=False, sharey=True
+    )
+    window = round(MOVING_AVERAGE_S / 1e-3)
+    kernel = np.ones(window) / window
+    for row, location in enumerate(locations):
+        for column, controller in enumerate(setup.CONTROLLERS):
+            axis = axes[row][column]
+            for record in records[(location.name, controller)]:
+                force = record.contact_force_N
+                time_s = np.arange(force.size) * 1e-3
+                axis.plot(time_s, force, color="0.75", lw=0.6)
+                axis.plot(time_s, np.convolve(force, kernel, mode="same"), color="k", lw=1.0)
+            axis.set_title(f"{location.name}, controller {controller}", fontsize=10)
+            axis.set_ylabel("‖contact force‖ [N]")
+            if row == len(locations) - 1:
+                axis.set_xlabel("time [s]")
+    figure.suptitle(
+        f"Plate–rack contact force: raw (grey) and {MOVING_AVERAGE_S * 1e3:g} ms moving "
+        "average (black)",
+        fontsize=9,
+    )
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+
+
+# -- the README ---------------------------------------------------------------------------------
+
+DISCUSSION_HEADING = "## Discussion"
+
+
+def write_readme(results: dict[str, Any], path: Path) -> None:
+    """The table and the findings; a `## Discussion` section already in `path` is kept."""
+    kept = ""
+    if path.exists():
+        previous = path.read_text()
+        if DISCUSSION_HEADING in previous:
+            kept = previous[previous.index(DISCUSSION_HEADING) :]
+    lines = [
+        "# Plate insertion into a dish rack: passive DS (A) against open-loop impedance (B)",
+        "",
+        "The experiment of Kronander & Billard, section V, in simulation "
+        "(`server/experiments/plate_insertion.py` says how it is built). Regenerate:",
+        "",
+        "```sh",
+        f".venv/bin/{results['command']}",
+        "```",
+        "",
+        f"{results['runs_per_location_and_controller']} runs per location and controller from "
+        f"seeded starts, {results['seconds_per_run']:g} s each; written "
+        f"{results['date']}. Figures: `trajectories.png` (YZ paths against the nominal DS "
+        "curves), `forces.png` (contact force, raw and moving average). Every number below is "
+        "in `results.json`, per run too.",
+        "",
+        "| location | controller | placed | mean deviation [mm] | max deviation [mm] | "
+        "impact force [N] | peak force [N] | final force [N] | final plate yaw [°] | "
+        "max residual [J] (tolerance) |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for name, location in results["locations"].items():
+        for controller in ("A", "B"):
+            row = location.get(controller)
+            if row is None:
+                continue
+            lines.append(
+                f"| {name} | {controller} | {row['placed']}/{row['runs']} | "
+                f"{_mm(row['mean_deviation_m'])} | {_mm(row['max_deviation_m'])} | "
+                f"{_range(row['impact_force_N'])} | {_range(row['peak_contact_force_N'])} | "
+                f"{_range(row['final_contact_force_N'])} | "
+                f"{_range(row['final_plate_yaw_deg'])} | "
+                f"{row['max_passivity_residual_J']:.3g} ({row['passivity_tolerance_J']:.3g}) |"
+            )
+    found = results["findings"]
+    lines += [
+        "",
+        "Means over the runs, (min–max) after them. Deviation: distance of each flange "
+        "position to the nominal DS curve from the same start. Impact force: the largest "
+        "plate–rack contact force in the first 50 ms of contact; final force: its mean over "
+        "the last 0.5 s. Plate yaw: the angle between the plate's plane and the walls at the "
+        "end. Contact forces are MuJoCo's (mj_contactForce) after each step.",
+        "",
+        "## The paper's findings, checked",
+        "",
+        f"- A respects the shape of the motion (smaller mean deviation than B): "
+        f"{_verdicts(found['A_smaller_deviation_than_B'])}.",
+        f"- A places the plate correctly at every location: "
+        f"{_verdicts(found['A_places_every_run'])}; B placed "
+        f"{', '.join(f'{n}: {k}' for n, k in found['B_placed_runs'].items())}.",
+        f"- A has the lower contact force after impact (final force): "
+        f"{_verdicts(found['A_lower_final_contact_force'])}.",
+        "",
+    ]
+    path.write_text("\n".join(lines) + "\n" + (kept or f"{DISCUSSION_HEADING}\n\n(to write)\n"))
+
+
+def _mm(stats: dict[str, float]) -> str:
+    return f"{1e3 * stats['mean']:.1f} ({1e3 * stats['min']:.1f}–{1e3 * stats['max']:.1f})"
+
+
+def _range(stats: dict[str, float]) -> str:
+    return f"{stats['mean']:.1f} ({stats['min']:.1f}–{stats['max']:.1f})"
+
+
+def _verdicts(by_location: dict[str, bool]) -> str:
+    held = [name for name, ok in by_location.items() if ok]
+    if len(held) == len(by_location):
+        return "**reproduced** at every location"
+    if not held:
+        return "**not reproduced** at any location"
+    return f"**partly**: at {', '.join(held)} only"

@@ -1,0 +1,131 @@
+"""The plate-insertion experiment: its scene, its figures of merit, a short real run of the whole
+pipeline (`pds experiment plate-insertion`), and the committed results' shape."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+
+from pds.server.control.robot_model import RobotModel
+from pds.server.experiments import plate_insertion as setup
+from tests.conftest import REPO_ROOT
+
+COMMITTED = REPO_ROOT / "docs" / "experiments" / "plate-insertion"
+
+
+def test_the_scene_has_the_arm_the_plate_and_the_rack(tmp_path: Path) -> None:
+    location = setup.LOCATIONS[1]
+    scene = tmp_path / "scene.xml"
+    scene.write_text(setup.scene_xml(location))
+    model = mujoco.MjModel.from_xml_path(str(scene))
+    assert model.nq == 7  # the rack is static: no new degrees of freedom
+    plate, rack = setup._plate_and_rack_geoms(model)
+    assert plate >= 0 and len(rack) == 1 + setup.WALLS
+    # The plate adds no mass: the simulated arm is the controller's model.
+    arm = mujoco.MjModel.from_xml_path(str(REPO_ROOT / "sim_backend" / "models" / "iiwa14.xml"))
+    np.testing.assert_array_equal(model.body_mass[: arm.nbody], arm.body_mass)
+    walls = setup.wall_positions(location)
+    inner = (walls[1] + walls[2]) / 2
+    assert inner == pytest.approx(location.slot_y_m)  # the target slot is the middle one
+    assert walls[2] - walls[1] == pytest.approx(setup.SLOT_WIDTH_M + setup.WALL_THICKNESS_M)
+
+
+def test_the_start_holds_the_plate_upright_and_parallel_to_the_walls(tmp_path: Path) -> None:
+    robot = RobotModel()
+    position = np.asarray(setup.START_CENTER_M)
+    q = setup.start_configuration(robot, position)
+    kin = robot.compute(q, np.zeros(7))
+    np.testing.assert_allclose(kin.position, position, atol=1e-6)
+    np.testing.assert_allclose(kin.rotation, setup.TOOL_ROTATION, atol=1e-6)
+    scene = tmp_path / "scene.xml"
+    scene.write_text(setup.scene_xml(setup.LOCATIONS[0]))
+    model = mujoco.MjModel.from_xml_path(str(scene))
+    data = mujoco.MjData(model)
+    data.qpos[:] = q
+    mujoco.mj_kinematics(model, data)
+    plate, _rack = setup._plate_and_rack_geoms(model)
+    normal = data.geom_xmat[plate].reshape(3, 3)[:, 2]
+    np.testing.assert_allclose(np.abs(normal), [0.0, 1.0, 0.0], atol=1e-6)
+    lowest = setup._lowest_z(data.geom_xpos[plate], normal)
+    assert lowest == pytest.approx(position[2] - setup.PLATE_BOTTOM_BELOW_FLANGE_M, abs=1e-6)
+
+
+def test_the_nominal_motion_enters_the_slot_from_above() -> None:
+    from pds.protocol.task import parse_task
+    from pds.server.control.factory import build_task_ds
+    from pds.server.runtime.lockstep import integrate_curve
+
+    wall_top_flange_z = setup.BASE_TOP_Z_M + setup.WALL_HEIGHT_M + setup.PLATE_BOTTOM_BELOW_FLANGE_M
+    for location in setup.LOCATIONS:
+        ds = build_task_ds(parse_task({"name": "n", "ds": setup.task_ds(location)}))
+        curve = integrate_curve(ds, np.asarray(setup.START_CENTER_M), 12.0, dt=0.01)
+        assert curve[:, 2].max() > setup.START_CENTER_M[2]  # it rises first
+        crossing = curve[np.argmax(curve[:, 2] < wall_top_flange_z)]
+        # Where the plate's edge passes the wall tops, the flange is over the target slot.
+        assert abs(crossing[1] - location.slot_y_m) < setup.SLOT_WIDTH_M / 2
+
+
+def test_path_deviation_is_the_distance_to_the_polyline() -> None:
+    nominal = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    path = np.array([[0.5, 0.1, 0.0], [1.2, 0.5, 0.0], [0.0, 0.0, 0.0]])
+    mean, largest = setup.path_deviation(path, nominal)
+    assert largest == pytest.approx(0.2)
+    assert mean == pytest.approx((0.1 + 0.2 + 0.0) / 3)
+
+
+def test_a_short_run_writes_the_figures_table_and_results(tmp_path: Path) -> None:
+    """The whole pipeline through the CLI: one location, one run each, 4 s."""
+    out = tmp_path / "plate"
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "pds.clients.cli",
+            "experiment",
+            "plate-insertion",
+            "--out",
+            str(out),
+            "--runs",
+            "1",
+            "--seconds",
+            "4",
+            "--locations",
+            "1",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert result.returncode == 0, result.stderr
+    assert "1/2 runs" in result.stderr and "2/2 runs" in result.stderr
+    for name in ("README.md", "results.json", "trajectories.png", "forces.png"):
+        assert (out / name).stat().st_size > 0, name
+    results = json.loads((out / "results.json").read_text())
+    row = results["locations"]["location-1"]
+    for controller in ("A", "B"):
+        assert row[controller]["runs"] == 1
+        (run,) = row[controller]["per_run"]
+        assert run["impact_time_s"] is not None and run["peak_contact_force_N"] > 0.0
+    # The passive controller is passive through impact and contact; the open-loop one is not.
+    assert row["A"]["passive_runs"] == 1
+    assert row["B"]["max_passivity_residual_J"] > row["B"]["passivity_tolerance_J"]
+    readme = (out / "README.md").read_text()
+    assert "| location-1 | A |" in readme and "## The paper's findings, checked" in readme
+
+
+def test_the_committed_results_cover_every_location_and_controller() -> None:
+    results = json.loads((COMMITTED / "results.json").read_text())
+    assert results["runs_per_location_and_controller"] == 5
+    assert set(results["locations"]) == {location.name for location in setup.LOCATIONS}
+    for location in results["locations"].values():
+        for controller in ("A", "B"):
+            assert location[controller]["runs"] == len(location[controller]["per_run"]) == 5
+    readme = (COMMITTED / "README.md").read_text()
+    assert results["command"] in readme and "## Discussion" in readme
+    assert "(to write)" not in readme
