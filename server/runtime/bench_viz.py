@@ -42,6 +42,8 @@ from pds.server.runtime.bench_service import (
     _wait_for_ok,
 )
 
+# Without the background-networking flags Chromium keeps trying Google's hosts, which a closed
+# network refuses; as root it needs --no-sandbox.
 CHROMIUM_ARGS = [
     "--no-sandbox",
     "--disable-gpu",

@@ -20,6 +20,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from pds.server.runtime.bench_viz import CHROMIUM_ARGS
 from tests.conftest import REPO_ROOT, free_port, stop_process
 
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -28,17 +29,6 @@ CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 ARTIFACTS = REPO_ROOT / "test-artifacts"
 TOKEN = "dashboard-test-token"
 ROBOT = "arm1"
-# Without the background-networking flags Chromium keeps trying Google's hosts, which this
-# machine's closed network refuses.
-CHROMIUM_ARGS = [
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
-
 if CHROMIUM is None:
     if os.environ.get("CI"):
         pytest.fail("chromium is missing: .ci/run installs it", pytrace=False)
