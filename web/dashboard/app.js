@@ -489,7 +489,13 @@ async function start() {
   try {
     const config = await api("GET", "/v1/config");
     if (config.meshcat_url) {
-      $("viewer").src = config.meshcat_url;
+      // A loopback URL is the API's own machine: seen from another machine's browser it is
+      // this page's host.
+      const viewer = new URL(config.meshcat_url);
+      if (["127.0.0.1", "localhost", "[::1]"].includes(viewer.hostname)) {
+        viewer.hostname = location.hostname;
+      }
+      $("viewer").src = viewer.href;
       $("viewer").hidden = false;
       $("viewer-missing").hidden = true;
     }
