@@ -94,6 +94,17 @@ class SessionStatus(_Message):
     expires_in_s: float
 
 
+class ControllerEvent(BaseModel):
+    """One JSON message on `pds/<robot>/events` (a task switch, a refused change, a fault …)."""
+
+    model_config = ConfigDict(frozen=True, extra="ignore")
+
+    type: Annotated[str, Field(min_length=1, max_length=64)]
+    robot: Annotated[str, Field(min_length=1, max_length=64)]
+    time_s: Annotated[float, Field(allow_inf_nan=False)]
+    detail: Annotated[str, Field(max_length=2000)] = ""
+
+
 class ActiveTask(_Message):
     """The task a controller runs now, gains included (the `active_task` queryable)."""
 

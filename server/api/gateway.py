@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -20,11 +21,14 @@ import zenoh
 from pydantic import ValidationError
 
 from pds.protocol import keys
-from pds.protocol.commands import ActiveTask, ControlReply
+from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply
 from pds.protocol.state_wire import StateFrame, WireError, decode_state, encode_wrench
 from pds.protocol.transport import open_session
 
 STATE_KEYS = f"{keys.PREFIX}/*/state/viz"
+EVENT_KEYS = f"{keys.PREFIX}/*/events"
+EVENTS_KEPT = 100
+"""Latest events kept per robot (they are rare: switches, refusals, faults, sessions)."""
 """The decimated state frames of every robot (50 Hz each): enough for a REST snapshot."""
 
 MAX_CONCURRENT_QUERIES = 32
@@ -89,6 +93,8 @@ class Gateway(Protocol):
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None: ...
 
+    def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]: ...
+
     def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None: ...
 
 
@@ -108,15 +114,22 @@ class ZenohGateway:
         self._limiter = anyio.CapacityLimiter(MAX_CONCURRENT_QUERIES)
         self._frames: dict[str, ReceivedFrame] = {}
         self._frames_lock = threading.Lock()
+        self._events: dict[str, deque[tuple[int, ControllerEvent]]] = {}
+        self._event_count = 0
         self._session: zenoh.Session | None = None
         self._subscriber: zenoh.Subscriber[None] | None = None
+        self._event_subscriber: zenoh.Subscriber[None] | None = None
 
     def open(self) -> None:
         """Join the Zenoh network and start collecting state frames."""
         self._session = open_session(listen=[], connect=self._connect)
         self._subscriber = self._session.declare_subscriber(STATE_KEYS, self._on_state)
+        self._event_subscriber = self._session.declare_subscriber(EVENT_KEYS, self._on_event)
 
     def close(self) -> None:
+        if self._event_subscriber is not None:
+            self._event_subscriber.undeclare()
+            self._event_subscriber = None
         if self._subscriber is not None:
             self._subscriber.undeclare()
             self._subscriber = None
@@ -166,6 +179,11 @@ class ZenohGateway:
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return self._frames.get(robot)
+
+    def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]:
+        """The robot's kept events numbered above `index` (numbers grow across robots)."""
+        with self._frames_lock:
+            return [item for item in self._events.get(robot, ()) if item[0] > index]
 
     def _query_blocking(
         self, robot: str, verb: str, key: str, payload: bytes | None
@@ -236,6 +254,22 @@ class ZenohGateway:
         with self._frames_lock:
             if robot in self._frames or len(self._frames) < self._max_robots:
                 self._frames[robot] = ReceivedFrame(frame, time.monotonic())
+
+    def _on_event(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: keep the robot's latest events; malformed ones are dropped."""
+        robot = keys.robot_of(str(sample.key_expr))
+        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+            return
+        try:
+            event = ControllerEvent.model_validate_json(sample.payload.to_bytes())
+        except ValidationError:
+            return
+        with self._frames_lock:
+            if robot not in self._events and len(self._events) >= self._max_robots:
+                return
+            self._event_count += 1
+            kept = self._events.setdefault(robot, deque(maxlen=EVENTS_KEPT))
+            kept.append((self._event_count, event))
 
 
 def _is_finite(frame: StateFrame) -> bool:

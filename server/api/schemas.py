@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from pds.protocol.commands import SessionLimits
+from pds.protocol.commands import ControllerEvent, SessionLimits
 from pds.protocol.state_wire import ENERGY_FIELDS
 from pds.protocol.task import TaskSpec
 from pds.server.api.gateway import ReceivedFrame
@@ -109,6 +109,12 @@ class PulsePublic(BaseModel):
     torque_Nm: list[float]
     duration_s: float
     message_rate_hz: float = Field(description="Wrench messages per second the API sends")
+
+
+class EventsPublic(BaseModel):
+    robot: str
+    data: list[ControllerEvent] = Field(description="Newest last")
+    count: int
 
 
 class ConfigPublic(BaseModel):

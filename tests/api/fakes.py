@@ -9,6 +9,7 @@ import numpy as np
 
 from pds.protocol.commands import (
     ActiveTask,
+    ControllerEvent,
     ControllerStatus,
     ControlReply,
     SessionLimits,
@@ -81,6 +82,7 @@ class FakeGateway:
         self.tasks: dict[str, TaskSpec] = {}
         self.absent: set[str] = set()
         self.sessions: dict[str, SessionStatus] = {}
+        self.events: dict[str, list[tuple[int, ControllerEvent]]] = {}
         self.wrenches: list[tuple[str, str, tuple[float, ...]]] = []
 
     async def query(
@@ -118,6 +120,9 @@ class FakeGateway:
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return self.frames.get(robot)
+
+    def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]:
+        return [item for item in self.events.get(robot, []) if item[0] > index]
 
     def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None:
         self.wrenches.append((robot, session, wrench))

@@ -9,7 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
-from pds.protocol.commands import ActiveTask
+from pds.protocol.commands import ActiveTask, ControllerEvent
 from pds.protocol.task import parse_task
 from pds.server.api.deps import get_gateway
 from pds.server.api.routes.live import _view, stream_message
@@ -171,3 +171,37 @@ def test_the_dashboard_and_its_config_are_served(make_app: MakeApp) -> None:
         assert page.status_code == 200 and "pds dashboard" in page.text
         assert client.get("/ui/app.js").status_code == 200
         assert client.get("/v1/config").json()["meshcat_url"] == "http://127.0.0.1:7000/static/"
+
+
+def _event(index: int, kind: str) -> tuple[int, ControllerEvent]:
+    return index, ControllerEvent(type=kind, robot="arm1", time_s=float(index), detail=kind)
+
+
+def test_recent_events_are_listed_newest_last(
+    client: TestClient, fake_gateway: FakeGateway
+) -> None:
+    fake_gateway.events["arm1"] = [_event(i, f"e{i}") for i in range(1, 6)]
+    response = client.get("/v1/robots/arm1/events", params={"limit": 2})
+    assert response.status_code == 200
+    assert [e["type"] for e in response.json()["data"]] == ["e4", "e5"]
+    assert client.get("/v1/robots/arm2/events").json() == {"robot": "arm2", "data": [], "count": 0}
+    assert client.get("/v1/robots/arm1/events", params={"limit": 0}).status_code == 422
+
+
+def test_the_stream_forwards_new_events(client: TestClient, fake_gateway: FakeGateway) -> None:
+    fake_gateway.events["arm1"] = [_event(1, "old")]
+    fake_gateway.frames["arm1"] = received(state_frame())
+    with client.websocket_connect("/v1/robots/arm1/stream") as socket:
+        assert socket.receive_json()["type"] == "state"
+        fake_gateway.events["arm1"].append(_event(2, "task_switched"))
+        message = socket.receive_json()
+        while message["type"] != "event":
+            message = socket.receive_json()
+        # Only the new one: the old is the REST route's.
+        assert message == {
+            "type": "event",
+            "event": "task_switched",
+            "robot": "arm1",
+            "time_s": 2.0,
+            "detail": "task_switched",
+        }

@@ -182,6 +182,11 @@ def test_submitting_a_task_changes_the_robot_target(page: Any, deployment: Deplo
     page.wait_for_function(
         "document.querySelector('#task-name').textContent === 'browser-reach'", timeout=5_000
     )
+    # The controller's event reaches the page through the API's stream, and the REST route.
+    page.locator("#events li[data-event='task_switched']").first.wait_for(timeout=5_000)
+    assert "browser-reach" in page.text_content("#events li[data-event='task_switched']")
+    events = _get(f"{deployment.base}/v1/robots/{ROBOT}/events")["data"]
+    assert any(e["type"] == "task_switched" and "browser-reach" in e["detail"] for e in events)
     # The arm heads for the new attractor (the DS is stable; 2 s of it closes most of 13 cm).
     deadline = time.monotonic() + 10
     while True:

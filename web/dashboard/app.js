@@ -8,6 +8,7 @@ const ROBOTS_POLL_MS = 2000;
 const RECONNECT_MS = 1000;
 const TOKEN_KEY = "pds-api-token";
 const IMPULSE = { axis: 1, force_N: 25, duration_s: 0.05 };
+const EVENTS_SHOWN = 50;
 
 const SAMPLE_TASK = {
   name: "reach-front",
@@ -285,6 +286,21 @@ function onState(message) {
   }
 }
 
+function showEvent(event) {
+  const item = document.createElement("li");
+  item.dataset.event = event.event;
+  item.textContent = `${event.time_s.toFixed(2)} s  ${event.event}: ${event.detail}`;
+  const list = $("events");
+  list.prepend(item);
+  while (list.children.length > EVENTS_SHOWN) list.lastChild.remove();
+}
+
+async function loadEvents(robot) {
+  $("events").replaceChildren();
+  const recent = await api("GET", `/v1/robots/${encodeURIComponent(robot)}/events?limit=${EVENTS_SHOWN}`);
+  recent.data.forEach((event) => showEvent({ ...event, event: event.type }));
+}
+
 function connect(robot) {
   if (dashboard.socket) {
     dashboard.socket.onclose = null;
@@ -298,6 +314,7 @@ function connect(robot) {
   socket.onmessage = (event) => {
     const message = JSON.parse(event.data);
     if (message.type === "state") onState(message);
+    else if (message.type === "event") showEvent(message);
     else if (message.type === "waiting") setBadge("connection", "waiting", "waiting for state");
     else if (message.type === "stale") setBadge("connection", "stale", `stale (${message.age_s} s)`);
   };
@@ -329,7 +346,10 @@ async function pollRobots() {
 function chooseRobot(robot) {
   dashboard.robot = robot;
   $("robot").value = robot;
-  connect(robot);
+  // The past from the REST route first, then the stream's new events on top.
+  loadEvents(robot)
+    .catch(() => {})
+    .finally(() => connect(robot));
 }
 
 // -- tasks ------------------------------------------------------------------------------------

@@ -12,18 +12,19 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import anyio
 import anyio.to_thread
 import numpy as np
-from fastapi import APIRouter, WebSocket, WebSocketDisconnect
+from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
 from pds.protocol import keys
-from pds.protocol.commands import ActiveTask
+from pds.protocol.commands import ActiveTask, ControllerEvent
 from pds.protocol.task import TaskSpec
-from pds.server.api.deps import CONTROLLER_ERRORS, ControllerDep, GatewayDep
-from pds.server.api.gateway import GatewayError, ReceivedFrame
+from pds.server.api.deps import CONTROLLER_ERRORS, ControllerDep, GatewayDep, RobotIdDep
+from pds.server.api.gateway import EVENTS_KEPT, GatewayError, ReceivedFrame
+from pds.server.api.schemas import EventsPublic
 from pds.server.control.dynamical_system import DynamicalSystem
 from pds.server.control.factory import build_task_ds
 
@@ -35,6 +36,18 @@ TASK_REFRESH_S = 1.0
 """How often a stream asks the controller for its active task (switches show within this)."""
 STALE_AFTER_S = 0.5
 """A frame older than this means the controller stopped publishing (10 missed 50 Hz frames)."""
+
+
+@router.get("/{robot}/events")
+async def read_events(
+    robot: RobotIdDep,
+    gateway: GatewayDep,
+    limit: Annotated[int, Query(ge=1, le=EVENTS_KEPT)] = 20,
+) -> EventsPublic:
+    """The robot's latest events (task switches, refused changes, holds, faults, sessions), as
+    the API received them on `pds/<robot>/events`; newest last."""
+    events = [event for _index, event in gateway.events_after(robot, 0)][-limit:]
+    return EventsPublic(robot=robot, data=events, count=len(events))
 
 
 @router.get("/{robot}/task", responses=CONTROLLER_ERRORS)
@@ -100,6 +113,17 @@ def stream_message(robot: str, received: ReceivedFrame, task: _TaskView | None) 
     return _finite(message)
 
 
+def _event_message(event: ControllerEvent) -> dict[str, Any]:
+    """A controller event on the stream: `type` "event", the event's own kind in `event`."""
+    return {
+        "type": "event",
+        "event": event.type,
+        "robot": event.robot,
+        "time_s": event.time_s,
+        "detail": event.detail,
+    }
+
+
 def _finite(value: Any) -> Any:
     if isinstance(value, float):
         return value if math.isfinite(value) else None
@@ -112,7 +136,8 @@ def _finite(value: Any) -> Any:
 
 @router.websocket("/{robot}/stream")
 async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) -> None:
-    """Live state of one robot as JSON messages (`type`: "state", "waiting" or "stale")."""
+    """Live state of one robot as JSON messages (`type`: "state", "waiting", "stale", or
+    "event" for a controller event, with its own kind in `event`)."""
     if not keys.ROBOT_ID_PATTERN.match(robot):
         await websocket.close(code=1008, reason="robot id: 1-64 characters from A-Z a-z 0-9 _ -")
         return
@@ -120,6 +145,9 @@ async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) ->
     task: _TaskView | None = None
     task_checked_s = -math.inf
     last_sequence = -1
+    # Events from now on (the REST route gives the ones before).
+    events = gateway.events_after(robot, 0)
+    last_event = events[-1][0] if events else 0
     period_s = 1.0 / STREAM_HZ
     try:
         while True:
@@ -132,6 +160,9 @@ async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) ->
                         task = await anyio.to_thread.run_sync(_view, active)
                 except GatewayError:
                     pass  # keep the last view; the frames say whether the robot is there
+            for index, event in gateway.events_after(robot, last_event):
+                last_event = index
+                await websocket.send_json(_event_message(event))
             received = gateway.latest_frame(robot)
             if received is None:
                 await websocket.send_json(
