@@ -343,33 +343,36 @@ def _gains(args: argparse.Namespace) -> int:
     return 0
 
 
+_BENCHMARKS = {
+    # kind: (module, runner, help, what --seconds means)
+    "tick": (
+        "bench",
+        "run_tick_benchmark",
+        "controller and lockstep tick timing",
+        "length of the RSS run [s]",
+    ),
+    "loop": (
+        "bench_service",
+        "run_loop_benchmark",
+        "paced loop, idle and under API and subscriber load (real processes)",
+        "controller time per scenario [s]",
+    ),
+    "viz": (
+        "bench_viz",
+        "run_viz_benchmark",
+        "paced loop alone, with viz and API, and with a browser on the dashboard",
+        "controller time per scenario [s]",
+    ),
+}
+
+
 def _bench(args: argparse.Namespace) -> int:
-    from pds.server.runtime.bench import run_tick_benchmark
+    import importlib
 
-    report = run_tick_benchmark(
-        seconds=args.seconds, record=None if args.no_record else Path(args.record)
-    )
-    print(json.dumps(report, indent=2))
-    return 0
-
-
-def _bench_loop(args: argparse.Namespace) -> int:
-    from pds.server.runtime.bench_service import run_loop_benchmark
-
-    report = run_loop_benchmark(
-        seconds=args.seconds, record=None if args.no_record else Path(args.record)
-    )
-    print(json.dumps(report, indent=2))
-    return 0
-
-
-def _bench_viz(args: argparse.Namespace) -> int:
-    from pds.server.runtime.bench_viz import run_viz_benchmark
-
+    module, runner, _help, _seconds = _BENCHMARKS[args.kind]
+    run = getattr(importlib.import_module(f"pds.server.runtime.{module}"), runner)
     try:
-        report = run_viz_benchmark(
-            seconds=args.seconds, record=None if args.no_record else Path(args.record)
-        )
+        report = run(seconds=args.seconds, record=None if args.no_record else Path(args.record))
     except RuntimeError as err:
         return _fail(str(err))
     print(json.dumps(report, indent=2))
@@ -552,35 +555,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     bench = verbs.add_parser("bench", help="benchmarks")
     bench_kind = bench.add_subparsers(dest="kind", required=True)
-    tick = bench_kind.add_parser("tick", help="controller and lockstep tick timing")
-    tick.add_argument("--seconds", type=float, default=60.0, help="length of the RSS run [s]")
-    tick.add_argument(
-        "--record", default="docs/benchmarks.md", help="markdown file the figures are appended to"
-    )
-    tick.add_argument("--no-record", action="store_true", help="print only")
-    tick.set_defaults(handler=_bench)
-    loop = bench_kind.add_parser(
-        "loop", help="paced loop, idle and under API and subscriber load (real processes)"
-    )
-    loop.add_argument(
-        "--seconds", type=float, default=60.0, help="controller time per scenario [s]"
-    )
-    loop.add_argument(
-        "--record", default="docs/benchmarks.md", help="markdown file the figures are appended to"
-    )
-    loop.add_argument("--no-record", action="store_true", help="print only")
-    loop.set_defaults(handler=_bench_loop)
-    viz_bench = bench_kind.add_parser(
-        "viz", help="paced loop alone, with viz and API, and with a browser on the dashboard"
-    )
-    viz_bench.add_argument(
-        "--seconds", type=float, default=60.0, help="controller time per scenario [s]"
-    )
-    viz_bench.add_argument(
-        "--record", default="docs/benchmarks.md", help="markdown file the figures are appended to"
-    )
-    viz_bench.add_argument("--no-record", action="store_true", help="print only")
-    viz_bench.set_defaults(handler=_bench_viz)
+    for kind, (_module, _runner, summary, seconds_help) in _BENCHMARKS.items():
+        benchmark = bench_kind.add_parser(kind, help=summary)
+        benchmark.add_argument("--seconds", type=float, default=60.0, help=seconds_help)
+        benchmark.add_argument(
+            "--record",
+            default="docs/benchmarks.md",
+            help="markdown file the figures are appended to",
+        )
+        benchmark.add_argument("--no-record", action="store_true", help="print only")
+        benchmark.set_defaults(handler=_bench)
     return parser
 
 

@@ -67,9 +67,12 @@ def wrench_all(robot: str) -> str:
 
 
 def robot_of(key: str) -> str | None:
-    """The robot id in a `pds/<robot>/...` key, or None."""
+    """The robot id in a `pds/<robot>/...` key, or None (also for an id a controller could not
+    have: anyone on the network may publish under made-up keys)."""
     parts = key.split("/")
-    return parts[1] if len(parts) >= 3 and parts[0] == PREFIX else None
+    if len(parts) < 3 or parts[0] != PREFIX or not ROBOT_ID_PATTERN.match(parts[1]):
+        return None
+    return parts[1]
 
 
 def session_of(key: str) -> str | None:

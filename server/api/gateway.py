@@ -243,7 +243,7 @@ class ZenohGateway:
     def _on_state(self, sample: zenoh.Sample) -> None:
         """Zenoh's thread: keep the newest valid frame per robot (cheap: 50 Hz per robot)."""
         robot = keys.robot_of(str(sample.key_expr))
-        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+        if robot is None:
             return
         try:
             frame = decode_state(sample.payload.to_bytes())
@@ -258,7 +258,7 @@ class ZenohGateway:
     def _on_event(self, sample: zenoh.Sample) -> None:
         """Zenoh's thread: keep the robot's latest events; malformed ones are dropped."""
         robot = keys.robot_of(str(sample.key_expr))
-        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+        if robot is None:
             return
         try:
             event = ControllerEvent.model_validate_json(sample.payload.to_bytes())

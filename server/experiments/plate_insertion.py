@@ -34,7 +34,6 @@ final value (mean over the last 0.5 s), and the energy audit's residual.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -44,6 +43,8 @@ import numpy as np
 
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.task import TaskSpec, parse_task
+from pds.server.control.factory import build_task_ds
+from pds.server.control.inverse_kinematics import solve_pose, solve_position
 from pds.server.control.robot_model import FloatArray, RobotModel
 from pds.server.runtime.lockstep import RunResult, integrate_curve, run_lockstep
 from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH, MujocoBackend
@@ -206,8 +207,6 @@ world's XZ plane, parallel to the rack's walls."""
 
 def start_configuration(robot: RobotModel, position: FloatArray) -> FloatArray:
     """Joint angles with the flange at `position` in `TOOL_ROTATION`."""
-    from pds.server.control.inverse_kinematics import solve_pose, solve_position
-
     return solve_pose(robot, position, TOOL_ROTATION, solve_position(robot, position))
 
 
@@ -272,8 +271,6 @@ def run_one(
     center = backend.data.geom_xpos[plate].copy()
     normal = backend.data.geom_xmat[plate].reshape(3, 3)[:, 2]
     x0 = result.log.data["ee_position"][0]
-    from pds.server.control.factory import build_task_ds
-
     nominal = integrate_curve(build_task_ds(spec), x0, seconds, dt=0.01)
     return RunRecord(
         location.name,
@@ -353,6 +350,3 @@ def figures(record: RunRecord, location: Location, period_s: float) -> dict[str,
         "passivity_tolerance_J": summary["passivity_tolerance_J"],
         "passive": summary["passive"],
     }
-
-
-ProgressCallback = Callable[[str], None]

@@ -51,6 +51,8 @@ from typing import Any
 
 import numpy as np
 
+from pds.server.service.pacing import realtime_permitted, run_bare, scheduled_start
+
 ROBOT = "bench"
 LOAD_REQUESTS_PER_S = 200.0
 LOAD_THREADS = 4
@@ -337,8 +339,6 @@ def _subscriber_main(endpoint: str, out: Path) -> int:
 
 
 def _state_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
-    from pds.server.service.pacing import scheduled_start
-
     with np.load(data) as loaded:
         arrival, sequence = loaded["arrival"], loaded["sequence"]
     ticks = int(timing["ticks"])
@@ -394,8 +394,6 @@ def _force_probe_main(endpoint: str, out: Path) -> int:
 def _force_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
     """Per flip: the first tick that applies the new sign, in ticks after the tick running when
     it was sent, and its scheduled start minus the send time [ms]."""
-    from pds.server.service.pacing import scheduled_start
-
     with np.load(data) as loaded:
         sent, frames = loaded["sent"], loaded["frames"]
     order = np.argsort(frames[:, 1], kind="stable")
@@ -430,8 +428,6 @@ def _force_figures(data: Path, timing: dict[str, Any]) -> dict[str, Any]:
 
 def _floor_main(seconds: float, out: Path) -> int:
     """The controller's pacer with no work between ticks: what the machine alone costs."""
-    from pds.server.service.pacing import run_bare
-
     out.write_text(json.dumps(run_bare(seconds)) + "\n")
     return 0
 
@@ -439,23 +435,20 @@ def _floor_main(seconds: float, out: Path) -> int:
 # -- scenarios ---------------------------------------------------------------------------------
 
 
+PACING_FIGURES = (
+    "ticks",
+    "deadline_misses",
+    "miss_rate",
+    "lateness_p50_us",
+    "lateness_p99_us",
+    "lateness_p999_us",
+    "lateness_max_us",
+)
+"""The figures of a pacing report that the benchmarks compare between scenarios."""
+
+
 def _pacing(timing: dict[str, Any]) -> dict[str, Any]:
-    keys = (
-        "ticks",
-        "deadline_misses",
-        "miss_rate",
-        "lateness_p50_us",
-        "lateness_p99_us",
-        "lateness_p999_us",
-        "lateness_max_us",
-    )
-    return {key: timing.get(key) for key in keys}
-
-
-def _realtime_permitted() -> bool:
-    from pds.server.service.pacing import realtime_permitted
-
-    return realtime_permitted(REALTIME_PRIORITY)
+    return {key: timing.get(key) for key in PACING_FIGURES}
 
 
 def _floor(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
@@ -500,8 +493,6 @@ def _api_args(endpoint: str, port: int, work: Path, tag: str) -> list[str]:
 def _loaded(
     seconds: float, env: dict[str, str], work: Path, realtime_priority: int | None = None
 ) -> dict[str, Any]:
-    from pds.server.service.pacing import scheduled_start
-
     endpoint = f"tcp/127.0.0.1:{_free_port()}"
     port = _free_port()
     tag = "loaded" if realtime_priority is None else "loaded_realtime"
@@ -706,7 +697,7 @@ def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
         report["floor"] = _floor(seconds, env, work)
         report["idle"] = _idle(seconds, env, work)
         report["loaded"] = _loaded(seconds, env, work)
-        if _realtime_permitted():
+        if realtime_permitted(REALTIME_PRIORITY):
             report["loaded_realtime"] = _loaded(seconds, env, work, REALTIME_PRIORITY)
         else:
             report["loaded_realtime"] = None  # needs root or CAP_SYS_NICE
@@ -741,15 +732,7 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
 
     pacing_rows = "".join(
         row(key, floor[key], idle[key], pacing[key], realtime[key] if realtime else "not permitted")
-        for key in (
-            "ticks",
-            "deadline_misses",
-            "miss_rate",
-            "lateness_p50_us",
-            "lateness_p99_us",
-            "lateness_p999_us",
-            "lateness_max_us",
-        )
+        for key in PACING_FIGURES
     )
     section = (
         f"\n## `pds bench loop`, {report['date']}\n\n"

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from pds.server.runtime.bench_service import (
+    PACING_FIGURES,
     READY_TIMEOUT_S,
     REALTIME_PRIORITY,
     ROBOT,
@@ -36,11 +37,14 @@ from pds.server.runtime.bench_service import (
     _floor,
     _free_port,
     _pacing,
-    _realtime_permitted,
     _scenario,
     _wait_exit,
     _wait_for_ok,
 )
+from pds.server.service.pacing import realtime_permitted
+
+MIN_SECONDS = 10.0
+"""Shortest run: the browser must start, load the dashboard and draw before the end."""
 
 # Without the background-networking flags Chromium keeps trying Google's hosts, which a closed
 # network refuses; as root it needs --no-sandbox.
@@ -140,7 +144,9 @@ def _watch(url: str, controller: Any) -> dict[str, Any]:
 
 
 def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
-    """Run the four scenarios, append a section to `record` (markdown), return the figures."""
+    """Run the scenarios, append a section to `record` (markdown), return the figures."""
+    if seconds < MIN_SECONDS:
+        raise RuntimeError(f"pds bench viz: --seconds must be at least {MIN_SECONDS:g}")
     from pds.server.runtime.bench import _machine
 
     env = dict(os.environ)
@@ -157,7 +163,7 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
         report["watched"] = _run(seconds, env, work, "watched", True)
         report["watched_realtime"] = (
             _run(seconds, env, work, "watched_realtime", True, REALTIME_PRIORITY)
-            if _realtime_permitted()
+            if realtime_permitted(REALTIME_PRIORITY)
             else None  # needs root or CAP_SYS_NICE
         )
     alone_p99 = max(report["alone"]["lateness_p99_us"], 1e-9)
@@ -174,17 +180,9 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
 def _append_record(path: Path, report: dict[str, Any]) -> None:
     machine = report["machine"]
     names = [n for n in ("floor", "alone", "served", "watched", "watched_realtime") if report[n]]
-    keys = (
-        "ticks",
-        "deadline_misses",
-        "miss_rate",
-        "lateness_p50_us",
-        "lateness_p99_us",
-        "lateness_p999_us",
-        "lateness_max_us",
-    )
     rows = "".join(
-        f"| {key} | {' | '.join(str(report[name][key]) for name in names)} |\n" for key in keys
+        f"| {key} | {' | '.join(str(report[name][key]) for name in names)} |\n"
+        for key in PACING_FIGURES
     )
     ratios = " | ".join(
         "1" if name == "alone" else str(report[f"{name}_to_alone_p99_ratio"]) for name in names

@@ -124,7 +124,7 @@ class VizNode:
 
     def _on_frame(self, sample: zenoh.Sample) -> None:
         robot = keys.robot_of(str(sample.key_expr))
-        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+        if robot is None:
             return
         try:
             frame = decode_state(sample.payload.to_bytes())
@@ -136,7 +136,7 @@ class VizNode:
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         robot = keys.robot_of(str(sample.key_expr))
-        if robot is None or not keys.ROBOT_ID_PATTERN.match(robot):
+        if robot is None:
             return
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
