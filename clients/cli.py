@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import signal
 import sys
 import threading
@@ -13,6 +14,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from pds.clients.rest import ApiClient
     from pds.protocol.task import TaskSpec
+    from pds.protocol.transport import ZenohCredentials
 
 EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -116,35 +118,75 @@ def _home_task() -> TaskSpec:
     )
 
 
-def _controller(args: argparse.Namespace) -> int:
-    import signal
-    import threading
+def _zenoh_credentials(args: argparse.Namespace) -> ZenohCredentials | None:
+    """Who this process is on Zenoh: --zenoh-credentials, else $PDS_ZENOH_CREDENTIALS; None
+    with --no-zenoh-auth (after a warning). CredentialsError when neither is given."""
+    from pds.protocol.transport import CREDENTIALS_ENV, CredentialsError, ZenohCredentials
 
+    if args.no_zenoh_auth:
+        print(
+            f"pds {args.verb}: warning: Zenoh authentication and access control are OFF "
+            "(--no-zenoh-auth): whoever reaches these endpoints can drive and push the robot, "
+            "and publish as a controller. Use this only on a trusted, isolated bench.",
+            file=sys.stderr,
+            flush=True,
+        )
+        return None
+    path = args.zenoh_credentials or os.environ.get(CREDENTIALS_ENV)
+    if not path:
+        raise CredentialsError(
+            f"no Zenoh credentials: give --zenoh-credentials FILE or set {CREDENTIALS_ENV} "
+            "(pds up writes them to .pds/zenoh/; pds credentials DIR makes a set), or "
+            "--no-zenoh-auth on a trusted bench"
+        )
+    return ZenohCredentials.load(path)
+
+
+def _controller(args: argparse.Namespace) -> int:
     from pds.protocol.errors import SpecError
     from pds.protocol.keys import check_robot_id
     from pds.protocol.task import load_task
+    from pds.protocol.transport import CredentialsError
 
     try:
         check_robot_id(args.robot)
         task = load_task(args.task) if args.task else _home_task()
+        credentials = _zenoh_credentials(args)
     except (SpecError, ValueError) as err:
         return _fail(str(err))
+    except CredentialsError as err:
+        return _fail(str(err))
+    if credentials is not None and credentials.dictionary_file is None:
+        return _fail(
+            f"--zenoh-credentials: user {credentials.user!r} has no dictionary_file: a "
+            "controller needs the deployment's dictionary to authenticate its peers (use the "
+            "controller's credentials file)"
+        )
     if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
         return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
 
     from pds.protocol.transport import open_session
     from pds.server.control.robot_model import RobotModel
     from pds.server.service.controller_node import ControllerNode
+    from pds.server.service.logs import log_off_the_loop
     from pds.sim_backend.mujoco_backend import MujocoBackend
 
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
-    session = open_session(args.listen, args.connect)
+    logs = log_off_the_loop()
+    session = open_session(args.listen, args.connect, credentials)
     try:
         try:
             node = ControllerNode(
-                args.robot, task, session, MujocoBackend(), RobotModel(), paced=not args.lockstep
+                args.robot,
+                task,
+                session,
+                MujocoBackend(),
+                RobotModel(),
+                paced=not args.lockstep,
+                start_held=args.start_held,
+                start_note=args.start_note,
             )
         except ValueError as err:
             return _fail(f"{args.task}: {err}")
@@ -158,7 +200,8 @@ def _controller(args: argparse.Namespace) -> int:
             except OSError as err:
                 node.close()
                 return _fail(f"--realtime-priority: {err.strerror} (needs root or CAP_SYS_NICE)")
-        print(f"pds controller: {args.robot} running {task.name!r}", flush=True)
+        held = " (holding: resume to run it)" if args.start_held else ""
+        print(f"pds controller: {args.robot} running {task.name!r}{held}", flush=True)
         try:
             node.run(stop, seconds=args.seconds)
         finally:
@@ -170,12 +213,13 @@ def _controller(args: argparse.Namespace) -> int:
         print(
             f"pds controller: {args.robot} stopped after {status.sequence} ticks "
             f"({status.deadline_misses} deadline misses, {status.rejected_wrenches} rejected "
-            f"wrench messages), mode {status.mode}",
+            f"wrench messages, {status.rejected_commands} refused requests), mode {status.mode}",
             file=sys.stderr,
         )
         return EXIT_RUN_FAILED if status.mode == "fault" else 0
     finally:
         session.close()
+        logs.stop()
 
 
 def _api(args: argparse.Namespace) -> int:
@@ -184,15 +228,24 @@ def _api(args: argparse.Namespace) -> int:
     from pydantic import ValidationError
 
     from pds.protocol.errors import format_validation_error
+    from pds.protocol.transport import CredentialsError
     from pds.server.api.settings import TOKEN_ENV, Settings
     from pds.server.api.store import StoreError, TaskStore
 
+    try:
+        credentials = _zenoh_credentials(args)
+    except CredentialsError as err:
+        return _fail(str(err))
     values: dict[str, object] = {
         "host": args.host,
         "port": args.port,
         "connect": args.connect,
         "meshcat_url": args.meshcat_url,
+        "allowed_origins": args.allow_origin,
+        "zenoh_credentials": credentials,
     }
+    if args.max_body_bytes is not None:
+        values["max_body_bytes"] = args.max_body_bytes
     if args.token is not None:
         values["token"] = args.token
     if args.db is not None:
@@ -227,15 +280,29 @@ def _api(args: argparse.Namespace) -> int:
 
 
 def _viz(args: argparse.Namespace) -> int:
+    from pds.protocol.transport import CredentialsError
+
     if not 1.0 <= args.rate <= 120.0:
         return _fail(f"--rate: expected 1 to 120 updates per second, got {args.rate:g}")
+    try:
+        credentials = _zenoh_credentials(args)
+    except CredentialsError as err:
+        return _fail(str(err))
     from pds.server.viz.app import run_viz
 
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     try:
-        run_viz(args.connect, args.host, args.port, args.zmq_port, args.rate, stop)
+        run_viz(
+            args.connect,
+            args.host,
+            args.port,
+            args.zmq_port,
+            args.rate,
+            stop,
+            credentials=credentials,
+        )
     except (RuntimeError, OSError) as err:
         return _fail(f"viz: {err}")
     return 0
@@ -244,11 +311,13 @@ def _viz(args: argparse.Namespace) -> int:
 def _state(args: argparse.Namespace) -> int:
     from pds.clients.live import print_states
     from pds.clients.robot_link import LinkError, RobotLink
+    from pds.protocol.transport import CredentialsError
 
     try:
-        with RobotLink.connect(args.robot, args.connect) as link:
+        credentials = _zenoh_credentials(args)
+        with RobotLink.connect(args.robot, args.connect, credentials) as link:
             print_states(link, None if args.follow else args.count)
-    except (LinkError, ValueError) as err:
+    except (LinkError, CredentialsError, ValueError) as err:
         return _fail(str(err))
     except KeyboardInterrupt:
         pass
@@ -261,18 +330,36 @@ def _perturb(args: argparse.Namespace) -> int:
     from pds.protocol.commands import SessionLimits
     from pds.protocol.errors import SpecError
     from pds.protocol.perturbation import load_perturbation_file
+    from pds.protocol.transport import CredentialsError
     from pds.sim_backend.perturbations import ForceProfile
 
     try:
         profile = ForceProfile(load_perturbation_file(args.profile))
-        limits = SessionLimits(max_force_N=args.max_force, energy_budget_J=args.budget)
-    except (SpecError, ValueError) as err:
+        limits = SessionLimits(
+            max_force_N=args.max_force,
+            max_torque_Nm=args.max_torque,
+            energy_budget_J=args.budget,
+        )
+        credentials = _zenoh_credentials(args)
+    except (SpecError, CredentialsError, ValueError) as err:
         return _fail(str(err))
     try:
-        with RobotLink.connect(args.robot, args.connect) as link:
+        with RobotLink.connect(args.robot, args.connect, credentials) as link:
             print(json.dumps(run_profile(link, profile, limits)))
     except (LinkError, ControllerRefusedError, ValueError) as err:
         return _fail(str(err))
+    return 0
+
+
+def _credentials(args: argparse.Namespace) -> int:
+    from pds.protocol.transport import credentials_in, write_credentials
+
+    folder = Path(args.folder)
+    if credentials_in(folder) is not None and not args.force:
+        return _fail(f"{folder}: credentials are already there (--force makes new ones)")
+    files = write_credentials(folder)
+    for role, file in files.items():
+        print(f"{role:11s} {file}")
     return 0
 
 
@@ -291,7 +378,10 @@ def _up(args: argparse.Namespace) -> int:
             viz_port=None if args.no_viz else args.viz_port,
             zmq_port=args.zmq_port,
             database=Path(args.db) if args.db else None,
+            state_dir=Path(args.state_dir),
             realtime_priority=None if args.no_realtime else args.realtime_priority,
+            zenoh_auth=not args.no_zenoh_auth,
+            also_connect=tuple(args.connect),
         )
     )
 
@@ -379,6 +469,26 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _soak(args: argparse.Namespace) -> int:
+    if not args.minutes > 0:
+        return _fail(f"--minutes: expected a positive number, got {args.minutes:g}")
+    from pds.server.runtime.soak import run_soak
+
+    try:
+        report = run_soak(
+            args.minutes,
+            record=None if args.no_record else Path(args.record),
+            progress=lambda line: print(line, file=sys.stderr, flush=True),
+        )
+    except RuntimeError as err:
+        return _fail(str(err))
+    if args.out:
+        Path(args.out).write_text(json.dumps(report, indent=2) + "\n")
+    summary = {k: v for k, v in report.items() if k != "samples"}
+    print(json.dumps(summary, indent=2))
+    return 0 if all(report["targets_met"].values()) else EXIT_RUN_FAILED
+
+
 def _experiment(args: argparse.Namespace) -> int:
     if args.runs < 1 or args.seconds <= 0 or not 1 <= args.locations <= 3:
         return _fail("expected --runs ≥ 1, --seconds > 0 and --locations from 1 to 3")
@@ -403,6 +513,18 @@ def build_parser() -> argparse.ArgumentParser:
         prog="pds", description="Passive-DS compliant robot control: simulate, serve, measure."
     )
     verbs = parser.add_subparsers(dest="verb", required=True)
+    zenoh_options = argparse.ArgumentParser(add_help=False)
+    zenoh_options.add_argument(
+        "--zenoh-credentials",
+        metavar="FILE",
+        help="Zenoh credentials of this process's role (default: $PDS_ZENOH_CREDENTIALS; pds up "
+        "writes them to .pds/zenoh/, pds credentials makes a set)",
+    )
+    zenoh_options.add_argument(
+        "--no-zenoh-auth",
+        action="store_true",
+        help="join Zenoh without authentication or access control: a trusted bench only",
+    )
 
     sim = verbs.add_parser(
         "sim", help="run a task headless in lockstep with MuJoCo and write its energy audit"
@@ -420,7 +542,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.set_defaults(handler=_sim)
 
     controller = verbs.add_parser(
-        "controller", help="run one robot's 1 kHz controller as a Zenoh node (MuJoCo backend)"
+        "controller",
+        parents=[zenoh_options],
+        help="run one robot's 1 kHz controller as a Zenoh node (MuJoCo backend)",
     )
     controller.add_argument("--robot", required=True, help="robot id (A-Z a-z 0-9 _ -)")
     controller.add_argument(
@@ -443,9 +567,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the loop thread under SCHED_FIFO at this priority (1-99; needs root or "
         "CAP_SYS_NICE); default: the ordinary scheduler",
     )
+    controller.add_argument(
+        "--start-held",
+        action="store_true",
+        help="start in the safe hold (gravity compensation and damping) until told to resume",
+    )
+    controller.add_argument(
+        "--start-note", help="why it starts (shown in its status and first event)"
+    )
     controller.set_defaults(handler=_controller)
 
-    api = verbs.add_parser("api", help="serve the REST API (tasks, robots, perturbation sessions)")
+    api = verbs.add_parser(
+        "api",
+        parents=[zenoh_options],
+        help="serve the REST API (tasks, robots, perturbation sessions)",
+    )
     api.add_argument("--host", default="127.0.0.1", help="address to bind (default 127.0.0.1)")
     api.add_argument("--port", type=int, default=8000, help="HTTP port (default 8000)")
     api.add_argument("--db", help="SQLite file of the stored tasks (default .pds/api.sqlite3)")
@@ -460,9 +596,24 @@ def build_parser() -> argparse.ArgumentParser:
     api.add_argument(
         "--meshcat-url", help="URL of the meshcat view (pds viz) for the dashboard to embed"
     )
+    api.add_argument(
+        "--allow-origin",
+        action="append",
+        default=[],
+        metavar="URL",
+        help="web origin (http[s]://host[:port]) whose pages may open the state stream, "
+        "besides the API's own (repeatable)",
+    )
+    api.add_argument(
+        "--max-body-bytes",
+        type=int,
+        help="largest request body in bytes; larger ones are refused with 413 (default 8 MiB)",
+    )
     api.set_defaults(handler=_api)
 
-    viz = verbs.add_parser("viz", help="serve the meshcat view of the robots on the network")
+    viz = verbs.add_parser(
+        "viz", parents=[zenoh_options], help="serve the meshcat view of the robots on the network"
+    )
     viz.add_argument(
         "--connect", action="append", required=True, help="Zenoh endpoint (repeatable)"
     )
@@ -474,7 +625,9 @@ def build_parser() -> argparse.ArgumentParser:
     viz.add_argument("--rate", type=float, default=30.0, help="scene updates per second (30)")
     viz.set_defaults(handler=_viz)
 
-    state = verbs.add_parser("state", help="print a robot's state (50 Hz stream) as JSON lines")
+    state = verbs.add_parser(
+        "state", parents=[zenoh_options], help="print a robot's state (50 Hz stream) as JSON lines"
+    )
     state.add_argument("--robot", required=True)
     state.add_argument("--connect", action="append", required=True, help="Zenoh endpoint")
     state.add_argument("--count", type=int, default=1, help="frames to print (default 1)")
@@ -482,12 +635,15 @@ def build_parser() -> argparse.ArgumentParser:
     state.set_defaults(handler=_state)
 
     perturb = verbs.add_parser(
-        "perturb", help="play a perturbation file live on a robot through a perturbation session"
+        "perturb",
+        parents=[zenoh_options],
+        help="play a perturbation file live on a robot through a perturbation session",
     )
     perturb.add_argument("profile", help="perturbation file (the scripted profiles of pds sim)")
     perturb.add_argument("--robot", required=True)
     perturb.add_argument("--connect", action="append", required=True, help="Zenoh endpoint")
     perturb.add_argument("--max-force", type=float, default=30.0, help="session limit [N]")
+    perturb.add_argument("--max-torque", type=float, default=5.0, help="session torque limit [N m]")
     perturb.add_argument("--budget", type=float, default=20.0, help="session energy budget [J]")
     perturb.set_defaults(handler=_perturb)
 
@@ -513,8 +669,35 @@ def build_parser() -> argparse.ArgumentParser:
     up.add_argument(
         "--no-realtime", action="store_true", help="keep the loop on the ordinary scheduler"
     )
-    up.add_argument("--db", help="SQLite file of the stored tasks")
+    up.add_argument("--db", help="SQLite file of the stored tasks (default STATE_DIR/api.sqlite3)")
+    up.add_argument(
+        "--state-dir",
+        default=".pds",
+        help="folder of the deployment's state: the task database and the Zenoh credentials "
+        "(STATE_DIR/zenoh/, made on first use and kept; default .pds)",
+    )
+    up.add_argument(
+        "--connect",
+        action="append",
+        default=[],
+        metavar="ENDPOINT",
+        help="another controller's Zenoh endpoint for the API and the visualiser (repeatable)",
+    )
+    up.add_argument(
+        "--no-zenoh-auth",
+        action="store_true",
+        help="no Zenoh authentication or access control: a trusted bench only",
+    )
     up.set_defaults(handler=_up)
+
+    credentials = verbs.add_parser(
+        "credentials",
+        help="make a deployment's Zenoh credentials: a password per role, the dictionary and "
+        "a credentials file per role (mode 0600)",
+    )
+    credentials.add_argument("folder", help="where to write them (created, mode 0700)")
+    credentials.add_argument("--force", action="store_true", help="replace existing ones")
+    credentials.set_defaults(handler=_credentials)
 
     api_options = argparse.ArgumentParser(add_help=False)
     api_options.add_argument("--api", default="http://127.0.0.1:8000", help="the API's URL")
@@ -552,6 +735,19 @@ def build_parser() -> argparse.ArgumentParser:
     plate.add_argument("--seconds", type=float, default=10.0, help="length of each run [s]")
     plate.add_argument("--locations", type=int, default=3, help="how many locations (1-3)")
     plate.set_defaults(handler=_experiment)
+
+    soak = verbs.add_parser(
+        "soak",
+        help="run the deployment under a steady load for a long time: memory of every process, "
+        "deadline misses and errors over time",
+    )
+    soak.add_argument("--minutes", type=float, default=30.0, help="length of the run (30)")
+    soak.add_argument(
+        "--record", default="docs/benchmarks.md", help="markdown file the figures go to"
+    )
+    soak.add_argument("--no-record", action="store_true", help="print only")
+    soak.add_argument("--out", help="also write the whole report, every sample, as JSON here")
+    soak.set_defaults(handler=_soak)
 
     bench = verbs.add_parser("bench", help="benchmarks")
     bench_kind = bench.add_subparsers(dest="kind", required=True)

@@ -18,6 +18,8 @@ from pds.protocol.commands import ControllerStatus, GainsUpdate, SessionLimits
 from pds.protocol.task import TaskSpec
 
 DEFAULT_API_URL = "http://127.0.0.1:8000"
+SESSION_KEY_HEADER = "X-Session-Key"
+"""Header carrying a perturbation session's key (its capability)."""
 REQUEST_TIMEOUT_S = 15.0
 """Longer than the API's wait for a controller (which may wait 5 s for its tank)."""
 
@@ -38,9 +40,17 @@ class ApiClient:
         self._base = base_url.rstrip("/")
         self._token = token
 
-    def _call(self, method: str, path: str, body: dict[str, Any] | None = None) -> Any:
+    def _call(
+        self,
+        method: str,
+        path: str,
+        body: dict[str, Any] | None = None,
+        headers: dict[str, str] | None = None,
+    ) -> Any:
         data = json.dumps(body).encode() if body is not None else None
-        request = urllib.request.Request(self._base + path, data=data, method=method)
+        request = urllib.request.Request(
+            self._base + path, data=data, method=method, headers=headers or {}
+        )
         request.add_header("Accept", "application/json")
         if data is not None:
             request.add_header("Content-Type", "application/json")
@@ -97,10 +107,33 @@ class ApiClient:
     def energy(self, robot: str) -> dict[str, Any]:
         return dict(self._call("GET", f"/v1/robots/{robot}/energy"))
 
-    def open_perturbation(self, robot: str, limits: SessionLimits | None = None) -> dict[str, Any]:
-        """Open a session; its id, limits and the Zenoh key to put wrenches on."""
-        body = {"limits": (limits or SessionLimits()).model_dump()}
+    def open_perturbation(
+        self, robot: str, limits: SessionLimits | None = None, label: str = ""
+    ) -> dict[str, Any]:
+        """Open a session; its capability: `session` (id), `key` (keep it secret), limits and
+        the Zenoh key to put signed wrenches on."""
+        body = {"limits": (limits or SessionLimits()).model_dump(), "label": label}
         return dict(self._call("POST", f"/v1/robots/{robot}/perturbations", body))
 
-    def close_perturbation(self, robot: str, session: str) -> None:
-        self._call("DELETE", f"/v1/robots/{robot}/perturbations/{session}")
+    def perturbation(self, robot: str, session: str, key: str) -> dict[str, Any]:
+        """One's own session: work done, budget left, the wrench applied, its state."""
+        path = f"/v1/robots/{robot}/perturbations/{session}"
+        return dict(self._call("GET", path, headers={SESSION_KEY_HEADER: key}))
+
+    def push(
+        self,
+        robot: str,
+        session: str,
+        key: str,
+        force_N: tuple[float, float, float],
+        duration_s: float,
+        torque_Nm: tuple[float, float, float] = (0.0, 0.0, 0.0),
+    ) -> None:
+        """Hold a wrench through the session for `duration_s` (the API sends it at 100 Hz)."""
+        body = {"force_N": list(force_N), "torque_Nm": list(torque_Nm), "duration_s": duration_s}
+        path = f"/v1/robots/{robot}/perturbations/{session}/pulses"
+        self._call("POST", path, body, headers={SESSION_KEY_HEADER: key})
+
+    def close_perturbation(self, robot: str, session: str, key: str) -> None:
+        path = f"/v1/robots/{robot}/perturbations/{session}"
+        self._call("DELETE", path, headers={SESSION_KEY_HEADER: key})

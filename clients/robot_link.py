@@ -1,13 +1,15 @@
 """A typed client of one controller over Zenoh: status, sessions, forces, state, task changes.
 
-    link = RobotLink.connect("arm1", ["tcp/127.0.0.1:7447"])
+    credentials = ZenohCredentials.load(".pds/zenoh/perturber.json")
+    link = RobotLink.connect("arm1", ["tcp/127.0.0.1:7447"], credentials)
     with link.open_perturbation(SessionLimits(max_force_N=20)) as push:
         push.send((0.0, 10.0, 0.0, 0.0, 0.0, 0.0))
     for frame in link.states(count=10):
         print(frame.ee_position)
 
 Needs only the base install (no MuJoCo, no pinocchio). Controller errors come back as
-`ControllerRefusedError` with the controller's detail.
+`ControllerRefusedError` with the controller's detail; a controller that cannot be reached (or
+that refuses the credentials) as `LinkError`.
 """
 
 from __future__ import annotations
@@ -15,7 +17,6 @@ from __future__ import annotations
 import contextlib
 import json
 import queue
-import secrets
 import time
 from collections.abc import Iterator
 from types import TracebackType
@@ -24,10 +25,17 @@ from typing import Any
 import zenoh
 
 from pds.protocol import keys
-from pds.protocol.commands import ControllerStatus, ControlReply, GainsUpdate, SessionLimits
-from pds.protocol.state_wire import StateFrame, decode_state, encode_wrench
+from pds.protocol.commands import (
+    ControllerStatus,
+    ControlReply,
+    GainsUpdate,
+    SessionGrant,
+    SessionLimits,
+    SessionStatus,
+)
+from pds.protocol.state_wire import StateFrame, WrenchSigner, decode_state, encode_wrench
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import open_session
+from pds.protocol.transport import ConnectError, ZenohCredentials, open_session, query_first
 
 QUERY_TIMEOUT_S = 10.0
 """Longer than a change may wait in the controller for the tank (5 s)."""
@@ -47,15 +55,20 @@ class ControllerRefusedError(RuntimeError):
 
 
 class PerturbationSession:
-    """An open perturbation session: `send` wrenches; closing it (or leaving the `with`)
-    stops them at once, and a process that dies stops them through the controller's watchdog."""
+    """An open perturbation session, owned by this client: `send` signed wrenches; closing it
+    (or leaving the `with`) stops them at once, and a process that dies stops them through the
+    controller's watchdog.
 
-    def __init__(self, link: RobotLink, name: str, limits: SessionLimits) -> None:
+    Attributes:
+        grant: The session's capability (its id and key: keep the key to yourself).
+    """
+
+    def __init__(self, link: RobotLink, grant: SessionGrant) -> None:
         self._link = link
-        self.name = name
-        self.limits = limits
+        self.grant = grant
+        self._signer = WrenchSigner(grant.key, link.robot, grant.session)
         self._publisher = link.session.declare_publisher(
-            keys.wrench(link.robot, name),
+            grant.wrench_key,
             congestion_control=zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.REAL_TIME,
             express=True,
@@ -63,17 +76,36 @@ class PerturbationSession:
         self._sequence = 0
         self._closed = False
 
+    @property
+    def name(self) -> str:
+        """The session's id."""
+        return self.grant.session
+
+    @property
+    def limits(self) -> SessionLimits:
+        return self.grant.limits
+
     def send(self, wrench: tuple[float, ...]) -> None:
         """Apply (fx, fy, fz [N], mx, my, mz [N m]), world axes, until the next send."""
         self._sequence += 1
-        self._publisher.put(encode_wrench(self._sequence, time.time(), wrench))
+        self._publisher.put(encode_wrench(self._sequence, time.time(), wrench, self._signer))
+
+    def status(self) -> SessionStatus:
+        """This session as the controller sees it (work done, budget left, state)."""
+        reply = self._link.request("session", self._owner_request("inspect"))
+        if reply.session is None:
+            raise LinkError("session: the reply carried no session status")
+        return reply.session
 
     def close(self) -> None:
         if self._closed:
             return
         self._closed = True
         self._publisher.undeclare()
-        self._link.request("session", {"action": "close", "session": self.name})
+        self._link.request("session", self._owner_request("close"))
+
+    def _owner_request(self, action: str) -> dict[str, str]:
+        return {"action": action, "session": self.grant.session, "key": self.grant.key}
 
     def __enter__(self) -> PerturbationSession:
         return self
@@ -96,9 +128,16 @@ class RobotLink:
         self._owns_session = owns_session
 
     @classmethod
-    def connect(cls, robot: str, endpoints: list[str]) -> RobotLink:
-        """Open a Zenoh session to `endpoints` and link to `robot` on it."""
-        return cls(robot, open_session(listen=[], connect=endpoints), owns_session=True)
+    def connect(
+        cls, robot: str, endpoints: list[str], credentials: ZenohCredentials | None = None
+    ) -> RobotLink:
+        """Open a Zenoh session to `endpoints` as `credentials` (None: without authentication,
+        for a trusted bench) and link to `robot` on it; LinkError if no endpoint takes it."""
+        try:
+            session = open_session([], endpoints, credentials, client=True)
+        except ConnectError as err:
+            raise LinkError(str(err)) from err
+        return cls(robot, session, owns_session=True)
 
     def close(self) -> None:
         if self._owns_session:
@@ -115,17 +154,22 @@ class RobotLink:
     def request(self, verb: str, body: dict[str, Any] | None = None) -> ControlReply:
         """Send a control request; ControllerRefusedError if the controller says no."""
         payload = json.dumps(body).encode() if body is not None else None
-        replies = self.session.get(
-            keys.control(self.robot, verb), payload=payload, timeout=QUERY_TIMEOUT_S
+        answer, errors = query_first(
+            self.session,
+            keys.control(self.robot, verb),
+            ControlReply.model_validate_json,
+            payload,
+            QUERY_TIMEOUT_S,
         )
-        for reply in replies:
-            if reply.ok is None:
-                raise LinkError(f"{verb}: controller {self.robot!r} unreachable ({reply.err})")
-            answer = ControlReply.model_validate_json(reply.ok.payload.to_bytes())
-            if not answer.ok:
-                raise ControllerRefusedError(verb, answer.detail)
-            return answer
-        raise LinkError(f"{verb}: no controller {self.robot!r} answered")
+        if answer is None:
+            why = f" ({errors[0]})" if errors else ""
+            raise LinkError(
+                f"{verb}: no controller {self.robot!r} answered{why}; is it running, and may "
+                "these credentials use this verb?"
+            )
+        if not answer.ok:
+            raise ControllerRefusedError(verb, answer.detail)
+        return answer
 
     def status(self) -> ControllerStatus:
         status = self.request("status").status
@@ -147,13 +191,18 @@ class RobotLink:
         return self.request("gains", update.model_dump(exclude_none=True))
 
     def open_perturbation(
-        self, limits: SessionLimits | None = None, name: str | None = None
+        self, limits: SessionLimits | None = None, label: str = ""
     ) -> PerturbationSession:
-        """Open a perturbation session (a random name unless given)."""
-        limits = limits or SessionLimits()
-        name = name or f"s-{secrets.token_hex(6)}"
-        self.request("session", {"action": "open", "session": name, "limits": limits.model_dump()})
-        return PerturbationSession(self, name, limits)
+        """Open a perturbation session that this client owns."""
+        body = {
+            "action": "open",
+            "limits": (limits or SessionLimits()).model_dump(),
+            "label": label,
+        }
+        grant = self.request("session", body).grant
+        if grant is None:
+            raise LinkError("session: the controller accepted the open but sent no grant")
+        return PerturbationSession(self, grant)
 
     # -- streams ------------------------------------------------------------------------------
 

@@ -2,18 +2,60 @@
 
 Every reply is a `ControlReply`: `ok`, a precise `detail` when not ok, and the controller's
 status after the request. A request that is invalid changes nothing.
+
+Every body is parsed within bounds before the models see it (`parse_request`): at most
+`MAX_REQUEST_BYTES[verb]` bytes, `MAX_JSON_DEPTH` levels of nesting, finite numbers only.
+
+Perturbation sessions are capabilities. The controller makes the session's id and a secret
+`key` and returns them only to the opener (`SessionGrant`); closing, inspecting or feeding the
+session needs the key (wrench messages carry an HMAC tag made with it, see `state_wire`).
+Nothing another client sees, the status included, carries an id or a key.
 """
 
 from __future__ import annotations
 
-import json
 from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from pds.protocol.bounded_json import MAX_JSON_DEPTH, BoundedJSONError, loads_bounded
 from pds.protocol.task import GainScheduleSpec, TaskSpec
 
-SessionId = Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,64}$")]
+COMMAND_VERSION: Literal[2] = 2
+"""Format version of the command messages (2: sessions are capabilities made by the
+controller)."""
+
+SESSION_ID_PATTERN = r"^[0-9a-f]{16}$"
+SESSION_KEY_PATTERN = r"^[A-Za-z0-9_-]{43}$"
+SessionId = Annotated[
+    str, Field(pattern=SESSION_ID_PATTERN, description="Made by the controller: 16 hex digits")
+]
+SessionKey = Annotated[
+    str,
+    Field(
+        pattern=SESSION_KEY_PATTERN,
+        description="The session's secret (256 bits, base64url): only its opener has it",
+    ),
+]
+SessionLabel = Annotated[
+    str,
+    Field(
+        pattern=r"^[A-Za-z0-9 _.-]{0,32}$",
+        description="A name shown in status and on the visualiser (not secret, not unique)",
+    ),
+]
+
+MAX_REQUEST_BYTES = {
+    "status": 64,
+    "hold": 64,
+    "resume": 64,
+    "session": 4096,
+    "gains": 65_536,
+    "task": 8 * 1024 * 1024,
+}
+"""Largest body accepted per verb [bytes]. A task carries its whole DS model: the public LPV-DS
+models make tasks of a few KB, a 100-Gaussian model about 50 KB; 8 MiB matches the REST API's
+body limit."""
 
 
 class _Message(BaseModel):
@@ -26,30 +68,53 @@ class SessionLimits(_Message):
     max_force_N: Annotated[float, Field(strict=True, gt=0.0, le=200.0, allow_inf_nan=False)] = (
         Field(30.0, description="Largest accepted force norm [N]; larger messages are rejected")
     )
+    max_torque_Nm: Annotated[float, Field(strict=True, gt=0.0, le=50.0, allow_inf_nan=False)] = (
+        Field(5.0, description="Largest accepted torque norm [N m]; larger messages are rejected")
+    )
     energy_budget_J: Annotated[
         float, Field(strict=True, gt=0.0, le=1000.0, allow_inf_nan=False)
-    ] = Field(20.0, description="Work the session may do on the robot [J]; then its force stops")
+    ] = Field(
+        20.0,
+        description="Positive work the session may do on the robot [J]: a hard bound, the "
+        "applied wrench is scaled within the tick so that the work never exceeds it",
+    )
     ttl_s: Annotated[float, Field(strict=True, gt=0.0, le=86400.0, allow_inf_nan=False)] = Field(
         600.0, description="The session closes itself this long after opening [s]"
     )
 
 
 class OpenSession(_Message):
-    """Open a perturbation session: forces may then be put on `pds/<robot>/wrench/<session>`."""
+    """Open a perturbation session. The reply's `grant` holds its id and key (to its opener
+    only); forces may then be put on `grant.wrench_key`, signed with the key."""
 
     action: Literal["open"] = "open"
-    session: SessionId
     limits: SessionLimits = Field(default_factory=SessionLimits)
+    label: SessionLabel = ""
 
 
 class CloseSession(_Message):
-    """Close a session: its force ramps to zero."""
+    """Close a session: its force stops at once."""
 
     action: Literal["close"] = "close"
     session: SessionId
+    key: SessionKey
 
 
-SessionRequest = Annotated[OpenSession | CloseSession, Field(discriminator="action")]
+class InspectSession(_Message):
+    """The status of one's own session (the reply's `session`)."""
+
+    action: Literal["inspect"] = "inspect"
+    session: SessionId
+    key: SessionKey
+
+
+SessionRequest = Annotated[
+    OpenSession | CloseSession | InspectSession, Field(discriminator="action")
+]
+
+
+class EmptyRequest(_Message):
+    """The body of `status`, `hold` and `resume`: nothing (an empty body or `{}`)."""
 
 
 class GainsUpdate(_Message):
@@ -82,15 +147,28 @@ SWITCH_WAIT_S = 5.0
 
 
 class SessionStatus(_Message):
-    """One session as the controller sees it."""
+    """One session as anyone may see it: no id, no key."""
 
-    session: str
+    label: str
     limits: SessionLimits
     messages: int
     rejected: int
-    work_J: float = Field(description="Positive work the session's force has done [J]")
+    work_J: float = Field(description="Positive work the session's wrench has done [J]")
+    remaining_J: float = Field(description="What is left of the energy budget [J]")
     force_N: list[float] = Field(description="Force currently applied, world axes [N]")
+    torque_Nm: list[float] = Field(description="Torque currently applied, world axes [N m]")
     state: Literal["active", "silent", "exhausted"]
+    expires_in_s: float
+
+
+class SessionGrant(_Message):
+    """What the opener of a session gets, and nobody else: the capability to use it."""
+
+    session: SessionId
+    key: SessionKey
+    wrench_key: str = Field(description="Zenoh key to put the session's wrench messages on")
+    label: str
+    limits: SessionLimits
     expires_in_s: float
 
 
@@ -101,8 +179,15 @@ class ControllerEvent(BaseModel):
 
     type: Annotated[str, Field(min_length=1, max_length=64)]
     robot: Annotated[str, Field(min_length=1, max_length=64)]
-    time_s: Annotated[float, Field(allow_inf_nan=False)]
+    time_s: Annotated[float, Field(allow_inf_nan=False)] = Field(
+        description="Controller time [s] (for an event the API made: of the robot's last frame)"
+    )
     detail: Annotated[str, Field(max_length=2000)] = ""
+    source: Literal["controller", "api"] = Field(
+        "controller",
+        description="Who made the event: the controller, or the API (controller_up, "
+        "controller_lost, from the controller's liveliness)",
+    )
 
 
 class ActiveTask(_Message):
@@ -115,7 +200,9 @@ class ActiveTask(_Message):
 class ControllerStatus(_Message):
     """What `status` reports."""
 
-    version: Literal[1] = Field(1, description="Format version of the command messages")
+    version: Literal[2] = Field(
+        COMMAND_VERSION, description="Format version of the command messages"
+    )
     robot: str
     mode: Literal["running", "holding", "fault"]
     task: str
@@ -124,14 +211,26 @@ class ControllerStatus(_Message):
     tank_J: float
     max_passivity_residual_J: float
     passivity_tolerance_J: float
-    rejected_wrenches: int
-    rejected_commands: int
+    rejected_wrenches: int = Field(description="Wrench messages rejected so far")
+    rejected_commands: int = Field(
+        description="Control requests refused so far (invalid, unauthorised or unaffordable)"
+    )
+    rejects: dict[str, int] = Field(
+        default_factory=dict,
+        description="Rejected inputs by reason: oversized, too_deep, not_json, non_finite, "
+        "invalid, refused (not now: holding, fault, another change pending), inbox_full, "
+        "session_cap, bad_key, unknown_session, malformed, malformed_key, bad_tag, "
+        "stale_sequence, over_limit, budget_spent, internal_error",
+    )
     deadline_misses: int
     sessions: list[SessionStatus]
     pending_change: str | None = Field(
         None, description="A task switch or gain change waiting for the tank, if any"
     )
     fault: str | None = None
+    note: str | None = Field(
+        None, description="Why the controller started as it did, e.g. restarted after a crash"
+    )
 
 
 class ControlReply(_Message):
@@ -140,11 +239,12 @@ class ControlReply(_Message):
     ok: bool
     detail: str | None = None
     status: ControllerStatus | None = None
-
-
-def reply_error(detail: str, status: ControllerStatus | None = None) -> ControlReply:
-    """A refusal with its reason."""
-    return ControlReply(ok=False, detail=detail, status=status)
+    grant: SessionGrant | None = Field(
+        None, description="For an accepted session open only: the session's capability"
+    )
+    session: SessionStatus | None = Field(
+        None, description="For an accepted session inspect only: that session's status"
+    )
 
 
 def as_json(reply: ControlReply) -> bytes:
@@ -152,14 +252,18 @@ def as_json(reply: ControlReply) -> bytes:
     return reply.model_dump_json().encode()
 
 
-def parse_json_object(payload: bytes) -> dict[str, Any]:
-    """A request body as a JSON object (empty body = {}); ValueError with the reason."""
+def parse_json_object(payload: bytes, max_bytes: int) -> dict[str, Any]:
+    """A request body as a JSON object (empty body = {}), parsed within bounds;
+    BoundedJSONError with the reason."""
     if not payload:
         return {}
-    try:
-        value = json.loads(payload)
-    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ValueError(f"request body is not JSON ({exc})") from exc
+    value = loads_bounded(payload, max_bytes, MAX_JSON_DEPTH)
     if not isinstance(value, dict):
-        raise ValueError(f"request body: expected a JSON object, got {type(value).__name__}")
+        raise BoundedJSONError("invalid", f"expected a JSON object, got {type(value).__name__}")
     return value
+
+
+def parse_request(verb: str, payload: bytes) -> dict[str, Any]:
+    """The body of a `verb` request as a JSON object, within that verb's size bound;
+    BoundedJSONError (a ValueError) with the reason. The verb's model validates it next."""
+    return parse_json_object(payload, MAX_REQUEST_BYTES[verb])

@@ -13,7 +13,9 @@ from __future__ import annotations
 import re
 
 PREFIX = "pds"
-ROBOT_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}$")
+# \Z, not $: `$` also matches before a trailing newline, so "arm1\n" would pass. Anchored at both
+# ends, the pattern checks the whole id under `match`, `search` and `fullmatch` alike.
+ROBOT_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}\Z")
 SESSION_ID_PATTERN = ROBOT_ID_PATTERN
 CONTROL_VERBS = ("status", "hold", "resume", "task", "gains", "session")
 
@@ -22,7 +24,7 @@ ALL_ALIVE = f"{PREFIX}/*/alive"
 
 def check_robot_id(robot: str) -> str:
     """`robot` if it is a valid robot id, else ValueError saying what is accepted."""
-    if not ROBOT_ID_PATTERN.match(robot):
+    if not ROBOT_ID_PATTERN.fullmatch(robot):
         raise ValueError(f"robot id: expected 1-64 characters from A-Z a-z 0-9 _ -, got {robot!r}")
     return robot
 
@@ -55,7 +57,7 @@ def control(robot: str, verb: str) -> str:
 
 
 def wrench(robot: str, session: str) -> str:
-    if not SESSION_ID_PATTERN.match(session):
+    if not SESSION_ID_PATTERN.fullmatch(session):
         raise ValueError(
             f"session id: expected 1-64 characters from A-Z a-z 0-9 _ -, got {session!r}"
         )
@@ -70,7 +72,7 @@ def robot_of(key: str) -> str | None:
     """The robot id in a `pds/<robot>/...` key, or None (also for an id a controller could not
     have: anyone on the network may publish under made-up keys)."""
     parts = key.split("/")
-    if len(parts) < 3 or parts[0] != PREFIX or not ROBOT_ID_PATTERN.match(parts[1]):
+    if len(parts) < 3 or parts[0] != PREFIX or not ROBOT_ID_PATTERN.fullmatch(parts[1]):
         return None
     return parts[1]
 

@@ -29,18 +29,25 @@ Size: 32 + 8·(3n + 27) bytes (416 bytes for n = 7). With numpy:
     header = np.frombuffer(buf, dtype=STATE_HEADER, count=1)[0]
     values = np.frombuffer(buf, dtype="<f8", offset=STATE_HEADER.itemsize)
 
-Wrench message, version 1 (`pds/<robot>/wrench/<session>`), 72 bytes:
+Wrench message, version 2 (`pds/<robot>/wrench/<session>`), 88 bytes:
 
     0   4 bytes     magic b"PDSW"
-    4   uint16      version (1)
+    4   uint16      version (2)
     6   2 bytes     reserved (0)
     8   uint64      sequence (per session, increasing)
     16  float64     sender time [s] (any clock; informational)
     24  float64[6]  wrench at the end effector, world (fx, fy, fz [N], mx, my, mz [N m])
+    72  16 bytes    tag: the first 16 bytes of HMAC-SHA256(key, b"pds-wrench-v2" 0x00 robot
+                    0x00 session 0x00 bytes[0:72]), key = the session key's ASCII bytes
+
+Only the holder of the session's key can make a valid tag, so nobody else can feed a session,
+nor lock it out with a large sequence number: a message whose tag does not match is rejected
+before its sequence is looked at. A replayed message is rejected by its sequence.
 """
 
 from __future__ import annotations
 
+import hmac
 import math
 import struct
 from dataclasses import dataclass
@@ -77,13 +84,22 @@ ENERGY_FIELDS = (
 MODES = ("running", "holding", "fault")
 
 WRENCH_MAGIC = b"PDSW"
-WRENCH_VERSION = 1
-_WRENCH = struct.Struct("<4sH2xQd6d")
-WRENCH_SIZE = _WRENCH.size
+WRENCH_VERSION = 2
+_WRENCH_BODY = struct.Struct("<4sH2xQd6d")
+WRENCH_TAG_SIZE = 16
+WRENCH_SIZE = _WRENCH_BODY.size + WRENCH_TAG_SIZE
 
 
 class WireError(ValueError):
-    """A frame or message that does not decode; the message says why."""
+    """A frame or message that does not decode; the message says why.
+
+    Attributes:
+        reason: A short label for counters: "malformed", "non_finite" or "bad_tag".
+    """
+
+    def __init__(self, detail: str, reason: str = "malformed") -> None:
+        super().__init__(detail)
+        self.reason = reason
 
 
 def state_size(dof: int) -> int:
@@ -172,22 +188,50 @@ def decode_state(buffer: bytes) -> StateFrame:
     )
 
 
-def encode_wrench(sequence: int, sender_time_s: float, wrench: tuple[float, ...]) -> bytes:
-    """A wrench message: (fx, fy, fz [N], mx, my, mz [N m]) in world axes."""
+class WrenchSigner:
+    """Makes and checks the tags of one session's wrench messages.
+
+    Args:
+        key: The session key (from its `SessionGrant`).
+        robot: The robot id.
+        session: The session id.
+    """
+
+    def __init__(self, key: str, robot: str, session: str) -> None:
+        self._key = key.encode("ascii")
+        self._context = b"pds-wrench-v2\x00" + robot.encode() + b"\x00" + session.encode() + b"\x00"
+
+    def tag(self, body: bytes) -> bytes:
+        return hmac.digest(self._key, self._context + body, "sha256")[:WRENCH_TAG_SIZE]
+
+    def matches(self, body: bytes, tag: bytes) -> bool:
+        """Whether `tag` is the tag of `body` (in constant time)."""
+        return hmac.compare_digest(self.tag(body), tag)
+
+
+def encode_wrench(
+    sequence: int, sender_time_s: float, wrench: tuple[float, ...], signer: WrenchSigner
+) -> bytes:
+    """A signed wrench message: (fx, fy, fz [N], mx, my, mz [N m]) in world axes."""
     if len(wrench) != 6:
         raise WireError(f"wrench: expected 6 values (fx, fy, fz, mx, my, mz), got {len(wrench)}")
-    return _WRENCH.pack(WRENCH_MAGIC, WRENCH_VERSION, sequence, sender_time_s, *wrench)
+    body = _WRENCH_BODY.pack(WRENCH_MAGIC, WRENCH_VERSION, sequence, sender_time_s, *wrench)
+    return body + signer.tag(body)
 
 
-def decode_wrench(buffer: bytes) -> tuple[int, tuple[float, ...]]:
-    """(sequence, wrench) of a wrench message; WireError if malformed or not finite."""
+def decode_wrench(buffer: bytes, signer: WrenchSigner) -> tuple[int, tuple[float, ...]]:
+    """(sequence, wrench) of a wrench message; WireError if malformed, badly signed or not
+    finite. The tag is checked before anything in the message is believed."""
     if len(buffer) != WRENCH_SIZE:
         raise WireError(f"wrench message: {len(buffer)} bytes, expected {WRENCH_SIZE}")
-    magic, version, sequence, _sent, *values = _WRENCH.unpack(buffer)
+    body, tag = buffer[: _WRENCH_BODY.size], buffer[_WRENCH_BODY.size :]
+    if not signer.matches(body, tag):
+        raise WireError("wrench message: the tag does not match the session key", "bad_tag")
+    magic, version, sequence, _sent, *values = _WRENCH_BODY.unpack(body)
     if magic != WRENCH_MAGIC:
         raise WireError(f"wrench message: magic {magic!r}, expected {WRENCH_MAGIC!r}")
     if version != WRENCH_VERSION:
         raise WireError(f"wrench message: version {version}, expected {WRENCH_VERSION}")
     if not all(math.isfinite(v) for v in values):
-        raise WireError("wrench message: non-finite value")
+        raise WireError("wrench message: non-finite value", "non_finite")
     return sequence, tuple(values)

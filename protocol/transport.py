@@ -1,22 +1,310 @@
-"""How every process of the service joins Zenoh: a peer with explicit endpoints.
+"""How every process of the service joins Zenoh: a peer with explicit endpoints, authenticated,
+under access control (docs/security.md).
 
-Multicast scouting is off, so the topology is exactly what `listen` and `connect` say (and
-tests on loopback never reach other machines). Lightweight: no simulator or model imports.
+The topology is exactly what `listen` and `connect` say: multicast and gossip scouting are off,
+so a process links only to the endpoints it is given (and tests on loopback never reach other
+machines). Controllers listen; the API, the visualiser and clients connect to them. Peers do
+not relay for each other.
+
+- **Authentication.** Every process presents a user and password (Zenoh's `usrpwd`). A
+  controller is given the deployment's dictionary file and refuses every peer not in it: an
+  unauthenticated session is never established.
+- **Access control.** A controller also applies `access_control_config()`: everything is
+  denied unless the peer's user may do it. Only `controller` may publish state, events and
+  liveliness on a robot's keys and answer its queries; only `operator` (the API) and
+  `perturber` may put forces and open sessions; `observer` only reads. As no process links to
+  anything but the controllers it is given, what the API and the visualiser receive comes
+  from them.
+- **Trusted bench.** `credentials=None` joins without either, and a controller started so
+  accepts anyone who reaches it: `--no-zenoh-auth`, with a warning.
+
+Zenoh's `usrpwd` checks the connecting side only, so a process that takes over a controller's
+endpoint (while it restarts, say) is not checked by those connecting to it; TLS with
+certificates closes that gap across hosts.
+
+The credentials of a role are a JSON file, `{"user": ..., "password": ..., "dictionary_file":
+...}` (the last for controllers only), written by `write_credentials` (`pds credentials` and
+`pds up`): mode 0600 in a 0700 folder. Lightweight: no simulator or model imports.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import secrets
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
 
 import zenoh
 
+from pds.protocol.keys import PREFIX
 
-def open_session(listen: list[str], connect: list[str]) -> zenoh.Session:
-    """A Zenoh peer session listening on `listen` and connecting to `connect` endpoints
-    (e.g. "tcp/127.0.0.1:7447")."""
+T = TypeVar("T")
+
+ROLES = ("controller", "operator", "observer", "perturber")
+"""Zenoh users of a deployment: the controllers; the API (and trusted operator tools); the
+visualiser and state readers; remote perturbation clients."""
+LISTENER_ROLES = ("controller",)
+"""Roles whose processes are connected to, and so verify their peers (they get the dictionary
+file and apply the access-control rules)."""
+CREDENTIALS_ENV = "PDS_ZENOH_CREDENTIALS"
+"""Environment variable naming a credentials file, for every `pds` verb that joins Zenoh."""
+CLIENT_CONNECT_TIMEOUT_S = 5.0
+"""How long a short-lived client tries to reach its endpoints before giving up [s]."""
+MAX_MESSAGE_BYTES = 16 * 1024 * 1024
+"""Largest Zenoh message a process takes (twice the largest request a controller accepts);
+Zenoh drops larger ones before they reach the application."""
+
+
+class CredentialsError(ValueError):
+    """A credentials file that cannot be used; `str(err)` says why."""
+
+
+@dataclass(frozen=True)
+class ZenohCredentials:
+    """Who a process is on Zenoh.
+
+    Attributes:
+        user: One of `ROLES` for the files `write_credentials` makes.
+        password: Its password.
+        dictionary_file: The deployment's `user:password` file. With it (a controller), the
+            process refuses peers not in it and applies the access-control rules; without it,
+            it only authenticates itself.
+    """
+
+    user: str
+    password: str
+    dictionary_file: Path | None = None
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> ZenohCredentials:
+        """Read a credentials file; a relative `dictionary_file` is relative to it."""
+        path = Path(path)
+        try:
+            data = json.loads(path.read_text())
+        except OSError as err:
+            raise CredentialsError(f"{path}: cannot read ({err.strerror})") from err
+        except ValueError as err:
+            raise CredentialsError(f"{path}: not JSON ({err})") from err
+        if not isinstance(data, dict) or not {"user", "password"} <= data.keys():
+            raise CredentialsError(
+                f'{path}: expected {{"user": ..., "password": ..., "dictionary_file": optional}}'
+            )
+        if not all(isinstance(data[k], str) and data[k] for k in ("user", "password")):
+            raise CredentialsError(f"{path}: user and password must be non-empty strings")
+        unknown = set(data) - {"user", "password", "dictionary_file"}
+        if unknown:
+            raise CredentialsError(f"{path}: unknown fields {sorted(unknown)}")
+        dictionary = data.get("dictionary_file")
+        if dictionary is not None:
+            dictionary = path.parent / dictionary
+            if not dictionary.is_file():
+                raise CredentialsError(f"{path}: dictionary_file {dictionary} does not exist")
+        return cls(data["user"], data["password"], dictionary)
+
+
+def write_credentials(folder: str | os.PathLike[str]) -> dict[str, Path]:
+    """Make a deployment's credentials in `folder` (created 0700): a random password per role,
+    the dictionary, and a credentials file per role (0600). Returns role → file."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    folder.chmod(0o700)
+    passwords = {role: secrets.token_urlsafe(24) for role in ROLES}
+    dictionary = folder / "dictionary.txt"
+    _write_private(dictionary, "".join(f"{role}:{passwords[role]}\n" for role in ROLES))
+    files = {}
+    for role in ROLES:
+        data: dict[str, str] = {"user": role, "password": passwords[role]}
+        if role in LISTENER_ROLES:
+            data["dictionary_file"] = dictionary.name
+        files[role] = folder / f"{role}.json"
+        _write_private(files[role], json.dumps(data, indent=2) + "\n")
+    return files
+
+
+def credentials_in(folder: str | os.PathLike[str]) -> dict[str, Path] | None:
+    """The credentials files `write_credentials` made in `folder`, if all are there and load."""
+    files = {role: Path(folder) / f"{role}.json" for role in ROLES}
+    try:
+        for file in files.values():
+            ZenohCredentials.load(file)
+    except CredentialsError:
+        return None
+    return files
+
+
+def _write_private(path: Path, text: str) -> None:
+    descriptor = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    with os.fdopen(descriptor, "w") as file:
+        file.write(text)
+    path.chmod(0o600)
+
+
+def access_control_config() -> dict[str, Any]:
+    """The access-control rules a controller applies (Zenoh 1.x `access_control`).
+
+    Rules are for what a peer sends the controller (ingress), by the peer's authenticated user.
+    The controller may send anything under `pds/**` to any known user (egress): what a peer
+    receives is decided by what it may declare here (a subscriber, a query).
+    """
+    robot = f"{PREFIX}/*"
+    state, events, alive = [f"{robot}/state/**"], [f"{robot}/events"], [f"{robot}/alive"]
+    queries = [f"{robot}/control/*", f"{robot}/active_task"]
+    wrench = [f"{robot}/wrench/*"]
+    read = {"declare_subscriber": state + events, "liveliness": alive}
+    grants: dict[str, dict[str, list[str]]] = {
+        "controller": {
+            "put": state + events,
+            "liveliness_token": alive,
+            "declare_queryable": queries,
+            "reply": queries,
+            "declare_subscriber": wrench,
+        },
+        "operator": {**read, "query": queries, "put": wrench},
+        "observer": {**read, "query": [f"{robot}/control/status", f"{robot}/active_task"]},
+        "perturber": {
+            **read,
+            "query": [f"{robot}/control/session", f"{robot}/control/status"],
+            "put": wrench,
+        },
+    }
+    rules: list[dict[str, Any]] = [
+        {
+            "id": "egress",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": _ALL_MESSAGES,
+            "key_exprs": [f"{PREFIX}/**"],
+        }
+    ]
+    policies = []
+    for role, allowed in grants.items():
+        ids = []
+        for message, key_exprs in allowed.items():
+            rule_id = f"{role}-{message}"
+            messages = _LIVELINESS_READ if message == "liveliness" else [message]
+            rules.append(
+                {
+                    "id": rule_id,
+                    "permission": "allow",
+                    "flows": ["ingress"],
+                    "messages": messages,
+                    "key_exprs": key_exprs,
+                }
+            )
+            ids.append(rule_id)
+        policies.append({"rules": ["egress", *ids], "subjects": [role]})
+    return {
+        "enabled": True,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [{"id": role, "usernames": [role]} for role in ROLES],
+        "policies": policies,
+    }
+
+
+_LIVELINESS_READ = ["declare_liveliness_subscriber", "liveliness_query"]
+_ALL_MESSAGES = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    *_LIVELINESS_READ,
+]
+
+
+def session_config(
+    listen: list[str],
+    connect: list[str],
+    credentials: ZenohCredentials | None,
+    client: bool = False,
+) -> zenoh.Config:
+    """The Zenoh configuration of a peer listening on `listen` and connecting to `connect`.
+
+    Args:
+        listen: Endpoints to listen on (e.g. "tcp/127.0.0.1:7447").
+        connect: Endpoints to connect to.
+        credentials: Who this process is; None joins without authentication (trusted bench).
+        client: A short-lived client: opening fails after `CLIENT_CONNECT_TIMEOUT_S` when no
+            endpoint takes it (nothing listens, or it refused the credentials), instead of
+            retrying in the background as the long-running services do.
+    """
     config = zenoh.Config()
     config.insert_json5("mode", '"peer"')
     config.insert_json5("scouting/multicast/enabled", "false")
+    config.insert_json5("scouting/gossip/enabled", "false")
     config.insert_json5("listen/endpoints", json.dumps(listen))
     config.insert_json5("connect/endpoints", json.dumps(connect))
-    return zenoh.open(config)
+    config.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
+    if client:
+        config.insert_json5("connect/timeout_ms", str(round(CLIENT_CONNECT_TIMEOUT_S * 1000)))
+        config.insert_json5("connect/exit_on_failure", "true")
+    if credentials is not None:
+        auth: dict[str, str] = {"user": credentials.user, "password": credentials.password}
+        if credentials.dictionary_file is not None:
+            auth["dictionary_file"] = str(credentials.dictionary_file)
+            config.insert_json5("access_control", json.dumps(access_control_config()))
+        config.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+    return config
+
+
+class ConnectError(RuntimeError):
+    """A client could not join Zenoh; `str(err)` says where and what to check."""
+
+
+def open_session(
+    listen: list[str],
+    connect: list[str],
+    credentials: ZenohCredentials | None = None,
+    client: bool = False,
+) -> zenoh.Session:
+    """A Zenoh peer session (see `session_config`); ConnectError if a client cannot join."""
+    config = session_config(listen, connect, credentials, client)
+    try:
+        return zenoh.open(config)
+    except zenoh.ZError as err:
+        who = "without credentials" if credentials is None else f"as {credentials.user!r}"
+        raise ConnectError(
+            f"cannot join Zenoh at {', '.join(connect) or '(no endpoint)'} {who}: nothing "
+            "listens there, or it refused these credentials (a deployment with authentication "
+            f"needs --zenoh-credentials FILE or ${CREDENTIALS_ENV}) ({err})"
+        ) from err
+
+
+def query_first(
+    session: zenoh.Session,
+    key: str,
+    parse: Callable[[bytes], T],
+    payload: bytes | None = None,
+    timeout_s: float = 10.0,
+) -> tuple[T | None, list[str]]:
+    """The first reply to a query on `key` that `parse` accepts, and the errors seen before it.
+
+    The query goes to every matching queryable and replies are taken as they arrive
+    (consolidation off): one valid answer ends the wait, whatever peers that left, or that
+    answer nonsense, still owe. `parse` raises ValueError (pydantic's ValidationError is one)
+    for a reply it does not accept. (None, errors) when no reply was accepted.
+    """
+    replies = session.get(
+        key,
+        payload=payload,
+        timeout=timeout_s,
+        target=zenoh.QueryTarget.ALL,
+        consolidation=zenoh.ConsolidationMode.NONE,
+    )
+    errors: list[str] = []
+    for reply in replies:
+        if reply.ok is None:
+            error = reply.err
+            errors.append("error reply" if error is None else error.payload.to_string())
+            continue
+        try:
+            return parse(reply.ok.payload.to_bytes()), errors
+        except ValueError as err:
+            errors.append(f"invalid reply: {str(err).splitlines()[0]}")
+    return None, errors

@@ -1,4 +1,5 @@
-"""Dependencies of the routes: the app's services, authentication, and one robot's controller.
+"""Dependencies of the routes: the app's services, authentication, the stream's origin check,
+and one robot's controller.
 
 This is where gateway errors and controller refusals become HTTP errors, by one rule:
 
@@ -17,8 +18,9 @@ import secrets
 from dataclasses import dataclass
 from typing import Annotated, Any
 
-from fastapi import Depends, HTTPException, Path, status
+from fastapi import Depends, HTTPException, Path, WebSocket, WebSocketException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
+from fastapi.security.utils import get_authorization_scheme_param
 from pydantic import BaseModel
 from starlette.requests import HTTPConnection
 
@@ -33,7 +35,7 @@ from pds.server.api.gateway import (
 )
 from pds.server.api.metrics import ApiMetrics
 from pds.server.api.pulses import PulsePlayer
-from pds.server.api.settings import Settings
+from pds.server.api.settings import Settings, parse_origin
 from pds.server.api.store import TaskStore
 
 
@@ -110,23 +112,72 @@ _bearer = HTTPBearer(auto_error=False, description="The token `pds api` printed 
 CredentialsDep = Annotated[HTTPAuthorizationCredentials | None, Depends(_bearer)]
 
 
-async def require_token(settings: SettingsDep, credentials: CredentialsDep) -> None:
-    """Admit a request only with the configured bearer token."""
+def bearer_token(authorization: str | None) -> str | None:
+    """The token in an `Authorization: Bearer <token>` header, read as `HTTPBearer` reads it;
+    None without one."""
+    scheme, token = get_authorization_scheme_param(authorization)
+    return token if scheme.lower() == "bearer" and token else None
+
+
+def check_token(settings: Settings, token: str | None) -> None:
+    """Raise the HTTP error for a request that sent `token` (None: no bearer token), unless it
+    is the configured one."""
     if settings.token is None:
         # Without a token nothing could be authorised: refuse instead of leaving routes open.
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, "no API token configured")
-    if credentials is None:
+    if token is None:
         raise HTTPException(
             status.HTTP_401_UNAUTHORIZED,
             "missing bearer token: send 'Authorization: Bearer <token>'",
             headers={"WWW-Authenticate": "Bearer"},
         )
-    if not secrets.compare_digest(credentials.credentials.encode(), settings.token.encode()):
+    if not secrets.compare_digest(token.encode(), settings.token.encode()):
         raise HTTPException(status.HTTP_403_FORBIDDEN, "invalid API token")
+
+
+async def require_token(settings: SettingsDep, credentials: CredentialsDep) -> None:
+    """Admit a request only with the configured bearer token.
+
+    `BodyGuard` made the same check before the body was read; this one keeps every route safe
+    by itself, and documents the security scheme in the OpenAPI schema.
+    """
+    check_token(settings, credentials.credentials if credentials is not None else None)
 
 
 Authorized = Depends(require_token)
 """For `dependencies=[Authorized]` on every mutating route."""
+
+
+def _same_origin(origin: str, other: str) -> bool:
+    try:
+        return parse_origin(origin) == parse_origin(other)
+    except ValueError:
+        return False
+
+
+async def require_allowed_origin(websocket: WebSocket, settings: SettingsDep) -> None:
+    """Refuse a WebSocket that a page from another origin opens: browsers let any page open one
+    to any host, and the stream needs no token.
+
+    Admitted: no `Origin` (not a browser), the API's own (scheme, host and port of the `Host`
+    the client connected to), and `Settings.allowed_origins`. Refused before the handshake
+    completes: close code 1008, which the server sends as HTTP 403.
+    """
+    origin = websocket.headers.get("origin")
+    if origin is None:
+        return
+    page_scheme = "https" if websocket.url.scheme == "wss" else "http"
+    own = f"{page_scheme}://{websocket.headers.get('host', '')}"
+    if not any(_same_origin(origin, allowed) for allowed in (own, *settings.allowed_origins)):
+        raise WebSocketException(
+            status.WS_1008_POLICY_VIOLATION,
+            "origin not allowed: open the page from this API, or add its origin with "
+            "pds api --allow-origin",
+        )
+
+
+AllowedOrigin = Depends(require_allowed_origin)
+"""For `dependencies=[AllowedOrigin]` on every WebSocket route."""
 
 
 async def robot_id(

@@ -11,8 +11,9 @@ import json
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, Protocol, TypeVar
 
 import anyio
 import anyio.to_thread
@@ -22,8 +23,16 @@ from pydantic import ValidationError
 
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply
-from pds.protocol.state_wire import StateFrame, WireError, decode_state, encode_wrench
-from pds.protocol.transport import open_session
+from pds.protocol.state_wire import (
+    StateFrame,
+    WireError,
+    WrenchSigner,
+    decode_state,
+    encode_wrench,
+)
+from pds.protocol.transport import ZenohCredentials, open_session, query_first
+
+Answer = TypeVar("Answer")
 
 STATE_KEYS = f"{keys.PREFIX}/*/state/viz"
 EVENT_KEYS = f"{keys.PREFIX}/*/events"
@@ -95,20 +104,28 @@ class Gateway(Protocol):
 
     def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]: ...
 
-    def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None: ...
+    def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None: ...
 
 
 class ZenohGateway:
     """A Zenoh peer of the API process.
 
     Args:
-        connect: Endpoints to connect to (a controller's or a router's).
+        connect: Endpoints to connect to (the controllers').
         timeout_s: Longest wait for a controller's reply [s].
         max_robots: Most robots whose latest frame is kept.
+        credentials: Who the API is on Zenoh (the `operator` role); None: no authentication.
     """
 
-    def __init__(self, connect: list[str], timeout_s: float, max_robots: int) -> None:
+    def __init__(
+        self,
+        connect: list[str],
+        timeout_s: float,
+        max_robots: int,
+        credentials: ZenohCredentials | None = None,
+    ) -> None:
         self._connect = connect
+        self._credentials = credentials
         self._timeout_s = timeout_s
         self._max_robots = max_robots
         self._limiter = anyio.CapacityLimiter(MAX_CONCURRENT_QUERIES)
@@ -117,22 +134,24 @@ class ZenohGateway:
         self._events: dict[str, deque[tuple[int, ControllerEvent]]] = {}
         self._event_count = 0
         self._session: zenoh.Session | None = None
-        self._subscriber: zenoh.Subscriber[None] | None = None
-        self._event_subscriber: zenoh.Subscriber[None] | None = None
+        self._subscribers: list[zenoh.Subscriber[None]] = []
 
     def open(self) -> None:
-        """Join the Zenoh network and start collecting state frames."""
-        self._session = open_session(listen=[], connect=self._connect)
-        self._subscriber = self._session.declare_subscriber(STATE_KEYS, self._on_state)
-        self._event_subscriber = self._session.declare_subscriber(EVENT_KEYS, self._on_event)
+        """Join the Zenoh network and start collecting state frames, events and liveliness.
+
+        The API is a long-running service: it opens even when no controller is up yet (Zenoh
+        keeps trying its endpoints), and answers 503 meanwhile."""
+        session = self._session = open_session([], self._connect, self._credentials)
+        self._subscribers = [
+            session.declare_subscriber(STATE_KEYS, self._on_state),
+            session.declare_subscriber(EVENT_KEYS, self._on_event),
+            session.liveliness().declare_subscriber(keys.ALL_ALIVE, self._on_alive),
+        ]
 
     def close(self) -> None:
-        if self._event_subscriber is not None:
-            self._event_subscriber.undeclare()
-            self._event_subscriber = None
-        if self._subscriber is not None:
-            self._subscriber.undeclare()
-            self._subscriber = None
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self._subscribers = []
         if self._session is not None:
             self._session.close()
             self._session = None
@@ -147,7 +166,13 @@ class ZenohGateway:
             raise UnsupportedVerbError(str(err)) from err
         payload = None if body is None else json.dumps(body).encode()
         return await anyio.to_thread.run_sync(
-            self._query_blocking, robot, verb, key, payload, limiter=self._limiter
+            self._get_blocking,
+            robot,
+            verb,
+            key,
+            payload,
+            ControlReply.model_validate_json,
+            limiter=self._limiter,
         )
 
     async def robots(self) -> list[str]:
@@ -157,24 +182,26 @@ class ZenohGateway:
     async def active_task(self, robot: str) -> ActiveTask:
         """The task the robot's controller runs now; GatewayError without an answer."""
         key = keys.active_task(robot)
-        payload = await anyio.to_thread.run_sync(
-            self._get_blocking, robot, "active_task", key, None, limiter=self._limiter
+        return await anyio.to_thread.run_sync(
+            self._get_blocking,
+            robot,
+            "active_task",
+            key,
+            None,
+            ActiveTask.model_validate_json,
+            limiter=self._limiter,
         )
-        try:
-            return ActiveTask.model_validate_json(payload)
-        except ValidationError as err:
-            raise InvalidReplyError(
-                f"controller {robot!r} sent an invalid active task "
-                f"({err.error_count()} validation errors)"
-            ) from err
 
-    def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None:
-        """Put one wrench message on a perturbation session's key (non-blocking).
+    def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None:
+        """Put one wrench message on a perturbation session's key, signed with the session's
+        key (non-blocking).
 
         The sequence is the wall clock in µs: increasing across messages and API restarts, as
         the controller requires, without keeping a counter per session.
         """
-        message = encode_wrench(time.time_ns() // 1000, time.time(), wrench)
+        message = encode_wrench(
+            time.time_ns() // 1000, time.time(), wrench, WrenchSigner(key, robot, session)
+        )
         self._open_session().put(keys.wrench(robot, session), message)
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
@@ -185,28 +212,25 @@ class ZenohGateway:
         with self._frames_lock:
             return [item for item in self._events.get(robot, ()) if item[0] > index]
 
-    def _query_blocking(
-        self, robot: str, verb: str, key: str, payload: bytes | None
-    ) -> ControlReply:
-        answer = self._get_blocking(robot, verb, key, payload)
-        try:
-            return ControlReply.model_validate_json(answer)
-        except ValidationError as err:
-            raise InvalidReplyError(
-                f"controller {robot!r} sent an invalid reply to {verb!r} "
-                f"({err.error_count()} validation errors)"
-            ) from err
+    def _get_blocking(
+        self,
+        robot: str,
+        verb: str,
+        key: str,
+        payload: bytes | None,
+        parse: Callable[[bytes], Answer],
+    ) -> Answer:
+        """The first reply to a query on `key` that `parse` accepts; GatewayError without one.
 
-    def _get_blocking(self, robot: str, verb: str, key: str, payload: bytes | None) -> bytes:
-        """The first successful reply's payload to a query on `key`; GatewayError without."""
+        The first valid reply ends the wait (`query_first`): peers that left, or that still
+        owe an answer, cost nothing once one has come, and a peer that answers nonsense does not
+        hide the controller's answer."""
         started = time.monotonic()
-        errors: list[str] = []
-        for reply in self._open_session().get(key, payload=payload, timeout=self._timeout_s):
-            if reply.ok is None:
-                if reply.err is not None:
-                    errors.append(reply.err.payload.to_bytes().decode(errors="replace"))
-                continue
-            return bytes(reply.ok.payload.to_bytes())
+        answer, errors = query_first(
+            self._open_session(), key, parse, payload=payload, timeout_s=self._timeout_s
+        )
+        if answer is not None:
+            return answer
         waited = time.monotonic() - started
         # Zenoh ends a query at once when no queryable matches, and with an error reply when the
         # timeout expires: the time waited tells the two apart, whatever the error's text.
@@ -217,7 +241,7 @@ class ZenohGateway:
             )
         if errors:
             raise InvalidReplyError(
-                f"controller {robot!r} answered {verb!r} with an error: {errors[0]}"
+                f"controller {robot!r} answered {verb!r} with no valid reply: {errors[0]}"
             )
         raise ControllerUnreachableError(
             f"controller {robot!r} unreachable (nothing answers {key})", kind="unreachable"
@@ -264,6 +288,30 @@ class ZenohGateway:
             event = ControllerEvent.model_validate_json(sample.payload.to_bytes())
         except ValidationError:
             return
+        self._keep_event(robot, event)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        """Zenoh's thread: a controller's liveliness token came or went; the API says so among
+        the robot's events (a controller that died cannot)."""
+        robot = keys.robot_of(str(sample.key_expr))
+        if robot is None:
+            return
+        received = self._frames.get(robot)
+        if sample.kind == zenoh.SampleKind.PUT:
+            kind, detail = "controller_up", "the controller is up (its liveliness token appeared)"
+        else:
+            kind, detail = (
+                "controller_lost",
+                "the controller is gone: stopped, crashed or unreachable (its liveliness token "
+                "went away)",
+            )
+        time_s = 0.0 if received is None else received.frame.time_s
+        self._keep_event(
+            robot,
+            ControllerEvent(type=kind, robot=robot, time_s=time_s, detail=detail, source="api"),
+        )
+
+    def _keep_event(self, robot: str, event: ControllerEvent) -> None:
         with self._frames_lock:
             if robot not in self._events and len(self._events) >= self._max_robots:
                 return

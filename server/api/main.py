@@ -11,6 +11,7 @@ from fastapi import FastAPI
 from fastapi.responses import RedirectResponse
 from fastapi.staticfiles import StaticFiles
 
+from pds.server.api.body_guard import BodyGuard
 from pds.server.api.deps import Services
 from pds.server.api.gateway import ZenohGateway
 from pds.server.api.metrics import ApiMetrics, MetricsMiddleware
@@ -23,16 +24,19 @@ from pds.web import DASHBOARD_DIR
 DESCRIPTION = """\
 Tasks, gains and perturbation sessions of passive-DS robot controllers.
 
-The dashboard is at `/ui/`. POST, PUT and DELETE need `Authorization: Bearer <token>`. Errors
-carry a `detail`: 404 unknown resource, 409 refused by the controller in its current state, 422
-invalid request, 503 no controller answered in time. See docs/api.md.
+The dashboard is at `/ui/`. POST, PUT and DELETE need `Authorization: Bearer <token>`, checked
+before the body is read. Errors carry a `detail`: 404 unknown resource, 409 refused by the
+controller in its current state, 413 body too large, 422 invalid request (NaN and infinite
+numbers included), 503 no controller answered in time. See docs/api.md.
 """
 
 
 def create_app(settings: Settings) -> FastAPI:
     """The app; its lifespan opens the task store and joins the Zenoh network."""
     store = TaskStore(settings.database_path)
-    gateway = ZenohGateway(settings.connect, settings.query_timeout_s, settings.max_robots)
+    gateway = ZenohGateway(
+        settings.connect, settings.query_timeout_s, settings.max_robots, settings.zenoh_credentials
+    )
     pulses = PulsePlayer()
 
     @asynccontextmanager
@@ -54,6 +58,8 @@ def create_app(settings: Settings) -> FastAPI:
     )
     metrics = ApiMetrics()
     app.state.services = Services(settings, store, gateway, metrics, pulses)
+    # The last added runs first: metrics count the guard's refusals too.
+    app.add_middleware(BodyGuard, settings=settings)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     for module in (health, tasks, robots, live, perturbations):
         app.include_router(module.router)

@@ -28,19 +28,21 @@ class PulsePlayer:
         gateway: Gateway,
         robot: str,
         session: str,
+        key: str,
         wrench: tuple[float, ...],
         duration_s: float,
     ) -> None:
-        """Start holding `wrench` on `session` for `duration_s` (replacing a playing pulse)."""
-        key = (robot, session)
-        previous = self._playing.pop(key, None)
+        """Start holding `wrench` on `session` (signed with its `key`) for `duration_s`,
+        replacing a playing pulse."""
+        slot = (robot, session)
+        previous = self._playing.pop(slot, None)
         if previous is not None:
             previous.cancel()
         task = asyncio.get_running_loop().create_task(
-            _hold(gateway, robot, session, wrench, duration_s)
+            _hold(gateway, robot, session, key, wrench, duration_s)
         )
-        self._playing[key] = task
-        task.add_done_callback(lambda done: self._forget(key, done))
+        self._playing[slot] = task
+        task.add_done_callback(lambda done: self._forget(slot, done))
 
     def stop(self, robot: str, session: str) -> None:
         """Stop a session's pulse (when the session closes)."""
@@ -64,15 +66,20 @@ class PulsePlayer:
 
 
 async def _hold(
-    gateway: Gateway, robot: str, session: str, wrench: tuple[float, ...], duration_s: float
+    gateway: Gateway,
+    robot: str,
+    session: str,
+    key: str,
+    wrench: tuple[float, ...],
+    duration_s: float,
 ) -> None:
     loop = asyncio.get_running_loop()
     end = loop.time() + duration_s
     try:
         while (left := end - loop.time()) > 0:
-            gateway.put_wrench(robot, session, wrench)
+            gateway.put_wrench(robot, session, key, wrench)
             await asyncio.sleep(min(PULSE_INTERVAL_S, left))
     finally:
         # Also when replaced or cancelled: the replacement sends its own wrench next.
         with contextlib.suppress(Exception):
-            gateway.put_wrench(robot, session, _ZERO)
+            gateway.put_wrench(robot, session, key, _ZERO)

@@ -5,15 +5,48 @@ from __future__ import annotations
 import os
 from pathlib import Path
 from typing import Annotated
+from urllib.parse import urlsplit
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
+
+from pds.protocol.transport import ZenohCredentials
 
 TOKEN_ENV = "PDS_API_TOKEN"
 """Environment variable holding the bearer token of the mutating routes."""
 
+_DEFAULT_PORTS = {"http": 80, "https": 443}
+
 
 def _default_database() -> Path:
     return Path.cwd() / ".pds" / "api.sqlite3"
+
+
+def parse_origin(origin: str) -> tuple[str, str, int]:
+    """(scheme, host, port) of a web origin `http[s]://host[:port]`, with the scheme's default
+    port if none is given; ValueError if `origin` is not one."""
+    error = ValueError(
+        f"origin: expected http://host[:port] or https://host[:port] (no path), got {origin!r}"
+    )
+    try:
+        parts = urlsplit(origin)
+        port = parts.port  # ValueError unless a number in 0-65535
+    except ValueError:
+        raise error from None
+    if (
+        parts.scheme not in _DEFAULT_PORTS
+        or not parts.hostname
+        or parts.username is not None
+        or parts.path
+        or parts.query
+        or parts.fragment
+    ):
+        raise error
+    return parts.scheme, parts.hostname, _DEFAULT_PORTS[parts.scheme] if port is None else port
+
+
+def _check_origin(origin: str) -> str:
+    parse_origin(origin)
+    return origin
 
 
 class Settings(BaseModel):
@@ -50,10 +83,25 @@ class Settings(BaseModel):
         description="URL of the meshcat view `pds viz` serves, shown in the dashboard (None: "
         "no 3-D view)",
     )
+    zenoh_credentials: ZenohCredentials | None = Field(
+        None,
+        description="Who the API is on Zenoh (the operator role's credentials); None: no "
+        "authentication, for a trusted bench",
+    )
     max_robots: Annotated[int, Field(ge=1)] = Field(
         1024,
         description="Most robots whose latest state frame is kept; bounds memory against a "
         "peer publishing under many made-up robot ids",
+    )
+    max_body_bytes: Annotated[int, Field(ge=1)] = Field(
+        8 * 1024 * 1024,
+        description="Largest request body [bytes]; larger ones are 413. A task with the "
+        "largest public LPV-DS model (11 components) is 6.3 kB of JSON, 11.5 kB indented",
+    )
+    allowed_origins: list[Annotated[str, AfterValidator(_check_origin)]] = Field(
+        default_factory=list,
+        description="Web origins (http[s]://host[:port]) whose pages may open the state stream, "
+        "besides the API's own; a page from any other origin is refused",
     )
 
     @classmethod

@@ -51,6 +51,7 @@ from typing import Any
 
 import numpy as np
 
+from pds.protocol.transport import CREDENTIALS_ENV, ZenohCredentials, write_credentials
 from pds.server.service.pacing import realtime_permitted, run_bare, scheduled_start
 
 ROBOT = "bench"
@@ -127,15 +128,39 @@ class _Child(subprocess.Popen[str]):
         raise RuntimeError(f"{what} was not ready within {READY_TIMEOUT_S:g} s")
 
 
+CREDENTIALS_DIR_ENV = "PDS_BENCH_CREDENTIALS_DIR"
+"""Where a benchmark run keeps its deployment's Zenoh credentials (`with_credentials`)."""
+_ROLES = {
+    "controller": "controller",
+    "api": "operator",
+    "viz": "observer",
+    "force probe": "perturber",
+}
+"""The Zenoh role of each kind of child (subscribers are observers); the floor joins nothing."""
+
+
+def with_credentials(env: dict[str, str], work: Path) -> dict[str, str]:
+    """`env` with a deployment's Zenoh credentials made in `work`: the benchmarks measure the
+    service as `pds up` runs it, authenticated and under access control."""
+    write_credentials(work / "zenoh")
+    return {**env, CREDENTIALS_DIR_ENV: str(work / "zenoh")}
+
+
 class _Processes:
-    """The processes of one scenario; `stop_all` terminates (then kills) every one still up."""
+    """The processes of one scenario; `stop_all` terminates (then kills) every one still up.
+    Each child joins Zenoh as its role (`_ROLES`), through $PDS_ZENOH_CREDENTIALS."""
 
     def __init__(self, env: dict[str, str]) -> None:
         self._env = env
         self._running: list[tuple[str, _Child]] = []
 
     def start(self, name: str, args: list[str]) -> _Child:
-        process = _Child(args, self._env)
+        env = self._env
+        role = "observer" if name.startswith("subscriber") else _ROLES.get(name)
+        if role is not None and CREDENTIALS_DIR_ENV in env:
+            credentials = Path(env[CREDENTIALS_DIR_ENV]) / f"{role}.json"
+            env = {**env, CREDENTIALS_ENV: str(credentials)}
+        process = _Child(args, env)
         self._running.append((name, process))
         return process
 
@@ -304,6 +329,12 @@ def _load(port: int, stop: threading.Event) -> dict[str, Any]:
 # -- subscriber process ------------------------------------------------------------------------
 
 
+def _own_credentials() -> ZenohCredentials | None:
+    """A child's credentials, as `_Processes.start` gave them."""
+    path = os.environ.get(CREDENTIALS_ENV)
+    return None if path is None else ZenohCredentials.load(path)
+
+
 def _subscriber_main(endpoint: str, out: Path) -> int:
     """A process taking the full-rate state stream; on SIGTERM it writes (arrival, sequence)."""
     from pds.protocol import keys
@@ -322,7 +353,7 @@ def _subscriber_main(endpoint: str, out: Path) -> int:
         arrivals.append(arrived)
         sequences.append(int.from_bytes(payload[16:24], "little"))
 
-    session = open_session([], [endpoint])
+    session = open_session([], [endpoint], _own_credentials())
     subscriber = session.declare_subscriber(keys.state(ROBOT), on_state)
     print("subscriber ready", flush=True)
     while not stop.wait(0.2):
@@ -377,7 +408,7 @@ def _force_probe_main(endpoint: str, out: Path) -> int:
         arrivals.append((arrived, frame.sequence, float(frame.external_wrench[0])))
 
     sent: list[tuple[float, float]] = []
-    with RobotLink.connect(ROBOT, [endpoint]) as link:
+    with RobotLink.connect(ROBOT, [endpoint], _own_credentials()) as link:
         subscriber = link.session.declare_subscriber(keys.state(ROBOT), on_state)
         with link.open_perturbation(SessionLimits(max_force_N=10.0)) as session:
             for flip in range(FORCE_FLIPS):
@@ -694,6 +725,7 @@ def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     }
     with tempfile.TemporaryDirectory(prefix="pds-bench-loop-") as folder:
         work = Path(folder)
+        env = with_credentials(env, work)
         report["floor"] = _floor(seconds, env, work)
         report["idle"] = _idle(seconds, env, work)
         report["loaded"] = _loaded(seconds, env, work)

@@ -40,6 +40,7 @@ from pds.server.runtime.bench_service import (
     _scenario,
     _wait_exit,
     _wait_for_ok,
+    with_credentials,
 )
 from pds.server.service.pacing import realtime_permitted
 
@@ -157,6 +158,7 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     }
     with tempfile.TemporaryDirectory(prefix="pds-bench-viz-") as folder:
         work = Path(folder)
+        env = with_credentials(env, work)
         report["floor"] = _floor(seconds, env, work)
         report["alone"] = _run(seconds, env, work, "alone", None)
         report["served"] = _run(seconds, env, work, "served", False)

@@ -38,8 +38,13 @@ class TickPacer:
         self.deadline_misses = 0
         self._ticks = 0
         self._next_start_s = 0.0
-        self._lateness_s = np.zeros(LATENESS_SAMPLES)
-        self._resyncs: list[tuple[int, float]] = []
+        # Written in full now (np.full, not np.zeros, whose untouched pages the kernel commits
+        # only as the ring fills: resident memory would creep for 10 minutes); and the
+        # resynchronisations go to preallocated arrays, not a growing list of tuples.
+        self._lateness_s = np.full(LATENESS_SAMPLES, 0.0)
+        self._resync_ticks = np.full(MAX_RESYNCS_KEPT, 0, dtype=np.int64)
+        self._resync_starts_s = np.full(MAX_RESYNCS_KEPT, 0.0)
+        self._resyncs = 0
 
     def start(self) -> None:
         """Tick 0 is scheduled now."""
@@ -58,8 +63,10 @@ class TickPacer:
         if now > deadline:
             self.deadline_misses += 1
             if now > deadline + self.period_s:
-                if len(self._resyncs) < MAX_RESYNCS_KEPT:
-                    self._resyncs.append((self._ticks, now))
+                if self._resyncs < MAX_RESYNCS_KEPT:
+                    self._resync_ticks[self._resyncs] = self._ticks
+                    self._resync_starts_s[self._resyncs] = now
+                    self._resyncs += 1
                 self._next_start_s = now
                 return
         if deadline - now > SPIN_BEFORE_DEADLINE_S:
@@ -78,8 +85,15 @@ class TickPacer:
             "ticks": self._ticks,
             "deadline_misses": self.deadline_misses,
             "miss_rate": self.deadline_misses / max(self._ticks, 1),
-            "resyncs": len(self._resyncs),
-            "resync_schedule": [[tick, start] for tick, start in self._resyncs],
+            "resyncs": self._resyncs,
+            "resync_schedule": [
+                [tick, start]
+                for tick, start in zip(
+                    self._resync_ticks[: self._resyncs].tolist(),
+                    self._resync_starts_s[: self._resyncs].tolist(),
+                    strict=True,
+                )
+            ],
         }
         if count:
             lateness_us = 1e6 * self._lateness_s[:count]

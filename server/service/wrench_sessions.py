@@ -1,40 +1,86 @@
-"""Perturbation sessions: remote "virtual human" forces, each with its own limits.
+"""Perturbation sessions: remote "virtual human" wrenches, each a capability with its own limits.
 
 Owned by the control loop; Zenoh callbacks only queue raw messages for it. Per session:
 
-- a message is rejected (and counted) when it does not decode, is not finite, or exceeds the
-  session's force limit; the previous force then stays in effect;
-- the watchdog: with no message for `SILENCE_S`, the force ramps to zero over `RAMP_S`;
-- the energy budget: once the positive work of the session's force reaches the budget, its
-  force ramps to zero and further messages are ignored;
+- it belongs to whoever opened it: the controller makes its id and a 256-bit key and returns
+  them to the opener only. Closing or inspecting it takes the key; each wrench message carries
+  an HMAC tag made with it (`state_wire.WrenchSigner`);
+- a message is rejected (and counted) when its tag does not match, when it does not decode, is
+  not finite, repeats or goes back in sequence, or exceeds the session's force or torque limit;
+  the previous wrench then stays in effect;
+- the watchdog: with no message for `SILENCE_S`, the wrench ramps to zero over `RAMP_S`;
+- the energy budget is a hard bound, like a port tank: each tick the session's wrench is
+  scaled so that the work it is predicted to do over the tick fits in what is left of the
+  budget, and once the budget is spent it is zero at once;
 - the session closes itself after its TTL.
+
+At most `MAX_OPEN_SESSIONS` are open per robot, and a tick looks at most at
+`MAX_WRENCH_MESSAGES_PER_TICK` messages, so a tick's cost is bounded whatever the clients do.
 """
 
 from __future__ import annotations
 
 import math
+import secrets
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
 
-from pds.protocol.commands import SessionLimits, SessionStatus
-from pds.protocol.state_wire import WireError, decode_wrench
+from pds.protocol import keys
+from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus
+from pds.protocol.state_wire import WireError, WrenchSigner, decode_wrench
 
 FloatArray = NDArray[np.float64]
 
 SILENCE_S = 0.1
-"""No message for this long [s] and the session's force starts ramping to zero."""
+"""No message for this long [s] and the session's wrench starts ramping to zero."""
 RAMP_S = 0.03
 """Duration of that ramp [s]."""
+MAX_OPEN_SESSIONS = 16
+"""Sessions open at once per robot; more are refused."""
+MAX_WRENCH_MESSAGES_PER_TICK = 32
+"""Wrench messages a tick takes from its inbox (16 sessions at 200 Hz bring 3.2 a tick); the
+rest wait for the next tick."""
+EXHAUSTED_J = 1e-9
+"""A budget with less than this left is spent [J]."""
+
+
+class SessionRefusedError(ValueError):
+    """A session request refused; `reason` labels it for counters, `str(err)` says why."""
+
+    def __init__(self, reason: str, detail: str) -> None:
+        super().__init__(detail)
+        self.reason = reason
+
+
+class PortMotion(NamedTuple):
+    """How the end effector is predicted to move over the coming tick, for the budgets.
+
+    With the wrench W applied over the tick, its twist displacement J Δq is predicted as
+    `free_displacement + response @ W`.
+
+    Attributes:
+        free_displacement: J (q̇ dt + ½ q̈ dt²) with the acceleration measured over the last tick,
+            minus the part of it that the last tick's wrench caused, shape (6,) [m, rad].
+        response: ½ dt² J M⁻¹ Jᵀ, the displacement a wrench held over the tick adds,
+            shape (6, 6) [m/N, rad/(N m)].
+    """
+
+    free_displacement: FloatArray
+    response: FloatArray
 
 
 @dataclass
 class WrenchSession:
     """One session's state, in controller time [s]."""
 
-    name: str
+    session_id: str
+    key: str
+    label: str
     limits: SessionLimits
+    signer: WrenchSigner
     opened_s: float
     last_message_s: float
     wrench: FloatArray = field(default_factory=lambda: np.zeros(6))
@@ -43,71 +89,159 @@ class WrenchSession:
     work_J: float = 0.0
     last_sequence: int = -1
     exhausted_s: float | None = None
+    last_share: float = 1.0
+    """The share of its wrench the budget let through this tick: below 1, the tick spends the
+    budget's last, and the session is exhausted after it."""
+
+    @property
+    def public_name(self) -> str:
+        """How events name the session: its label (its id is for its owner only)."""
+        return repr(self.label) if self.label else "(unlabelled)"
+
+    @property
+    def remaining_J(self) -> float:
+        return max(0.0, self.limits.energy_budget_J - self.work_J)
 
     def scale(self, now_s: float) -> float:
-        """Share of the last accepted wrench still applied at `now_s` (1 → 0 ramps)."""
-        start = self.last_message_s + SILENCE_S
+        """Share of the last accepted wrench the watchdog still lets through at `now_s`."""
         if self.exhausted_s is not None:
-            start = min(start, self.exhausted_s)
+            return 0.0
+        start = self.last_message_s + SILENCE_S
         if now_s <= start:
             return 1.0
         return max(0.0, 1.0 - (now_s - start) / RAMP_S)
 
-    def status(self, now_s: float) -> SessionStatus:
-        scale = self.scale(now_s)
+    def status(self, now_s: float, applied: FloatArray | None = None) -> SessionStatus:
+        wrench = self.scale(now_s) * self.wrench if applied is None else applied
         state = (
             "exhausted"
             if self.exhausted_s is not None
-            else ("active" if scale == 1.0 else "silent")
+            else ("active" if self.scale(now_s) == 1.0 else "silent")
         )
         return SessionStatus(
-            session=self.name,
+            label=self.label,
             limits=self.limits,
             messages=self.messages,
             rejected=self.rejected,
             work_J=self.work_J,
-            force_N=[float(v) for v in scale * self.wrench[:3]],
+            remaining_J=self.remaining_J,
+            force_N=[float(v) for v in wrench[:3]],
+            torque_Nm=[float(v) for v in wrench[3:]],
             state=state,
             expires_in_s=max(0.0, self.opened_s + self.limits.ttl_s - now_s),
         )
 
 
+def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> float:
+    """The share σ ∈ [0, 1] of a session's wrench W to apply so that its predicted work fits in
+    `remaining_J` [J].
+
+    At share σ the work is σ² Wᵀ R W + σ W·d: the wrench's own displacement (R is positive
+    semi-definite, so `own_work_J` ≥ 0) and the displacement everything else causes (d). The
+    largest σ with that ≤ `remaining_J` is a root of the quadratic.
+    """
+    if own_work_J + other_work_J <= remaining_J:
+        return 1.0
+    if remaining_J <= 0.0:
+        return 0.0
+    # 2c / (b + √(b² + 4ac)): the root of aσ² + bσ − c, without cancellation.
+    root = math.sqrt(other_work_J**2 + 4.0 * own_work_J * remaining_J)
+    return min(1.0, 2.0 * remaining_J / (other_work_J + root))
+
+
 class SessionTable:
     """All open sessions of one robot."""
 
-    def __init__(self) -> None:
+    def __init__(self, robot: str) -> None:
+        self._robot = robot
         self._sessions: dict[str, WrenchSession] = {}
+        self._applied: dict[str, FloatArray] = {}
         self.rejected_total = 0
 
-    def __contains__(self, name: str) -> bool:
-        return name in self._sessions
+    def __len__(self) -> int:
+        return len(self._sessions)
 
-    def open(self, name: str, limits: SessionLimits, now_s: float) -> None:
-        """Open (or re-open with new limits, keeping nothing) a session."""
-        self._sessions[name] = WrenchSession(name, limits, opened_s=now_s, last_message_s=now_s)
+    def open(self, limits: SessionLimits, label: str, now_s: float) -> SessionGrant:
+        """A new session and its capability; SessionRefusedError when too many are open."""
+        if len(self._sessions) >= MAX_OPEN_SESSIONS:
+            raise SessionRefusedError(
+                "session_cap",
+                f"{MAX_OPEN_SESSIONS} sessions are open, the most a robot takes; close one "
+                "first (or let one expire)",
+            )
+        session_id = secrets.token_hex(8)
+        while session_id in self._sessions:  # 64 random bits: practically never
+            session_id = secrets.token_hex(8)
+        key = secrets.token_urlsafe(32)
+        self._sessions[session_id] = WrenchSession(
+            session_id,
+            key,
+            label,
+            limits,
+            WrenchSigner(key, self._robot, session_id),
+            opened_s=now_s,
+            last_message_s=now_s,
+        )
+        return SessionGrant(
+            session=session_id,
+            key=key,
+            wrench_key=keys.wrench(self._robot, session_id),
+            label=label,
+            limits=limits,
+            expires_in_s=limits.ttl_s,
+        )
 
-    def close(self, name: str) -> bool:
-        """Close a session; False if there was none. Its force stops at once."""
-        return self._sessions.pop(name, None) is not None
+    def owned(self, session_id: str, key: str) -> WrenchSession:
+        """The session if `key` is its key; SessionRefusedError otherwise (the same for an
+        unknown id as for a wrong key, so that the answer tells nothing about other sessions)."""
+        session = self._sessions.get(session_id)
+        if session is None or not secrets.compare_digest(session.key.encode(), key.encode()):
+            raise SessionRefusedError("bad_key", f"no open session {session_id!r} with that key")
+        return session
 
-    def receive(self, name: str, payload: bytes, now_s: float) -> str | None:
+    def close(self, session_id: str, key: str) -> None:
+        """Close an owned session (SessionRefusedError if not); its wrench stops at once."""
+        self.owned(session_id, key)
+        del self._sessions[session_id]
+        self._applied.pop(session_id, None)
+
+    def receive(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
         """Take one wrench message; the reason if it was rejected, else None."""
-        session = self._sessions.get(name)
+        session = self._sessions.get(session_id)
         if session is None:
             self.rejected_total += 1
-            return f"no open session {name!r}"
+            return WireError("no open session with that id", "unknown_session")
         try:
-            sequence, values = decode_wrench(payload)
+            sequence, values = decode_wrench(payload, session.signer)
         except WireError as err:
-            return self._reject(session, str(err))
+            return self._reject(session, err)
         if session.exhausted_s is not None:
-            return self._reject(session, "energy budget spent")
+            return self._reject(session, WireError("energy budget spent", "budget_spent"))
         if sequence <= session.last_sequence:
-            return self._reject(session, f"sequence {sequence} not after {session.last_sequence}")
-        force = math.sqrt(values[0] ** 2 + values[1] ** 2 + values[2] ** 2)
-        if force > session.limits.max_force_N:
             return self._reject(
-                session, f"force {force:.1f} N above the limit {session.limits.max_force_N:g} N"
+                session,
+                WireError(
+                    f"sequence {sequence} not after {session.last_sequence}", "stale_sequence"
+                ),
+            )
+        # hypot does not overflow: 1e300 N m is a torque above the limit, not an OverflowError.
+        force = math.hypot(*values[:3])
+        torque = math.hypot(*values[3:])
+        limits = session.limits
+        if force > limits.max_force_N:
+            return self._reject(
+                session,
+                WireError(
+                    f"force {force:.3g} N above the limit {limits.max_force_N:g} N", "over_limit"
+                ),
+            )
+        if torque > limits.max_torque_Nm:
+            return self._reject(
+                session,
+                WireError(
+                    f"torque {torque:.3g} N m above the limit {limits.max_torque_Nm:g} N m",
+                    "over_limit",
+                ),
             )
         session.wrench = np.array(values)
         session.last_sequence = sequence
@@ -115,19 +249,61 @@ class SessionTable:
         session.messages += 1
         return None
 
-    def _reject(self, session: WrenchSession, reason: str) -> str:
+    def public_name(self, session_id: str) -> str | None:
+        """How events may name an open session (its label), None if it is not open."""
+        session = self._sessions.get(session_id)
+        return None if session is None else f"session {session.public_name}"
+
+    def count_unread(self, session_id: str) -> None:
+        """Count a message rejected before it was read (its size was wrong)."""
+        self.rejected_total += 1
+        session = self._sessions.get(session_id)
+        if session is not None:
+            session.rejected += 1
+
+    def _reject(self, session: WrenchSession, err: WireError) -> WireError:
         session.rejected += 1
         self.rejected_total += 1
-        return reason
+        return err
 
-    def wrenches(self, now_s: float) -> list[tuple[WrenchSession, FloatArray]]:
-        """Each session's wrench to apply now, after expiry, watchdog and budget."""
-        expired = [
-            name for name, s in self._sessions.items() if now_s >= s.opened_s + s.limits.ttl_s
-        ]
-        for name in expired:
-            del self._sessions[name]
-        return [(s, s.scale(now_s) * s.wrench) for s in self._sessions.values()]
+    def expire(self, now_s: float) -> list[str]:
+        """Close the sessions whose TTL has passed; their labels."""
+        expired = [s for s in self._sessions.values() if now_s >= s.opened_s + s.limits.ttl_s]
+        for session in expired:
+            del self._sessions[session.session_id]
+            self._applied.pop(session.session_id, None)
+        return [s.public_name for s in expired]
+
+    def applied_total(self) -> FloatArray:
+        """The sum of the wrenches applied over the last tick (world axes) [N, N m]."""
+        total = np.zeros(6)
+        for wrench in self._applied.values():
+            total += wrench
+        return total
+
+    def wrenches(
+        self, now_s: float, motion: PortMotion | None
+    ) -> list[tuple[WrenchSession, FloatArray]]:
+        """Each session's wrench to apply over the coming tick: after the watchdog, and scaled
+        so that its predicted work fits in what is left of its budget (`motion` predicts the
+        displacement; None: the first tick, the arm starts at rest and nothing is scaled)."""
+        candidates = [(s, s.scale(now_s) * s.wrench) for s in self._sessions.values()]
+        applied = candidates
+        if motion is not None and any(w.any() for _s, w in candidates):
+            total = np.zeros(6)
+            for _session, wrench in candidates:
+                total += wrench
+            everything = motion.free_displacement + motion.response @ total
+            applied = []
+            for session, wrench in candidates:
+                own = motion.response @ wrench
+                share = budget_scale(
+                    float(wrench @ own), float(wrench @ (everything - own)), session.remaining_J
+                )
+                session.last_share = share
+                applied.append((session, share * wrench if share < 1.0 else wrench))
+        self._applied = {s.session_id: w for s, w in applied}
+        return applied
 
     def account(
         self,
@@ -135,16 +311,17 @@ class SessionTable:
         twist_displacement: FloatArray,
         now_s: float,
     ) -> list[str]:
-        """Add each session's work over the last period (wrench · J Δq); names now exhausted."""
+        """Add each session's work over the last tick (wrench · J Δq); labels now exhausted."""
         exhausted = []
         for session, wrench in applied:
             work = float(wrench @ twist_displacement)
             if work > 0.0:
                 session.work_J += work
-            if session.exhausted_s is None and session.work_J >= session.limits.energy_budget_J:
+            spent = session.last_share < 1.0 or session.remaining_J < EXHAUSTED_J
+            if session.exhausted_s is None and spent:
                 session.exhausted_s = now_s
-                exhausted.append(session.name)
+                exhausted.append(session.public_name)
         return exhausted
 
     def statuses(self, now_s: float) -> list[SessionStatus]:
-        return [s.status(now_s) for s in self._sessions.values()]
+        return [s.status(now_s, self._applied.get(s.session_id)) for s in self._sessions.values()]

@@ -30,12 +30,11 @@ import tornado.ioloop
 import zenoh
 from meshcat.servers.tree import SceneTree
 from meshcat.servers.zmqserver import ZMQWebSocketBridge
-from pydantic import ValidationError
 
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControlReply
 from pds.protocol.state_wire import StateFrame, WireError, decode_state
-from pds.protocol.transport import open_session
+from pds.protocol.transport import ZenohCredentials, open_session, query_first
 from pds.server.control.dynamical_system import FloatArray
 from pds.server.viz.scene import RobotScene
 from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH
@@ -172,32 +171,30 @@ class VizNode:
                         if robot in self.alive and active is not None:
                             self.tasks[robot] = active
 
-    def _get(self, key: str) -> bytes | None:
-        for reply in self._session.get(key, timeout=QUERY_TIMEOUT_S):
-            if reply.ok is not None:
-                return bytes(reply.ok.payload.to_bytes())
-        return None
-
     def _active_task(self, robot: str) -> ActiveTask | None:
-        payload = self._get(keys.active_task(robot))
-        if payload is None:
-            return None
-        try:
-            return ActiveTask.model_validate_json(payload)
-        except ValidationError:
-            return None
+        active, _errors = query_first(
+            self._session,
+            keys.active_task(robot),
+            ActiveTask.model_validate_json,
+            timeout_s=QUERY_TIMEOUT_S,
+        )
+        return active
 
     def _session_forces(self, robot: str) -> dict[str, FloatArray] | None:
-        payload = self._get(keys.control(robot, "status"))
-        if payload is None:
+        """The force of each open session, by its place in the status (sessions have no
+        public id)."""
+        reply, _errors = query_first(
+            self._session,
+            keys.control(robot, "status"),
+            ControlReply.model_validate_json,
+            timeout_s=QUERY_TIMEOUT_S,
+        )
+        if reply is None or reply.status is None:
             return None
-        try:
-            reply = ControlReply.model_validate_json(payload)
-        except ValidationError:
-            return None
-        if reply.status is None:
-            return None
-        return {s.session: np.asarray(s.force_N, dtype=float) for s in reply.status.sessions}
+        return {
+            f"session-{index}": np.asarray(s.force_N, dtype=float)
+            for index, s in enumerate(reply.status.sessions)
+        }
 
     def close(self) -> None:
         self._liveliness.undeclare()
@@ -219,15 +216,17 @@ def run_viz(
     rate_hz: float,
     stop: threading.Event,
     model_path: Path = DEFAULT_MODEL_PATH,
+    credentials: ZenohCredentials | None = None,
 ) -> None:
-    """Serve the scene until `stop` is set; prints the viewer's URL once it serves."""
+    """Serve the scene until `stop` is set; prints the viewer's URL once it serves.
+    `credentials`: who the visualiser is on Zenoh (the `observer` role); None: none."""
     server = MeshcatServer(host, port, zmq_port)
     server.start()
     visualizer = meshcat.Visualizer(zmq_url=server.zmq_url)
     visualizer["pds"].delete()
     _frame_the_arm(visualizer)
     model = mujoco.MjModel.from_xml_path(str(model_path))
-    session = open_session(listen=[], connect=connect)
+    session = open_session([], connect, credentials)
     node = VizNode(session)
     poller = threading.Thread(target=node.poll, args=(stop,), name="viz-poller", daemon=True)
     poller.start()

@@ -6,18 +6,24 @@ import time
 from typing import Any
 
 import numpy as np
+from pydantic import TypeAdapter
 
 from pds.protocol.commands import (
     ActiveTask,
+    CloseSession,
     ControllerEvent,
     ControllerStatus,
     ControlReply,
-    SessionLimits,
+    OpenSession,
+    SessionRequest,
     SessionStatus,
 )
 from pds.protocol.state_wire import ENERGY_FIELDS, StateFrame
 from pds.protocol.task import TaskSpec, parse_task
 from pds.server.api.gateway import ControllerUnreachableError, ReceivedFrame
+from pds.server.service.wrench_sessions import SessionRefusedError, SessionTable
+
+_SESSION_REQUEST: TypeAdapter[Any] = TypeAdapter(SessionRequest)
 
 TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
@@ -69,7 +75,8 @@ def state_frame(sequence: int = 42) -> StateFrame:
 
 
 class FakeGateway:
-    """Answers every query like a willing controller, and records what it was asked.
+    """Answers every query like a willing controller, and records what it was asked. Sessions
+    are the controller's own `SessionTable`: capabilities with real keys.
 
     `refuse[verb] = detail` makes that verb answer ok=false with the detail.
     """
@@ -81,9 +88,9 @@ class FakeGateway:
         self.alive = ["arm1"]
         self.tasks: dict[str, TaskSpec] = {}
         self.absent: set[str] = set()
-        self.sessions: dict[str, SessionStatus] = {}
+        self.sessions = SessionTable("arm1")
         self.events: dict[str, list[tuple[int, ControllerEvent]]] = {}
-        self.wrenches: list[tuple[str, str, tuple[float, ...]]] = []
+        self.wrenches: list[tuple[str, str, str, tuple[float, ...]]] = []
 
     async def query(
         self, robot: str, verb: str, body: dict[str, Any] | None = None
@@ -91,23 +98,23 @@ class FakeGateway:
         self.calls.append((robot, verb, body))
         if verb in self.refuse:
             return ControlReply(ok=False, detail=self.refuse[verb], status=controller_status(robot))
-        if verb == "session" and body is not None and body.get("action") == "open":
-            limits = SessionLimits.model_validate(body["limits"])
-            self.sessions[body["session"]] = SessionStatus(
-                session=body["session"],
-                limits=limits,
-                messages=0,
-                rejected=0,
-                work_J=0.0,
-                force_N=[0.0, 0.0, 0.0],
-                state="active",
-                expires_in_s=limits.ttl_s - 0.001,
-            )
-        closing = verb == "session" and body is not None and body.get("action") == "close"
-        if closing and body is not None and self.sessions.pop(body["session"], None) is None:
-            detail = f"session: no open session {body['session']!r}"
-            return ControlReply(ok=False, detail=detail, status=controller_status(robot))
-        return ControlReply(ok=True, status=controller_status(robot, list(self.sessions.values())))
+        if verb != "session":
+            return ControlReply(ok=True, status=self.status(robot))
+        request = _SESSION_REQUEST.validate_python(body)
+        try:
+            if isinstance(request, OpenSession):
+                grant = self.sessions.open(request.limits, request.label, 1.0)
+                return ControlReply(ok=True, status=self.status(robot), grant=grant)
+            owned = self.sessions.owned(request.session, request.key)
+            if isinstance(request, CloseSession):
+                self.sessions.close(request.session, request.key)
+                return ControlReply(ok=True, status=self.status(robot))
+            return ControlReply(ok=True, status=self.status(robot), session=owned.status(1.0))
+        except SessionRefusedError as err:
+            return ControlReply(ok=False, detail=f"session: {err}", status=self.status(robot))
+
+    def status(self, robot: str) -> ControllerStatus:
+        return controller_status(robot, self.sessions.statuses(1.0))
 
     async def robots(self) -> list[str]:
         return list(self.alive)
@@ -124,8 +131,8 @@ class FakeGateway:
     def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]:
         return [item for item in self.events.get(robot, []) if item[0] > index]
 
-    def put_wrench(self, robot: str, session: str, wrench: tuple[float, ...]) -> None:
-        self.wrenches.append((robot, session, wrench))
+    def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None:
+        self.wrenches.append((robot, session, key, wrench))
 
 
 def received(frame: StateFrame) -> ReceivedFrame:

@@ -14,10 +14,19 @@ from typing import Any
 import httpx
 import pytest
 
+from pds.clients.rest import SESSION_KEY_HEADER
 from pds.protocol import keys
-from pds.protocol.state_wire import encode_wrench
+from pds.protocol.state_wire import WrenchSigner, encode_wrench
 from pds.protocol.transport import open_session
-from tests.conftest import REPO_ROOT, free_port, running_controller, stop_process
+from tests.conftest import (
+    REPO_ROOT,
+    Credentials,
+    as_role,
+    free_port,
+    running_api,
+    running_controller,
+    stop_process,
+)
 
 ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
@@ -44,50 +53,23 @@ def _eventually(probe: Callable[[], Any], what: str, timeout_s: float = 15.0) ->
 
 
 @pytest.fixture
-def controller_endpoint() -> Iterator[str]:
-    with running_controller(ROBOT, TASK) as (endpoint, _process):
+def controller_endpoint(credentials: Credentials) -> Iterator[str]:
+    with running_controller(ROBOT, TASK, credentials) as (endpoint, _process):
         yield endpoint
 
 
 @pytest.fixture
-def api(controller_endpoint: str, tmp_path: Path) -> Iterator[httpx.Client]:
+def api(
+    controller_endpoint: str, tmp_path: Path, credentials: Credentials
+) -> Iterator[httpx.Client]:
     """A `pds api` process connected to the controller, and an HTTP client of it."""
-    port = free_port()
-    # Files, not pipes: uvicorn logs every request, and a full pipe would stall the server.
-    with (tmp_path / "api.log").open("w") as log:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "pds.clients.cli",
-                "api",
-                "--port",
-                str(port),
-                "--db",
-                str(tmp_path / "api.sqlite3"),
-                "--connect",
-                controller_endpoint,
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PDS_API_TOKEN": TOKEN},
-        )
-    try:
-        with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as client:
-
-            def healthy() -> bool:
-                assert process.poll() is None, (tmp_path / "api.log").read_text()
-                try:
-                    return client.get("/healthz").status_code == 200
-                except httpx.TransportError:
-                    return False
-
-            _eventually(healthy, "/healthz", timeout_s=30.0)
-            yield client
-    finally:
-        stop_process(process)
+    with (
+        running_api(controller_endpoint, credentials, tmp_path, TOKEN) as (base, _process),
+        httpx.Client(base_url=base, timeout=10.0) as client,
+    ):
+        yield client
     log_text = (tmp_path / "api.log").read_text()
-    assert f"pds api: serving http://127.0.0.1:{port}" in log_text
+    assert f"pds api: serving {base}" in log_text
     assert "pds api: token" not in log_text  # given in PDS_API_TOKEN: never printed
 
 
@@ -113,29 +95,32 @@ def test_the_api_sees_and_drives_a_running_controller(api: httpx.Client) -> None
 
 
 def test_a_perturbation_session_pushes_the_arm_over_zenoh(
-    api: httpx.Client, controller_endpoint: str
+    api: httpx.Client, controller_endpoint: str, credentials: Credentials
 ) -> None:
     path = f"/v1/robots/{ROBOT}/perturbations"
     assert api.post(path).status_code == 401
     assert api.post(path, headers={"Authorization": "Bearer wrong"}).status_code == 403
 
     limits = {"max_force_N": 30.0, "energy_budget_J": 20.0, "ttl_s": 60.0}
-    response = api.post(path, json={"limits": limits}, headers=AUTH)
+    response = api.post(path, json={"limits": limits, "label": "e2e"}, headers=AUTH)
     assert response.status_code == 201, response.text
     opened = response.json()
-    session = opened["session"]
+    session, key = opened["session"], opened["key"]
     assert opened["wrench_key"] == keys.wrench(ROBOT, session)
     assert 59.0 < opened["expires_in_s"] <= 60.0
 
-    pusher = open_session(listen=[], connect=[controller_endpoint])
+    # A Zenoh client with a perturbation credential pushes, signing with the session's key.
+    pusher = open_session([], [controller_endpoint], as_role(credentials, "perturber"))
     publisher = pusher.declare_publisher(opened["wrench_key"])
+    signer = WrenchSigner(key, ROBOT, session)
     try:
         sequence = 0
 
         def pushed() -> bool:
             nonlocal sequence
             sequence += 1
-            publisher.put(encode_wrench(sequence, time.time(), (0.0, 10.0, 0.0, 0.0, 0.0, 0.0)))
+            wrench = (0.0, 10.0, 0.0, 0.0, 0.0, 0.0)
+            publisher.put(encode_wrench(sequence, time.time(), wrench, signer))
             state = api.get(f"/v1/robots/{ROBOT}/state").json()
             return state.get("external_wrench", [0.0, 0.0])[1] == 10.0
 
@@ -145,11 +130,15 @@ def test_a_perturbation_session_pushes_the_arm_over_zenoh(
         pusher.close()
 
     sessions = api.get(f"/v1/robots/{ROBOT}/status").json()["sessions"]
-    assert [(s["session"], s["messages"] > 0) for s in sessions] == [(session, True)]
+    assert [(s["label"], s["messages"] > 0) for s in sessions] == [("e2e", True)]
+    owned = api.get(f"{path}/{session}", headers={SESSION_KEY_HEADER: key}).json()
+    assert owned["messages"] > 0 and owned["label"] == "e2e"
+    assert owned["remaining_J"] == pytest.approx(20.0 - owned["work_J"])
 
-    assert api.delete(f"{path}/{session}").status_code == 401
-    assert api.delete(f"{path}/{session}", headers=AUTH).status_code == 204
-    again = api.delete(f"{path}/{session}", headers=AUTH)
+    keyed = {**AUTH, SESSION_KEY_HEADER: key}
+    assert api.delete(f"{path}/{session}", headers={SESSION_KEY_HEADER: key}).status_code == 401
+    assert api.delete(f"{path}/{session}", headers=keyed).status_code == 204
+    again = api.delete(f"{path}/{session}", headers=keyed)
     assert again.status_code == 404, again.text
     assert api.get(f"/v1/robots/{ROBOT}/status").json()["sessions"] == []
 
@@ -177,7 +166,15 @@ def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> 
     log_path = tmp_path / "api.log"
     with log_path.open("w") as log:
         process = subprocess.Popen(
-            [sys.executable, "-m", "pds.clients.cli", "api", "--port", str(port)],
+            [
+                sys.executable,
+                "-m",
+                "pds.clients.cli",
+                "api",
+                "--port",
+                str(port),
+                "--no-zenoh-auth",
+            ],
             stdout=log,
             stderr=subprocess.STDOUT,
             env=environment,
@@ -215,7 +212,7 @@ def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> 
 
 
 def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
-    api: httpx.Client, controller_endpoint: str
+    api: httpx.Client, controller_endpoint: str, credentials: Credentials
 ) -> None:
     """The issue's first must-show, end to end: REST task → attractor; Zenoh push from another
     process → the arm yields; release → it recovers; the audit stays within tolerance."""
@@ -243,14 +240,18 @@ def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
             "-c",
             (
                 "import time, sys\n"
-                "from pds.protocol.state_wire import encode_wrench\n"
-                "from pds.protocol.transport import open_session\n"
-                f"s = open_session(listen=[], connect=[{controller_endpoint!r}])\n"
+                "from pds.protocol.state_wire import WrenchSigner, encode_wrench\n"
+                "from pds.protocol.transport import ZenohCredentials, open_session\n"
+                f"c = ZenohCredentials.load({str(credentials['perturber'])!r})\n"
+                f"s = open_session([], [{controller_endpoint!r}], c, client=True)\n"
                 f"p = s.declare_publisher({opened['wrench_key']!r})\n"
+                f"signer = WrenchSigner({opened['key']!r}, {ROBOT!r}, {opened['session']!r})\n"
                 "print('pushing', flush=True)\n"
                 "for i in range(1, 300):\n"
-                "    p.put(encode_wrench(i, time.time(), (0.0, 0.0, 15.0, 0.0, 0.0, 0.0)))\n"
+                "    w = (0.0, 0.0, 15.0, 0.0, 0.0, 0.0)\n"
+                "    p.put(encode_wrench(i, time.time(), w, signer))\n"
                 "    time.sleep(0.005)\n"
+                "s.close()\n"
             ),
         ],
         stdout=subprocess.PIPE,

@@ -9,6 +9,7 @@ import pytest
 from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
+from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
 from pds.protocol.commands import ActiveTask, ControllerEvent
 from pds.protocol.task import parse_task
 from pds.server.api.deps import get_gateway
@@ -79,29 +80,32 @@ def test_the_stream_refuses_an_invalid_robot_id(client: TestClient) -> None:
     assert closed.value.code == 1008
 
 
-def _open_session(client: TestClient, max_force_N: float = 30.0) -> str:
+def _open_session(client: TestClient, max_force_N: float = 30.0) -> tuple[str, dict[str, str]]:
+    """A new session's id, and the headers that push through it (the token and its key)."""
     response = client.post(
         "/v1/robots/arm1/perturbations", json={"limits": {"max_force_N": max_force_N}}, headers=AUTH
     )
     assert response.status_code == 201, response.text
-    return str(response.json()["session"])
+    opened = response.json()
+    return str(opened["session"]), {**AUTH, SESSION_KEY: opened["key"]}
 
 
 def test_a_pulse_holds_the_force_then_stops(client: TestClient, fake_gateway: FakeGateway) -> None:
-    session = _open_session(client)
+    session, headers = _open_session(client)
     response = client.post(
         f"/v1/robots/arm1/perturbations/{session}/pulses",
         json={"force_N": [0.0, 10.0, 0.0], "duration_s": 0.1},
-        headers=AUTH,
+        headers=headers,
     )
     assert response.status_code == 202, response.text
     assert response.json()["message_rate_hz"] == 100.0
     deadline = time.monotonic() + 2.0
-    while not fake_gateway.wrenches or fake_gateway.wrenches[-1][2] != (0.0,) * 6:
+    while not fake_gateway.wrenches or fake_gateway.wrenches[-1][3] != (0.0,) * 6:
         assert time.monotonic() < deadline, fake_gateway.wrenches[-3:]
         client.get("/healthz")  # lets the app's event loop run the pulse
         time.sleep(0.02)
-    pushed = [w for _robot, s, w in fake_gateway.wrenches if s == session and any(w)]
+    pushed = [w for _robot, s, key, w in fake_gateway.wrenches if s == session and any(w)]
+    assert {key for _r, _s, key, _w in fake_gateway.wrenches} == {headers[SESSION_KEY]}
     assert pushed and all(w == (0.0, 10.0, 0.0, 0.0, 0.0, 0.0) for w in pushed)
     # 0.1 s at 100 Hz: about 10 messages (the loop may run a little late, never early).
     assert 3 <= len(pushed) <= 12
@@ -111,6 +115,11 @@ def test_a_pulse_holds_the_force_then_stops(client: TestClient, fake_gateway: Fa
     ("body", "code", "detail"),
     [
         ({"force_N": [0.0, 40.0, 0.0], "duration_s": 1.0}, 422, "above the session's limit 30 N"),
+        (
+            {"force_N": [0.0, 1.0, 0.0], "torque_Nm": [0.0, 0.0, 6.0], "duration_s": 1.0},
+            422,
+            "torque_Nm: norm 6 N m above the session's limit 5 N m",
+        ),
         ({"force_N": [0.0, 1.0], "duration_s": 1.0}, 422, None),
         ({"force_N": [0.0, 1.0, 0.0], "duration_s": 0.0}, 422, None),
         ({"force_N": [0.0, 1.0, 0.0], "duration_s": 11.0}, 422, None),
@@ -120,9 +129,9 @@ def test_a_pulse_holds_the_force_then_stops(client: TestClient, fake_gateway: Fa
 def test_invalid_pulses_are_refused_and_send_nothing(
     client: TestClient, fake_gateway: FakeGateway, body: dict, code: int, detail: str | None
 ) -> None:
-    session = _open_session(client)
+    session, headers = _open_session(client)
     response = client.post(
-        f"/v1/robots/arm1/perturbations/{session}/pulses", json=body, headers=AUTH
+        f"/v1/robots/arm1/perturbations/{session}/pulses", json=body, headers=headers
     )
     assert response.status_code == code, response.text
     if detail is not None:
@@ -130,33 +139,42 @@ def test_invalid_pulses_are_refused_and_send_nothing(
     assert fake_gateway.wrenches == []
 
 
-def test_a_pulse_needs_an_open_session_and_the_token(
+def test_a_pulse_needs_an_open_session_its_key_and_the_token(
     client: TestClient, fake_gateway: FakeGateway
 ) -> None:
     body = {"force_N": [0.0, 1.0, 0.0], "duration_s": 1.0}
-    missing = client.post("/v1/robots/arm1/perturbations/nosuch/pulses", json=body, headers=AUTH)
+    session, headers = _open_session(client)
+    _other, others = _open_session(client)
+    missing = client.post(
+        "/v1/robots/arm1/perturbations/0123456789abcdef/pulses", json=body, headers=headers
+    )
     assert missing.status_code == 404
-    assert missing.json()["detail"] == "no open session 'nosuch' on robot 'arm1'"
-    session = _open_session(client)
-    unauthorised = client.post(f"/v1/robots/arm1/perturbations/{session}/pulses", json=body)
+    assert missing.json()["detail"] == (
+        "no open session '0123456789abcdef' with that key on robot 'arm1'"
+    )
+    path = f"/v1/robots/arm1/perturbations/{session}/pulses"
+    assert client.post(path, json=body, headers=others).status_code == 404
+    assert client.post(path, json=body, headers=AUTH).status_code == 422
+    unauthorised = client.post(path, json=body, headers={SESSION_KEY: headers[SESSION_KEY]})
     assert unauthorised.status_code == 401
     assert fake_gateway.wrenches == []
 
 
 def test_closing_a_session_stops_its_pulse(client: TestClient, fake_gateway: FakeGateway) -> None:
-    session = _open_session(client)
+    session, headers = _open_session(client)
     client.post(
         f"/v1/robots/arm1/perturbations/{session}/pulses",
         json={"force_N": [5.0, 0.0, 0.0], "duration_s": 5.0},
-        headers=AUTH,
+        headers=headers,
     )
     assert (
-        client.delete(f"/v1/robots/arm1/perturbations/{session}", headers=AUTH).status_code == 204
+        client.delete(f"/v1/robots/arm1/perturbations/{session}", headers=headers).status_code
+        == 204
     )
     time.sleep(0.05)
     client.get("/healthz")
     count = len(fake_gateway.wrenches)
-    assert fake_gateway.wrenches[-1][2] == (0.0,) * 6
+    assert fake_gateway.wrenches[-1][3] == (0.0,) * 6
     time.sleep(0.1)
     client.get("/healthz")
     assert len(fake_gateway.wrenches) == count
@@ -204,4 +222,5 @@ def test_the_stream_forwards_new_events(client: TestClient, fake_gateway: FakeGa
             "robot": "arm1",
             "time_s": 2.0,
             "detail": "task_switched",
+            "source": "controller",
         }

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Iterator
 
 import pytest
 from fastapi.testclient import TestClient
 
+from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
 from pds.protocol import keys
 from pds.protocol.transport import open_session
 from tests.api.conftest import MakeApp
@@ -108,21 +110,35 @@ def test_invalid_gains_are_422_and_never_reach_the_controller(
 def test_a_perturbation_session_opens_and_closes(
     client: TestClient, fake_gateway: FakeGateway
 ) -> None:
-    limits = {"max_force_N": 25.0, "energy_budget_J": 5.0, "ttl_s": 60.0}
-    response = client.post("/v1/robots/arm1/perturbations", json={"limits": limits}, headers=AUTH)
+    limits = {"max_force_N": 25.0, "max_torque_Nm": 2.0, "energy_budget_J": 5.0, "ttl_s": 60.0}
+    response = client.post(
+        "/v1/robots/arm1/perturbations", json={"limits": limits, "label": "me"}, headers=AUTH
+    )
     assert response.status_code == 201, response.text
     opened = response.json()
-    session = opened["session"]
+    session, key = opened["session"], opened["key"]
     assert opened["limits"] == limits and opened["expires_in_s"] == pytest.approx(60.0, abs=0.01)
-    assert opened["wrench_key"] == keys.wrench("arm1", session)
+    assert opened["wrench_key"] == keys.wrench("arm1", session) and opened["label"] == "me"
+    # The API asks the controller to make the session: the id and key are the controller's.
     assert fake_gateway.calls[-1] == (
         "arm1",
         "session",
-        {"action": "open", "session": session, "limits": limits},
+        {"action": "open", "limits": limits, "label": "me"},
     )
-    closed = client.delete(f"/v1/robots/arm1/perturbations/{session}", headers=AUTH)
+    # Nobody else sees the id or the key: not in the status, which needs no token.
+    status = client.get("/v1/robots/arm1/status").json()
+    assert session not in json.dumps(status) and key not in json.dumps(status)
+    assert [s["label"] for s in status["sessions"]] == ["me"]
+    mine = client.get(f"/v1/robots/arm1/perturbations/{session}", headers={SESSION_KEY: key})
+    assert mine.status_code == 200 and mine.json()["remaining_J"] == 5.0
+    path = f"/v1/robots/arm1/perturbations/{session}"
+    closed = client.delete(path, headers={**AUTH, SESSION_KEY: key})
     assert closed.status_code == 204
-    assert fake_gateway.calls[-1] == ("arm1", "session", {"action": "close", "session": session})
+    assert fake_gateway.calls[-1] == (
+        "arm1",
+        "session",
+        {"action": "close", "session": session, "key": key},
+    )
 
 
 def test_a_session_without_a_body_gets_the_default_limits(client: TestClient) -> None:
@@ -130,29 +146,55 @@ def test_a_session_without_a_body_gets_the_default_limits(client: TestClient) ->
     assert response.status_code == 201
     assert response.json()["limits"] == {
         "max_force_N": 30.0,
+        "max_torque_Nm": 5.0,
         "energy_budget_J": 20.0,
         "ttl_s": 600.0,
     }
 
 
 def test_invalid_session_limits_are_422(client: TestClient, fake_gateway: FakeGateway) -> None:
-    response = client.post(
-        "/v1/robots/arm1/perturbations", json={"limits": {"max_force_N": 500.0}}, headers=AUTH
-    )
-    assert response.status_code == 422
-    assert response.json()["detail"][0]["loc"] == ["body", "limits", "max_force_N"]
+    for limits, field in [
+        ({"max_force_N": 500.0}, "max_force_N"),
+        ({"max_torque_Nm": 1e300}, "max_torque_Nm"),
+    ]:
+        response = client.post(
+            "/v1/robots/arm1/perturbations", json={"limits": limits}, headers=AUTH
+        )
+        assert response.status_code == 422
+        assert response.json()["detail"][0]["loc"] == ["body", "limits", field]
     assert fake_gateway.calls == []
 
 
-def test_closing_a_session_that_is_not_open_is_404(
+def test_a_session_is_closed_or_inspected_only_with_its_key(
     client: TestClient, fake_gateway: FakeGateway
 ) -> None:
-    fake_gateway.refuse["session"] = "session: no open session 'gone'"
-    response = client.delete("/v1/robots/arm1/perturbations/gone", headers=AUTH)
-    assert response.status_code == 404
-    assert response.json() == {"detail": "no open session 'gone' on robot 'arm1'"}
-    invalid = client.delete("/v1/robots/arm1/perturbations/bad%20id", headers=AUTH)
+    opened = client.post("/v1/robots/arm1/perturbations", headers=AUTH).json()
+    other = client.post("/v1/robots/arm1/perturbations", headers=AUTH).json()
+    path = f"/v1/robots/arm1/perturbations/{opened['session']}"
+    for method in ("get", "delete"):
+        # Another client's key, and a session that does not exist: the same 404.
+        wrong = client.request(method, path, headers={**AUTH, SESSION_KEY: other["key"]})
+        assert wrong.status_code == 404
+        expected = f"no open session {opened['session']!r} with that key on robot 'arm1'"
+        assert wrong.json() == {"detail": expected}
+        gone = client.request(
+            method,
+            "/v1/robots/arm1/perturbations/0123456789abcdef",
+            headers={**AUTH, SESSION_KEY: other["key"]},
+        )
+        assert gone.status_code == 404
+        missing = client.request(method, path, headers=AUTH)
+        assert missing.status_code == 422  # no key at all
+    invalid = client.delete(
+        "/v1/robots/arm1/perturbations/bad%20id", headers={**AUTH, SESSION_KEY: other["key"]}
+    )
     assert invalid.status_code == 422 and invalid.json()["detail"].startswith("session id:")
+    newline = client.delete(
+        "/v1/robots/arm1/perturbations/0123456789abcdef%0A",
+        headers={**AUTH, SESSION_KEY: other["key"]},
+    )
+    assert newline.status_code == 422
+    assert len(fake_gateway.sessions) == 2
 
 
 def test_robot_mutations_need_the_token(client: TestClient, fake_gateway: FakeGateway) -> None:

@@ -1,25 +1,70 @@
-"""`pds up` starts the whole local deployment and stops all of it on SIGTERM."""
+"""`pds up` starts the whole local deployment, with Zenoh credentials of its own, supervises it,
+and stops all of it on SIGTERM."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import os
 import signal
+import stat
 import subprocess
 import sys
+import threading
 import time
 import urllib.request
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from tests.conftest import free_port
 
+TOKEN = "up-test-token"
 
-def _get(url: str) -> dict:
+
+def _get(url: str) -> Any:
     with urllib.request.urlopen(url, timeout=5) as response:
         return json.loads(response.read())
 
 
-def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path) -> None:
-    api_port, zenoh_port, viz_port, zmq_port = free_port(), free_port(), free_port(), free_port()
+def _post(url: str) -> Any:
+    request = urllib.request.Request(
+        url, method="POST", data=b"{}", headers={"Authorization": f"Bearer {TOKEN}"}
+    )
+    request.add_header("Content-Type", "application/json")
+    with urllib.request.urlopen(request, timeout=15) as response:
+        return json.loads(response.read())
+
+
+def _eventually(probe: Any, what: str, timeout_s: float = 30.0) -> Any:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        with contextlib.suppress(OSError):
+            result = probe()
+            if result:
+                return result
+        assert time.monotonic() < deadline, f"timed out waiting for {what}"
+        time.sleep(0.2)
+
+
+@dataclass
+class _Up:
+    process: subprocess.Popen[str]
+    base: str
+    viewer: str
+    zenoh_port: int
+    state: Path
+    lines: list[str]
+
+    def said(self, text: str) -> bool:
+        return any(text in line for line in self.lines)
+
+
+@contextlib.contextmanager
+def _up(tmp_path: Path) -> Iterator[_Up]:
+    api_port, zenoh_port, viz_port, zmq_port = (free_port() for _ in range(4))
+    state = tmp_path / "state"
     process = subprocess.Popen(
         [
             sys.executable,
@@ -34,44 +79,106 @@ def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path
             str(viz_port),
             "--zmq-port",
             str(zmq_port),
-            "--db",
-            str(tmp_path / "tasks.sqlite3"),
+            "--state-dir",
+            str(state),
+            "--no-realtime",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        env={**os.environ, "PDS_API_TOKEN": TOKEN},
+    )
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(process.stdout or ()), daemon=True)
+    reader.start()
+    up = _Up(
+        process,
+        f"http://127.0.0.1:{api_port}",
+        f"http://127.0.0.1:{viz_port}/static/",
+        zenoh_port,
+        state,
+        lines,
     )
     try:
-        assert process.stdout is not None
-        lines = []
-        deadline = time.monotonic() + 90
-        while not any("Ctrl-C stops everything" in line for line in lines):
-            assert time.monotonic() < deadline and process.poll() is None, lines
-            lines.append(process.stdout.readline())
-        printed = "".join(lines)
-        assert f"http://127.0.0.1:{api_port}/ui/" in printed and "API token" in printed
-        viewer = f"http://127.0.0.1:{viz_port}/static/"
-        assert viewer in printed
-        base = f"http://127.0.0.1:{api_port}"
-        assert _get(f"{base}/healthz") == {"status": "ok"}
-        assert _get(f"{base}/v1/config")["meshcat_url"] == viewer
-        with urllib.request.urlopen(f"{base}/ui/", timeout=5) as page:
-            assert b"pds dashboard" in page.read()
-        with urllib.request.urlopen(viewer, timeout=5) as page:
-            assert b"<html" in page.read().lower()
-        deadline = time.monotonic() + 10
-        while _get(f"{base}/v1/robots")["data"] != ["arm1"]:
-            assert time.monotonic() < deadline
-            time.sleep(0.2)
+        _eventually(lambda: up.said("Ctrl-C stops everything") or process.poll(), "pds up")
+        assert process.poll() is None, "".join(lines)
+        yield up
     finally:
         process.send_signal(signal.SIGTERM)
-        output, _ = process.communicate(timeout=30)
-    assert process.returncode == 0, output
-    assert "pds up: stopped" in output
+        process.wait(timeout=30)
+        reader.join(timeout=5)
+
+
+def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path) -> None:
+    with _up(tmp_path) as up:
+        printed = "".join(up.lines)
+        assert f"{up.base}/ui/" in printed and "API token" in printed
+        assert up.viewer in printed
+        assert "authenticated, access-controlled" in printed
+        assert _get(f"{up.base}/healthz") == {"status": "ok"}
+        assert _get(f"{up.base}/v1/config")["meshcat_url"] == up.viewer
+        with urllib.request.urlopen(f"{up.base}/ui/", timeout=5) as page:
+            assert b"pds dashboard" in page.read()
+        with urllib.request.urlopen(up.viewer, timeout=5) as page:
+            assert b"<html" in page.read().lower()
+        _eventually(lambda: _get(f"{up.base}/v1/robots")["data"] == ["arm1"], "the robot")
+        # The deployment's Zenoh credentials: private files in a private folder.
+        zenoh = up.state / "zenoh"
+        assert stat.S_IMODE(zenoh.stat().st_mode) == 0o700
+        for role in ("controller", "operator", "observer", "perturber"):
+            assert stat.S_IMODE((zenoh / f"{role}.json").stat().st_mode) == 0o600
+        assert (up.state / "api.sqlite3").is_file()
+    assert up.process.returncode == 0, "".join(up.lines)
+    assert up.said("pds up: stopped")
     leftovers = subprocess.run(
-        ["pgrep", "-f", f"--zenoh-port {zenoh_port}|tcp/127.0.0.1:{zenoh_port}"],
+        ["pgrep", "-f", f"tcp/127.0.0.1:{up.zenoh_port}"],
         capture_output=True,
         text=True,
         check=False,
     )
     assert leftovers.stdout.strip() == ""
+
+
+def _controller_pid(zenoh_port: int) -> int:
+    found = subprocess.run(
+        ["pgrep", "-f", f"controller --robot arm1 --listen tcp/127.0.0.1:{zenoh_port}"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    pids = found.stdout.split()
+    assert len(pids) == 1, pids
+    return int(pids[0])
+
+
+def test_a_dead_controller_is_reported_and_restarted_into_a_safe_hold(tmp_path: Path) -> None:
+    """Finding 11: a killed controller took the API and the visualiser down with it, and
+    nothing restarted. Now they stay up, the death shows in the robot's events, and the
+    controller comes back holding, until told to resume."""
+    with _up(tmp_path) as up:
+        status = f"{up.base}/v1/robots/arm1/status"
+        _eventually(lambda: _get(status)["mode"] == "running", "the controller")
+        first = _controller_pid(up.zenoh_port)
+        os.kill(first, signal.SIGKILL)
+
+        events = f"{up.base}/v1/robots/arm1/events?limit=100"
+        lost = _eventually(
+            lambda: [e for e in _get(events)["data"] if e["type"] == "controller_lost"],
+            "the API to report the controller gone",
+        )
+        assert lost[0]["source"] == "api"
+        assert _get(f"{up.base}/healthz") == {"status": "ok"}  # the API stayed up
+        with urllib.request.urlopen(up.viewer, timeout=5) as page:  # and the visualiser
+            assert page.status == 200
+        _eventually(lambda: up.said("controller exited with code -9"), "pds up's report")
+
+        back = _eventually(lambda: _get(status), "the restarted controller")
+        assert _controller_pid(up.zenoh_port) != first
+        assert back["mode"] == "holding"
+        assert "restarted by pds up after it exited with code -9" in back["note"]
+        assert _eventually(
+            lambda: any(e["type"] == "controller_up" for e in _get(events)["data"]), "back"
+        )
+        resumed = _post(f"{up.base}/v1/robots/arm1/resume")
+        assert resumed["mode"] == "running"
+    assert up.said("controller is back")

@@ -14,6 +14,7 @@ from pds.protocol.state_wire import (
     WRENCH_SIZE,
     StateEncoder,
     WireError,
+    WrenchSigner,
     decode_state,
     decode_wrench,
     encode_wrench,
@@ -70,20 +71,53 @@ def test_bad_state_frames_are_refused(buffer: bytes) -> None:
         decode_state(buffer)
 
 
+SIGNER = WrenchSigner("k" * 43, "arm1", "0123456789abcdef")
+
+
 def test_wrench_message_round_trips_and_refuses_bad_input() -> None:
-    message = encode_wrench(7, 1.5, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5))
-    assert len(message) == WRENCH_SIZE == 72
-    assert decode_wrench(message) == (7, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5))
+    message = encode_wrench(7, 1.5, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5), SIGNER)
+    assert len(message) == WRENCH_SIZE == 88
+    assert decode_wrench(message, SIGNER) == (7, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5))
+
+    def resigned(body: bytes) -> bytes:
+        return body + SIGNER.tag(body)
+
     for bad, reason in [
         (message[:-1], "bytes"),
-        (b"PDSX" + message[4:], "magic"),
-        (message[:4] + b"\x02\x00" + message[6:], "version"),
-        (encode_wrench(1, 0.0, (float("inf"), 0, 0, 0, 0, 0)), "non-finite"),
+        (resigned(b"PDSX" + message[4:72]), "magic"),
+        (resigned(message[:4] + b"\x01\x00" + message[6:72]), "version"),
+        (encode_wrench(1, 0.0, (float("inf"), 0, 0, 0, 0, 0), SIGNER), "non-finite"),
+        (message[:72] + bytes(16), "tag does not match"),
+        # A tampered sequence:
+        (message[:8] + struct.pack("<Q", 8) + message[16:], "tag does not match"),
     ]:
         with pytest.raises(WireError, match=reason):
-            decode_wrench(bad)
+            decode_wrench(bad, SIGNER)
     with pytest.raises(WireError, match="6 values"):
-        encode_wrench(1, 0.0, (1.0, 2.0))
+        encode_wrench(1, 0.0, (1.0, 2.0), SIGNER)
+
+
+def test_a_wrench_tag_binds_the_key_the_robot_and_the_session() -> None:
+    message = encode_wrench(1, 0.0, (0.0,) * 6, SIGNER)
+    for other in (
+        WrenchSigner("j" * 43, "arm1", "0123456789abcdef"),
+        WrenchSigner("k" * 43, "arm2", "0123456789abcdef"),
+        WrenchSigner("k" * 43, "arm1", "fedcba9876543210"),
+    ):
+        with pytest.raises(WireError, match="tag") as refused:
+            decode_wrench(message, other)
+        assert refused.value.reason == "bad_tag"
+
+
+def test_the_wrench_tag_is_hmac_sha256_as_documented() -> None:
+    """A client in another language can make the tag from the docstring alone."""
+    import hashlib
+    import hmac
+
+    message = encode_wrench(3, 2.0, (1.0, 0.0, 0.0, 0.0, 0.0, 0.0), SIGNER)
+    context = b"pds-wrench-v2\x00arm1\x000123456789abcdef\x00"
+    expected = hmac.new(b"k" * 43, context + message[:72], hashlib.sha256).digest()[:16]
+    assert message[72:] == expected
 
 
 def test_key_expressions_validate_ids() -> None:

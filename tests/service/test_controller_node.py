@@ -14,70 +14,32 @@ import numpy as np
 import pytest
 
 from pds.protocol import keys
-from pds.protocol.commands import ControlReply
-from pds.protocol.state_wire import StateFrame, decode_state, encode_wrench
-from pds.protocol.transport import open_session
+from pds.protocol.commands import SessionGrant
+from pds.protocol.state_wire import WrenchSigner, encode_wrench
 from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
-from tests.conftest import REPO_ROOT, running_controller
+from tests.conftest import (
+    REPO_ROOT,
+    Credentials,
+    as_role,
+    run_pds,
+    running_controller,
+    zenoh_args,
+)
+from tests.service.peer import ROBOT, Peer
 
-ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 
 
-class Peer:
-    """The test's own Zenoh peer: collects state frames and events, sends queries."""
-
-    def __init__(self, endpoint: str) -> None:
-        self.session = open_session(listen=[], connect=[endpoint])
-        self.frames: list[StateFrame] = []
-        self.events: list[dict] = []
-        self._subscribers = [
-            self.session.declare_subscriber(
-                keys.state(ROBOT), lambda s: self.frames.append(decode_state(s.payload.to_bytes()))
-            ),
-            self.session.declare_subscriber(
-                keys.events(ROBOT), lambda s: self.events.append(json.loads(s.payload.to_bytes()))
-            ),
-        ]
-
-    def query(self, verb: str, body: dict | None = None) -> ControlReply:
-        payload = json.dumps(body).encode() if body is not None else None
-        for reply in self.session.get(keys.control(ROBOT, verb), payload=payload, timeout=10.0):
-            return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
-        raise AssertionError(f"no reply to {verb}")
-
-    def wait_frames(self, count: int, timeout_s: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout_s
-        target = len(self.frames) + count
-        while len(self.frames) < target:
-            assert time.monotonic() < deadline, "state frames stopped arriving"
-            time.sleep(0.01)
-
-    def saw_event(self, kind: str, timeout_s: float = 5.0) -> bool:
-        """Whether an event of `kind` arrives (events travel apart from query replies)."""
-        deadline = time.monotonic() + timeout_s
-        while not any(e["type"] == kind for e in self.events):
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.01)
-        return True
-
-    def close(self) -> None:
-        for subscriber in self._subscribers:
-            subscriber.undeclare()
-        self.session.close()
-
-
 @pytest.fixture
-def controller() -> Iterator[tuple[str, subprocess.Popen[str]]]:
-    with running_controller(ROBOT, TASK) as running:
+def controller(credentials: Credentials) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+    with running_controller(ROBOT, TASK, credentials) as running:
         yield running
 
 
 @pytest.fixture
-def peer(controller: tuple[str, subprocess.Popen[str]]) -> Iterator[Peer]:
+def peer(controller: tuple[str, subprocess.Popen[str]], credentials: Credentials) -> Iterator[Peer]:
     endpoint, _ = controller
-    peer = Peer(endpoint)
+    peer = Peer(endpoint, credentials)
     deadline = time.monotonic() + 10
     while not peer.frames:
         assert time.monotonic() < deadline, "no state frame from the controller"
@@ -86,21 +48,25 @@ def peer(controller: tuple[str, subprocess.Popen[str]]) -> Iterator[Peer]:
     peer.close()
 
 
-def _pusher(endpoint: str, session: str, force: list[float]) -> subprocess.Popen[str]:
-    """Another process that pushes `force` at 200 Hz until killed."""
+def _pusher(
+    endpoint: str, credentials: Credentials, grant: SessionGrant, force: list[float]
+) -> subprocess.Popen[str]:
+    """Another process that pushes `force` at 200 Hz through `grant`'s session until killed."""
     script = textwrap.dedent(
         f"""
         import time
-        from pds.protocol import keys
-        from pds.protocol.state_wire import encode_wrench
-        from pds.protocol.transport import open_session
-        session = open_session(listen=[], connect=[{endpoint!r}])
-        publisher = session.declare_publisher(keys.wrench({ROBOT!r}, {session!r}))
+        from pds.protocol.state_wire import WrenchSigner, encode_wrench
+        from pds.protocol.transport import ZenohCredentials, open_session
+        credentials = ZenohCredentials.load({str(credentials["perturber"])!r})
+        session = open_session([], [{endpoint!r}], credentials, client=True)
+        publisher = session.declare_publisher({grant.wrench_key!r})
+        signer = WrenchSigner({grant.key!r}, {ROBOT!r}, {grant.session!r})
         print("pushing", flush=True)
         sequence = 0
         while True:
             sequence += 1
-            publisher.put(encode_wrench(sequence, time.time(), tuple({force!r}) + (0.0, 0.0, 0.0)))
+            wrench = tuple({force!r}) + (0.0, 0.0, 0.0)
+            publisher.put(encode_wrench(sequence, time.time(), wrench, signer))
             time.sleep(0.005)
         """
     )
@@ -109,6 +75,10 @@ def _pusher(endpoint: str, session: str, force: list[float]) -> subprocess.Popen
     )
     assert process.stdout is not None and "pushing" in process.stdout.readline()
     return process
+
+
+def _signed(grant: SessionGrant, sequence: int, wrench: tuple[float, ...]) -> bytes:
+    return encode_wrench(sequence, 0.0, wrench, WrenchSigner(grant.key, ROBOT, grant.session))
 
 
 def test_liveliness_token_announces_the_robot(peer: Peer) -> None:
@@ -133,16 +103,13 @@ def test_state_frames_arrive_every_tick_and_status_answers(peer: Peer) -> None:
 
 
 def test_a_push_from_another_process_moves_the_arm_and_stops_when_the_pusher_dies(
-    controller: tuple[str, subprocess.Popen[str]], peer: Peer
+    controller: tuple[str, subprocess.Popen[str]], peer: Peer, credentials: Credentials
 ) -> None:
     endpoint, _ = controller
-    opened = peer.query(
-        "session", {"action": "open", "session": "hand", "limits": {"max_force_N": 30.0}}
-    )
-    assert opened.ok, opened.detail
+    grant = peer.open_session(max_force_N=30.0)
     peer.wait_frames(1500)  # let the arm settle on the attractor
     before = peer.frames[-1].ee_position.copy()
-    pusher = _pusher(endpoint, "hand", [0.0, 20.0, 0.0])
+    pusher = _pusher(endpoint, credentials, grant, [0.0, 20.0, 0.0])
     try:
         deadline = time.monotonic() + 10
         while peer.frames[-1].external_wrench[1] < 19.9:
@@ -168,54 +135,85 @@ def test_a_push_from_another_process_moves_the_arm_and_stops_when_the_pusher_die
 
 
 def test_malformed_wrench_messages_are_counted_and_change_nothing(peer: Peer) -> None:
-    assert peer.query("session", {"action": "open", "session": "fuzz"}).ok
-    publisher = peer.session.declare_publisher(keys.wrench(ROBOT, "fuzz"))
-    good = encode_wrench(1, 0.0, (0.0, 0.0, 5.0, 0.0, 0.0, 0.0))
+    grant = peer.open_session()
+    publisher = peer.session.declare_publisher(grant.wrench_key)
+    good = _signed(grant, 1, (0.0, 0.0, 5.0, 0.0, 0.0, 0.0))
     publisher.put(good)
     peer.wait_frames(50)
+    stranger = SessionGrant(**{**grant.model_dump(), "key": "A" * 43})
     bad = [
         b"",
         b"garbage",
         good[:-1],
         good + b"\x00",
-        b"XXXX" + good[4:],
-        encode_wrench(2, 0.0, (float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0)),
-        encode_wrench(3, 0.0, (0.0, 1e6, 0.0, 0.0, 0.0, 0.0)),  # above the 30 N default limit
-        encode_wrench(1, 0.0, (0.0, 0.0, 9.0, 0.0, 0.0, 0.0)),  # stale sequence
+        b"XXXX" + good[4:],  # the tag no longer matches
+        _signed(stranger, 2**64 - 1, (0.0, 30.0, 0.0, 0.0, 0.0, 0.0)),  # not the session's key
+        _signed(grant, 2, (float("nan"), 0.0, 0.0, 0.0, 0.0, 0.0)),
+        _signed(grant, 3, (0.0, 1e6, 0.0, 0.0, 0.0, 0.0)),  # above the 30 N default limit
+        _signed(grant, 4, (0.0, 0.0, 0.0, 1e300, 0.0, 0.0)),  # above the 5 N m default limit
+        _signed(grant, 1, (0.0, 0.0, 9.0, 0.0, 0.0, 0.0)),  # stale sequence
     ]
     for payload in bad:
         publisher.put(payload)
-    publisher.put(b"\x00" * 72)  # right size, wrong magic
-    peer.session.put(keys.wrench(ROBOT, "never-opened"), good)
+    publisher.put(b"\x00" * 88)  # right size, wrong tag
+    peer.session.put(keys.wrench(ROBOT, "0123456789abcdef"), good)  # no such session
     peer.wait_frames(100)
     status = peer.query("status").status
     assert status is not None and status.mode == "running"
     assert status.rejected_wrenches == len(bad) + 2
-    (fuzz,) = [s for s in status.sessions if s.session == "fuzz"]
+    assert status.rejects == {
+        "malformed": 4,
+        "bad_tag": 3,
+        "non_finite": 1,
+        "over_limit": 2,
+        "stale_sequence": 1,
+        "unknown_session": 1,
+    }
+    (fuzz,) = status.sessions
     # Only the first message was taken; the rejects changed nothing (the force then went
-    # silent by the watchdog, as no further valid message came).
+    # silent by the watchdog, as no further valid message came). A sequence of 2⁶⁴−1 under a
+    # wrong key did not lock the session: a later valid message is taken.
     assert fuzz.messages == 1 and fuzz.rejected == len(bad) + 1
     assert max(f.external_wrench[2] for f in peer.frames) == 5.0
+    assert max(abs(f.external_wrench[3]) for f in peer.frames) == 0.0
     assert peer.frames[-1].rejected_wrenches == len(bad) + 2
+    publisher.put(_signed(grant, 5, (0.0, 0.0, 6.0, 0.0, 0.0, 0.0)))
+    peer.wait_frames(20)
+    assert max(f.external_wrench[2] for f in peer.frames) == 6.0
     assert peer.saw_event("wrench_rejected")
+    assert all(grant.session not in e["detail"] for e in peer.events)  # ids stay private
     publisher.undeclare()
 
 
 def test_invalid_control_requests_are_refused_with_a_detail(peer: Peer) -> None:
     for body, expected in [
         ({"action": "explode"}, "action"),
-        ({"action": "open", "session": "bad id!"}, "session"),
-        ({"action": "open", "session": "s", "limits": {"max_force_N": -1.0}}, "max_force_N"),
-        ({"action": "close", "session": "nobody"}, "no open session"),
+        ({"action": "open", "session": "chosen"}, "session"),  # ids are the controller's
+        ({"action": "open", "limits": {"max_force_N": -1.0}}, "max_force_N"),
+        ({"action": "open", "limits": {"max_torque_Nm": 1e300}}, "max_torque_Nm"),
+        ({"action": "close", "session": "0123456789abcdef", "key": "A" * 43}, "no open session"),
     ]:
         reply = peer.query("session", body)
         assert not reply.ok and reply.detail is not None and expected in reply.detail, reply
-    for raw in (b"not json", b"[1, 2]"):
-        replies = list(peer.session.get(keys.control(ROBOT, "session"), payload=raw, timeout=5.0))
-        reply = ControlReply.model_validate_json(replies[0].ok.payload.to_bytes())
-        assert not reply.ok and "JSON" in (reply.detail or "")
+    for raw, expected in [
+        (b"not json", "not JSON"),
+        (b"[1, 2]", "expected a JSON object"),
+        (b"[" * 1000, "nested deeper"),
+        (b'{"action": "open", "limits": {"max_force_N": NaN}}', "non-finite"),
+        (b" " * 5000, "more than the 4096 accepted"),
+    ]:
+        reply = peer.query_raw("session", raw)
+        assert not reply.ok and expected in (reply.detail or ""), reply
     status = peer.query("status").status
-    assert status is not None and status.rejected_commands == 6 and status.sessions == []
+    assert status is not None and status.rejected_commands == 10 and status.sessions == []
+    assert status.rejects == {
+        "invalid": 5,
+        "bad_key": 1,
+        "not_json": 1,
+        "too_deep": 1,
+        "non_finite": 1,
+        "oversized": 1,
+    }
 
 
 def test_bad_task_file_exits_2(tmp_path: Path) -> None:
@@ -223,39 +221,9 @@ def test_bad_task_file_exits_2(tmp_path: Path) -> None:
     bad.write_text(
         "ds: {type: linear, A: [[1, 0, 0], [0, -1, 0], [0, 0, -1]], attractor: [0.5, 0, 0.4]}\n"
     )
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "controller",
-            "--robot",
-            ROBOT,
-            "--task",
-            str(bad),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    result = run_pds("controller", "--robot", ROBOT, "--task", str(bad))
     assert result.returncode == 2 and "ds.A" in result.stderr
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "controller",
-            "--robot",
-            "bad/id",
-            "--task",
-            str(TASK),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-    )
+    result = run_pds("controller", "--robot", "bad/id", "--task", str(TASK))
     assert result.returncode == 2 and "robot id" in result.stderr
 
 
@@ -331,25 +299,32 @@ def test_hold_then_resume(peer: Peer) -> None:
 
 
 def test_robot_link_client_and_pds_perturb(
-    controller: tuple[str, subprocess.Popen[str]], peer: Peer, tmp_path: Path
+    controller: tuple[str, subprocess.Popen[str]],
+    peer: Peer,
+    tmp_path: Path,
+    credentials: Credentials,
 ) -> None:
     """The typed client (base install only) and the `pds perturb` / `pds state` verbs."""
-    from pds.clients.robot_link import ControllerRefusedError, RobotLink
+    from pds.clients.robot_link import ControllerRefusedError, LinkError, RobotLink
     from pds.protocol.commands import SessionLimits
 
     endpoint, _ = controller
-    with RobotLink.connect(ROBOT, [endpoint]) as link:
+    with RobotLink.connect(ROBOT, [endpoint], as_role(credentials, "perturber")) as link:
         assert link.status().mode == "running"
         frames = list(link.states(count=5))
         assert [f.sequence % 20 for f in frames] == [0] * 5  # the 50 Hz stream
-        with link.open_perturbation(SessionLimits(max_force_N=15.0)) as push:
+        with link.open_perturbation(SessionLimits(max_force_N=15.0), label="pusher") as push:
             for _ in range(40):
                 push.send((0.0, 0.0, 10.0, 0.0, 0.0, 0.0))
                 time.sleep(0.005)
-            assert [s.session for s in link.status().sessions] == [push.name]
+            assert [s.label for s in link.status().sessions] == ["pusher"]
+            assert push.status().messages == 40
         assert link.status().sessions == []
         with pytest.raises(ControllerRefusedError, match="no open session"):
-            link.request("session", {"action": "close", "session": "nobody"})
+            link.request("session", {"action": "close", "session": push.name, "key": "A" * 43})
+        # A perturbation credential opens sessions and pushes, nothing more.
+        with pytest.raises(LinkError, match="may these credentials use this verb"):
+            link.hold()
     assert max(f.external_wrench[2] for f in peer.frames) == 10.0
 
     profile = tmp_path / "push.yaml"
@@ -366,6 +341,7 @@ def test_robot_link_client_and_pds_perturb(
             ROBOT,
             "--connect",
             endpoint,
+            *zenoh_args(credentials, "perturber"),
             str(profile),
         ],
         capture_output=True,
@@ -387,6 +363,7 @@ def test_robot_link_client_and_pds_perturb(
             ROBOT,
             "--connect",
             endpoint,
+            *zenoh_args(credentials, "observer"),
             "--count",
             "3",
         ],
@@ -409,11 +386,10 @@ def test_resume_far_from_the_attractor_with_a_small_tank_climbs_back(peer: Peer)
     assert switched.ok, switched.detail
     peer.wait_frames(4000)
     assert peer.query("hold").ok
-    opened = peer.query("session", {"action": "open", "session": "mover", "limits": {}})
-    assert opened.ok, opened.detail
-    publisher = peer.session.declare_publisher(keys.wrench(ROBOT, "mover"))
+    grant = peer.open_session()
+    publisher = peer.session.declare_publisher(grant.wrench_key)
     for sequence in range(1, 301):  # 20 N along +y for 1.5 s
-        publisher.put(encode_wrench(sequence, time.time(), (0.0, 20.0, 0.0, 0.0, 0.0, 0.0)))
+        publisher.put(_signed(grant, sequence, (0.0, 20.0, 0.0, 0.0, 0.0, 0.0)))
         time.sleep(0.005)
     publisher.undeclare()
     peer.wait_frames(1500)  # the watchdog ramps the force out; the hold damps the motion
@@ -429,3 +405,64 @@ def test_resume_far_from_the_attractor_with_a_small_tank_climbs_back(peer: Peer)
         assert time.monotonic() < deadline, peer.frames[-1].ee_position
         time.sleep(0.1)
     assert max(f.energy["residual"] - f.energy["tolerance"] for f in peer.frames) <= 0.0
+
+
+def test_a_session_is_held_to_its_torque_limit_and_its_energy_budget(peer: Peer) -> None:
+    """Findings 3 and 4: 200 N·m passed a "1 N" session (only the force was checked) and moved
+    the arm 13 cm; a 1 J budget let 478.8 J through (the force faded over 30 ms). Now the
+    torque is limited too, and the budget is a hard bound: the wrench is scaled within the
+    tick so that the work never exceeds it."""
+    weak = peer.open_session(max_force_N=1.0)
+    publisher = peer.session.declare_publisher(weak.wrench_key)
+    for sequence in range(1, 201):
+        publisher.put(_signed(weak, sequence, (0.0, 0.0, 0.0, 0.0, 200.0, 0.0)))
+        time.sleep(0.002)
+    peer.wait_frames(300)
+    assert max(abs(f.external_wrench[4]) for f in peer.frames) == 0.0  # nothing was applied
+    owner = {"session": weak.session, "key": weak.key}
+    weak_status = peer.query("session", {"action": "inspect", **owner}).session
+    assert weak_status is not None and (weak_status.messages, weak_status.rejected) == (0, 200)
+    publisher.undeclare()
+
+    strong = peer.open_session(max_force_N=200.0, energy_budget_J=1.0)
+    publisher = peer.session.declare_publisher(strong.wrench_key)
+    for sequence in range(1, 401):  # 200 N for up to 2 s: the budget runs out well before
+        publisher.put(_signed(strong, sequence, (0.0, 200.0, 0.0, 0.0, 0.0, 0.0)))
+        time.sleep(0.005)
+    publisher.undeclare()
+    peer.wait_frames(200)
+    reply = peer.query(
+        "session", {"action": "inspect", "session": strong.session, "key": strong.key}
+    )
+    assert reply.ok and reply.session is not None
+    assert reply.session.state == "exhausted"
+    assert 0.99 < reply.session.work_J <= 1.0 + 1e-6, reply.session.work_J
+    # Once spent, zero at once: no frame after the one that spent it applies any force.
+    forces = np.array([f.external_wrench[1] for f in peer.frames])
+    last = int(np.flatnonzero(forces > 0.0)[-1])
+    assert (forces[last + 1 :] == 0.0).all() and forces[last + 1 :].size > 100
+    status = peer.query("status").status
+    assert status is not None and status.rejects.get("over_limit") == 200
+    assert status.rejects.get("budget_spent", 0) > 0
+    assert status.max_passivity_residual_J <= status.passivity_tolerance_J
+
+
+def test_sessions_are_capped_and_a_flood_of_opens_leaves_the_loop_ticking(peer: Peer) -> None:
+    """Finding 6: 3000 sessions opened with no token dropped the loop to 111 Hz. Now a robot
+    takes 16, the rest are refused, and the tick's cost stays bounded."""
+    from pds.server.service.wrench_sessions import MAX_OPEN_SESSIONS
+
+    before = peer.query("status").status
+    assert before is not None
+    started = time.monotonic()
+    refused = 0
+    for _ in range(3000):
+        reply = peer.query("session", {"action": "open", "label": "flood"})
+        refused += not reply.ok
+    elapsed = time.monotonic() - started
+    after = peer.query("status").status
+    assert after is not None
+    assert len(after.sessions) == MAX_OPEN_SESSIONS and refused == 3000 - MAX_OPEN_SESSIONS
+    assert after.rejects.get("session_cap") == refused
+    ticks = after.sequence - before.sequence
+    assert ticks >= 500 * elapsed, f"{ticks} ticks in {elapsed:.1f} s"

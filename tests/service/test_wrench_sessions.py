@@ -1,69 +1,147 @@
-"""Perturbation sessions: limits, watchdog, energy budget and expiry, in controller time."""
+"""Perturbation sessions: capabilities, limits, watchdog, the hard energy budget and expiry, in
+controller time."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from pds.protocol.commands import SessionLimits
-from pds.protocol.state_wire import encode_wrench
-from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S, SessionTable
+from pds.protocol.commands import SessionGrant, SessionLimits
+from pds.protocol.state_wire import WrenchSigner, encode_wrench
+from pds.server.service.wrench_sessions import (
+    MAX_OPEN_SESSIONS,
+    RAMP_S,
+    SILENCE_S,
+    PortMotion,
+    SessionRefusedError,
+    SessionTable,
+)
+
+ROBOT = "arm1"
 
 
-def _push(sequence: int, fy: float) -> bytes:
-    return encode_wrench(sequence, 0.0, (0.0, fy, 0.0, 0.0, 0.0, 0.0))
+def _open(table: SessionTable, **limits: float) -> SessionGrant:
+    return table.open(SessionLimits(**limits), "hand", now_s=0.0)
+
+
+def _push(grant: SessionGrant, sequence: int, fy: float, my: float = 0.0) -> bytes:
+    signer = WrenchSigner(grant.key, ROBOT, grant.session)
+    return encode_wrench(sequence, 0.0, (0.0, fy, 0.0, 0.0, my, 0.0), signer)
 
 
 def _applied_y(table: SessionTable, now: float) -> float:
-    return float(sum(w[1] for _, w in table.wrenches(now)))
+    return float(sum(w[1] for _, w in table.wrenches(now, None)))
 
 
 def test_watchdog_ramps_a_silent_session_to_zero() -> None:
-    table = SessionTable()
-    table.open("hand", SessionLimits(max_force_N=30.0), now_s=0.0)
-    assert table.receive("hand", _push(1, 20.0), now_s=0.0) is None
+    table = SessionTable(ROBOT)
+    grant = _open(table, max_force_N=30.0)
+    assert table.receive(grant.session, _push(grant, 1, 20.0), now_s=0.0) is None
     assert _applied_y(table, SILENCE_S) == 20.0
     assert _applied_y(table, SILENCE_S + RAMP_S / 2) == pytest.approx(10.0)
     assert _applied_y(table, SILENCE_S + RAMP_S) == 0.0
-    assert table.receive("hand", _push(2, 20.0), now_s=1.0) is None  # a new message revives it
+    assert table.receive(grant.session, _push(grant, 2, 20.0), now_s=1.0) is None  # revived
     assert _applied_y(table, 1.0) == 20.0
 
 
 def test_rejects_are_counted_and_keep_the_previous_force() -> None:
-    table = SessionTable()
-    table.open("hand", SessionLimits(max_force_N=30.0), now_s=0.0)
-    table.receive("hand", _push(5, 10.0), now_s=0.0)
+    table = SessionTable(ROBOT)
+    grant = _open(table, max_force_N=30.0, max_torque_Nm=1.0)
+    table.receive(grant.session, _push(grant, 5, 10.0), now_s=0.0)
     reasons = [
-        table.receive("hand", _push(6, 31.0), now_s=0.01),
-        table.receive("hand", _push(5, 1.0), now_s=0.01),
-        table.receive("hand", b"junk", now_s=0.01),
-        table.receive("ghost", _push(7, 1.0), now_s=0.01),
+        table.receive(grant.session, _push(grant, 6, 31.0), now_s=0.01),
+        table.receive(grant.session, _push(grant, 7, 1.0, my=200.0), now_s=0.01),
+        table.receive(grant.session, _push(grant, 5, 1.0), now_s=0.01),
+        table.receive(grant.session, b"junk", now_s=0.01),
+        table.receive("0123456789abcdef", _push(grant, 8, 1.0), now_s=0.01),
+    ]
+    assert [r.reason if r else None for r in reasons] == [
+        "over_limit",
+        "over_limit",
+        "stale_sequence",
+        "malformed",
+        "unknown_session",
     ]
     assert "above the limit 30 N" in str(reasons[0])
-    assert "sequence" in str(reasons[1])
-    assert "bytes" in str(reasons[2])
-    assert "no open session" in str(reasons[3])
-    assert table.rejected_total == 4
+    assert "torque 200 N m above the limit 1 N m" in str(reasons[1])
+    assert table.rejected_total == 5
     assert _applied_y(table, 0.02) == 10.0
 
 
-def test_energy_budget_stops_the_session() -> None:
-    table = SessionTable()
-    table.open("hand", SessionLimits(max_force_N=30.0, energy_budget_J=1.0), now_s=0.0)
-    table.receive("hand", _push(1, 20.0), now_s=0.0)
-    applied = table.wrenches(0.0)
-    step = np.array([0.0, 0.03, 0.0, 0.0, 0.0, 0.0])  # 20 N over 3 cm = 0.6 J per call
-    assert table.account(applied, step, now_s=0.001) == []
-    assert table.account(applied, step, now_s=0.002) == ["hand"]
-    assert _applied_y(table, 0.002 + RAMP_S) == 0.0
-    assert "budget" in str(table.receive("hand", _push(2, 5.0), now_s=0.01))
-    (status,) = table.statuses(0.01)
-    assert status.state == "exhausted" and status.work_J == pytest.approx(1.2)
+def test_only_the_key_holder_feeds_closes_or_inspects_a_session() -> None:
+    table = SessionTable(ROBOT)
+    grant = _open(table)
+    other = _open(table)
+    forged = SessionGrant(**{**grant.model_dump(), "key": other.key})
+    # A message signed with another key is rejected before its sequence is believed: even the
+    # largest sequence cannot lock the owner out.
+    rejected = table.receive(grant.session, _push(forged, 2**64 - 1, 5.0), now_s=0.0)
+    assert rejected is not None and rejected.reason == "bad_tag"
+    assert table.receive(grant.session, _push(grant, 1, 5.0), now_s=0.0) is None
+    # The same message on another session's key does not verify there either.
+    misdirected = table.receive(other.session, _push(grant, 2, 5.0), now_s=0.0)
+    assert misdirected is not None and misdirected.reason == "bad_tag"
+    for attempt in (table.close, table.owned):
+        with pytest.raises(SessionRefusedError, match="with that key") as refused:
+            attempt(grant.session, other.key)
+        assert refused.value.reason == "bad_key"
+    assert table.owned(grant.session, grant.key).messages == 1
+    table.close(grant.session, grant.key)
+    assert len(table) == 1
+
+
+def test_sessions_have_controller_made_ids_and_keys_and_a_cap() -> None:
+    table = SessionTable(ROBOT)
+    grants = [_open(table) for _ in range(MAX_OPEN_SESSIONS)]
+    assert len({g.session for g in grants}) == len({g.key for g in grants}) == MAX_OPEN_SESSIONS
+    assert all(len(g.key) == 43 for g in grants)  # 256 random bits
+    with pytest.raises(SessionRefusedError, match=f"{MAX_OPEN_SESSIONS} sessions are open"):
+        _open(table)
+    table.close(grants[0].session, grants[0].key)
+    _open(table)
+    assert all(s.label == "hand" for s in table.statuses(0.0))
+
+
+def _motion(period: float = 1e-3, mass_kg: float = 5.0) -> PortMotion:
+    """A point mass at rest: a held wrench W moves it by ½ dt² W / m."""
+    return PortMotion(np.zeros(6), np.eye(6) * 0.5 * period**2 / mass_kg)
+
+
+def test_the_energy_budget_is_a_hard_bound() -> None:
+    """A 200 N push with a 1 J budget on a 5 kg point mass, stepped exactly (constant force
+    over each tick): the work never exceeds the budget, and once spent the force is zero at
+    once, with no fade."""
+    period, mass = 1e-3, 5.0
+    table = SessionTable(ROBOT)
+    grant = _open(table, max_force_N=200.0, energy_budget_J=1.0)
+    response = _motion(period, mass).response
+    velocity = np.zeros(6)
+    forces = []
+    for tick in range(200):
+        now = tick * period
+        table.receive(grant.session, _push(grant, tick + 1, 200.0), now_s=now)
+        # Free of forces, the mass coasts: the prediction is exact here.
+        applied = table.wrenches(now, PortMotion(velocity * period, response))
+        wrench = applied[0][1]
+        displacement = velocity * period + response @ wrench
+        velocity = velocity + period * wrench / mass
+        table.account(applied, displacement, now + period)
+        forces.append(wrench[1])
+    (status,) = table.statuses(0.2)
+    assert status.state == "exhausted"
+    assert status.work_J <= 1.0 + 1e-12
+    assert status.work_J == pytest.approx(1.0, abs=1e-9)
+    spent = forces.index(0.0)
+    assert forces[spent - 2] == 200.0 and 0.0 < forces[spent - 1] < 200.0  # one scaled tick
+    assert all(f == 0.0 for f in forces[spent:])
+    rejected = table.receive(grant.session, _push(grant, 999, 5.0), now_s=0.2)
+    assert rejected is not None and rejected.reason == "budget_spent"
 
 
 def test_sessions_expire_after_their_ttl() -> None:
-    table = SessionTable()
-    table.open("hand", SessionLimits(ttl_s=1.0), now_s=0.0)
-    table.receive("hand", _push(1, 5.0), now_s=0.95)
+    table = SessionTable(ROBOT)
+    grant = table.open(SessionLimits(ttl_s=1.0), "", now_s=0.0)
+    table.receive(grant.session, _push(grant, 1, 5.0), now_s=0.95)
     assert _applied_y(table, 0.99) == 5.0
-    assert table.wrenches(1.0) == [] and "hand" not in table
+    assert table.expire(1.0) == ["(unlabelled)"]
+    assert table.wrenches(1.0, None) == [] and len(table) == 0

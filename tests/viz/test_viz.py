@@ -28,7 +28,15 @@ from pds.server.viz.scene import (
     integral_curve,
     streamline_seeds,
 )
-from tests.conftest import REPO_ROOT, free_port, running_controller, stop_process
+from tests.conftest import (
+    REPO_ROOT,
+    Credentials,
+    as_role,
+    free_port,
+    running_controller,
+    stop_process,
+    zenoh_args,
+)
 
 TASK_FILE = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 LINEAR = {
@@ -106,7 +114,7 @@ def test_obstacles_are_placed_by_the_ds_frame() -> None:
 
 
 @contextlib.contextmanager
-def _viz(endpoint: str) -> Iterator[int]:
+def _viz(endpoint: str, credentials: Credentials) -> Iterator[int]:
     port, zmq_port = free_port(), free_port()
     process = subprocess.Popen(
         [
@@ -120,6 +128,7 @@ def _viz(endpoint: str) -> Iterator[int]:
             str(port),
             "--zmq-port",
             str(zmq_port),
+            *zenoh_args(credentials, "observer"),
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -152,10 +161,12 @@ def _paths(commands: list[dict[str, Any]], kind: str) -> list[str]:
     return [c["path"] for c in commands if c.get("type") == kind]
 
 
-def test_the_viewer_draws_a_running_robot_its_task_and_its_forces() -> None:
+def test_the_viewer_draws_a_running_robot_its_task_and_its_forces(
+    credentials: Credentials,
+) -> None:
     with (
-        running_controller("vizarm", TASK_FILE) as (endpoint, controller),
-        _viz(endpoint) as port,
+        running_controller("vizarm", TASK_FILE, credentials) as (endpoint, controller),
+        _viz(endpoint, credentials) as port,
         connect(f"ws://127.0.0.1:{port}/") as socket,
     ):
         first = _commands(socket, 3.0)
@@ -172,8 +183,8 @@ def test_the_viewer_draws_a_running_robot_its_task_and_its_forces() -> None:
             p for p in _paths(first, "set_transform") if re.fullmatch(rf"{root}/links/\d+", p)
         )
         with (
-            RobotLink.connect("vizarm", [endpoint]) as link_,
-            link_.open_perturbation(SessionLimits(max_force_N=20.0), name="viztest") as session,
+            RobotLink.connect("vizarm", [endpoint], as_role(credentials, "perturber")) as link_,
+            link_.open_perturbation(SessionLimits(max_force_N=20.0), label="viztest") as session,
         ):
             pushing: list[dict[str, Any]] = []
             deadline = time.monotonic() + 2.0
@@ -181,7 +192,8 @@ def test_the_viewer_draws_a_running_robot_its_task_and_its_forces() -> None:
                 session.send((0.0, 10.0, 0.0, 0.0, 0.0, 0.0))
                 pushing += _commands(socket, 0.02)
         arrows = set(_paths(pushing, "set_object")) | set(_paths(pushing, "set_transform"))
-        assert f"{root}/forces/viztest/shaft" in arrows
+        # Sessions have no public id: the arrows are numbered as the status lists them.
+        assert f"{root}/forces/session-0/shaft" in arrows
         # A moving arm is posed at the scene rate, ~30 times a second (an arm at rest, never).
         updates = _paths(pushing, "set_transform").count(link)
         assert updates >= 30, updates

@@ -15,6 +15,7 @@ import time
 import urllib.request
 from collections.abc import Iterator
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,6 +41,10 @@ class Deployment:
     base: str
     viewer: str
     zenoh: str
+    second_robot: str
+    """An endpoint the API and the visualiser also connect to, for a second controller."""
+    credentials: Path
+    """The deployment's Zenoh credentials folder."""
 
 
 def _get(url: str) -> Any:
@@ -49,9 +54,9 @@ def _get(url: str) -> Any:
 
 @pytest.fixture(scope="module")
 def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]:
-    api_port, zenoh_port, viz_port, zmq_port = (free_port() for _ in range(4))
+    api_port, zenoh_port, viz_port, zmq_port, second = (free_port() for _ in range(5))
     env = dict(os.environ, PDS_API_TOKEN=TOKEN)
-    database = tmp_path_factory.mktemp("dashboard") / "tasks.sqlite3"
+    state = tmp_path_factory.mktemp("dashboard")
     process = subprocess.Popen(
         [
             sys.executable,
@@ -70,8 +75,10 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
             str(viz_port),
             "--zmq-port",
             str(zmq_port),
-            "--db",
-            str(database),
+            "--state-dir",
+            str(state),
+            "--connect",
+            f"tcp/127.0.0.1:{second}",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -91,7 +98,11 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
             assert time.monotonic() < deadline, "no state frame reached the API"
             time.sleep(0.2)
         yield Deployment(
-            base, f"http://127.0.0.1:{viz_port}/static/", f"tcp/127.0.0.1:{zenoh_port}"
+            base,
+            f"http://127.0.0.1:{viz_port}/static/",
+            f"tcp/127.0.0.1:{zenoh_port}",
+            f"tcp/127.0.0.1:{second}",
+            state / "zenoh",
         )
     finally:
         process.send_signal(signal.SIGTERM)
@@ -259,12 +270,12 @@ def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deploy
             "arm2",
             "--task",
             str(REPO_ROOT / "examples" / "tasks" / "linear_rotational.yaml"),
-            # Its own endpoint, for Zenoh's gossip: the API and the visualiser, told of it by
-            # the first controller, connect to it directly (peers do not relay for others).
+            # The endpoint `pds up --connect` named: the API and the visualiser connect to it
+            # (the topology is explicit, and peers do not relay for others).
             "--listen",
-            f"tcp/127.0.0.1:{free_port()}",
-            "--connect",
-            deployment.zenoh,
+            deployment.second_robot,
+            "--zenoh-credentials",
+            str(deployment.credentials / "controller.json"),
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,

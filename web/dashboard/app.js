@@ -26,7 +26,7 @@ const dashboard = {
   robot: null,
   socket: null,
   token: sessionStorage.getItem(TOKEN_KEY),
-  sessions: new Map(), // robot → perturbation session id
+  sessions: new Map(), // robot → {session, key}: the capability of this page's session
   activeTask: null, // the task name the stream reports
   messages: 0, // state messages received (for tests and the curious)
   last: null,
@@ -55,9 +55,9 @@ function formatDetail(detail) {
   return typeof detail === "string" ? detail : JSON.stringify(detail);
 }
 
-async function api(method, path, body, { auth = false } = {}) {
+async function api(method, path, body, { auth = false, headers: extra = {} } = {}) {
   for (let attempt = 0; attempt < 2; attempt += 1) {
-    const headers = { Accept: "application/json" };
+    const headers = { Accept: "application/json", ...extra };
     if (body !== undefined) headers["Content-Type"] = "application/json";
     if (auth) {
       if (!dashboard.token && !(await askToken())) {
@@ -441,8 +441,10 @@ async function sendGains() {
 
 async function session(robot) {
   if (!dashboard.sessions.has(robot)) {
-    const opened = await api("POST", `/v1/robots/${robot}/perturbations`, { limits: { max_force_N: 100 } }, { auth: true });
-    dashboard.sessions.set(robot, opened.session);
+    const body = { limits: { max_force_N: 100 }, label: "dashboard" };
+    const opened = await api("POST", `/v1/robots/${robot}/perturbations`, body, { auth: true });
+    // The key is the session's capability: kept in this page's memory only.
+    dashboard.sessions.set(robot, { session: opened.session, key: opened.key });
   }
   return dashboard.sessions.get(robot);
 }
@@ -454,9 +456,12 @@ async function push(axis, magnitude, duration) {
   force[axis] = magnitude;
   const body = { force_N: force, duration_s: duration };
   for (let tries = 0; tries < 2; tries += 1) {
-    const id = await session(robot);
+    const owned = await session(robot);
     try {
-      await api("POST", `/v1/robots/${robot}/perturbations/${id}/pulses`, body, { auth: true });
+      await api("POST", `/v1/robots/${robot}/perturbations/${owned.session}/pulses`, body, {
+        auth: true,
+        headers: { "X-Session-Key": owned.key },
+      });
       return `pushing ${force.join(", ")} N for ${duration} s`;
     } catch (error) {
       // An expired, closed or exhausted session: open a new one once.

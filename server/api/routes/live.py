@@ -22,7 +22,13 @@ from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent
 from pds.protocol.task import TaskSpec
-from pds.server.api.deps import CONTROLLER_ERRORS, ControllerDep, GatewayDep, RobotIdDep
+from pds.server.api.deps import (
+    CONTROLLER_ERRORS,
+    AllowedOrigin,
+    ControllerDep,
+    GatewayDep,
+    RobotIdDep,
+)
 from pds.server.api.gateway import EVENTS_KEPT, GatewayError, ReceivedFrame
 from pds.server.api.schemas import EventsPublic
 from pds.server.control.dynamical_system import DynamicalSystem
@@ -44,8 +50,9 @@ async def read_events(
     gateway: GatewayDep,
     limit: Annotated[int, Query(ge=1, le=EVENTS_KEPT)] = 20,
 ) -> EventsPublic:
-    """The robot's latest events (task switches, refused changes, holds, faults, sessions), as
-    the API received them on `pds/<robot>/events`; newest last."""
+    """The robot's latest events, newest last: the controller's (task switches, refused
+    changes, holds, faults, sessions), as the API received them on `pds/<robot>/events`, and the
+    API's own (`controller_lost`, `controller_up`, from the controller's liveliness)."""
     events = [event for _index, event in gateway.events_after(robot, 0)][-limit:]
     return EventsPublic(robot=robot, data=events, count=len(events))
 
@@ -121,6 +128,7 @@ def _event_message(event: ControllerEvent) -> dict[str, Any]:
         "robot": event.robot,
         "time_s": event.time_s,
         "detail": event.detail,
+        "source": event.source,
     }
 
 
@@ -134,11 +142,11 @@ def _finite(value: Any) -> Any:
     return value
 
 
-@router.websocket("/{robot}/stream")
+@router.websocket("/{robot}/stream", dependencies=[AllowedOrigin])
 async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) -> None:
     """Live state of one robot as JSON messages (`type`: "state", "waiting", "stale", or
     "event" for a controller event, with its own kind in `event`)."""
-    if not keys.ROBOT_ID_PATTERN.match(robot):
+    if not keys.ROBOT_ID_PATTERN.fullmatch(robot):
         await websocket.close(code=1008, reason="robot id: 1-64 characters from A-Z a-z 0-9 _ -")
         return
     await websocket.accept()

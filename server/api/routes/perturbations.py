@@ -1,19 +1,30 @@
 """Perturbation sessions: a remote "virtual human" gets a session, then pushes over Zenoh.
 
-The API only opens and closes sessions; the forces themselves go straight to the controller on
-the session's wrench key, never through HTTP.
+A session is a capability: the controller makes its id and a secret key and the API returns
+them to the opener only. Pushing (pulses), inspecting and closing it take the key in the
+`X-Session-Key` header, besides the API token for what changes something; a wrong key and an
+unknown session are the same 404, so an answer tells nothing about other clients' sessions.
+
+The API only opens, inspects and closes sessions and plays pulses for clients without Zenoh;
+a Zenoh client puts its signed forces straight on the session's wrench key.
 """
 
 from __future__ import annotations
 
 import math
-import uuid
+import re
 from typing import Annotated
 
-from fastapi import APIRouter, Body, HTTPException, Path, status
+from fastapi import APIRouter, Body, Header, HTTPException, Path, status
 
-from pds.protocol import keys
-from pds.protocol.commands import CloseSession, OpenSession
+from pds.protocol.commands import (
+    SESSION_ID_PATTERN,
+    SESSION_KEY_PATTERN,
+    CloseSession,
+    InspectSession,
+    OpenSession,
+    SessionStatus,
+)
 from pds.server.api.deps import (
     AUTH_ERRORS,
     CONTROLLER_ERRORS,
@@ -22,24 +33,50 @@ from pds.server.api.deps import (
     ControllerDep,
     GatewayDep,
     PulsesDep,
+    RobotController,
 )
 from pds.server.api.pulses import PULSE_INTERVAL_S
 from pds.server.api.schemas import PerturbationCreate, PerturbationPublic, PulseCreate, PulsePublic
 
 router = APIRouter(prefix="/v1/robots/{robot}/perturbations", tags=["perturbations"])
 
-_NO_SUCH_SESSION = "session: no open session"
-"""How a controller's refusal to close begins when the session is not open."""
+_NOT_OWNED = "session: no open session"
+"""How a controller's refusal begins when the session is not open or the key is not its key."""
 
 SessionPath = Annotated[str, Path(description="Session id from the POST")]
+SessionKeyHeader = Annotated[
+    str,
+    Header(
+        alias="X-Session-Key",
+        description="The session's key from the POST that opened it",
+        pattern=SESSION_KEY_PATTERN,
+    ),
+]
 
 
 def _check_session_id(session: str) -> None:
-    if not keys.SESSION_ID_PATTERN.match(session):
+    if not re.fullmatch(SESSION_ID_PATTERN, session):
         raise HTTPException(
             status.HTTP_422_UNPROCESSABLE_CONTENT,
-            f"session id: expected 1-64 characters from A-Z a-z 0-9 _ -, got {session!r}",
+            f"session id: expected the 16 hex digits the POST returned, got {session!r}",
         )
+
+
+def _not_found(session: str, robot: str) -> HTTPException:
+    return HTTPException(
+        status.HTTP_404_NOT_FOUND, f"no open session {session!r} with that key on robot {robot!r}"
+    )
+
+
+async def _owned_request(
+    controller: RobotController, request: CloseSession | InspectSession
+) -> SessionStatus | None:
+    """Send a keyed session request; 404 if the session is not open or not the key's."""
+    reply = await controller.reply("session", request.model_dump(mode="json"))
+    if not reply.ok and (reply.detail or "").startswith(_NOT_OWNED):
+        raise _not_found(request.session, controller.robot)
+    controller.accepted("session", reply)
+    return reply.session
 
 
 @router.post(
@@ -52,20 +89,34 @@ async def open_perturbation(
     controller: ControllerDep,
     body: Annotated[PerturbationCreate | None, Body()] = None,
 ) -> PerturbationPublic:
-    """Open a session with its limits (force, energy budget, lifetime); no body = defaults."""
-    limits = (body or PerturbationCreate()).limits
-    request = OpenSession(session=uuid.uuid4().hex, limits=limits)
-    controller_status = await controller.request("session", request.model_dump(mode="json"))
-    expires_in_s = next(
-        (s.expires_in_s for s in controller_status.sessions if s.session == request.session),
-        limits.ttl_s,
-    )
-    return PerturbationPublic(
-        session=request.session,
-        limits=limits,
-        wrench_key=keys.wrench(controller.robot, request.session),
-        expires_in_s=expires_in_s,
-    )
+    """Open a session with its limits (force, torque, energy budget, lifetime); no body =
+    defaults. The reply's `key` is the session's capability: keep it."""
+    body = body or PerturbationCreate()
+    request = OpenSession(limits=body.limits, label=body.label)
+    reply = await controller.reply("session", request.model_dump(mode="json"))
+    controller.accepted("session", reply)
+    grant = reply.grant
+    if grant is None:
+        raise HTTPException(
+            status.HTTP_502_BAD_GATEWAY,
+            f"controller {controller.robot!r} accepted the session but sent no grant",
+        )
+    return PerturbationPublic(**grant.model_dump())
+
+
+@router.get("/{session}", responses={**CONTROLLER_ERRORS, **NOT_FOUND})
+async def read_perturbation(
+    controller: ControllerDep, session: SessionPath, key: SessionKeyHeader
+) -> SessionStatus:
+    """One's own session: work done, budget left, the wrench applied, its state."""
+    _check_session_id(session)
+    found = await _owned_request(controller, InspectSession(session=session, key=key))
+    if found is None:
+        raise HTTPException(
+            status.HTTP_502_BAD_GATEWAY,
+            f"controller {controller.robot!r} sent no status of session {session!r}",
+        )
+    return found
 
 
 @router.delete(
@@ -78,17 +129,12 @@ async def close_perturbation(
     controller: ControllerDep,
     pulses: PulsesDep,
     session: SessionPath,
+    key: SessionKeyHeader,
 ) -> None:
-    """Close a session: its force ramps to zero."""
+    """Close a session: its force stops at once."""
     _check_session_id(session)
+    await _owned_request(controller, CloseSession(session=session, key=key))
     pulses.stop(controller.robot, session)
-    request = CloseSession(session=session)
-    reply = await controller.reply("session", request.model_dump(mode="json"))
-    if not reply.ok and (reply.detail or "").startswith(_NO_SUCH_SESSION):
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND, f"no open session {session!r} on robot {controller.robot!r}"
-        )
-    controller.accepted("session", reply)
 
 
 @router.post(
@@ -102,36 +148,38 @@ async def push(
     gateway: GatewayDep,
     pulses: PulsesDep,
     session: SessionPath,
+    key: SessionKeyHeader,
     body: PulseCreate,
 ) -> PulsePublic:
-    """Hold a force on the robot through an open session for `duration_s` (then it stops).
+    """Hold a wrench on the robot through an open session for `duration_s` (then it stops).
 
-    For clients without Zenoh (the dashboard). The API sends the wrench every 10 ms; a new pulse
-    replaces the one playing. A force above the session's limit is refused here (422); the
-    session's energy budget still applies in the controller.
+    For clients without Zenoh (the dashboard). The API sends the wrench every 10 ms, signed
+    with the session's key; a new pulse replaces the one playing. A force or torque above the
+    session's limits is refused here (422); the session's energy budget still applies in the
+    controller, where it is a hard bound.
     """
     _check_session_id(session)
-    controller_status = await controller.request("status")
-    open_session = next((s for s in controller_status.sessions if s.session == session), None)
-    if open_session is None:
-        raise HTTPException(
-            status.HTTP_404_NOT_FOUND, f"no open session {session!r} on robot {controller.robot!r}"
-        )
-    if open_session.state == "exhausted":
+    found = await _owned_request(controller, InspectSession(session=session, key=key))
+    if found is None:
+        raise _not_found(session, controller.robot)
+    if found.state == "exhausted":
         raise HTTPException(
             status.HTTP_409_CONFLICT,
             f"session {session!r} has spent its energy budget "
-            f"({open_session.limits.energy_budget_J:g} J); open a new one",
+            f"({found.limits.energy_budget_J:g} J); open a new one",
         )
-    force = math.sqrt(sum(component**2 for component in body.force_N))
-    if force > open_session.limits.max_force_N:
-        raise HTTPException(
-            status.HTTP_422_UNPROCESSABLE_CONTENT,
-            f"force_N: norm {force:.1f} N above the session's limit "
-            f"{open_session.limits.max_force_N:g} N",
-        )
+    for name, values, limit, unit in (
+        ("force_N", body.force_N, found.limits.max_force_N, "N"),
+        ("torque_Nm", body.torque_Nm, found.limits.max_torque_Nm, "N m"),
+    ):
+        norm = math.sqrt(sum(component**2 for component in values))
+        if norm > limit:
+            raise HTTPException(
+                status.HTTP_422_UNPROCESSABLE_CONTENT,
+                f"{name}: norm {norm:.3g} {unit} above the session's limit {limit:g} {unit}",
+            )
     pulses.play(
-        gateway, controller.robot, session, (*body.force_N, *body.torque_Nm), body.duration_s
+        gateway, controller.robot, session, key, (*body.force_N, *body.torque_Nm), body.duration_s
     )
     return PulsePublic(
         session=session,

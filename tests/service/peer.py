@@ -1,0 +1,78 @@
+"""The tests' own Zenoh peer of a controller: state frames, events, queries."""
+
+from __future__ import annotations
+
+import json
+import time
+
+import zenoh
+
+from pds.protocol import keys
+from pds.protocol.commands import ControlReply, SessionGrant
+from pds.protocol.state_wire import StateFrame, decode_state
+from pds.protocol.transport import open_session
+from tests.conftest import Credentials, as_role
+
+ROBOT = "arm1"
+
+
+class Peer:
+    """The test's own Zenoh peer: collects state frames and events, sends queries."""
+
+    def __init__(
+        self,
+        endpoint: str,
+        credentials: Credentials,
+        role: str = "operator",
+        full_rate: bool = True,
+    ) -> None:
+        """`full_rate`: every tick's frame, else the 50 Hz stream (cheaper to decode)."""
+        self.session = open_session([], [endpoint], as_role(credentials, role), client=True)
+        self.frames: list[StateFrame] = []
+        self.events: list[dict] = []
+        self._subscribers = [
+            self.session.declare_subscriber(
+                keys.state(ROBOT) if full_rate else keys.state_decimated(ROBOT), self._on_frame
+            ),
+            self.session.declare_subscriber(
+                keys.events(ROBOT), lambda s: self.events.append(json.loads(s.payload.to_bytes()))
+            ),
+        ]
+
+    def _on_frame(self, sample: zenoh.Sample) -> None:
+        self.frames.append(decode_state(sample.payload.to_bytes()))
+
+    def query(self, verb: str, body: dict | None = None) -> ControlReply:
+        payload = json.dumps(body).encode() if body is not None else None
+        return self.query_raw(verb, payload)
+
+    def query_raw(self, verb: str, payload: bytes | None) -> ControlReply:
+        for reply in self.session.get(keys.control(ROBOT, verb), payload=payload, timeout=10.0):
+            return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
+        raise AssertionError(f"no reply to {verb}")
+
+    def open_session(self, **limits: float) -> SessionGrant:
+        reply = self.query("session", {"action": "open", "limits": limits, "label": "test"})
+        assert reply.ok and reply.grant is not None, reply.detail
+        return reply.grant
+
+    def wait_frames(self, count: int, timeout_s: float = 10.0) -> None:
+        deadline = time.monotonic() + timeout_s
+        target = len(self.frames) + count
+        while len(self.frames) < target:
+            assert time.monotonic() < deadline, "state frames stopped arriving"
+            time.sleep(0.01)
+
+    def saw_event(self, kind: str, timeout_s: float = 5.0) -> bool:
+        """Whether an event of `kind` arrives (events travel apart from query replies)."""
+        deadline = time.monotonic() + timeout_s
+        while not any(e["type"] == kind for e in self.events):
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.01)
+        return True
+
+    def close(self) -> None:
+        for subscriber in self._subscribers:
+            subscriber.undeclare()
+        self.session.close()
