@@ -78,8 +78,14 @@ def robot_of(key: str) -> str | None:
 
 
 def session_of(key: str) -> str | None:
-    """The session id in a `pds/<robot>/wrench/<session>` key, or None."""
+    """The session id in a `pds/<robot>/wrench/<session>` key, or None (also for an id no
+    session could have)."""
     parts = key.split("/")
-    if len(parts) == 4 and parts[0] == PREFIX and parts[2] == "wrench":
+    if (
+        len(parts) == 4
+        and parts[0] == PREFIX
+        and parts[2] == "wrench"
+        and SESSION_ID_PATTERN.fullmatch(parts[3])
+    ):
         return parts[3]
     return None

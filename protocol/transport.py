@@ -33,7 +33,7 @@ import json
 import os
 import secrets
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -75,7 +75,7 @@ class ZenohCredentials:
     """
 
     user: str
-    password: str
+    password: str = field(repr=False)  # never in a log line or an error message
     dictionary_file: Path | None = None
 
     @classmethod

@@ -408,7 +408,8 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
     section = (
         f"\n## `pds soak --minutes {report['minutes']:g}`, {report['date']}\n\n"
         f"Machine: {machine['cpu']}, {machine['cores']} cores, {machine['platform']}. The "
-        f"deployment of `pds up` (controller, viz, API; authenticated Zenoh on loopback) under "
+        f"deployment of `pds up` (controller, viz, API; authenticated Zenoh on loopback; the "
+        f"loop on the ordinary scheduler) under "
         f"REST reads at {READS_PER_S:g}/s, a gain change every {CHANGE_INTERVAL_S:g} s, a "
         f"perturbation session with a 1 s pulse every {PUSH_INTERVAL_S:g} s, and a Zenoh "
         f"observer of the 50 Hz stream; {report['seconds_run']:g} s run, memory measured after "

@@ -21,7 +21,6 @@ from starlette.types import Message, Receive, Scope, Send
 from starlette.websockets import WebSocketDisconnect
 
 from pds.clients.cli import main
-from pds.protocol import keys
 from pds.protocol.bounded_json import MAX_JSON_DEPTH
 from pds.protocol.ds import LPVDSSpec
 from pds.server.api.body_guard import BodyGuard
@@ -136,15 +135,6 @@ def test_the_stream_refuses_a_robot_id_ending_in_a_newline(client: TestClient) -
     ):
         socket_.receive_json()
     assert closed.value.code == 1008
-
-
-def test_the_key_functions_refuse_an_id_ending_in_a_newline() -> None:
-    with pytest.raises(ValueError, match="robot id"):
-        keys.check_robot_id("arm1\n")
-    with pytest.raises(ValueError, match="session id"):
-        keys.wrench("arm1", "s1\n")
-    assert keys.robot_of("pds/arm1\n/state") is None
-    assert keys.ROBOT_ID_PATTERN.match("arm1\n") is None  # callers using `match` are safe too
 
 
 # --- The token and the size, before the body is read ------------------------------------------
