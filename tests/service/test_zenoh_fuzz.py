@@ -295,7 +295,7 @@ def test_the_active_task_queryable_answers_whatever_it_is_sent(
     watch = _Watch(peer, controller[1])
 
     @seed(20261217)
-    @settings(_SETTINGS, max_examples=500)
+    @settings(_SETTINGS, max_examples=EXAMPLES)
     @given(_hostile("status"))
     def answers(payload: bytes) -> None:
         replies = list(peer.session.get(keys.active_task(ROBOT), payload=payload, timeout=5.0))
