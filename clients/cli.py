@@ -91,9 +91,11 @@ def _sim(args: argparse.Namespace) -> int:
     print(json.dumps(summary, indent=2))
     if not args.quiet:
         verdict = "passive" if summary["passive"] else "NOT PASSIVE"
+        reasons = "".join(f"; {reason}" for reason in summary["verdict_reasons"])
         print(
-            f"pds sim: {verdict}: max residual {summary['max_passivity_residual_J']:.3g} J "
-            f"(tolerance {summary['passivity_tolerance_J']:.3g} J); wrote {out}/",
+            f"pds sim: {verdict}: the residual rose at most "
+            f"{summary['max_residual_drawup_J']:.3g} J over any interval (tolerance "
+            f"{summary['passivity_tolerance_J']:.3g} J){reasons}; wrote {out}/",
             file=sys.stderr,
         )
     return 0

@@ -209,8 +209,23 @@ class ControllerStatus(_Message):
     sequence: int
     time_s: float
     tank_J: float
-    max_passivity_residual_J: float
+    max_passivity_residual_J: float = Field(
+        description="The largest residual W(t) − W(0) − E_supplied(t) since the start [J]"
+    )
+    max_residual_drawup_J: float = Field(
+        0.0,
+        description="The largest rise of the residual over any interval since the start [J]: "
+        "what the verdict compares with the tolerance",
+    )
     passivity_tolerance_J: float
+    passive: bool = Field(
+        True,
+        description="The verdict: drawup within the tolerance, no tank deficit, the tank in "
+        "[0, s̄] on every tick",
+    )
+    verdict_reasons: list[str] = Field(
+        default_factory=list, description="Why the verdict failed (empty when passive)"
+    )
     rejected_wrenches: int = Field(description="Wrench messages rejected so far")
     rejected_commands: int = Field(
         description="Control requests refused so far (invalid, unauthorised or unaffordable)"

@@ -2,11 +2,11 @@
 
 All little-endian. A frame is a fixed header followed by float64 values.
 
-State frame, version 1 (`pds/<robot>/state`, every tick), n = number of joints:
+State frame, version 2 (`pds/<robot>/state`, every tick), n = number of joints:
 
     offset  type        field
     0       4 bytes     magic b"PDSS"
-    4       uint16      version (1)
+    4       uint16      version (2)
     6       uint16      n
     8       uint8       mode (0 running, 1 holding, 2 fault)
     9       3 bytes     reserved (0)
@@ -21,10 +21,12 @@ State frame, version 1 (`pds/<robot>/state`, every tick), n = number of joints:
             float64[6]  end-effector twist, world axes (vx, vy, vz [m/s], wx, wy, wz [rad/s])
             float64[6]  external wrench at the end effector, world
                         (fx, fy, fz [N], mx, my, mz [N m])
-            float64[8]  energy [J]: tank, kinetic, potential, storage, supplied, dissipated,
-                        residual, tolerance
+            float64[9]  energy [J]: tank, kinetic, potential, storage, supplied, dissipated,
+                        residual, tolerance, drawup (the largest rise of the residual over any
+                        interval so far: the passivity verdict compares it with the tolerance)
 
-Size: 32 + 8·(3n + 27) bytes (416 bytes for n = 7). With numpy:
+Size: 32 + 8·(3n + 28) bytes (424 bytes for n = 7). Version 1 had no drawup (8 energy values).
+With numpy:
 
     header = np.frombuffer(buf, dtype=STATE_HEADER, count=1)[0]
     values = np.frombuffer(buf, dtype="<f8", offset=STATE_HEADER.itemsize)
@@ -58,7 +60,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 STATE_MAGIC = b"PDSS"
-STATE_VERSION = 1
+STATE_VERSION = 2
 STATE_HEADER = np.dtype(
     [
         ("magic", "S4"),
@@ -80,6 +82,7 @@ ENERGY_FIELDS = (
     "dissipated",
     "residual",
     "tolerance",
+    "drawup",
 )
 MODES = ("running", "holding", "fault")
 
@@ -104,7 +107,7 @@ class WireError(ValueError):
 
 def state_size(dof: int) -> int:
     """Bytes of a state frame for `dof` joints."""
-    return STATE_HEADER.itemsize + 8 * (3 * dof + 27)
+    return STATE_HEADER.itemsize + 8 * (3 * dof + 19 + len(ENERGY_FIELDS))
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,19 @@ class JointState(NamedTuple):
     dq: FloatArray
 
 
+class AuditKinematics(NamedTuple):
+    """A backend's own kinematics at logged configurations.
+
+    Attributes:
+        jacobians: [J_p; J_r] at the end-effector point, world axes, shape (k, 6, n).
+        gravity_torques: g(q) = ∂V_g/∂q, the torque that holds the arm against gravity, (k, n)
+            [N m].
+    """
+
+    jacobians: FloatArray
+    gravity_torques: FloatArray
+
+
 class Backend(ABC):
     """A robot the controller can drive one control period at a time.
 
@@ -68,3 +81,15 @@ class Backend(ABC):
     @abstractmethod
     def step(self) -> None:
         """Advance one control period."""
+
+    def audit_kinematics(self, q: FloatArray) -> AuditKinematics | None:
+        """The end-effector Jacobians and the gravity torques at each row of `q` (k, n) [rad],
+        by the backend's own model and without disturbing its state: for audits after a run.
+        None where the backend cannot tell."""
+        return None
+
+    def mechanical_energy(self) -> tuple[float, float] | None:
+        """(kinetic, gravity potential) [J] by the backend's own model, at the current state:
+        what an audit that takes no number from the controller uses. None where the backend
+        cannot tell (hardware)."""
+        return None

@@ -26,7 +26,7 @@ import numpy as np
 
 # Relative on purpose: mypy checks this tree as `sim_backend.*` (it cannot follow the editable
 # install's `pds.*` import hook), while at run time the package is `pds.sim_backend`.
-from pds.sim_backend.backend import Backend, FloatArray, JointState
+from pds.sim_backend.backend import AuditKinematics, Backend, FloatArray, JointState
 from pds.sim_backend.errors import BackendInputError, ModelLoadError, SimulationDivergedError
 
 DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models" / "iiwa14.xml"))
@@ -99,6 +99,7 @@ class MujocoBackend(Backend):
         self._wrench = np.zeros(_WRENCH_SIZE)
         self._wrench_is_zero = True  # most ticks have no external force: skip the Jacobian
         self._tau_ext = np.zeros(self._n)
+        self._m_dq = np.zeros(self._n)
         self._jacp = np.zeros((3, self._n))
         self._jacr = np.zeros((3, self._n))
         mujoco.mj_forward(model, self._data)
@@ -207,6 +208,35 @@ class MujocoBackend(Backend):
     def data(self) -> mujoco.MjData:
         """The underlying `MjData`; position-dependent fields are current after every call."""
         return self._data
+
+    def audit_kinematics(self, q: FloatArray) -> AuditKinematics:
+        """[J_p; J_r] at the end-effector site and g(q) (MuJoCo's bias force at rest) for each
+        row of `q` (k, n) [rad], computed on a scratch `MjData`: the simulation's state is
+        untouched."""
+        model = self._model
+        scratch = mujoco.MjData(model)
+        rows = np.atleast_2d(np.asarray(q, dtype=float))
+        jacobians = np.empty((rows.shape[0], 6, self._n))
+        gravity = np.empty((rows.shape[0], self._n))
+        for k, positions in enumerate(rows):
+            scratch.qpos[:] = positions
+            scratch.qvel[:] = 0.0
+            mujoco.mj_kinematics(model, scratch)
+            mujoco.mj_comPos(model, scratch)
+            mujoco.mj_comVel(model, scratch)
+            mujoco.mj_jacSite(model, scratch, jacobians[k, :3], jacobians[k, 3:], self._site_id)
+            mujoco.mj_rne(model, scratch, 0, gravity[k])
+        return AuditKinematics(jacobians, gravity)
+
+    def mechanical_energy(self) -> tuple[float, float]:
+        """(½ q̇ᵀ M q̇, gravity potential) [J] by MuJoCo's own model (armature included), at the
+        current state: its inertia from its CRBA at the current kinematics, which `reset` and
+        `step` keep current."""
+        model, data = self._model, self._data
+        mujoco.mj_crb(model, data)
+        mujoco.mj_mulM(model, data, self._m_dq, data.qvel)
+        mujoco.mj_energyPos(model, data)
+        return 0.5 * float(data.qvel @ self._m_dq), float(data.energy[0])
 
     def ee_position(self) -> FloatArray:
         """End-effector site position in the world frame [m], shape (3,)."""

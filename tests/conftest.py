@@ -26,6 +26,14 @@ from pds.sim_backend.mujoco_backend import MujocoBackend
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = REPO_ROOT.parent / "shared" / "data" / "public-ds-models"
+HAVE_SHARED_DATA = SHARED_DATA.is_dir() or bool(os.environ.get("CI"))
+"""Whether the tests of the public DS models run: `../shared` is beside this clone, or this is
+CI, where they must run (and fail if the folder is missing)."""
+needs_shared_data = pytest.mark.skipif(
+    not HAVE_SHARED_DATA,
+    reason=f"{SHARED_DATA} is not here: the public DS models come with ../shared beside the "
+    "clone (CI has it)",
+)
 
 Simulate = Callable[..., RunResult]
 

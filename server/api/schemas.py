@@ -181,5 +181,12 @@ class EnergyPublic(BaseModel):
     max_passivity_residual_J: float = Field(
         description="Largest W(t) − W(0) − E_supplied(t) since the controller started [J]"
     )
+    max_residual_drawup_J: float = Field(
+        description="Largest rise of the residual over any interval since the start [J]"
+    )
     passivity_tolerance_J: float
-    passive: bool = Field(description="max_passivity_residual_J ≤ passivity_tolerance_J")
+    passive: bool = Field(
+        description="The controller's verdict: the drawup within the tolerance, no tank "
+        "deficit, the tank in [0, s̄] on every tick"
+    )
+    verdict_reasons: list[str] = Field(description="Why the verdict failed (empty if passive)")

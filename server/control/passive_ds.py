@@ -96,6 +96,7 @@ class PassiveDSController(TaskSpaceController):
         self._value: DSValue | None = None
         self.last_gates = TankGates(1.0, 1.0, 1.0)
         self.last_z = 0.0
+        self.last_damping_force = np.zeros(3)
 
     @property
     def ds(self) -> DynamicalSystem:
@@ -106,6 +107,11 @@ class PassiveDSController(TaskSpaceController):
     def lambdas(self) -> FloatArray:
         """λ_1..λ_N in force now [N·s/m] (a schedule moves them)."""
         return self._lambdas.copy()
+
+    @property
+    def lambda_1(self) -> float:
+        """λ_1 in force now [N·s/m]."""
+        return self._lambda_1
 
     def compute(
         self,
@@ -188,6 +194,7 @@ class PassiveDSController(TaskSpaceController):
             raise RuntimeError("_task_forces called before _prepare")
         velocity = kin.linear_velocity
         damping_force = self._damping.force(value.f, velocity)
+        self.last_damping_force = damping_force
         z = float(velocity @ value.f_r)
         lambda_1 = self._lambda_1
         zero = _ZERO_FORCE

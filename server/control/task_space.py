@@ -87,11 +87,13 @@ class Command(NamedTuple):
         torque: Joint torque to apply, (n,) [N·m], within the limits.
         force: Commanded end-effector force (DS law + safety terms), (3,) [N].
         clipped: Whether a torque or torque-rate limit changed the command.
+        unlimited: The command before the limits, (n,) [N·m].
     """
 
     torque: FloatArray
     force: FloatArray
     clipped: bool
+    unlimited: FloatArray
 
 
 class EnergyState(NamedTuple):
@@ -241,6 +243,21 @@ class TaskSpaceController(ABC):
         """Whether a tank pays for this controller's non-passive terms."""
         return self._tank_params is not None
 
+    @property
+    def routed_posture(self) -> tuple[FloatArray, float] | None:
+        """The posture projection the tank paid for over the last period: its torque as
+        applied (gated), (n,) [N m], and the share β_s/β_R of its work the tank paid; None when
+        no posture spring is routed through the tank."""
+        held = self._held
+        if not self._routes_posture or held is None or len(held.routed_shares) < 2:
+            return None
+        return held.components[ROUTED + 1], held.routed_shares[1]
+
+    @property
+    def tank_capacity_J(self) -> float | None:
+        """s̄ [J], None without a tank."""
+        return None if self._tank_params is None else self._tank_params.capacity_J
+
     def energy_state(self) -> EnergyState:
         """The controller's potentials, tank and running totals at the current tick."""
         return EnergyState(
@@ -341,7 +358,7 @@ class TaskSpaceController(ABC):
         self._previous_q = q.copy()
         self._previous_torque = applied
         force = wrenches[:, :3].sum(axis=0)  # every role's force part
-        return Command(torque=applied, force=force, clipped=clipped)
+        return Command(torque=applied, force=force, clipped=clipped, unlimited=command)
 
     def potential_at(self, kin: RobotKinematics, q: FloatArray, time_s: float) -> float:
         """The controller potential [J] (gravity excluded) this controller would have at (q, kin):

@@ -1,11 +1,21 @@
 """The energy audit: the product's proof of passivity, kept tick by tick.
 
-    W(t) = ½q̇ᵀM(q)q̇ + (controller potential) + s,      residual(t) = W(t) − W(0) − E_supplied(t)
+    W(t) = ½q̇ᵀM(q)q̇ + (controller potential) + s,      r(t) = W(t) − W(0) − E_supplied(t)
 
 where E_supplied is the work done on the robot through its input ports (virtual or physical
-forces), `Σ τ_eᵀΔq`, exact for forces held constant over each period. A passive loop keeps the
-residual ≤ 0 up to numerical error; the tolerance is max(1e-2 J, 0.1 % of (W(0) + the energy that
-entered through the ports)).
+forces), `Σ τ_eᵀΔq`, exact for forces held constant over each period.
+
+Passivity is the dissipation inequality on every interval, W(t₁) − W(t₀) ≤ E_supplied(t₀, t₁),
+that is r(t₁) − r(t₀) ≤ 0 for all t₀ ≤ t₁: energy dissipated early must not hide energy
+generated later. The verdict (`Verdict`) therefore requires, up to the tolerance
+max(1e-2 J, 0.1 % of (W(0) + the energy that entered through the ports)):
+
+- the largest rise of the residual over any interval (its drawup, max over t₀ ≤ t₁ of
+  r(t₁) − r(t₀), kept in O(1) per tick from the running minimum) within the tolerance;
+- no tank deficit: energy the tank owed and could not pay;
+- the tank within [0, s̄] on every tick.
+
+The largest cumulative residual (from t = 0) is reported too; it bounds the drawup from below.
 """
 
 from __future__ import annotations
@@ -31,37 +41,74 @@ class AuditSample(NamedTuple):
     generated_J: float
     tank_deficit_J: float
     residual_J: float
+    drawup_J: float
+    """The largest rise of the residual over any interval up to this tick."""
+
+
+class Verdict(NamedTuple):
+    """Whether a run so far was passive, and if not, why (one sentence per broken rule)."""
+
+    passive: bool
+    reasons: tuple[str, ...]
 
 
 class EnergyAudit:
-    """Accumulates port work and checks the storage against it."""
+    """Accumulates port work and checks the storage against it on every interval.
 
-    def __init__(self) -> None:
+    Args:
+        tank_capacity_J: s̄ of the controller's tank [J], None for a tankless controller (set
+            it again when a switch changes the tank).
+    """
+
+    def __init__(self, tank_capacity_J: float | None = None) -> None:
+        self.tank_capacity_J = tank_capacity_J
         self._initial_storage_J: float | None = None
         self._supplied_J = 0.0
         self._entered_J = 0.0
         self._max_residual_J = float("-inf")
+        self._min_residual_J = float("inf")
+        self._max_drawup_J = 0.0
+        self._tank_min_J = float("inf")
+        self._tank_max_J = float("-inf")
+        self._tank_above_capacity_J = 0.0
+        self._deficit_J = 0.0
 
     def record(self, kinetic_J: float, energy: EnergyState, port_work_J: float) -> AuditSample:
         """Add the last period's port work [J] and audit the current tick."""
         self._supplied_J += port_work_J
         if port_work_J > 0.0:
             self._entered_J += port_work_J
-        storage = kinetic_J + energy.potential_J + energy.tank_J
+        tank = energy.tank_J
+        storage = kinetic_J + energy.potential_J + tank
         if self._initial_storage_J is None:
             self._initial_storage_J = storage
         residual = storage - self._initial_storage_J - self._supplied_J
-        self._max_residual_J = max(self._max_residual_J, residual)
+        if residual > self._max_residual_J:
+            self._max_residual_J = residual
+        if residual < self._min_residual_J:
+            self._min_residual_J = residual
+        drawup = residual - self._min_residual_J
+        if drawup > self._max_drawup_J:
+            self._max_drawup_J = drawup
+        if tank < self._tank_min_J:
+            self._tank_min_J = tank
+        if tank > self._tank_max_J:
+            self._tank_max_J = tank
+        capacity = self.tank_capacity_J
+        if capacity is not None and tank > capacity:
+            self._tank_above_capacity_J = max(self._tank_above_capacity_J, tank - capacity)
+        self._deficit_J = energy.tank_deficit_J
         return AuditSample(
             kinetic_J=kinetic_J,
             potential_J=energy.potential_J,
-            tank_J=energy.tank_J,
+            tank_J=tank,
             storage_J=storage,
             supplied_J=self._supplied_J,
             dissipated_J=energy.dissipated_J,
             generated_J=energy.generated_J,
             tank_deficit_J=energy.tank_deficit_J,
             residual_J=residual,
+            drawup_J=self._max_drawup_J,
         )
 
     @property
@@ -71,8 +118,26 @@ class EnergyAudit:
 
     @property
     def max_residual_J(self) -> float:
-        """The largest residual seen [J]."""
+        """The largest residual from t = 0 seen [J]."""
         return self._max_residual_J
+
+    @property
+    def max_drawup_J(self) -> float:
+        """The largest rise of the residual over any interval so far [J]."""
+        return self._max_drawup_J
+
+    @property
+    def tank_min_J(self) -> float:
+        return self._tank_min_J
+
+    @property
+    def tank_max_J(self) -> float:
+        return self._tank_max_J
+
+    @property
+    def deficit_J(self) -> float:
+        """Energy the tank owed and could not pay, so far [J]."""
+        return self._deficit_J
 
     @property
     def entered_J(self) -> float:
@@ -81,12 +146,30 @@ class EnergyAudit:
 
     @property
     def tolerance_J(self) -> float:
-        """The residual bound a passive run must keep [J] (see TOLERANCE_RULE)."""
+        """The bound on the residual's rise over any interval [J] (see TOLERANCE_RULE)."""
         return max(
             ABSOLUTE_TOLERANCE_J, RELATIVE_TOLERANCE * (self.initial_storage_J + self._entered_J)
         )
 
     @property
+    def verdict(self) -> Verdict:
+        """The dissipation inequality on every interval, no deficit, the tank in [0, s̄]."""
+        reasons = []
+        tolerance = self.tolerance_J
+        if self._max_drawup_J > tolerance:
+            reasons.append(
+                f"the residual rose {self._max_drawup_J:.3g} J over an interval (tolerance "
+                f"{tolerance:.3g} J): energy was generated"
+            )
+        if self._deficit_J > 0.0:
+            reasons.append(f"the tank owed {self._deficit_J:.3g} J it could not pay")
+        if self._tank_min_J < 0.0:
+            reasons.append(f"the tank went below empty ({self._tank_min_J:.3g} J)")
+        if self._tank_above_capacity_J > 0.0:
+            reasons.append(f"the tank went {self._tank_above_capacity_J:.3g} J above its capacity")
+        return Verdict(not reasons, tuple(reasons))
+
+    @property
     def passive(self) -> bool:
-        """Whether every residual so far stayed within the tolerance."""
-        return self._max_residual_J <= self.tolerance_J
+        """Whether the run so far satisfies the verdict."""
+        return self.verdict.passive

@@ -23,8 +23,9 @@ from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
 from pds.server.control.factory import build_controller
 from pds.server.control.inverse_kinematics import HOME_Q_RAD, solve_position
 from pds.server.control.passive_ds import PassiveDSController
-from pds.server.control.robot_model import RobotModel
+from pds.server.control.robot_model import RobotModel, quaternion_wxyz
 from pds.server.runtime.energy_audit import TOLERANCE_RULE, EnergyAudit
+from pds.server.runtime.independent_audit import INDEPENDENT_COLUMNS, audit_independently
 from pds.sim_backend.backend import Backend
 from pds.sim_backend.perturbations import ForceProfile
 
@@ -48,8 +49,10 @@ def run_columns(dof: int) -> tuple[Column, ...]:
         Column("q", "rad", dof, "joint positions"),
         Column("dq", "rad/s", dof, "joint velocities"),
         Column("tau", "N*m", dof, "applied joint torques (after limits)"),
+        Column("tau_command", "N*m", dof, "joint torques the controller asked for, before limits"),
         Column("tau_ext", "N*m", dof, "joint torques of the external force"),
         Column("ee_position", "m", 3, "end-effector position, world"),
+        Column("ee_quaternion_wxyz", "1", 4, "end-effector orientation, world (w, x, y, z)"),
         Column("ee_velocity", "m/s", 3, "end-effector velocity, world"),
         Column("ds_velocity", "m/s", 3, "DS velocity f(x) at the end effector"),
         Column("command_force", "N", 3, "commanded end-effector force, world"),
@@ -70,10 +73,34 @@ def run_columns(dof: int) -> tuple[Column, ...]:
         Column("generated", "J", 1, "cumulative energy generated without a tank to pay it"),
         Column("tank_deficit", "J", 1, "cumulative energy the tank owed but could not pay"),
         Column("residual", "J", 1, "passivity residual W(t) - W(0) - supplied(t)"),
+        Column(
+            "residual_drawup",
+            "J",
+            1,
+            "largest rise of the residual over any interval up to t: max over t0 <= t1 <= t of "
+            "residual(t1) - residual(t0)",
+        ),
         Column("alpha", "1", 1, "tank fill gate alpha"),
         Column("beta_s", "1", 1, "tank gate beta_s"),
         Column("beta_r", "1", 1, "non-conservative gate beta_R"),
         Column("z", "m^2/s^2", 1, "z = dx^T f_R"),
+        Column("lambda_1", "N*s/m", 1, "lambda_1 in force (NaN for the baseline)"),
+        Column(
+            "damping_force",
+            "N",
+            3,
+            "the DS damping force -D(f) dx of the tick, world (NaN for the baseline)",
+        ),
+        Column(
+            "posture_routed_torque",
+            "N*m",
+            dof,
+            "the posture spring's nullspace projection as applied, paid from the tank (0 without)",
+        ),
+        Column("posture_share", "1", 1, "the share beta_s/beta_R of its work the tank paid"),
+        Column("sim_kinetic", "J", 1, "kinetic energy by the simulator's own model"),
+        Column("sim_potential", "J", 1, "gravity potential by the simulator's own model"),
+        *(Column(name, "J", 1, description) for name, description in INDEPENDENT_COLUMNS),
     )
 
 
@@ -143,8 +170,9 @@ _TICK_COLUMNS = (
     "generated",
     "tank_deficit",
     "residual",
+    "residual_drawup",
 )
-_GATE_COLUMNS = ("alpha", "beta_s", "beta_r", "z")
+_GATE_COLUMNS = ("alpha", "beta_s", "beta_r", "z", "lambda_1", "damping_force")
 
 
 class TickTimings(NamedTuple):
@@ -228,7 +256,7 @@ def run_lockstep(
     forces = ForceProfile(perturbation)
     q0 = start_configuration(robot, task.start)
     backend.reset(q0)
-    audit = EnergyAudit()
+    audit = EnergyAudit(controller.tank_capacity_J)
     log = RunLog.allocate(robot.dof, ticks, leading=_TICK_COLUMNS + _GATE_COLUMNS)
     columns = log.data
     tick_rows = log.block(_TICK_COLUMNS)
@@ -283,7 +311,25 @@ def run_lockstep(
         )
         if passive is not None:
             gates = passive.last_gates
-            gate_rows[k] = (gates.alpha, gates.beta_s, gates.beta_r, passive.last_z)
+            gate_rows[k, :5] = (
+                gates.alpha,
+                gates.beta_s,
+                gates.beta_r,
+                passive.last_z,
+                passive.lambda_1,
+            )
+            gate_rows[k, 5:] = passive.last_damping_force
+        energies = backend.mechanical_energy()
+        if energies is not None:
+            columns["sim_kinetic"][k], columns["sim_potential"][k] = energies
+        columns["ee_quaternion_wxyz"][k] = quaternion_wxyz(kin.rotation)
+        columns["tau_command"][k] = command.unlimited
+        routed = controller.routed_posture
+        if routed is not None:
+            columns["posture_routed_torque"][k], columns["posture_share"][k] = routed
+        else:
+            columns["posture_routed_torque"][k] = 0.0
+            columns["posture_share"][k] = 1.0
         if baseline is not None and baseline.reference is not None:
             columns["reference_position"][k] = baseline.reference
         clipped_ticks += command.clipped
@@ -312,6 +358,13 @@ def run_lockstep(
     x0 = columns["ee_position"][0]
     nominal = integrate_curve(ds, x0, seconds, dt=0.01)
     final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
+    independent_columns, independent, independent_verdict = audit_independently(
+        task, columns, audit.tolerance_J, backend.audit_kinematics(columns["q"])
+    )
+    for name, values in independent_columns.items():
+        columns[name][:] = values
+    ledger = audit.verdict
+    reasons = ledger.reasons + independent_verdict.reasons
     summary: dict[str, Any] = {
         "task": task.name,
         "controller": task.controller.type,
@@ -321,9 +374,13 @@ def run_lockstep(
         "wall_time_s": wall_time,
         "realtime_factor": ticks * period / max(wall_time, 1e-9),
         "max_passivity_residual_J": audit.max_residual_J,
+        "max_residual_drawup_J": audit.max_drawup_J,
         "passivity_tolerance_J": audit.tolerance_J,
         "passivity_tolerance_rule": TOLERANCE_RULE,
-        "passive": audit.passive,
+        "passive": not reasons,
+        "verdict_reasons": list(reasons),
+        "ledger_passive": ledger.passive,
+        "independent_passive": independent_verdict.passive,
         "initial_storage_J": audit.initial_storage_J,
         "energy_supplied_J": float(columns["supplied"][-1]),
         "energy_entered_J": audit.entered_J,
@@ -332,11 +389,13 @@ def run_lockstep(
         "tank_deficit_J": float(columns["tank_deficit"][-1]),
         "tank_min_J": float(np.min(columns["tank"])),
         "tank_max_J": float(np.max(columns["tank"])),
+        "tank_capacity_J": controller.tank_capacity_J,
         "final_position_error_m": final_error,
         "attractor_m": [float(v) for v in ds.attractor],
         "final_speed_m_per_s": float(np.linalg.norm(columns["ee_velocity"][-1])),
         "perturbation_end_s": forces.end_time_s,
         "torque_limited_ticks": clipped_ticks,
+        **independent,
     }
     timings = TickTimings(controller_ns, step_ns, tick_ns) if measure else None
     return RunResult(log=log, summary=summary, nominal_curve=nominal, timings=timings)

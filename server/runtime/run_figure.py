@@ -23,8 +23,9 @@ def draw_run_figure(result: RunResult, path: Path, title: str) -> None:
 
     fig, axes = plt.subplots(2, 2, figsize=(12, 8.5), constrained_layout=True)
     fig.suptitle(
-        f"{title} — {summary['controller']}: max residual "
-        f"{summary['max_passivity_residual_J']:.2e} J (tolerance "
+        f"{title} — {summary['controller']}: "
+        f"{'passive' if summary['passive'] else 'NOT PASSIVE'}, residual's largest rise "
+        f"{summary['max_residual_drawup_J']:.2e} J (tolerance "
         f"{summary['passivity_tolerance_J']:.2e} J), final error "
         f"{1000 * float(summary['final_position_error_m']):.1f} mm"
     )

@@ -38,7 +38,6 @@ from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
-import pinocchio as pin
 import zenoh
 from pydantic import TypeAdapter, ValidationError
 
@@ -64,7 +63,12 @@ from pds.protocol.state_wire import WRENCH_SIZE, StateEncoder
 from pds.protocol.task import PassiveDSControllerSpec, TaskSpec, parse_task
 from pds.server.control.factory import build_controller
 from pds.server.control.passive_ds import PassiveDSController
-from pds.server.control.robot_model import FloatArray, RobotKinematics, RobotModel
+from pds.server.control.robot_model import (
+    FloatArray,
+    RobotKinematics,
+    RobotModel,
+    quaternion_wxyz,
+)
 from pds.server.control.task_space import EnergyState, TaskSpaceController
 from pds.server.runtime.energy_audit import EnergyAudit
 from pds.server.runtime.lockstep import start_configuration
@@ -202,7 +206,7 @@ class ControllerNode:
         self._controller = build_controller(task, robot.tau_max, self._period)
         self._active_task_reply = _active_task_reply(robot_id, task)
         backend.reset(start_configuration(robot, task.start))
-        self._audit = EnergyAudit()
+        self._audit = EnergyAudit(self._controller.tank_capacity_J)
         self._sessions = SessionTable(robot_id)
         self._encoder = StateEncoder(robot.dof)
         self._mode: Literal["running", "holding", "fault"] = "running"
@@ -413,7 +417,7 @@ class ControllerNode:
                 dq,
                 torque,
                 kin.position,
-                _quaternion_wxyz(kin.rotation),
+                quaternion_wxyz(kin.rotation),
                 kin.twist,
                 wrench,
                 (
@@ -425,6 +429,7 @@ class ControllerNode:
                     sample.dissipated_J,
                     sample.residual_J,
                     self._audit.tolerance_J,
+                    sample.drawup_J,
                 ),
             ),
         )
@@ -689,6 +694,7 @@ class ControllerNode:
             else:
                 change.controller.take_over_from(self._controller)
             self._controller = change.controller
+            self._audit.tank_capacity_J = change.controller.tank_capacity_J
             self._task = change.task
             self._active_task_reply = change.task_reply
             self._pending = None
@@ -742,6 +748,7 @@ class ControllerNode:
     def status(self) -> ControllerStatus:
         """The controller's status now (the tick's thread only)."""
         energy = self._hold_energy or self._controller.energy_state()
+        verdict = self._audit.verdict
         return ControllerStatus(
             robot=self._robot_id,
             mode=self._mode,
@@ -750,7 +757,10 @@ class ControllerNode:
             time_s=self._time_s,
             tank_J=energy.tank_J,
             max_passivity_residual_J=max(self._audit.max_residual_J, 0.0),
+            max_residual_drawup_J=self._audit.max_drawup_J,
             passivity_tolerance_J=self._audit.tolerance_J,
+            passive=verdict.passive,
+            verdict_reasons=list(verdict.reasons),
             rejected_wrenches=self._sessions.rejected_total,
             rejected_commands=self._refused_commands,
             rejects=dict(self._rejects),
@@ -780,12 +790,3 @@ def _log_failure(what: str) -> None:
 
 def _active_task_reply(robot_id: str, task: TaskSpec) -> bytes:
     return ActiveTask(robot=robot_id, task=task).model_dump_json().encode()
-
-
-def _quaternion_wxyz(rotation: FloatArray) -> tuple[float, float, float, float]:
-    """(w, x, y, z) of a rotation matrix."""
-    # Column-major on purpose: eigenpy 3.13 (pinocchio 4.1) converts a C-ordered 3×3 array for
-    # Quaternion's matrix constructor into a heap copy it never frees, 72 bytes a call: 4.6 MB
-    # a minute at 1 kHz (found with memray). An F-ordered array is mapped without a copy.
-    quaternion = pin.Quaternion(np.asfortranarray(rotation))
-    return (quaternion.w, quaternion.x, quaternion.y, quaternion.z)

@@ -28,7 +28,7 @@ from pds.server.api.deps import get_gateway
 from pds.server.api.settings import Settings
 from tests.api.conftest import MakeApp, Serve
 from tests.api.fakes import AUTH, TASK, TOKEN, FakeGateway
-from tests.conftest import SHARED_DATA
+from tests.conftest import SHARED_DATA, needs_shared_data
 
 JSON = {**AUTH, "Content-Type": "application/json"}
 NO_TOKEN = "missing bearer token: send 'Authorization: Bearer <token>'"
@@ -262,6 +262,7 @@ def test_the_guard_refuses_a_token_as_require_token_does_without_receiving(
     assert json.loads(sent[1]["body"]) == {"detail": detail}
 
 
+@needs_shared_data
 def test_the_default_limit_holds_the_largest_public_ds_models_with_a_wide_margin(
     client: TestClient,
 ) -> None:

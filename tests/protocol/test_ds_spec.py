@@ -27,8 +27,9 @@ from pds.protocol.ds import (
     load_ds_spec,
 )
 from pds.protocol.errors import SpecError
+from tests.conftest import SHARED_DATA, needs_shared_data
 
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "public-ds-models"
+DATA = SHARED_DATA
 LPV_FILES = [DATA / "lpvDS" / "CShape-top-pqlf.yml", DATA / "lpvDS" / "sink-pqlf.yml"]
 SEDS_FILE = DATA / "seDS" / "Curve_go_left.yml"
 
@@ -211,6 +212,7 @@ def test_lpv_spec_rejects_nan_covariance() -> None:
 # Public lpvDS files.
 
 
+@needs_shared_data
 @pytest.mark.parametrize("path", LPV_FILES, ids=lambda p: p.stem)
 def test_public_lpvds_files_load(path: Path) -> None:
     raw = yaml.safe_load(path.read_text())
@@ -220,6 +222,7 @@ def test_public_lpvds_files_load(path: Path) -> None:
     assert spec.attractor == raw["attractor"]
 
 
+@needs_shared_data
 @pytest.mark.parametrize("path", LPV_FILES, ids=lambda p: p.stem)
 def test_lpvds_means_are_stored_per_component(path: Path) -> None:
     """Mu[k·M:(k+1)·M] is mean k: those means lie near the demonstrations; a per-dimension
@@ -330,6 +333,7 @@ def test_lpvds_file_with_unstable_component_names_file_and_field(tmp_path: Path)
 # SEDS: the file convention and validation.
 
 
+@needs_shared_data
 def test_seds_file_loads_in_the_attractor_frame() -> None:
     spec = SEDSSpec.from_seds_file(SEDS_FILE)
     assert spec.n_components == 3 and spec.dim == 3
@@ -340,6 +344,7 @@ def test_seds_file_loads_in_the_attractor_frame() -> None:
     np.testing.assert_array_equal(sigma[:, 3:, :3], raw[:, :3, 3:].transpose(0, 2, 1))
 
 
+@needs_shared_data
 def test_seds_file_convention_is_per_component_and_row_major() -> None:
     """Evidence: with Mu[k·dim:(k+1)·dim] = [μ_x; μ_ẋ] and Σ_ẋx = Sigma_k[:3, 3:]ᵀ (row-major
     block, rows 3..5 stored as zeros) every component satisfies SEDS's b_k = μ_ẋ − A_k μ_x = 0
@@ -360,6 +365,7 @@ def test_seds_file_convention_is_per_component_and_row_major() -> None:
             assert min(residuals) > 10.0
 
 
+@needs_shared_data
 def test_seds_file_scales_multiply_mu_and_sigma() -> None:
     base = SEDSSpec.from_seds_file(SEDS_FILE)
     scaled = SEDSSpec.from_seds_file(SEDS_FILE, mu_scale=0.01, sigma_scale=1e-4)
@@ -367,6 +373,7 @@ def test_seds_file_scales_multiply_mu_and_sigma() -> None:
     np.testing.assert_allclose(np.asarray(scaled.covariances), 1e-4 * np.asarray(base.covariances))
 
 
+@needs_shared_data
 def test_seds_file_rejects_a_moving_target(tmp_path: Path) -> None:
     raw = yaml.safe_load(SEDS_FILE.read_text())
     raw["attractor"] = [-0.6, -0.3, 0.15, 0.1, 0.0, 0.0]
@@ -383,6 +390,7 @@ def _seds_data(**overrides: Any) -> dict[str, Any]:
     return data
 
 
+@needs_shared_data
 def test_seds_spec_rejects_non_pd_position_block() -> None:
     data = _seds_data()
     data["covariances"][2][0][0] = -1.0
@@ -393,6 +401,7 @@ def test_seds_spec_rejects_non_pd_position_block() -> None:
     )
 
 
+@needs_shared_data
 def test_seds_spec_rejects_an_offset_equilibrium() -> None:
     data = _seds_data()
     data["means"][1][3] += 1.0
@@ -401,6 +410,7 @@ def test_seds_spec_rejects_an_offset_equilibrium() -> None:
     assert "got b_k = [1, " in text
 
 
+@needs_shared_data
 def test_seds_spec_rejects_asymmetric_cross_blocks() -> None:
     data = _seds_data()
     data["covariances"][0][3][0] += 1.0
@@ -409,6 +419,7 @@ def test_seds_spec_rejects_asymmetric_cross_blocks() -> None:
     )
 
 
+@needs_shared_data
 def test_seds_spec_rejects_unstable_component() -> None:
     data = _seds_data()
     for row in range(3):
@@ -423,6 +434,7 @@ def test_seds_spec_rejects_unstable_component() -> None:
     )
 
 
+@needs_shared_data
 def test_seds_spec_requires_2m_columns() -> None:
     data = _seds_data(attractor=[0.0, 0.0])
     assert _error_text(data).startswith("means: expected a 3×4 matrix (3 rows of 4 numbers)")
@@ -521,6 +533,7 @@ def test_obstacle_dimension_must_match_the_base() -> None:
 # Round trips and loading.
 
 
+@needs_shared_data
 def test_every_spec_round_trips_through_json() -> None:
     specs = [
         load_ds_spec(_linear(potential={"type": "quadratic", "P": I3})),
@@ -562,6 +575,7 @@ def test_load_ds_spec_file_errors_start_with_the_path(tmp_path: Path) -> None:
         load_ds_spec(broken)
 
 
+@needs_shared_data
 @pytest.mark.parametrize("scale", [0.0, -1.0, float("nan")])
 def test_seds_file_scale_overrides_must_be_positive(scale: float) -> None:
     with pytest.raises(DSFileError, match="Mu_scale: expected a positive finite number"):

@@ -32,7 +32,7 @@ def _frame(dof: int = 7) -> bytes:
         np.array([1.0, 0.0, 0.0, 0.0]),
         rng.normal(size=6),
         rng.normal(size=6),
-        np.arange(8.0),
+        np.arange(9.0),
     )
     return StateEncoder(dof).encode(42, 0.042, 1, 3, blocks)
 
@@ -46,7 +46,8 @@ def test_state_frame_round_trips() -> None:
         3,
     )
     assert frame.q.shape == (7,) and frame.energy["tolerance"] == 7.0
-    assert len(_frame()) == state_size(7) == 416
+    assert frame.energy["drawup"] == 8.0
+    assert len(_frame()) == state_size(7) == 424
 
 
 def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
@@ -55,11 +56,11 @@ def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
     magic, version, dof, mode, rejected, sequence, time_s = struct.unpack_from(
         "<4sHHB3xIQd", buffer
     )
-    assert (magic, version, dof, mode, rejected, sequence) == (b"PDSS", 1, 7, 1, 3, 42)
+    assert (magic, version, dof, mode, rejected, sequence) == (b"PDSS", 2, 7, 1, 3, 42)
     assert time_s == 0.042
     values = np.frombuffer(buffer, dtype="<f8", offset=32)
-    assert values.size == 3 * 7 + 27 and STATE_HEADER.itemsize == 32
-    assert values[-8:].tolist() == list(range(8))
+    assert values.size == 3 * 7 + 28 and STATE_HEADER.itemsize == 32
+    assert values[-9:].tolist() == list(range(9))
 
 
 @pytest.mark.parametrize(

@@ -26,8 +26,9 @@ from pds.server.control.ds_lpv import LPVDS, GaussianGate
 from pds.server.control.ds_modulated import EllipsoidObstacles, LocalRotation, ModulatedDS
 from pds.server.control.ds_seds import SEDS
 from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
+from tests.conftest import HAVE_SHARED_DATA, SHARED_DATA, needs_shared_data
 
-DATA = Path(__file__).resolve().parents[2] / ".." / "shared" / "data" / "public-ds-models"
+DATA = SHARED_DATA
 CSHAPE = DATA / "lpvDS" / "CShape-top-pqlf.yml"
 SINK = DATA / "lpvDS" / "sink-pqlf.yml"
 SEDS_FILE = DATA / "seDS" / "Curve_go_left.yml"
@@ -85,7 +86,8 @@ def _modulated_spec() -> ModulatedDSSpec:
 
 
 def _all_ds() -> dict[str, QuadraticSplitDS]:
-    return {
+    """Every DS family; the public models only where ../shared is (needs_shared_data)."""
+    models = {
         "linear_auto": build_ds(LinearDSSpec(A=ROTATING_A, attractor=[0.4, -0.1, 0.3])),
         "linear_quadratic": build_ds(
             LinearDSSpec(
@@ -99,11 +101,15 @@ def _all_ds() -> dict[str, QuadraticSplitDS]:
         "linear_none": build_ds(
             LinearDSSpec(A=ROTATING_A, attractor=[0.4, -0.1, 0.3], potential=NoPotentialSpec())
         ),
-        "lpv_cshape": build_ds(LPVDSSpec.from_lpvds_file(CSHAPE)),
-        "lpv_sink": build_ds(LPVDSSpec.from_lpvds_file(SINK)),
-        "seds": build_ds(SEDSSpec.from_seds_file(SEDS_FILE)),
         "modulated": build_ds(_modulated_spec()),
     }
+    if HAVE_SHARED_DATA:
+        models |= {
+            "lpv_cshape": build_ds(LPVDSSpec.from_lpvds_file(CSHAPE)),
+            "lpv_sink": build_ds(LPVDSSpec.from_lpvds_file(SINK)),
+            "seds": build_ds(SEDSSpec.from_seds_file(SEDS_FILE)),
+        }
+    return models
 
 
 ALL_DS = _all_ds()
@@ -209,6 +215,7 @@ def test_random_hurwitz_with_negative_definite_symmetric_part_gets_its_potential
 # LPV-DS: the public models and the gate.
 
 
+@needs_shared_data
 @pytest.mark.parametrize("path", [CSHAPE, SINK], ids=lambda p: p.stem)
 def test_public_lpv_flows_follow_the_demonstrations_to_the_attractor(path: Path) -> None:
     """From every recorded start x0, the column-major model reaches x* within 1 cm in ≤ 10 s
@@ -229,6 +236,7 @@ def test_public_lpv_flows_follow_the_demonstrations_to_the_attractor(path: Path)
     assert worst[0] <= 25.0
 
 
+@needs_shared_data
 @pytest.mark.parametrize("path", [CSHAPE, SINK], ids=lambda p: p.stem)
 def test_row_major_reading_of_public_lpv_files_leaves_the_demonstrations(path: Path) -> None:
     """Transposing every A_k keeps each eigenvalue (and a common P-QLF, with P⁻¹), so the layout
@@ -264,6 +272,7 @@ def _reference_gamma(spec: LPVDSSpec, x: FloatArray) -> FloatArray:
     return w / w.sum()
 
 
+@needs_shared_data
 def test_lpv_gate_matches_direct_gaussian_posteriors() -> None:
     spec = LPVDSSpec.from_lpvds_file(CSHAPE)
     ds = build_ds(spec)
@@ -276,6 +285,7 @@ def test_lpv_gate_matches_direct_gaussian_posteriors() -> None:
         np.testing.assert_allclose(ds.velocity(x), a_bar @ (x - ds.attractor), rtol=1e-8)
 
 
+@needs_shared_data
 def test_lpv_gate_never_underflows_far_from_the_data() -> None:
     ds = ALL_DS["lpv_cshape"]
     assert isinstance(ds, LPVDS)
@@ -324,6 +334,7 @@ def _gmr_reference(spec: SEDSSpec, x: FloatArray) -> FloatArray:
     return (h / h.sum()) @ np.asarray(parts)
 
 
+@needs_shared_data
 def test_seds_matches_textbook_gmr() -> None:
     spec = SEDSSpec.from_seds_file(SEDS_FILE)
     ds = build_ds(spec)
@@ -332,6 +343,7 @@ def test_seds_matches_textbook_gmr() -> None:
         np.testing.assert_allclose(ds.velocity(x), _gmr_reference(spec, x), atol=5e-5)
 
 
+@needs_shared_data
 def test_seds_integral_curves_converge_monotonically() -> None:
     """SEDS's A_k + A_kᵀ ≺ 0 makes ‖x − x*‖ a Lyapunov function."""
     ds = ALL_DS["seds"]
@@ -344,6 +356,7 @@ def test_seds_integral_curves_converge_monotonically() -> None:
         assert np.all(np.diff(np.linalg.norm(np.asarray(path) - target, axis=1)) < 0.0)
 
 
+@needs_shared_data
 def test_seds_distance_to_attractor_decreases_along_the_flow() -> None:
     ds = ALL_DS["seds"]
     rng = np.random.default_rng(6)
@@ -352,6 +365,7 @@ def test_seds_distance_to_attractor_decreases_along_the_flow() -> None:
         assert e @ ds.velocity(x) < 0.0
 
 
+@needs_shared_data
 def test_seds_scaled_file_is_a_spatially_scaled_field() -> None:
     """Mu·s, Σ·s² gives f_s(x* + e) = s f(x* + e/s): the scales only change the model's units."""
     base = build_ds(SEDSSpec.from_seds_file(SEDS_FILE))
@@ -366,6 +380,7 @@ def test_seds_scaled_file_is_a_spatially_scaled_field() -> None:
         )
 
 
+@needs_shared_data
 def test_seds_rejects_an_offset_equilibrium() -> None:
     spec = SEDSSpec.from_seds_file(SEDS_FILE)
     means = np.asarray(spec.means)

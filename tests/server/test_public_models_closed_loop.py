@@ -12,12 +12,13 @@ import pytest
 import yaml
 
 from pds.protocol.ds import LPVDSSpec, SEDSSpec
-from tests.conftest import SHARED_DATA, Simulate
+from tests.conftest import SHARED_DATA, Simulate, needs_shared_data
 
 TURN_TO_FRONT = {"quaternion_wxyz": [0.0, 0.0, 0.0, 1.0]}  # 180° about z
 MIRROR_XY = np.array([-1.0, -1.0, 1.0])
 
 
+@needs_shared_data
 @pytest.mark.parametrize(("name", "start_index"), [("CShape-top-pqlf", 0), ("sink-pqlf", 3)])
 def test_published_lpv_ds_reaches_its_attractor_passively(
     simulate: Simulate, name: str, start_index: int
@@ -40,6 +41,7 @@ def test_published_lpv_ds_reaches_its_attractor_passively(
     np.testing.assert_allclose(result.log.data["ee_position"][-1], attractor, atol=5e-3)
 
 
+@needs_shared_data
 def test_published_seds_model_runs_passively(simulate: Simulate) -> None:
     spec = SEDSSpec.from_seds_file(SHARED_DATA / "seDS" / "Curve_go_left.yml")
     attractor = MIRROR_XY * np.asarray(spec.attractor)

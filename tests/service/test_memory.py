@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pds.server.service.controller_node import _quaternion_wxyz
+from pds.server.control.robot_model import quaternion_wxyz
 
 
 def _rss_mb() -> float:
@@ -23,10 +23,10 @@ def _rss_mb() -> float:
 
 def test_the_state_frames_quaternion_leaks_nothing() -> None:
     rotation = np.ascontiguousarray(np.eye(3))  # as RobotModel.compute returns it
-    assert _quaternion_wxyz(rotation) == (1.0, 0.0, 0.0, 0.0)
+    assert quaternion_wxyz(rotation) == (1.0, 0.0, 0.0, 0.0)
     for _ in range(10_000):  # warm up allocator pools
-        _quaternion_wxyz(rotation)
+        quaternion_wxyz(rotation)
     before = _rss_mb()
     for _ in range(200_000):
-        _quaternion_wxyz(rotation)
+        quaternion_wxyz(rotation)
     assert _rss_mb() - before < 4.0

@@ -272,10 +272,11 @@ function onState(message) {
   $("task-name").textContent = message.task || "–";
   $("time").textContent = `${message.time_s.toFixed(2)} s (tick ${message.sequence})`;
   $("tank-value").textContent = `${formatNumber(energy.tank_J)} J`;
-  const passive = energy.residual_J <= energy.tolerance_J;
+  // The verdict is on every interval: the residual's largest rise (drawup), not its value.
+  const passive = energy.drawup_J <= energy.tolerance_J;
   $("residual-value").textContent =
-    `${formatNumber(energy.residual_J)} J (tolerance ${formatNumber(energy.tolerance_J)} J, ` +
-    `${passive ? "passive" : "NOT passive"})`;
+    `${formatNumber(energy.residual_J)} J, largest rise ${formatNumber(energy.drawup_J)} J ` +
+    `(tolerance ${formatNumber(energy.tolerance_J)} J, ${passive ? "passive" : "NOT passive"})`;
   $("force-value").textContent = `${formatNumber(message.external_force_N)} N`;
   $("distance-value").textContent =
     message.distance_to_attractor_m === null ? "–" : `${formatNumber(message.distance_to_attractor_m)} m`;

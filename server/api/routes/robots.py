@@ -87,8 +87,9 @@ async def read_state(controller: ControllerDep) -> StatePublic:
 
 @router.get("/{robot}/energy", responses={**NOT_FOUND, **CONTROLLER_ERRORS})
 async def read_energy(controller: ControllerDep) -> EnergyPublic:
-    """The energy audit: the newest frame's energies, and the worst passivity residual so far
-    (from the controller's status)."""
+    """The energy audit: the newest frame's energies, and the controller's verdict so far: the
+    largest rise of the residual over any interval against the tolerance, the tank's bounds
+    and its deficit."""
     received = controller.latest_frame()
     controller_status = await controller.request("status")
     frame = received.frame
@@ -98,7 +99,8 @@ async def read_energy(controller: ControllerDep) -> EnergyPublic:
         time_s=frame.time_s,
         energy=frame.energy,
         max_passivity_residual_J=controller_status.max_passivity_residual_J,
+        max_residual_drawup_J=controller_status.max_residual_drawup_J,
         passivity_tolerance_J=controller_status.passivity_tolerance_J,
-        passive=controller_status.max_passivity_residual_J
-        <= controller_status.passivity_tolerance_J,
+        passive=controller_status.passive,
+        verdict_reasons=controller_status.verdict_reasons,
     )
