@@ -34,7 +34,6 @@ class BaselineImpedanceController(TaskSpaceController):
         self._ds = ds
         self._stiffness = spec.stiffness_N_per_m
         self._damping = spec.damping_Ns_per_m
-        self._period_s = period_s
         self._reference: FloatArray | None = None
         self._reference_velocity = np.zeros(3)
         self._reference_time_s: float | None = None
@@ -48,6 +47,9 @@ class BaselineImpedanceController(TaskSpaceController):
     def reference(self) -> FloatArray | None:
         """The current reference x_d [m] (None before the first tick)."""
         return None if self._reference is None else self._reference.copy()
+
+    def _before_settle(self, kin: RobotKinematics, time_s: float) -> None:
+        """Nothing: the reference moves in `_prepare`."""
 
     def _prepare(self, kin: RobotKinematics, time_s: float) -> float:
         if self._reference is None or self._reference_time_s is None:

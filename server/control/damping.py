@@ -60,6 +60,12 @@ class DampingMatrix:
         """λ_1..λ_N [N·s/m] (a copy)."""
         return self._lambdas.copy()
 
+    def carry_basis(self, other: DampingMatrix) -> None:
+        """Continue from `other`'s carried basis (a new controller for the same DS: D does not
+        jump when the orthogonal eigenvalues differ)."""
+        if other._basis.shape == self._basis.shape:
+            self._basis = other._basis.copy()
+
     def matrix(self, f: FloatArray) -> FloatArray:
         """D for the desired velocity f [m/s]; (N, N) [N·s/m]."""
         speed = float(np.sqrt(f @ f))

@@ -12,6 +12,9 @@ The controller splits its torque into components of known energetic role:
 * tank-routed: non-conservative terms (β_R λ_1 f_R, the posture projection), debited from the
   tank by the share β_s/β_R of their work, as in the paper's eq. 7;
 * dissipative: other damping, whose work only leaves the system;
+  a damping torque held over a period can still do positive work (the velocity turns within the
+  period): that work is generated, and is paid from the tank like the springs' (or reported as
+  generated without one), never booked as negative dissipation;
 * active: terms with no passivity guarantee (the baseline's feed-forward, a bypassed tank);
 * clipping: the difference the torque and torque-rate limits made to the command.
 
@@ -80,9 +83,11 @@ def settle_period(
     """Account one period: held torques, Δq = q_next − q [rad] and the potential at q_next [J]."""
     works = (held.components @ displacement).tolist()
     spring_generation = works[CONSERVATIVE] + potential_after_J - held.potential_J
-    damping_dissipation = -works[TANK_DAMPING]
-    other_dissipation = -works[DISSIPATIVE]
-    active_work = works[ACTIVE]
+    damping_dissipation = max(-works[TANK_DAMPING], 0.0)
+    other_dissipation = max(-works[DISSIPATIVE], 0.0)
+    # Positive work of a held damping torque: generated, not dissipated.
+    damping_generation = max(works[TANK_DAMPING], 0.0) + max(works[DISSIPATIVE], 0.0)
+    active_work = works[ACTIVE] + damping_generation
     if held.clipping is not None:
         active_work += float(held.clipping @ displacement)
     routed_work = works[ROUTED:]

@@ -24,10 +24,12 @@ from pds.server.control.damping import DampingMatrix
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
 from pds.server.control.robot_model import RobotKinematics
 from pds.server.control.tank import TankGates, TankParameters, flow_gates
-from pds.server.control.task_space import Command, TaskForces, TaskSpaceController
+from pds.server.control.task_space import TaskForces, TaskSpaceController
 
 # Least tank energy a gain schedule leaves untouched [J].
 _SCHEDULE_RESERVE_J = 1e-3
+# Share of the tank's level a rise of λ_1 may spend per tick when the tank is below its band.
+_CLIMB_SHARE = 1e-3
 
 
 class _Schedule:
@@ -91,6 +93,7 @@ class PassiveDSController(TaskSpaceController):
         self._lambdas = spec.lambdas(ds.dim)
         self._lambda_1 = float(self._lambdas[0])
         self._damping = DampingMatrix(self._lambdas, spec.flow_speed_epsilon_m_per_s)
+        self._schedule_spec = spec.schedule
         self._schedule = _Schedule(spec.schedule, ds.dim) if spec.schedule is not None else None
         self._activated_s: float | None = None
         self._value: DSValue | None = None
@@ -113,19 +116,20 @@ class PassiveDSController(TaskSpaceController):
         """λ_1 in force now [N·s/m]."""
         return self._lambda_1
 
-    def compute(
-        self,
-        kin: RobotKinematics,
-        q: FloatArray,
-        dq: FloatArray,
-        gravity_potential_J: float,
-        time_s: float,
-    ) -> Command:
+    def _before_settle(self, kin: RobotKinematics, time_s: float) -> None:
         if self._activated_s is None:
             self._activated_s = time_s
         if self._schedule is not None:
             self._follow_schedule(kin.position, time_s)
-        return super().compute(kin, q, dq, gravity_potential_J, time_s)
+
+    def continue_motion_of(self, previous: TaskSpaceController) -> None:
+        """The spring targets, and for the same DS the damping basis and, if the schedule is
+        unchanged, its clock: a gain change or a resume does not restart the motion."""
+        super().continue_motion_of(previous)
+        if isinstance(previous, PassiveDSController):
+            self._damping.carry_basis(previous._damping)
+            if self._schedule_spec == previous._schedule_spec:
+                self._activated_s = previous._activated_s
 
     def _follow_schedule(self, position: FloatArray, time_s: float) -> None:
         """Move the gains toward the schedule, λ_1 only as far as the tank can pay.
@@ -143,9 +147,11 @@ class PassiveDSController(TaskSpaceController):
         if rise > 0.0 and self._tank_params is not None:
             potential = self._ds.evaluate(position).potential
             # Keep the tank's empty band δ: below it the gates cut f_R, and each period's own
-            # small costs still need paying.
+            # small costs still need paying. Yet a tank that holds less than δ (after a resume,
+            # say) must not freeze the rise for good: it may spend a small share of its level
+            # each tick, which near the attractor, where V_C is small, completes the rise.
             reserve = max(_SCHEDULE_RESERVE_J, self._tank_params.band_J)
-            affordable = max(self._tank_level - reserve, 0.0)
+            affordable = max(self._tank_level - reserve, _CLIMB_SHARE * self._tank_level)
             if rise * potential > affordable:
                 lambda_1 = self._lambda_1 + affordable / potential
         target[0] = lambda_1
@@ -153,6 +159,13 @@ class PassiveDSController(TaskSpaceController):
             self._lambdas = target
             self._lambda_1 = float(lambda_1)
             self._damping.set_lambdas(target)
+
+    def first_period_charge_J(self, kin: RobotKinematics) -> float:
+        """β_s λ_1 |ẋᵀf_R| dt at most: what f_R takes from the tank over one period."""
+        value = self._value
+        if value is None:
+            return 0.0
+        return self._lambda_1 * abs(float(kin.linear_velocity @ value.f_r)) * self._period_s
 
     def fit_potential(
         self, kin: RobotKinematics, q: FloatArray, time_s: float, budget_J: float

@@ -131,6 +131,34 @@ def quaternion_wxyz_to_matrix(quaternion: list[float]) -> FloatArray:
     )
 
 
+def saturation_scale(
+    command: FloatArray,
+    gravity: FloatArray,
+    bound: FloatArray,
+    previous: FloatArray,
+    rate: float,
+) -> float | None:
+    """The largest σ ∈ [0, 1] such that τ = g + σ (command − g) keeps |τ| ≤ `bound` and
+    |τ − previous| ≤ `rate` on every joint [N·m]; None if no σ in [0, 1] does.
+
+    Scaling the whole non-gravity command, rather than clipping each joint, keeps the
+    direction of the commanded wrench and the sign of every role's power.
+    """
+    excess = command - gravity
+    low = np.maximum(-bound, previous - rate) - gravity  # σ·excess must lie in [low, high]
+    high = np.minimum(bound, previous + rate) - gravity
+    still = excess == 0.0
+    if np.any(still & ((low > 0.0) | (high < 0.0))):
+        return None  # a joint with nothing to scale is outside its limits
+    moving = ~still
+    ratio_low = low[moving] / excess[moving]
+    ratio_high = high[moving] / excess[moving]
+    # For a negative excess the interval's ends swap.
+    lower = float(np.max(np.minimum(ratio_low, ratio_high), initial=0.0))
+    upper = float(np.min(np.maximum(ratio_low, ratio_high), initial=1.0))
+    return upper if lower <= upper else None
+
+
 def _torque_bounds(limits: LimitsSpec, robot_limits: FloatArray) -> FloatArray:
     """The per-joint torque bound [N·m]: the task's, which may only tighten the robot's."""
     if limits.joint_torque_Nm is None:
@@ -174,6 +202,7 @@ class TaskSpaceController(ABC):
         self._posture = posture
         self._limits = limits
         self._torque_bound = _torque_bounds(limits, torque_limits)
+        self._period_s = period_s
         self._rate_bound = limits.torque_rate_Nm_per_s * period_s
         self._target_rotation: FloatArray | None = (
             quaternion_wxyz_to_matrix(orientation.target_quaternion_wxyz)
@@ -216,6 +245,11 @@ class TaskSpaceController(ABC):
         self._held: HeldTorques | None = None
         self._previous_q: FloatArray | None = None
         self._previous_torque: FloatArray | None = None
+        self.last_saturation_scale = 1.0
+        self._settled_s: float | None = None
+        self._settled_terms: tuple[
+            tuple[float, FloatArray | None, FloatArray | None, FloatArray | None], float
+        ] = ((0.0, None, None, None), 0.0)
         self._potential_no_gravity_J = 0.0
         self._dissipated_J = 0.0
         self._generated_J = 0.0
@@ -254,6 +288,12 @@ class TaskSpaceController(ABC):
         return held.components[ROUTED + 1], held.routed_shares[1]
 
     @property
+    def dissipative_torque(self) -> FloatArray | None:
+        """The other damping (orientation, nullspace, overspeed) held over the last period, as
+        applied, (n,) [N m]; None before the first tick."""
+        return None if self._held is None else self._held.components[DISSIPATIVE]
+
+    @property
     def tank_capacity_J(self) -> float | None:
         """s̄ [J], None without a tank."""
         return None if self._tank_params is None else self._tank_params.capacity_J
@@ -267,6 +307,26 @@ class TaskSpaceController(ABC):
             generated_J=self._generated_J,
             tank_deficit_J=self._deficit_J,
         )
+
+    def settle(
+        self, kin: RobotKinematics, q: FloatArray, gravity_potential_J: float, time_s: float
+    ) -> None:
+        """Settle the last period's energy at the current state, once per tick: `compute` does
+        it too, so a caller that must see the settled tank first (a switch) calls this first."""
+        if self._settled_s == time_s:
+            return
+        self._before_settle(kin, time_s)
+        terms = self._potential_terms(kin, q, time_s)
+        # Gravity compensation τ_g = +∂V_g/∂q is the gradient of −V_g: its potential is −V_g.
+        potential_with_gravity = terms[0] - gravity_potential_J
+        self._settle(q, potential_with_gravity)
+        self._potential_no_gravity_J = terms[0]
+        self._settled_s = time_s
+        self._settled_terms = (terms, potential_with_gravity)
+
+    @abstractmethod
+    def _before_settle(self, kin: RobotKinematics, time_s: float) -> None:
+        """What a law changes before the tick's potential is taken (a schedule's gains)."""
 
     def compute(
         self,
@@ -284,16 +344,12 @@ class TaskSpaceController(ABC):
             gravity_potential_J: The model's gravity potential at q [J] (g = ∂V_g/∂q).
             time_s: Controller time [s].
         """
-        potential, posture_error, rotation_error, wall_offset = self._potential_terms(
-            kin, q, time_s
-        )
+        self.settle(kin, q, gravity_potential_J, time_s)
+        terms, potential_with_gravity = self._settled_terms
+        _potential, posture_error, rotation_error, wall_offset = terms
         k_q = self._posture_stiffness
         k_r = self._rotation_stiffness
         k_w = self._wall_stiffness
-        # Gravity compensation τ_g = +∂V_g/∂q is the gradient of −V_g: its potential is −V_g.
-        potential_with_gravity = potential - gravity_potential_J
-        self._settle(q, potential_with_gravity)
-        self._potential_no_gravity_J = potential
 
         forces = self._task_forces(kin, self._tank_level)
 
@@ -345,64 +401,124 @@ class TaskSpaceController(ABC):
                     components[ACTIVE] += projection
 
         command = components.sum(axis=0)
-        applied = self._limit(command)
-        clipping = applied - command
-        clipped = bool(np.count_nonzero(clipping))
+        gravity = kin.gravity_torque
+        previous = gravity if self._previous_torque is None else self._previous_torque
+        scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
+        self.last_saturation_scale = 1.0 if scale is None else scale
+        if scale is not None and scale < 1.0:
+            # Every role scaled alike keeps the sign of its power: damping still dissipates,
+            # the gated terms stay gated; gravity compensation stays whole.
+            components *= scale
+            components[CONSERVATIVE] += (1.0 - scale) * gravity
+        applied = components.sum(axis=0)
+        clipping: FloatArray | None = None
+        if scale is None:
+            # Not even gravity compensation alone fits the limits (its change since the last
+            # period is faster than the rate bound): limit per joint, and pay the difference's
+            # work from the tank as an active term.
+            limited = self._limit(applied, previous)
+            clipping = limited - applied
+            applied = limited
         self._held = HeldTorques(
             components=components,
             potential_J=potential_with_gravity,
             fill_gate=forces.fill_gate,
             routed_shares=shares,
-            clipping=clipping if clipped else None,
+            clipping=clipping,
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
         force = wrenches[:, :3].sum(axis=0)  # every role's force part
-        return Command(torque=applied, force=force, clipped=clipped, unlimited=command)
+        return Command(
+            torque=applied,
+            force=force,
+            clipped=scale is None or scale < 1.0,
+            unlimited=command,
+        )
+
+    def hold_torque(self, kin: RobotKinematics, damping_torque: FloatArray) -> FloatArray:
+        """The safe hold's torque, g(q) − `damping_torque` [N·m], within this controller's
+        torque and torque-rate limits (its rate state kept current, for a resume)."""
+        gravity = kin.gravity_torque
+        command = gravity - damping_torque
+        previous = gravity if self._previous_torque is None else self._previous_torque
+        scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
+        if scale is None:
+            torque = self._limit(command, previous)
+        else:
+            torque = gravity + scale * (command - gravity)
+        self._previous_torque = torque
+        return torque
+
+    def first_period_charge_J(self, kin: RobotKinematics) -> float:
+        """What this controller's first period after a switch may take from the tank beyond its
+        potential, for the switch's margin [J] (call after `potential_at`)."""
+        return 0.0
 
     def potential_at(self, kin: RobotKinematics, q: FloatArray, time_s: float) -> float:
         """The controller potential [J] (gravity excluded) this controller would have at (q, kin):
         what taking over at this state would add to the storage."""
         return self._potential_terms(kin, q, time_s)[0]
 
-    def take_over_from(self, previous: TaskSpaceController) -> float:
-        """Continue `previous`'s energy bookkeeping: its last held torques, totals and tank.
+    def take_over_from(self, previous: TaskSpaceController, cost_J: float) -> None:
+        """Continue `previous` after its tick was settled: its totals, its tank less `cost_J`
+        (what this controller's potential adds to the storage here, P_new − P_old [J]), and its
+        torque-rate state.
 
-        The next `compute` settles the period `previous` started with this controller's potential
-        at the new state, so the storage change of the switch (new potential − old potential) is
-        paid from the tank like any other energy the controller adds. The tank keeps its level,
-        up to this controller's capacity (the excess is dissipated; a tankless controller drops
-        it). Returns the tank level taken over [J].
+        A refund (cost < 0) fills the tank up to s̄ − δ only, the band α keeps free; the rest is
+        dissipated, as is what exceeds this controller's capacity (a tankless controller drops
+        the whole tank, and reports what it could not pay as generated).
         """
-        self._held = previous._held
-        self._previous_q = previous._previous_q
-        self._previous_torque = previous._previous_torque
-        self._potential_no_gravity_J = previous._potential_no_gravity_J
-        self._dissipated_J = previous._dissipated_J
-        self._generated_J = previous._generated_J
-        self._deficit_J = previous._deficit_J
-        level = previous._tank_level
-        if self._tank_params is None:
-            self._dissipated_J += level
-            self._tank_level = 0.0
-        else:
-            kept = min(level, self._tank_params.capacity_J)
-            self._dissipated_J += level - kept
-            self._tank_level = kept
-        return self._tank_level
+        self._carry_totals(previous)
+        self._held = None  # `previous` settled its last period itself
+        self._previous_q = None
+        self._pay(previous._tank_level, cost_J)
 
     def resume_from(self, previous: TaskSpaceController, paid_J: float) -> None:
-        """Start fresh after a hold: keep `previous`'s totals and its tank less `paid_J`, the
-        storage this controller's potential adds at the resume pose [J]."""
+        """Start after a hold: `previous`'s totals, its tank less `paid_J` (the storage this
+        controller's potential adds at the resume pose [J]) and its torque-rate state (which
+        the hold's torques kept current)."""
+        self._carry_totals(previous)
+        self._pay(previous._tank_level, paid_J)
+
+    def _carry_totals(self, previous: TaskSpaceController) -> None:
+        self._previous_torque = previous._previous_torque
         self._dissipated_J = previous._dissipated_J
         self._generated_J = previous._generated_J
         self._deficit_J = previous._deficit_J
-        level = previous._tank_level - paid_J
+
+    def continue_motion_of(self, previous: TaskSpaceController) -> None:
+        """For a change that keeps the DS and the orientation (a gain change, a resume): keep
+        `previous`'s spring targets, where this controller's springs are alike, so that a pose a
+        person pushed the arm into does not become the new target. Call before `potential_at`:
+        the targets are part of the potential."""
+        if previous._orientation == self._orientation:
+            self._target_rotation = previous._target_rotation
+        if previous._posture == self._posture:
+            self._posture_target = previous._posture_target
+
+    def _pay(self, level_J: float, cost_J: float) -> None:
+        """Take over a tank at `level_J` less `cost_J` [J] (negative: a refund)."""
         if self._tank_params is None:
-            self._generated_J += max(0.0, paid_J - previous._tank_level)
+            self._dissipated_J += max(level_J - max(cost_J, 0.0), 0.0)
+            self._generated_J += max(cost_J - level_J, 0.0)
             self._tank_level = 0.0
-        else:
-            self._tank_level = min(max(level, 0.0), self._tank_params.capacity_J)
+            return
+        capacity, band = self._tank_params.capacity_J, self._tank_params.band_J
+        level = level_J - cost_J
+        if cost_J < 0.0:
+            # A refund stops at s̄ − δ (or where the tank already was, if above).
+            ceiling = max(min(level_J, capacity), capacity - band)
+            kept = min(level, ceiling)
+            self._dissipated_J += level - kept
+            level = kept
+        if level < 0.0:
+            self._deficit_J += -level
+            level = 0.0
+        if level > capacity:
+            self._dissipated_J += level - capacity
+            level = capacity
+        self._tank_level = level
 
     # -- pieces -------------------------------------------------------------------------------
 
@@ -466,10 +582,9 @@ class TaskSpaceController(ABC):
             return None
         return -(self._limits.overspeed_damping_Ns_per_m * excess / speed) * velocity
 
-    def _limit(self, command: FloatArray) -> FloatArray:
+    def _limit(self, command: FloatArray, previous: FloatArray) -> FloatArray:
+        """`command` clipped per joint to the torque bound and within the rate bound of
+        `previous` (the fallback when no uniform scale fits)."""
         limited = np.minimum(np.maximum(command, self._negative_torque_bound), self._torque_bound)
-        previous = self._previous_torque
-        if previous is not None:
-            rate = self._rate_bound
-            limited = np.minimum(np.maximum(limited, previous - rate), previous + rate)
-        return limited
+        rate = self._rate_bound
+        return np.minimum(np.maximum(limited, previous - rate), previous + rate)

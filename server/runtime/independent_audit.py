@@ -13,9 +13,10 @@ one recomputes each term from what the robot did:
   s ← clip(s + α (−F_D·Δx) − β_s λ_1 f_R(x)·Δx − G, 0, s̄), with Δx = J Δq by the simulator's
   Jacobian, the logged damping force F_D, f_R from the new evaluator, and G what the recomputed
   springs and the gravity compensation (the simulator's g(q) and gravity potential), held over
-  the period, did beyond their potential's loss, the work of what the torque limits changed
-  (logged command against applied torque), and the share of the posture spring's nullspace
-  projection the tank pays (logged as applied, with its share);
+  the period, did beyond their potential's loss, the positive work of held damping torques (as
+  logged), the share of the posture spring's nullspace projection the tank pays (logged as
+  applied, with its share), and the work of what the torque limits changed beyond scaling the
+  command (the logged scale σ: every flow is σ times the commanded one);
 - the supplied energy from the simulator's Jacobian (`supplied`, as logged by the run).
 
 It gives three figures:
@@ -172,20 +173,36 @@ def _tank(
     step = np.diff(data["q"], axis=0)
     twist = np.einsum("kij,kj->ki", kinematics.jacobians[:-1], step)  # J Δq
     linear, angular = twist[:, :3], twist[:, 3:]
-    stored = data["alpha"][:-1] * -np.sum(data["damping_force"][:-1] * linear, axis=1)
-    paid = data["beta_s"][:-1] * data["lambda_1"][:-1] * np.sum(springs.f_r[:-1] * linear, axis=1)
+    scale = data["saturation_scale"][:-1]
+    damping_work = np.sum(data["damping_force"][:-1] * linear, axis=1)
+    other_damping_work = np.sum(data["dissipative_torque"][:-1] * step, axis=1)
+    stored = data["alpha"][:-1] * np.maximum(-damping_work, 0.0)
+    paid = (
+        scale
+        * data["beta_s"][:-1]
+        * data["lambda_1"][:-1]
+        * np.sum(springs.f_r[:-1] * linear, axis=1)
+    )
+    paid += data["posture_share"][:-1] * np.sum(data["posture_routed_torque"][:-1] * step, axis=1)
+    # A damping torque held over a period may do positive work: generated, paid from the tank.
+    paid += np.maximum(damping_work, 0.0) + np.maximum(other_damping_work, 0.0)
     # A spring held over a period does a little more work than its potential loses; so does
     # the gravity compensation g(q) against the simulator's gravity potential.
+    gravity = kinematics.gravity_torques[:-1]
     generated = (
-        np.sum(springs.force[:-1] * linear, axis=1)
-        + np.sum(springs.moment[:-1] * angular, axis=1)
-        + np.sum((springs.joint_torque[:-1] + kinematics.gravity_torques[:-1]) * step, axis=1)
+        scale
+        * (
+            np.sum(springs.force[:-1] * linear, axis=1)
+            + np.sum(springs.moment[:-1] * angular, axis=1)
+            + np.sum(springs.joint_torque[:-1] * step, axis=1)
+        )
+        + np.sum(gravity * step, axis=1)
         + np.diff(springs.potential)
         - np.diff(data["sim_potential"])
     )
-    paid += data["posture_share"][:-1] * np.sum(data["posture_routed_torque"][:-1] * step, axis=1)
-    # What the torque and torque-rate limits changed did work that no role's gate allowed for.
-    clipping = np.sum((data["tau"][:-1] - data["tau_command"][:-1]) * step, axis=1)
+    # What the torque limits changed beyond the uniform scaling (the rare per-joint fallback).
+    scaled = gravity + scale[:, None] * (data["tau_command"][:-1] - gravity)
+    clipping = np.sum((data["tau"][:-1] - scaled) * step, axis=1)
     level = np.empty(ticks)
     level[0] = controller.tank.initial_J
     for k, change in enumerate((stored - paid - generated - clipping).tolist()):

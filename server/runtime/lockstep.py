@@ -89,7 +89,19 @@ def run_columns(dof: int) -> tuple[Column, ...]:
             "damping_force",
             "N",
             3,
-            "the DS damping force -D(f) dx of the tick, world (NaN for the baseline)",
+            "the DS damping force -D(f) dx of the tick as applied, world (NaN for the baseline)",
+        ),
+        Column(
+            "saturation_scale",
+            "1",
+            1,
+            "the share of the non-gravity command the torque limits let through (1: none)",
+        ),
+        Column(
+            "dissipative_torque",
+            "N*m",
+            dof,
+            "the other damping (orientation, nullspace, overspeed) as applied",
         ),
         Column(
             "posture_routed_torque",
@@ -318,12 +330,15 @@ def run_lockstep(
                 passive.last_z,
                 passive.lambda_1,
             )
-            gate_rows[k, 5:] = passive.last_damping_force
+            gate_rows[k, 5:] = controller.last_saturation_scale * passive.last_damping_force
         energies = backend.mechanical_energy()
         if energies is not None:
             columns["sim_kinetic"][k], columns["sim_potential"][k] = energies
         columns["ee_quaternion_wxyz"][k] = quaternion_wxyz(kin.rotation)
         columns["tau_command"][k] = command.unlimited
+        columns["saturation_scale"][k] = controller.last_saturation_scale
+        dissipative = controller.dissipative_torque
+        columns["dissipative_torque"][k] = 0.0 if dissipative is None else dissipative
         routed = controller.routed_posture
         if routed is not None:
             columns["posture_routed_torque"][k], columns["posture_share"][k] = routed

@@ -111,6 +111,9 @@ class _Change:
     task: TaskSpec
     controller: TaskSpaceController
     task_reply: bytes
+    carries_motion: bool
+    """The same DS and orientation as the running task (a gain change, a resume): the spring
+    targets, the damping basis and the schedule clock carry over."""
     deadline_s: float = float("inf")
 
 
@@ -365,11 +368,13 @@ class ControllerNode:
         hold's. A controller that raises or returns a non-finite torque faults into the hold."""
         if self._mode != "fault":
             try:
+                gravity_potential = self._robot.gravity_potential(q)
+                if self._hold_energy is None:
+                    # Settled first: a change is checked, and paid, against the tank as it is.
+                    self._controller.settle(kin, q, gravity_potential, now_s)
                 self._advance_change(kin, q, now_s)
                 if self._hold_energy is None:
-                    torque = self._controller.compute(
-                        kin, q, dq, self._robot.gravity_potential(q), now_s
-                    ).torque
+                    torque = self._controller.compute(kin, q, dq, gravity_potential, now_s).torque
                     if not np.isfinite(torque).all():
                         raise FloatingPointError("non-finite joint torque")
                     return torque, self._controller.energy_state()
@@ -380,9 +385,10 @@ class ControllerNode:
         energy = self._hold_energy or self._controller.energy_state()._replace(potential_J=0.0)
         return self._hold_torque(kin, dq), energy
 
-    @staticmethod
-    def _hold_torque(kin: RobotKinematics, dq: FloatArray) -> FloatArray:
-        return kin.gravity_torque - HOLD_DAMPING_NMS_PER_RAD * dq
+    def _hold_torque(self, kin: RobotKinematics, dq: FloatArray) -> FloatArray:
+        """Gravity compensation and joint damping, within the torque and torque-rate limits of
+        the controller's (whose rate state it keeps current, for the resume)."""
+        return self._controller.hold_torque(kin, HOLD_DAMPING_NMS_PER_RAD * dq)
 
     def _port_motion(
         self, kin: RobotKinematics, dq: FloatArray, previous_dq: FloatArray
@@ -662,7 +668,13 @@ class ControllerNode:
             raise _RequestError("invalid", message) from err
         # JSON of a large model is slow: made here, swapped in by the tick when it switches.
         task_reply = _active_task_reply(self._robot_id, task)
-        self._ready.append(_Change(verb, query, task, controller, task_reply))
+        running = self._task
+        same_motion = (task.ds, task.ds_frame, task.orientation) == (
+            running.ds,
+            running.ds_frame,
+            running.orientation,
+        )
+        self._ready.append(_Change(verb, query, task, controller, task_reply, same_motion))
 
     def _advance_change(self, kin: RobotKinematics, q: FloatArray, now_s: float) -> None:
         """Make the pending change once the tank can pay the storage it adds."""
@@ -672,27 +684,29 @@ class ControllerNode:
             self._pending = self._ready.popleft()
             self._pending.deadline_s = now_s + SWITCH_WAIT_S
         change = self._pending
+        if change.carries_motion:
+            # Before the cost: the carried spring targets are part of the new potential.
+            change.controller.continue_motion_of(self._controller)
         new_potential = change.controller.potential_at(kin, q, now_s)
+        margin = _CHANGE_MARGIN_J + change.controller.first_period_charge_J(kin)
         if self._hold_energy is not None:
             cost = new_potential
             level = self._hold_energy.tank_J
-            if cost + _CHANGE_MARGIN_J > level and isinstance(
-                change.controller, PassiveDSController
-            ):
+            if cost + margin > level and isinstance(change.controller, PassiveDSController):
                 # Far from the attractor after a hold the task's potential can exceed the
                 # tank: resume with a λ_1 the tank affords; it climbs back as the arm closes in.
-                budget = max(level - 2 * _CHANGE_MARGIN_J, 0.0)
+                budget = max(level - 2 * margin, 0.0)
                 cost = change.controller.fit_potential(kin, q, now_s, budget)
         else:
-            cost = new_potential - self._controller.potential_at(kin, q, now_s)
+            cost = new_potential - self._controller.energy_state().potential_J
             level = self._controller.energy_state().tank_J
-        if cost <= 0.0 or cost + _CHANGE_MARGIN_J <= level:
+        if cost <= 0.0 or cost + margin <= level:
             if self._hold_energy is not None:
                 change.controller.resume_from(self._controller, max(cost, 0.0))
                 self._hold_energy = None
                 self._mode = "running"
             else:
-                change.controller.take_over_from(self._controller)
+                change.controller.take_over_from(self._controller, cost)
             self._controller = change.controller
             self._audit.tank_capacity_J = change.controller.tank_capacity_J
             self._task = change.task

@@ -176,3 +176,113 @@ def test_a_controller_that_hides_its_generation_fools_its_own_books_not_the_inde
     assert summary["ledger_passive"]  # fooled
     assert not summary["independent_passive"] and not summary["passive"]
     assert summary["max_independent_drawup_J"] > 10 * summary["passivity_tolerance_J"]
+
+
+# -- the ledger and the limits -------------------------------------------------------------------
+
+
+def test_positive_work_of_a_held_damping_torque_is_charged_not_booked_as_negative_dissipation() -> (
+    None
+):
+    """Held over a period, damping can do positive work (the velocity turned within it). It is
+    energy the controller generated: the tank pays it, and nothing is booked as dissipated."""
+    import numpy as np
+
+    from pds.server.control.energy_ledger import (
+        DISSIPATIVE,
+        TANK_DAMPING,
+        HeldTorques,
+        settle_period,
+    )
+
+    components = np.zeros((4, 2))  # the four fixed roles, no routed term
+    components[TANK_DAMPING] = [1.0, 0.0]  # does +0.2 J over the displacement below
+    components[DISSIPATIVE] = [0.0, -1.0]  # does +0.1 J
+    held = HeldTorques(components, 0.0, fill_gate=1.0, routed_shares=(), clipping=None)
+    displacement = np.array([0.2, -0.1])
+    tanked = settle_period(held, displacement, potential_after_J=0.0, has_tank=True)
+    assert tanked.tank_change_J == pytest.approx(-0.3)
+    assert tanked.dissipated_J == 0.0
+    tankless = settle_period(held, displacement, potential_after_J=0.0, has_tank=False)
+    assert tankless.generated_J == pytest.approx(0.3) and tankless.dissipated_J == 0.0
+
+
+def test_the_lpv_hand_spring_run_no_longer_generates_over_an_interval(
+    simulate: Simulate,
+) -> None:
+    """The issue measured 1.45e-5 J of positive damping work booked as negative dissipation on
+    `lpv_two_phase` under `hand_spring`; charged to the tank now, the residual never rises."""
+    from pds.protocol.perturbation import load_perturbation_file
+    from pds.protocol.task import load_task
+    from tests.conftest import REPO_ROOT
+
+    task = load_task(REPO_ROOT / "examples" / "tasks" / "lpv_two_phase.yaml")
+    hand = load_perturbation_file(REPO_ROOT / "examples" / "perturbations" / "hand_spring.yaml")
+    summary = simulate(task.model_dump(), hand.model_dump()["profiles"], seconds=8.0).summary
+    assert summary["max_residual_drawup_J"] < 1e-9, summary["max_residual_drawup_J"]
+
+
+SATURATED_TASK: dict[str, Any] = {
+    "ds": {
+        "type": "linear",
+        "A": [[-1.5, 0.0, 0.0], [0.0, -1.5, -5.0], [0.0, 5.0, -1.5]],
+        "attractor": [0.55, 0.0, 0.35],
+    },
+    "controller": {
+        "type": "passive_ds",
+        "lambdas_Ns_per_m": [60.0, 300.0, 300.0],
+        "tank": {"capacity_J": 1.0, "initial_J": 0.0},
+    },
+    "limits": {"joint_torque_Nm": [60.0, 60.0, 40.0, 40.0, 20.0, 10.0, 10.0]},
+    "start": {"position_m": [0.55, 0.25, 0.55]},
+}
+SHAKING = [
+    {
+        "type": "random",
+        "start_s": 0.5,
+        "end_s": 5.0,
+        "max_force": 40.0,
+        "bandwidth_hz": 5.0,
+        "seed": 3,
+    },
+    {"type": "step", "start_s": 2.0, "end_s": 2.05, "force": [0.0, 40.0, 0.0]},
+]
+
+
+def test_saturation_with_an_empty_tank_stays_passive(
+    simulate: Simulate, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Tight torque bounds, an empty 1 J tank, a shaking hand: the limits bind on hundreds of
+    ticks. Scaling the non-gravity command as a whole keeps each role's power sign, so the run
+    stays passive with no deficit; clipping each joint (as before) needed a tank to pay for the
+    difference, and with an empty one it generated energy."""
+    summary = simulate(SATURATED_TASK, SHAKING, seconds=6.0).summary
+    assert summary["torque_limited_ticks"] > 100
+    assert summary["passive"], summary["verdict_reasons"]
+    assert summary["tank_deficit_J"] == 0.0
+
+    monkeypatch.setattr(task_space, "saturation_scale", lambda *_args: None)
+    clipped = simulate(SATURATED_TASK, SHAKING, seconds=6.0).summary
+    assert not clipped["passive"] and clipped["tank_deficit_J"] > 1.0
+
+
+def test_the_saturation_scale_keeps_the_direction_within_every_bound() -> None:
+    import numpy as np
+
+    from pds.server.control.task_space import saturation_scale
+
+    rng = np.random.default_rng(5)
+    bound = np.full(7, 30.0)
+    for _ in range(200):
+        gravity = rng.uniform(-10.0, 10.0, 7)
+        previous = gravity + rng.uniform(-0.5, 0.5, 7)
+        command = gravity + rng.normal(0.0, 20.0, 7)
+        scale = saturation_scale(command, gravity, bound, previous, 1.0)
+        assert scale is not None and 0.0 <= scale <= 1.0
+        torque = gravity + scale * (command - gravity)
+        assert np.all(np.abs(torque) <= bound + 1e-9)
+        assert np.all(np.abs(torque - previous) <= 1.0 + 1e-9)
+        # The largest such scale: a little more breaks a bound (unless nothing bound).
+        if scale < 1.0:
+            more = gravity + min(1.0, scale + 1e-6) * (command - gravity)
+            assert np.any(np.abs(more) > bound) or np.any(np.abs(more - previous) > 1.0)

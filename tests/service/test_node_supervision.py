@@ -8,83 +8,29 @@ injected; the same node runs in `pds controller`.
 
 from __future__ import annotations
 
-import json
-import threading
 import time
 from collections.abc import Iterator
-from typing import Any
 
 import pytest
 
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply
-from pds.protocol.state_wire import decode_state
 from pds.protocol.task import load_task
-from pds.protocol.transport import open_session
-from pds.server.control.robot_model import RobotModel
 from pds.server.service import controller_node
-from pds.server.service.controller_node import ControllerNode
-from pds.sim_backend.mujoco_backend import MujocoBackend
-from tests.conftest import REPO_ROOT, free_port
+from tests.conftest import REPO_ROOT
+from tests.service.in_process import ROBOT, InProcess, node_in_thread
 
-ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 
 
-class _Running:
-    def __init__(self, node: ControllerNode, endpoint: str) -> None:
-        self.node = node
-        self.peer = open_session([], [endpoint], None, client=True)
-        self.modes: list[str] = []
-        self._subscriber = self.peer.declare_subscriber(
-            keys.state_decimated(ROBOT),
-            lambda sample: self.modes.append(decode_state(sample.payload.to_bytes()).mode),
-        )
-
-    def query(self, verb: str, body: Any = None) -> ControlReply:
-        """The reply, with Zenoh's default consolidation: it comes only once the controller
-        has let go of the query (a reference kept anywhere would cost the 10 s timeout)."""
-        payload = None if body is None else json.dumps(body).encode()
-        for reply in self.peer.get(keys.control(ROBOT, verb), payload=payload, timeout=10.0):
-            assert reply.ok is not None, reply.err.payload.to_string() if reply.err else reply
-            return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
-        raise AssertionError(f"no reply to {verb}")
-
-    def ticking(self) -> bool:
-        before = len(self.modes)
-        time.sleep(0.3)
-        return len(self.modes) > before + 5
-
-    def close(self) -> None:
-        self._subscriber.undeclare()
-        self.peer.close()
-
-
 @pytest.fixture
-def running() -> Iterator[_Running]:
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    session = open_session([endpoint], [], None)
-    node = ControllerNode(ROBOT, load_task(TASK), session, MujocoBackend(), RobotModel())
-    stop = threading.Event()
-    loop = threading.Thread(target=node.run, args=(stop,), daemon=True)
-    loop.start()
-    running = _Running(node, endpoint)
-    try:
-        deadline = time.monotonic() + 10
-        while not running.modes:
-            assert time.monotonic() < deadline, "no state frame"
-            time.sleep(0.02)
-        yield running
-    finally:
-        stop.set()
-        loop.join(timeout=10)
-        running.close()
-        node.close()
-        session.close()
+def running() -> Iterator[InProcess]:
+    with node_in_thread(load_task(TASK)) as node:
+        yield node
 
 
 def test_a_request_handler_that_raises_is_a_refusal_and_the_loop_goes_on(
-    running: _Running, monkeypatch: pytest.MonkeyPatch
+    running: InProcess, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     def boom(*_args: object) -> ControlReply:
         raise RuntimeError("injected")
@@ -103,7 +49,7 @@ def test_a_request_handler_that_raises_is_a_refusal_and_the_loop_goes_on(
 
 
 def test_a_change_that_fails_to_build_is_refused_and_the_worker_goes_on(
-    running: _Running, monkeypatch: pytest.MonkeyPatch
+    running: InProcess, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """Finding 2: a payload that killed the change worker left every later task, gains or
     resume request unanswered until a restart."""
@@ -129,7 +75,7 @@ def test_a_change_that_fails_to_build_is_refused_and_the_worker_goes_on(
 
 
 def test_a_control_law_that_raises_puts_the_robot_in_a_reported_safe_hold(
-    running: _Running, monkeypatch: pytest.MonkeyPatch
+    running: InProcess, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     controller = running.node._controller
 
@@ -138,12 +84,12 @@ def test_a_control_law_that_raises_puts_the_robot_in_a_reported_safe_hold(
 
     monkeypatch.setattr(controller, "compute", broken)
     deadline = time.monotonic() + 5
-    while "fault" not in running.modes:
+    while running.last().mode != "fault":
         assert time.monotonic() < deadline, "no fault"
         time.sleep(0.02)
     status = running.query("status").status
     assert status is not None and status.mode == "fault"
     assert status.fault == "controller error: FloatingPointError: injected"
-    assert running.ticking() and running.modes[-1] == "fault"  # holding, still publishing
+    assert running.ticking() and running.last().mode == "fault"  # holding, still publishing
     refused = running.query("session", {"action": "open"})
     assert not refused.ok and "fault" in (refused.detail or "")
