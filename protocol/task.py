@@ -136,6 +136,23 @@ class WorkspaceBoxSpec(_Spec):
         return self
 
 
+class JointLimitZoneSpec(_Spec):
+    """A passive spring zone at each end of every joint's range, so that the arm stays off the
+    hard limits: inside the zone of width w, the joint feels −k·e (e how far it is in) and
+    −d·q̇. The spring's potential ½k·e² is part of the controller's storage; the damping only
+    dissipates."""
+
+    width_rad: Annotated[float, Field(strict=True, gt=0.0, le=0.5, allow_inf_nan=False)] = Field(
+        0.15, description="Zone width inside each limit [rad] (0.15 rad ≈ 8.6°)"
+    )
+    stiffness_Nm_per_rad: NonNegative = Field(
+        200.0, description="Zone stiffness [N·m/rad]; 0 turns the zone off"
+    )
+    damping_Nms_per_rad: NonNegative = Field(
+        10.0, description="Joint damping inside the zone [N·m·s/rad]"
+    )
+
+
 class LimitsSpec(_Spec):
     """Safety limits enforced by every controller."""
 
@@ -152,6 +169,7 @@ class LimitsSpec(_Spec):
         200.0, description="Damping added per m/s of overspeed [N·s/m]"
     )
     workspace: WorkspaceBoxSpec | None = None
+    joint_limit_zone: JointLimitZoneSpec = Field(default_factory=JointLimitZoneSpec)
 
 
 class GainPointSpec(_Spec):
@@ -404,5 +422,10 @@ def _resolve_ds_file(data: Any, task_path: Path) -> Any:
 def load_task(path: Path | str) -> TaskSpec:
     """Read and validate a task file; raises SpecError (one line) when it is invalid."""
     path = Path(path)
-    data = _resolve_ds_file(read_structured_file(path), path)
-    return parse_task(data, path)
+    return task_from_document(read_structured_file(path), path)
+
+
+def task_from_document(data: Any, source: Path) -> TaskSpec:
+    """Validate a parsed task document whose `ds` may name a file, relative to `source` (the
+    task file's path, real or notional); raises SpecError (one line) when it is invalid."""
+    return parse_task(_resolve_ds_file(data, source), source)

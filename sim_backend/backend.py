@@ -32,10 +32,13 @@ class AuditKinematics(NamedTuple):
         jacobians: [J_p; J_r] at the end-effector point, world axes, shape (k, 6, n).
         gravity_torques: g(q) = ∂V_g/∂q, the torque that holds the arm against gravity, (k, n)
             [N m].
+        joint_ranges: Each joint's (lower, upper) position limit in the backend's own model,
+            (n, 2) [rad].
     """
 
     jacobians: FloatArray
     gravity_torques: FloatArray
+    joint_ranges: FloatArray
 
 
 class Backend(ABC):
@@ -86,6 +89,11 @@ class Backend(ABC):
         """The end-effector Jacobians and the gravity torques at each row of `q` (k, n) [rad],
         by the backend's own model and without disturbing its state: for audits after a run.
         None where the backend cannot tell."""
+        return None
+
+    def constraint_torque(self) -> FloatArray | None:
+        """The joint torque the simulator's constraints (joint limits, contacts) applied over the
+        last step [N m], for metering; None for a backend that cannot tell."""
         return None
 
     def mechanical_energy(self) -> tuple[float, float] | None:

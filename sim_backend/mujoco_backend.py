@@ -226,7 +226,13 @@ class MujocoBackend(Backend):
             mujoco.mj_comVel(model, scratch)
             mujoco.mj_jacSite(model, scratch, jacobians[k, :3], jacobians[k, 3:], self._site_id)
             mujoco.mj_rne(model, scratch, 0, gravity[k])
-        return AuditKinematics(jacobians, gravity)
+        return AuditKinematics(jacobians, gravity, model.jnt_range[: self._n].copy())
+
+    def constraint_torque(self) -> FloatArray:
+        """MuJoCo's constraint force in joint space (`qfrc_constraint`) as its last step computed
+        it [N m]: with the RK4 integrator, at the step's first stage, so its work over the step
+        is an estimate."""
+        return self._data.qfrc_constraint[: self._n].copy()
 
     def mechanical_energy(self) -> tuple[float, float]:
         """(½ q̇ᵀ M q̇, gravity potential) [J] by MuJoCo's own model (armature included), at the

@@ -52,6 +52,13 @@ class TaskPublic(BaseModel):
     spec: TaskSpec
     created_at: datetime
     updated_at: datetime
+    warnings: list[str] = Field(
+        default_factory=list,
+        description="Model-sanity warnings about the spec's DS: figures implausible for a 1 m "
+        "arm, such as a model saved in mm (docs/task-files.md, Model sanity). The task is "
+        "stored regardless. Made by POST, PUT and GET of one task; list pages leave them empty "
+        "(the checks take a few ms per task)",
+    )
 
 
 class TasksPublic(BaseModel):

@@ -13,7 +13,7 @@ import numpy as np
 
 from pds.protocol.task import BaselineImpedanceSpec, LimitsSpec, OrientationSpec, PostureSpec
 from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
-from pds.server.control.robot_model import RobotKinematics
+from pds.server.control.robot_model import JointLimits, RobotKinematics
 from pds.server.control.task_space import TaskForces, TaskSpaceController
 
 
@@ -27,10 +27,10 @@ class BaselineImpedanceController(TaskSpaceController):
         orientation: OrientationSpec,
         posture: PostureSpec,
         limits: LimitsSpec,
-        torque_limits: FloatArray,
+        joint_limits: JointLimits,
         period_s: float,
     ) -> None:
-        super().__init__(orientation, posture, limits, torque_limits, period_s, tank=None)
+        super().__init__(orientation, posture, limits, joint_limits, period_s, tank=None)
         self._ds = ds
         self._stiffness = spec.stiffness_N_per_m
         self._damping = spec.damping_Ns_per_m

@@ -101,10 +101,16 @@ def settle_period(
     stored = held.fill_gate * damping_dissipation
     paid = routed_loss = 0.0
     for share, work in zip(held.routed_shares, routed_work, strict=True):
-        paid += share * work
-        # Work a routed term took out of the robot beyond what the tank stored (β_R > β_s,
-        # z < 0) is dissipated, like the share (1 − α) of the damping.
-        routed_loss += (share - 1.0) * work
+        if work > 0.0:
+            # Energy a routed term put into the robot is paid in full, whatever its gates: held
+            # over a period, its power can change sign from the one the gates were set for.
+            paid += work
+        else:
+            # Work it took out of the robot beyond what the tank stored (β_R > β_s, z < 0) is
+            # dissipated, like the share (1 − α) of the damping.
+            kept = min(share, 1.0)
+            paid += kept * work
+            routed_loss += (kept - 1.0) * work
     return PeriodEnergy(
         tank_change_J=stored - paid - spring_generation - active_work,
         dissipated_J=damping_dissipation - stored + other_dissipation + routed_loss,

@@ -8,8 +8,9 @@ from pds.protocol.task import BaselineImpedanceSpec, PassiveDSControllerSpec, Ta
 from pds.server.control.baseline_impedance import BaselineImpedanceController
 from pds.server.control.ds_factory import build_ds
 from pds.server.control.ds_frame import FramedDS
-from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
+from pds.server.control.dynamical_system import DynamicalSystem
 from pds.server.control.passive_ds import PassiveDSController
+from pds.server.control.robot_model import JointLimits
 from pds.server.control.task_space import TaskSpaceController, quaternion_wxyz_to_matrix
 
 
@@ -24,11 +25,11 @@ def build_task_ds(task: TaskSpec) -> DynamicalSystem:
 
 
 def build_controller(
-    task: TaskSpec, torque_limits: FloatArray, period_s: float
+    task: TaskSpec, joint_limits: JointLimits, period_s: float
 ) -> TaskSpaceController:
-    """The controller the task names, following the task's DS."""
+    """The controller the task names, following the task's DS, within the robot's limits."""
     ds = build_task_ds(task)
-    common = (task.orientation, task.posture, task.limits, torque_limits, period_s)
+    common = (task.orientation, task.posture, task.limits, joint_limits, period_s)
     if isinstance(task.controller, PassiveDSControllerSpec):
         return PassiveDSController(ds, task.controller, *common)
     if isinstance(task.controller, BaselineImpedanceSpec):

@@ -22,7 +22,7 @@ from pds.protocol.task import (
 )
 from pds.server.control.damping import DampingMatrix
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
-from pds.server.control.robot_model import RobotKinematics
+from pds.server.control.robot_model import JointLimits, RobotKinematics
 from pds.server.control.tank import TankGates, TankParameters, flow_gates
 from pds.server.control.task_space import TaskForces, TaskSpaceController
 
@@ -66,7 +66,7 @@ class PassiveDSController(TaskSpaceController):
     Args:
         ds: The task DS, 3-D end-effector position [m] → velocity [m/s].
         spec: λ_1..λ_N, tank and the (unsafe, demonstration-only) tank bypass.
-        orientation, posture, limits, torque_limits, period_s: see TaskSpaceController.
+        orientation, posture, limits, joint_limits, period_s: see TaskSpaceController.
     """
 
     def __init__(
@@ -76,7 +76,7 @@ class PassiveDSController(TaskSpaceController):
         orientation: OrientationSpec,
         posture: PostureSpec,
         limits: LimitsSpec,
-        torque_limits: FloatArray,
+        joint_limits: JointLimits,
         period_s: float,
     ) -> None:
         tank_params = TankParameters(capacity_J=spec.tank.capacity_J, band_J=spec.tank.band_J)
@@ -85,7 +85,7 @@ class PassiveDSController(TaskSpaceController):
             orientation,
             posture,
             limits,
-            torque_limits,
+            joint_limits,
             period_s,
             tank=None if spec.bypass_tank else (tank_params, spec.tank.initial_J),
         )

@@ -38,6 +38,20 @@ _CRBA_WORLD = pin.Convention.WORLD
 _CRBA_LOCAL = pin.Convention.LOCAL  # cheaper when only M(q) is wanted
 
 
+class JointLimits(NamedTuple):
+    """A robot's per-joint limits, as the model file gives them.
+
+    Attributes:
+        torque_Nm: Torque bound, (n,) [N·m].
+        position_min_rad: Lower end of each joint's range, (n,) [rad].
+        position_max_rad: Upper end, (n,) [rad].
+    """
+
+    torque_Nm: FloatArray
+    position_min_rad: FloatArray
+    position_max_rad: FloatArray
+
+
 class RobotKinematics(NamedTuple):
     """Everything the controller needs at one (q, q̇), world frame with world-aligned axes.
 
@@ -188,6 +202,11 @@ class RobotModel:
         lower = np.tril_indices(self.dof, -1)
         self._flat_lower = np.ravel_multi_index(lower, (self.dof, self.dof))
         self._flat_upper = np.ravel_multi_index((lower[1], lower[0]), (self.dof, self.dof))
+
+    @property
+    def joint_limits(self) -> JointLimits:
+        """Torque bounds and joint ranges, as the model file gives them."""
+        return JointLimits(self.tau_max, self.q_min, self.q_max)
 
     @property
     def pin_model(self) -> pin.Model:

@@ -40,7 +40,7 @@ from pds.server.control.energy_ledger import (
     PeriodEnergy,
     settle_period,
 )
-from pds.server.control.robot_model import RobotKinematics
+from pds.server.control.robot_model import JointLimits, RobotKinematics
 from pds.server.control.tank import TankParameters, flow_gates, update_level
 
 FloatArray = NDArray[np.float64]
@@ -51,11 +51,31 @@ _TASK_INERTIA_REGULARISATION = 1e-6
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
 
+# The torque-rate bound is kept while the tank can pay this share of its level for what meeting
+# it is predicted to cost over the period; beyond it the rate bound yields (see `compute`).
+_LIMIT_CHARGE_SHARE = 0.5
+
 # Width of the smooth switch of the posture port's gates in its power P = τᵀq̇ [W], per (N·m)²
 # of the projection torque τ: proportional to ‖τ‖², like the DS port, so that the switch is
 # never a high-gain loop through the joint velocity; and its floor [W].
 _POSTURE_BAND_PER_NM2 = 0.05
 _POSTURE_BAND_FLOOR_W = 1e-6
+
+
+def joint_limit_zone_excess(q: FloatArray, low_rad: FloatArray, high_rad: FloatArray) -> FloatArray:
+    """How far each joint is inside its limit zone [rad]: q − clip(q, low, high), where
+    [low, high] is the range with the zone taken off both ends (0 outside the zones)."""
+    return q - np.clip(q, low_rad, high_rad)
+
+
+class _PotentialTerms(NamedTuple):
+    """The controller potential at a state [J], and the errors of the springs in it."""
+
+    potential_J: float
+    posture_error: FloatArray | None
+    rotation_error: FloatArray | None
+    wall_offset: FloatArray | None
+    zone_excess: FloatArray | None
 
 
 class TaskForces(NamedTuple):
@@ -183,8 +203,9 @@ class TaskSpaceController(ABC):
     Args:
         orientation: Rotational damping / spring.
         posture: Nullspace posture; its target defaults to the first configuration seen.
-        limits: Torque, torque-rate, speed and workspace limits.
-        torque_limits: The robot's per-joint torque bounds [N·m] (used unless limits override).
+        limits: Torque, torque-rate, speed, workspace and joint-limit-zone limits.
+        joint_limits: The robot's per-joint torque bounds (used unless `limits` tightens them)
+            and joint ranges (for the joint-limit zone).
         period_s: Control period [s] (for the torque-rate limit).
         tank: Tank parameters and initial level [J], or None for a tankless controller.
     """
@@ -194,10 +215,11 @@ class TaskSpaceController(ABC):
         orientation: OrientationSpec,
         posture: PostureSpec,
         limits: LimitsSpec,
-        torque_limits: FloatArray,
+        joint_limits: JointLimits,
         period_s: float,
         tank: tuple[TankParameters, float] | None,
     ) -> None:
+        torque_limits = joint_limits.torque_Nm
         self._orientation = orientation
         self._posture = posture
         self._limits = limits
@@ -231,6 +253,15 @@ class TaskSpaceController(ABC):
             if workspace is not None and self._wall_stiffness > 0.0
             else None
         )
+        zone = limits.joint_limit_zone
+        self._zone_stiffness = zone.stiffness_Nm_per_rad
+        self._zone_damping = zone.damping_Nms_per_rad
+        # The range with the zone taken off both ends; a joint narrower than two zones gets
+        # its zone from the middle of its range.
+        middle = 0.5 * (joint_limits.position_min_rad + joint_limits.position_max_rad)
+        self._zone_low = np.minimum(joint_limits.position_min_rad + zone.width_rad, middle)
+        self._zone_high = np.maximum(joint_limits.position_max_rad - zone.width_rad, middle)
+        self._uses_zone = self._zone_stiffness > 0.0 or self._zone_damping > 0.0
 
         self._uses_nullspace = (
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
@@ -246,10 +277,18 @@ class TaskSpaceController(ABC):
         self._previous_q: FloatArray | None = None
         self._previous_torque: FloatArray | None = None
         self.last_saturation_scale = 1.0
+        self.rate_limit_yields = 0
+        """Ticks on which the torque-rate bound yielded to passivity (see `compute`)."""
         self._settled_s: float | None = None
-        self._settled_terms: tuple[
-            tuple[float, FloatArray | None, FloatArray | None, FloatArray | None], float
-        ] = ((0.0, None, None, None), 0.0)
+        # A switch is paid at the first settle after it, from the previous controller's tank
+        # level and potential, kept here meanwhile: the new potential is then the one after this
+        # controller's first gain step (a schedule's), so the tank pays the whole change at once.
+        self._offered_potential_J = 0.0
+        self._switch_basis: tuple[float, float] | None = None
+        self._settled_terms: tuple[_PotentialTerms, float] = (
+            _PotentialTerms(0.0, None, None, None, None),
+            0.0,
+        )
         self._potential_no_gravity_J = 0.0
         self._dissipated_J = 0.0
         self._generated_J = 0.0
@@ -317,6 +356,10 @@ class TaskSpaceController(ABC):
             return
         self._before_settle(kin, time_s)
         terms = self._potential_terms(kin, q, time_s)
+        if self._switch_basis is not None:
+            level_J, previous_potential_J = self._switch_basis
+            self._switch_basis = None
+            self._pay(level_J, terms.potential_J - previous_potential_J)
         # Gravity compensation τ_g = +∂V_g/∂q is the gradient of −V_g: its potential is −V_g.
         potential_with_gravity = terms[0] - gravity_potential_J
         self._settle(q, potential_with_gravity)
@@ -346,7 +389,7 @@ class TaskSpaceController(ABC):
         """
         self.settle(kin, q, gravity_potential_J, time_s)
         terms, potential_with_gravity = self._settled_terms
-        _potential, posture_error, rotation_error, wall_offset = terms
+        _potential, posture_error, rotation_error, wall_offset, zone_excess = terms
         k_q = self._posture_stiffness
         k_r = self._rotation_stiffness
         k_w = self._wall_stiffness
@@ -377,6 +420,10 @@ class TaskSpaceController(ABC):
         components[CONSERVATIVE] += kin.gravity_torque
         if posture_error is not None:
             components[CONSERVATIVE] -= k_q * posture_error
+        if zone_excess is not None:
+            # Inside a joint-limit zone: a spring (its potential is in the storage) and damping.
+            components[CONSERVATIVE] -= self._zone_stiffness * zone_excess
+            components[DISSIPATIVE] -= self._zone_damping * np.where(zone_excess != 0.0, dq, 0.0)
 
         shares: tuple[float, ...] = (forces.routed_share,)
         if self._uses_nullspace:
@@ -404,6 +451,20 @@ class TaskSpaceController(ABC):
         gravity = kin.gravity_torque
         previous = gravity if self._previous_torque is None else self._previous_torque
         scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
+        # No uniform scale meets the rate bound when the command turned faster than the bound
+        # lets the torque follow (a gate cutting f_R, say): then each joint is limited instead.
+        limited = None if scale is not None else self._limit(command, previous)
+        if self._tank_params is not None and (scale is None or scale < 1.0):
+            # Both ways of meeting the rate bound cost the tank: a scaled spring does less work
+            # than its potential changes by, and per-joint limiting holds on to part of the old
+            # torque. When the tank cannot pay the period's predicted cost, passivity outranks
+            # smoothness: the rate bound yields for this tick (the torque bound never does).
+            charge = self._predicted_limit_charge(components, gravity, command, scale, limited, dq)
+            if charge > _LIMIT_CHARGE_SHARE * self._tank_level:
+                relaxed = saturation_scale(command, gravity, self._torque_bound, previous, math.inf)
+                if relaxed is not None and (scale is None or relaxed > scale):
+                    scale, limited = relaxed, None
+                    self.rate_limit_yields += 1
         self.last_saturation_scale = 1.0 if scale is None else scale
         if scale is not None and scale < 1.0:
             # Every role scaled alike keeps the sign of its power: damping still dissipates,
@@ -412,11 +473,8 @@ class TaskSpaceController(ABC):
             components[CONSERVATIVE] += (1.0 - scale) * gravity
         applied = components.sum(axis=0)
         clipping: FloatArray | None = None
-        if scale is None:
-            # Not even gravity compensation alone fits the limits (its change since the last
-            # period is faster than the rate bound): limit per joint, and pay the difference's
-            # work from the tank as an active term.
-            limited = self._limit(applied, previous)
+        if limited is not None:
+            # Limited per joint: the difference's work is paid from the tank as an active term.
             clipping = limited - applied
             applied = limited
         self._held = HeldTorques(
@@ -435,6 +493,24 @@ class TaskSpaceController(ABC):
             clipped=scale is None or scale < 1.0,
             unlimited=command,
         )
+
+    def _predicted_limit_charge(
+        self,
+        components: FloatArray,
+        gravity: FloatArray,
+        command: FloatArray,
+        scale: float | None,
+        limited: FloatArray | None,
+        dq: FloatArray,
+    ) -> float:
+        """What meeting the limits by `scale` (or per joint, `limited`) is predicted to take
+        from the tank over the coming period [J], at the current joint velocity."""
+        share = 1.0 if scale is None else scale
+        spring = components[CONSERVATIVE] - gravity
+        charge = max(-(1.0 - share) * float(spring @ dq), 0.0)
+        if limited is not None:
+            charge += abs(float((limited - command) @ dq))
+        return charge * self._period_s
 
     def hold_torque(self, kin: RobotKinematics, damping_torque: FloatArray) -> FloatArray:
         """The safe hold's torque, g(q) − `damping_torque` [N·m], within this controller's
@@ -458,7 +534,8 @@ class TaskSpaceController(ABC):
     def potential_at(self, kin: RobotKinematics, q: FloatArray, time_s: float) -> float:
         """The controller potential [J] (gravity excluded) this controller would have at (q, kin):
         what taking over at this state would add to the storage."""
-        return self._potential_terms(kin, q, time_s)[0]
+        self._offered_potential_J = self._potential_terms(kin, q, time_s).potential_J
+        return self._offered_potential_J
 
     def take_over_from(self, previous: TaskSpaceController, cost_J: float) -> None:
         """Continue `previous` after its tick was settled: its totals, its tank less `cost_J`
@@ -472,17 +549,18 @@ class TaskSpaceController(ABC):
         self._carry_totals(previous)
         self._held = None  # `previous` settled its last period itself
         self._previous_q = None
-        self._pay(previous._tank_level, cost_J)
+        self._defer_payment(previous._tank_level, cost_J)
 
     def resume_from(self, previous: TaskSpaceController, paid_J: float) -> None:
         """Start after a hold: `previous`'s totals, its tank less `paid_J` (the storage this
         controller's potential adds at the resume pose [J]) and its torque-rate state (which
         the hold's torques kept current)."""
         self._carry_totals(previous)
-        self._pay(previous._tank_level, paid_J)
+        self._defer_payment(previous._tank_level, paid_J)
 
     def _carry_totals(self, previous: TaskSpaceController) -> None:
         self._previous_torque = previous._previous_torque
+        self.rate_limit_yields = previous.rate_limit_yields
         self._dissipated_J = previous._dissipated_J
         self._generated_J = previous._generated_J
         self._deficit_J = previous._deficit_J
@@ -496,6 +574,17 @@ class TaskSpaceController(ABC):
             self._target_rotation = previous._target_rotation
         if previous._posture == self._posture:
             self._posture_target = previous._posture_target
+
+    def _defer_payment(self, level_J: float, cost_J: float) -> None:
+        """Take over a tank at `level_J` whose switch costs `cost_J` at the potential offered
+        (`potential_at`); the first settle pays it, with the gains of that tick. Until then
+        the tank reads as paid, for what the first gain step may afford."""
+        self._switch_basis = (level_J, self._offered_potential_J - cost_J)
+        if self._tank_params is None:
+            self._tank_level = 0.0
+        else:
+            paid = level_J - max(cost_J, 0.0)
+            self._tank_level = min(max(paid, 0.0), self._tank_params.capacity_J)
 
     def _pay(self, level_J: float, cost_J: float) -> None:
         """Take over a tank at `level_J` less `cost_J` [J] (negative: a refund)."""
@@ -524,9 +613,9 @@ class TaskSpaceController(ABC):
 
     def _potential_terms(
         self, kin: RobotKinematics, q: FloatArray, time_s: float
-    ) -> tuple[float, FloatArray | None, FloatArray | None, FloatArray | None]:
-        """(potential [J], posture error, rotation error, wall offset) at the current state;
-        errors are None for springs that are off."""
+    ) -> _PotentialTerms:
+        """The potential at the current state and each spring's error (None for springs that
+        are off, or a joint-limit zone no joint is in)."""
         if self._posture_target is None:
             self._posture_target = q.copy()
         if self._target_rotation is None:
@@ -543,7 +632,13 @@ class TaskSpaceController(ABC):
         wall_offset = self._wall_offset(kin.position)
         if wall_offset is not None:
             potential += 0.5 * self._wall_stiffness * float(wall_offset @ wall_offset)
-        return potential, posture_error, rotation_error, wall_offset
+        zone_excess: FloatArray | None = None
+        if self._uses_zone:
+            excess = joint_limit_zone_excess(q, self._zone_low, self._zone_high)
+            if excess.any():
+                zone_excess = excess
+                potential += 0.5 * self._zone_stiffness * float(excess @ excess)
+        return _PotentialTerms(potential, posture_error, rotation_error, wall_offset, zone_excess)
 
     def _settle(self, q: FloatArray, potential_after_J: float) -> None:
         if self._held is None or self._previous_q is None:

@@ -146,6 +146,14 @@ def task(location: Location, controller: str, start_q: FloatArray) -> TaskSpec:
             "ds": task_ds(location),
             "controller": CONTROLLERS[controller],
             "orientation": {"damping_Nms_per_rad": 4.0},
+            # The paper's controllers have no joint-limit zone. Here the wrist roll (joint 7)
+            # starts at 149° and comes within 8° of its 175° stop, just inside the default
+            # zone, whose spring then turns the plate: with it, A placed 0/5 at location-1,
+            # against 5/5 without (and 12° of yaw became 20°). Off, so as to keep the paper's
+            # conditions; the arm stays 8° off the stop.
+            "limits": {
+                "joint_limit_zone": {"stiffness_Nm_per_rad": 0.0, "damping_Nms_per_rad": 0.0}
+            },
             "start": {"q_rad": [float(v) for v in start_q]},
         }
     )
@@ -347,6 +355,10 @@ def figures(record: RunRecord, location: Location, period_s: float) -> dict[str,
             math.degrees(math.atan2(abs(record.plate_normal[0]), abs(record.plate_normal[1]))), 2
         ),
         "max_passivity_residual_J": summary["max_passivity_residual_J"],
+        "max_residual_drawup_J": summary["max_residual_drawup_J"],
+        "max_independent_drawup_J": summary.get("max_independent_drawup_J"),
+        "max_simulator_energy_error_J": summary.get("max_simulator_energy_error_J"),
         "passivity_tolerance_J": summary["passivity_tolerance_J"],
         "passive": summary["passive"],
+        "verdict_reasons": summary["verdict_reasons"],
     }

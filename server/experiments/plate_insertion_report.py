@@ -12,7 +12,7 @@ from __future__ import annotations
 import datetime
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
@@ -99,10 +99,25 @@ def _aggregate(per_run: list[dict[str, Any]]) -> dict[str, Any]:
         "final_contact_force_N": stats("final_contact_force_N"),
         "final_plate_yaw_deg": stats("final_plate_yaw_deg"),
         "max_passivity_residual_J": max(run["max_passivity_residual_J"] for run in per_run),
+        "max_residual_drawup_J": max(run["max_residual_drawup_J"] for run in per_run),
+        "max_independent_drawup_J": _largest(run["max_independent_drawup_J"] for run in per_run),
+        "max_simulator_energy_error_J": _largest(
+            run["max_simulator_energy_error_J"] for run in per_run
+        ),
         "passivity_tolerance_J": min(run["passivity_tolerance_J"] for run in per_run),
         "passive_runs": sum(bool(run["passive"]) for run in per_run),
         "per_run": per_run,
     }
+
+
+def _largest(values: Iterable[float | None]) -> float | None:
+    """The largest of the figures a run has (None where none has it)."""
+    present = [value for value in values if value is not None]
+    return max(present) if present else None
+
+
+def _figure(value: float | None) -> str:
+    return "—" if value is None else f"{value:.3g}"
 
 
 def findings(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
@@ -254,8 +269,9 @@ def write_readme(results: dict[str, Any], path: Path) -> None:
         "",
         "| location | controller | placed | mean deviation [mm] | max deviation [mm] | "
         "impact force [N] | peak force [N] | final force [N] | final plate yaw [°] | "
-        "max residual [J] (tolerance) |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "largest rise of the residual over an interval [J] (tolerance) | independent audit's "
+        "[J] | simulator's energy error [J] |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for name, location in results["locations"].items():
         for controller in ("A", "B"):
@@ -268,7 +284,9 @@ def write_readme(results: dict[str, Any], path: Path) -> None:
                 f"{_range(row['impact_force_N'])} | {_range(row['peak_contact_force_N'])} | "
                 f"{_range(row['final_contact_force_N'])} | "
                 f"{_range(row['final_plate_yaw_deg'])} | "
-                f"{row['max_passivity_residual_J']:.3g} ({row['passivity_tolerance_J']:.3g}) |"
+                f"{row['max_residual_drawup_J']:.3g} ({row['passivity_tolerance_J']:.3g}) | "
+                f"{_figure(row['max_independent_drawup_J'])} | "
+                f"{_figure(row['max_simulator_energy_error_J'])} |"
             )
     found = results["findings"]
     lines += [

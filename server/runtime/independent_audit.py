@@ -7,8 +7,8 @@ one recomputes each term from what the robot did:
 
 - kinetic energy by the simulator's own model (`Backend.mechanical_energy`: MuJoCo's CRBA);
 - the controller potential from the logged pose by a DS evaluator built anew from the task,
-  λ_1 V_C(x) (λ_1 as logged: a schedule moves it), and the posture, orientation and wall springs
-  from the task's targets;
+  λ_1 V_C(x) (λ_1 as logged: a schedule moves it), the posture, orientation and wall springs
+  from the task's targets, and the joint-limit zones from the simulator's own joint ranges;
 - the tank re-integrated over each period from the logged gates (eq. 7, in discrete time):
   s ← clip(s + α (−F_D·Δx) − β_s λ_1 f_R(x)·Δx − G, 0, s̄), with Δx = J Δq by the simulator's
   Jacobian, the logged damping force F_D, f_R from the new evaluator, and G what the recomputed
@@ -35,6 +35,7 @@ dissipated + generated + deficit) is 0 to round-off for every run (tested).
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -70,6 +71,19 @@ INDEPENDENT_COLUMNS = (
     ),
 )
 """(name, description) of the columns this audit adds to a run log, all scalars [J]."""
+
+
+class Segment(NamedTuple):
+    """A stretch of a run under one task: from tick `start` on, `task`'s controller ran;
+    `carries` says whether it carried the previous one's motion (spring targets, damping basis,
+    schedule clock)."""
+
+    start: int
+    task: TaskSpec
+    carries: bool
+    previous_lambda_1: float = math.nan
+    """λ_1 of the controller this one took over from, at the switch's tick (the log's row of
+    that tick holds the new controller's); NaN for a baseline, or the first segment."""
 
 
 def _drawup(values: FloatArray) -> float:
@@ -112,9 +126,45 @@ class _Conservative(NamedTuple):
     """f_R of the DS at each position [m/s], (ticks, 3)."""
 
 
-def _springs(task: TaskSpec, data: dict[str, FloatArray]) -> _Conservative:
-    """The DS potential λ_1 V_C (or the baseline's spring) and the posture, orientation and
-    wall springs, from the task and the logged motion, by a DS evaluator built anew."""
+class _Targets(NamedTuple):
+    """The orientation and posture springs' targets of a segment (None: the spring is off)."""
+
+    rotation: FloatArray | None
+    posture: FloatArray | None
+
+
+def _segment_targets(
+    task: TaskSpec, data: dict[str, FloatArray], start: int, carried: _Targets | None
+) -> _Targets:
+    """A segment's spring targets: the task's own, else the previous segment's where the
+    segment carries its motion with the same spring, else the pose at the segment's start (as
+    a controller takes them at its first tick)."""
+    orientation, posture = task.orientation, task.posture
+    rotation: FloatArray | None = None
+    if orientation.stiffness_Nm_per_rad > 0.0:
+        if orientation.target_quaternion_wxyz is not None:
+            rotation = quaternion_wxyz_to_matrix(orientation.target_quaternion_wxyz)
+        elif carried is not None and carried.rotation is not None:
+            rotation = carried.rotation
+        else:
+            rotation = quaternion_wxyz_to_matrix(list(data["ee_quaternion_wxyz"][start]))
+    target_q: FloatArray | None = None
+    if posture.stiffness_Nm_per_rad > 0.0:
+        if posture.target_q_rad is not None:
+            target_q = np.asarray(posture.target_q_rad, dtype=float)
+        elif carried is not None and carried.posture is not None:
+            target_q = carried.posture
+        else:
+            target_q = data["q"][start].copy()
+    return _Targets(rotation, target_q)
+
+
+def _springs(
+    task: TaskSpec, data: dict[str, FloatArray], joint_ranges: FloatArray, targets: _Targets
+) -> _Conservative:
+    """The DS potential λ_1 V_C (or the baseline's spring) and the posture, orientation, wall
+    and joint-limit-zone springs, from the task and the logged motion (`data`: one segment's
+    rows), by a DS evaluator built anew (the zones from the simulator's own joint ranges)."""
     ds = build_task_ds(task)
     positions, q = data["ee_position"], data["q"]
     values = [ds.evaluate(x) for x in positions]
@@ -133,18 +183,14 @@ def _springs(task: TaskSpec, data: dict[str, FloatArray]) -> _Conservative:
     moment = np.zeros_like(force)
     joint_torque = np.zeros_like(q)
     posture = task.posture
-    if posture.stiffness_Nm_per_rad > 0.0:
-        error = q - np.asarray(posture.target_q_rad or q[0])
+    if targets.posture is not None:
+        error = q - targets.posture
         potential = potential + 0.5 * posture.stiffness_Nm_per_rad * np.sum(error**2, axis=1)
         joint_torque = -posture.stiffness_Nm_per_rad * error
     orientation = task.orientation
-    if orientation.stiffness_Nm_per_rad > 0.0:
+    if targets.rotation is not None:
+        target = targets.rotation
         rotations = [quaternion_wxyz_to_matrix(list(w)) for w in data["ee_quaternion_wxyz"]]
-        target = (
-            quaternion_wxyz_to_matrix(orientation.target_quaternion_wxyz)
-            if orientation.target_quaternion_wxyz is not None
-            else rotations[0]
-        )
         errors = np.array([_log3(target.T @ r) for r in rotations])
         k_r = orientation.stiffness_Nm_per_rad
         potential = potential + 0.5 * k_r * np.sum(errors**2, axis=1)
@@ -154,22 +200,34 @@ def _springs(task: TaskSpec, data: dict[str, FloatArray]) -> _Conservative:
         outside = positions - np.clip(positions, workspace.min_m, workspace.max_m)
         potential = potential + 0.5 * workspace.stiffness_N_per_m * np.sum(outside**2, axis=1)
         force = force - workspace.stiffness_N_per_m * outside
+    zone = task.limits.joint_limit_zone
+    if zone.stiffness_Nm_per_rad > 0.0:
+        low, high = joint_ranges[:, 0], joint_ranges[:, 1]
+        middle = 0.5 * (low + high)
+        inside = q - np.clip(
+            q, np.minimum(low + zone.width_rad, middle), np.maximum(high - zone.width_rad, middle)
+        )
+        potential = potential + 0.5 * zone.stiffness_Nm_per_rad * np.sum(inside**2, axis=1)
+        joint_torque = joint_torque - zone.stiffness_Nm_per_rad * inside
     return _Conservative(potential, force, moment, joint_torque, f_r)
 
 
-def _tank(
-    task: TaskSpec,
+def _tank_params(task: TaskSpec) -> tuple[float, float] | None:
+    """(s̄, δ) of a task's tank [J], None for a controller without one."""
+    controller = task.controller
+    if not isinstance(controller, PassiveDSControllerSpec) or controller.bypass_tank:
+        return None
+    return controller.tank.capacity_J, controller.tank.band_J
+
+
+def _tank_changes(
     data: dict[str, FloatArray],
     springs: _Conservative,
     kinematics: AuditKinematics,
 ) -> FloatArray:
-    """The tank re-integrated over each period from the logged gates, with the work of each
-    flow over the period's displacement by the simulator's Jacobian (0 without a tank)."""
-    controller = task.controller
-    ticks = data["time"].size
-    if not isinstance(controller, PassiveDSControllerSpec) or controller.bypass_tank:
-        return np.zeros(ticks)
-    capacity = controller.tank.capacity_J
+    """What each period of a segment adds to the tank before the clamp [J], from the logged
+    gates, with the work of each flow over the period's displacement by the simulator's
+    Jacobian (`data`, `springs` and `kinematics`: the segment's rows)."""
     step = np.diff(data["q"], axis=0)
     twist = np.einsum("kij,kj->ki", kinematics.jacobians[:-1], step)  # J Δq
     linear, angular = twist[:, :3], twist[:, 3:]
@@ -177,13 +235,15 @@ def _tank(
     damping_work = np.sum(data["damping_force"][:-1] * linear, axis=1)
     other_damping_work = np.sum(data["dissipative_torque"][:-1] * step, axis=1)
     stored = data["alpha"][:-1] * np.maximum(-damping_work, 0.0)
-    paid = (
-        scale
-        * data["beta_s"][:-1]
-        * data["lambda_1"][:-1]
-        * np.sum(springs.f_r[:-1] * linear, axis=1)
-    )
-    paid += data["posture_share"][:-1] * np.sum(data["posture_routed_torque"][:-1] * step, axis=1)
+    # f_R's work as applied (β_R) and the tank's share of it (β_s): what went into the robot is
+    # paid in full; of what came out, the tank keeps its share (never more than all of it).
+    beta_r, beta_s = data["beta_r"][:-1], data["beta_s"][:-1]
+    applied = beta_r * scale * data["lambda_1"][:-1] * np.sum(springs.f_r[:-1] * linear, axis=1)
+    ratio = np.minimum(np.divide(beta_s, beta_r, out=np.ones_like(beta_s), where=beta_r > 0), 1)
+    paid = np.where(applied > 0.0, applied, ratio * applied)
+    posture_work = np.sum(data["posture_routed_torque"][:-1] * step, axis=1)
+    posture_kept = np.minimum(data["posture_share"][:-1], 1.0) * posture_work
+    paid += np.where(posture_work > 0.0, posture_work, posture_kept)
     # A damping torque held over a period may do positive work: generated, paid from the tank.
     paid += np.maximum(damping_work, 0.0) + np.maximum(other_damping_work, 0.0)
     # A spring held over a period does a little more work than its potential loses; so does
@@ -203,15 +263,83 @@ def _tank(
     # What the torque limits changed beyond the uniform scaling (the rare per-joint fallback).
     scaled = gravity + scale[:, None] * (data["tau_command"][:-1] - gravity)
     clipping = np.sum((data["tau"][:-1] - scaled) * step, axis=1)
-    level = np.empty(ticks)
-    level[0] = controller.tank.initial_J
-    for k, change in enumerate((stored - paid - generated - clipping).tolist()):
-        level[k + 1] = min(max(level[k] + change, 0.0), capacity)
-    return level
+    return np.asarray(stored - paid - generated - clipping)
+
+
+def _pay_switch(level_J: float, cost_J: float, params: tuple[float, float] | None) -> float:
+    """The tank after a switch costing `cost_J` [J] (negative: a refund, which stops at
+    s̄ − δ), into a tank of `params` (None: a tankless controller keeps nothing)."""
+    if params is None:
+        return 0.0
+    capacity, band = params
+    level = level_J - cost_J
+    if cost_J < 0.0:
+        level = min(level, max(min(level_J, capacity), capacity - band))
+    return min(max(level, 0.0), capacity)
+
+
+class _Recomputed(NamedTuple):
+    """The potential and tank of a whole run, recomputed segment by segment."""
+
+    potential: FloatArray
+    tank: FloatArray
+
+
+def _recompute(
+    segments: Sequence[Segment], data: dict[str, FloatArray], kinematics: AuditKinematics
+) -> _Recomputed:
+    """Each segment's springs from its task (its targets carried or taken at its start), its
+    tank re-integrated period by period; at a switch the tank pays P_new − P_old, both
+    recomputed at the switch's state."""
+    ticks = data["time"].size
+    potential = np.empty(ticks)
+    tank = np.zeros(ticks)
+    ends = [segment.start for segment in segments[1:]] + [ticks - 1]
+    targets: _Targets | None = None
+    level = 0.0
+    previous_potential_at_start = 0.0
+    for index, (segment, end) in enumerate(zip(segments, ends, strict=True)):
+        start = segment.start
+        # The segment's rows, with the next segment's first tick: its last period ends there.
+        rows = slice(start, end + 1)
+        piece = {name: values[rows] for name, values in data.items()}
+        if index + 1 < len(segments):
+            # The next segment's first row: this segment's last potential, with its own λ_1.
+            piece["lambda_1"] = piece["lambda_1"].copy()
+            piece["lambda_1"][-1] = segments[index + 1].previous_lambda_1
+        piece_kinematics = AuditKinematics(
+            kinematics.jacobians[rows], kinematics.gravity_torques[rows], kinematics.joint_ranges
+        )
+        targets = _segment_targets(segment.task, data, start, targets if segment.carries else None)
+        springs = _springs(segment.task, piece, kinematics.joint_ranges, targets)
+        params = _tank_params(segment.task)
+        if index == 0:
+            controller = segment.task.controller
+            level = (
+                controller.tank.initial_J
+                if params is not None and isinstance(controller, PassiveDSControllerSpec)
+                else 0.0
+            )
+        else:
+            level = _pay_switch(level, springs.potential[0] - previous_potential_at_start, params)
+        potential[start : end + 1] = springs.potential
+        tank[start] = level
+        if params is not None:
+            capacity = params[0]
+            changes = _tank_changes(piece, springs, piece_kinematics).tolist()
+            for k, change in enumerate(changes):
+                level = min(max(level + change, 0.0), capacity)
+                tank[start + k + 1] = level
+        else:
+            level = 0.0
+            tank[start : end + 1] = 0.0
+        # Where the next segment starts: this segment's own potential there, before the switch.
+        previous_potential_at_start = float(springs.potential[-1])
+    return _Recomputed(potential, tank)
 
 
 def audit_independently(
-    task: TaskSpec,
+    segments: Sequence[Segment],
     data: dict[str, FloatArray],
     tolerance_J: float,
     kinematics: AuditKinematics | None,
@@ -231,9 +359,7 @@ def audit_independently(
     torque_work = np.sum((data["tau"][:-1] + data["tau_ext"][:-1]) * displacement, axis=1)
     mechanical = kinetic + gravity
     simulator_error = mechanical - mechanical[0] - np.concatenate(([0.0], np.cumsum(torque_work)))
-    springs = _springs(task, data)
-    potential = springs.potential
-    tank = _tank(task, data, springs, kinematics)
+    potential, tank = _recompute(segments, data, kinematics)
     supplied = data["supplied"]
     initial = kinetic[0] + potential[0] + data["tank"][0]
     residual = kinetic + potential + tank - initial - supplied
@@ -262,12 +388,18 @@ def audit_independently(
             f"kinetic plus potential energy exceeded W(0) plus the energy supplied by "
             f"{bound:.3g} J (tolerance {tolerance_J:.3g} J): more than any tank could hold"
         )
+    tank_difference = float(np.max(np.abs(tank - data["tank"])))
+    if tank_difference > tolerance_J:
+        reasons.append(
+            f"the controller's tank differs from the one re-integrated from its gates by "
+            f"{tank_difference:.3g} J (tolerance {tolerance_J:.3g} J): its books are wrong"
+        )
     summary = {
         "independent_audit": True,
         "max_independent_drawup_J": drawup,
         "max_port_bound_J": bound,
         "max_simulator_energy_error_J": float(np.max(np.abs(simulator_error))),
         "max_closure_gap_J": float(np.max(np.abs(closure_gap))),
-        "max_tank_difference_J": float(np.max(np.abs(tank - data["tank"]))),
+        "max_tank_difference_J": tank_difference,
     }
     return columns, summary, Verdict(not reasons, tuple(reasons))

@@ -7,8 +7,9 @@ torque mapping, limits) → audit → external force → write torques → step 
 
 from __future__ import annotations
 
+import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
 from typing import Any, NamedTuple
@@ -16,16 +17,23 @@ from typing import Any, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from pds.protocol.commands import SWITCH_WAIT_S
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.task import StartSpec, TaskSpec
 from pds.server.control.baseline_impedance import BaselineImpedanceController
+from pds.server.control.ds_sanity import sanity_warnings
 from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
-from pds.server.control.factory import build_controller
+from pds.server.control.factory import build_controller, build_task_ds
 from pds.server.control.inverse_kinematics import HOME_Q_RAD, solve_position
 from pds.server.control.passive_ds import PassiveDSController
 from pds.server.control.robot_model import RobotModel, quaternion_wxyz
+from pds.server.control.switching import carries_motion, switch_cost
 from pds.server.runtime.energy_audit import TOLERANCE_RULE, EnergyAudit
-from pds.server.runtime.independent_audit import INDEPENDENT_COLUMNS, audit_independently
+from pds.server.runtime.independent_audit import (
+    INDEPENDENT_COLUMNS,
+    Segment,
+    audit_independently,
+)
 from pds.sim_backend.backend import Backend
 from pds.sim_backend.perturbations import ForceProfile
 
@@ -110,6 +118,13 @@ def run_columns(dof: int) -> tuple[Column, ...]:
             "the posture spring's nullspace projection as applied, paid from the tank (0 without)",
         ),
         Column("posture_share", "1", 1, "the share beta_s/beta_R of its work the tank paid"),
+        Column(
+            "tau_constraint",
+            "N*m",
+            dof,
+            "joint torque of the simulator's constraints (joint limits, contacts) over the step "
+            "that follows (its first RK4 stage; NaN for a backend that cannot tell)",
+        ),
         Column("sim_kinetic", "J", 1, "kinetic energy by the simulator's own model"),
         Column("sim_potential", "J", 1, "gravity potential by the simulator's own model"),
         *(Column(name, "J", 1, description) for name, description in INDEPENDENT_COLUMNS),
@@ -211,6 +226,15 @@ class RunResult(NamedTuple):
     timings: TickTimings | None = None
 
 
+class TaskChange(NamedTuple):
+    """A task switch or gain change asked for mid-run: from `time_s` on, the run switches to
+    `task` as soon as the tank can pay it, as the 1 kHz node does (or refuses it after
+    SWITCH_WAIT_S)."""
+
+    time_s: float
+    task: TaskSpec
+
+
 def start_configuration(robot: RobotModel, start: StartSpec) -> FloatArray:
     """The start joint configuration a task asks for [rad]."""
     if start.q_rad is not None:
@@ -246,6 +270,20 @@ def integrate_curve(
     return curve
 
 
+def _joint_limit_figures(
+    q: FloatArray, constraint_torque: FloatArray, robot: RobotModel
+) -> dict[str, float | int]:
+    """How close the run came to the joint limits, and what the simulator's constraints did."""
+    margin = np.minimum(q - robot.q_min, robot.q_max - q)
+    work = np.sum(constraint_torque[:-1] * np.diff(q, axis=0), axis=1)
+    return {
+        "min_joint_limit_margin_rad": float(np.min(margin)) if margin.size else float("nan"),
+        "constraint_active_ticks": int(np.count_nonzero(np.any(constraint_torque != 0.0, axis=1))),
+        "constraint_work_J": float(np.sum(work)),
+        "constraint_work_positive_J": float(np.sum(np.maximum(work, 0.0))),
+    }
+
+
 def run_lockstep(
     task: TaskSpec,
     perturbation: PerturbationFile,
@@ -255,8 +293,10 @@ def run_lockstep(
     progress: ProgressCallback | None = None,
     measure: bool = False,
     observe: Callable[[int], None] | None = None,
+    changes: Sequence[TaskChange] = (),
 ) -> RunResult:
-    """Run `task` for `seconds` of simulated time under the scripted external forces.
+    """Run `task` for `seconds` of simulated time under the scripted external forces, and
+    the task switches and gain changes of `changes` (in time order).
 
     With `measure`, each tick's parts are timed (a few hundred ns of overhead per tick).
     `observe(k)`, if given, is called after tick k's step, to read what the log does not hold
@@ -264,7 +304,7 @@ def run_lockstep(
     """
     period = backend.period_s
     ticks = round(seconds / period)
-    controller = build_controller(task, robot.tau_max, period)
+    controller = build_controller(task, robot.joint_limits, period)
     forces = ForceProfile(perturbation)
     q0 = start_configuration(robot, task.start)
     backend.reset(q0)
@@ -275,7 +315,9 @@ def run_lockstep(
     gate_rows = log.block(_GATE_COLUMNS)
     passive = controller if isinstance(controller, PassiveDSController) else None
     baseline = controller if isinstance(controller, BaselineImpedanceController) else None
-    ds = controller.ds
+    segments = [Segment(0, task, False)]
+    waiting = sorted(changes, key=lambda change: change.time_s)
+    change_outcomes: list[dict[str, Any]] = []
 
     previous_q: FloatArray | None = None
     previous_external = np.zeros(robot.dof)
@@ -294,7 +336,34 @@ def run_lockstep(
         state = backend.read_state()
         q, dq = state.q, state.dq
         kin = robot.compute(q, dq)
-        command = controller.compute(kin, q, dq, robot.gravity_potential(q), time_s)
+        gravity_potential = robot.gravity_potential(q)
+        if waiting and time_s >= waiting[0].time_s:
+            # Settled first: the switch is checked, and paid, against the tank as it is.
+            controller.settle(kin, q, gravity_potential, time_s)
+            change = waiting[0]
+            candidate = build_controller(change.task, robot.joint_limits, period)
+            carries = carries_motion(segments[-1].task, change.task)
+            offer = switch_cost(controller, candidate, kin, q, time_s, carries)
+            if offer.affordable(controller.energy_state().tank_J):
+                previous_lambda_1 = passive.lambda_1 if passive is not None else math.nan
+                candidate.take_over_from(controller, offer.cost_J)
+                controller = candidate
+                audit.tank_capacity_J = controller.tank_capacity_J
+                passive = controller if isinstance(controller, PassiveDSController) else None
+                baseline = (
+                    controller if isinstance(controller, BaselineImpedanceController) else None
+                )
+                segments.append(Segment(k, change.task, carries, previous_lambda_1))
+                waiting.pop(0)
+                change_outcomes.append(
+                    {"asked_s": change.time_s, "made_s": time_s, "cost_J": offer.cost_J}
+                )
+            elif time_s >= change.time_s + SWITCH_WAIT_S:
+                waiting.pop(0)
+                change_outcomes.append(
+                    {"asked_s": change.time_s, "made_s": None, "cost_J": offer.cost_J}
+                )
+        command = controller.compute(kin, q, dq, gravity_potential, time_s)
         t_controller = clock()
         port_work = 0.0 if previous_q is None else float(previous_external @ (q - previous_q))
         kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
@@ -353,6 +422,8 @@ def run_lockstep(
         previous_external = external
         t_before_step = clock()
         backend.step()
+        constraint = backend.constraint_torque()
+        columns["tau_constraint"][k] = np.nan if constraint is None else constraint
         if observe is not None:
             observe(k)
         if measure:
@@ -369,17 +440,22 @@ def run_lockstep(
 
     # The DS velocity column and the nominal curve are filled outside the loop: they are for
     # the log and the figure only.
-    columns["ds_velocity"][:] = np.array([ds.velocity(x) for x in columns["ee_position"]])
+    ds = controller.ds
+    for segment, end in zip(segments, [s.start for s in segments[1:]] + [ticks], strict=True):
+        segment_ds = build_task_ds(segment.task)
+        positions = columns["ee_position"][segment.start : end]
+        columns["ds_velocity"][segment.start : end] = [segment_ds.velocity(x) for x in positions]
     x0 = columns["ee_position"][0]
-    nominal = integrate_curve(ds, x0, seconds, dt=0.01)
+    nominal = integrate_curve(build_task_ds(task), x0, seconds, dt=0.01)
     final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
     independent_columns, independent, independent_verdict = audit_independently(
-        task, columns, audit.tolerance_J, backend.audit_kinematics(columns["q"])
+        segments, columns, audit.tolerance_J, backend.audit_kinematics(columns["q"])
     )
     for name, values in independent_columns.items():
         columns[name][:] = values
     ledger = audit.verdict
     reasons = ledger.reasons + independent_verdict.reasons
+    joint_limits = _joint_limit_figures(columns["q"], columns["tau_constraint"], robot)
     summary: dict[str, Any] = {
         "task": task.name,
         "controller": task.controller.type,
@@ -410,6 +486,10 @@ def run_lockstep(
         "final_speed_m_per_s": float(np.linalg.norm(columns["ee_velocity"][-1])),
         "perturbation_end_s": forces.end_time_s,
         "torque_limited_ticks": clipped_ticks,
+        "rate_limit_yield_ticks": controller.rate_limit_yields,
+        "changes": change_outcomes,
+        "model_warnings": sanity_warnings(task),
+        **joint_limits,
         **independent,
     }
     timings = TickTimings(controller_ns, step_ns, tick_ns) if measure else None

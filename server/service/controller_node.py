@@ -69,6 +69,12 @@ from pds.server.control.robot_model import (
     RobotModel,
     quaternion_wxyz,
 )
+from pds.server.control.switching import (
+    SWITCH_MARGIN_J,
+    SwitchCost,
+    carries_motion,
+    switch_cost,
+)
 from pds.server.control.task_space import EnergyState, TaskSpaceController
 from pds.server.runtime.energy_audit import EnergyAudit
 from pds.server.runtime.lockstep import start_configuration
@@ -98,8 +104,6 @@ _SESSION_ADAPTER: TypeAdapter[OpenSession | CloseSession | InspectSession] = Typ
     SessionRequest
 )
 _MODE_CODES = {"running": 0, "holding": 1, "fault": 2}
-# Kept in the tank beyond a change's cost, for the discretisation of the first period [J].
-_CHANGE_MARGIN_J = 1e-3
 
 
 @dataclass
@@ -206,7 +210,7 @@ class ControllerNode:
         self._paced = paced
         self._decimation = decimation
         self._period = backend.period_s
-        self._controller = build_controller(task, robot.tau_max, self._period)
+        self._controller = build_controller(task, robot.joint_limits, self._period)
         self._active_task_reply = _active_task_reply(robot_id, task)
         backend.reset(start_configuration(robot, task.start))
         self._audit = EnergyAudit(self._controller.tank_capacity_J)
@@ -660,7 +664,7 @@ class ControllerNode:
                 task = with_gains(self._task, GainsUpdate.model_validate(body))
             else:
                 task = self._task
-            controller = build_controller(task, self._robot.tau_max, self._period)
+            controller = build_controller(task, self._robot.joint_limits, self._period)
         except ValidationError as err:
             raise _RequestError("invalid", format_validation_error(err)) from err
         except ValueError as err:
@@ -668,13 +672,9 @@ class ControllerNode:
             raise _RequestError("invalid", message) from err
         # JSON of a large model is slow: made here, swapped in by the tick when it switches.
         task_reply = _active_task_reply(self._robot_id, task)
-        running = self._task
-        same_motion = (task.ds, task.ds_frame, task.orientation) == (
-            running.ds,
-            running.ds_frame,
-            running.orientation,
+        self._ready.append(
+            _Change(verb, query, task, controller, task_reply, carries_motion(self._task, task))
         )
-        self._ready.append(_Change(verb, query, task, controller, task_reply, same_motion))
 
     def _advance_change(self, kin: RobotKinematics, q: FloatArray, now_s: float) -> None:
         """Make the pending change once the tank can pay the storage it adds."""
@@ -684,23 +684,26 @@ class ControllerNode:
             self._pending = self._ready.popleft()
             self._pending.deadline_s = now_s + SWITCH_WAIT_S
         change = self._pending
-        if change.carries_motion:
-            # Before the cost: the carried spring targets are part of the new potential.
-            change.controller.continue_motion_of(self._controller)
-        new_potential = change.controller.potential_at(kin, q, now_s)
-        margin = _CHANGE_MARGIN_J + change.controller.first_period_charge_J(kin)
         if self._hold_energy is not None:
-            cost = new_potential
+            if change.carries_motion:
+                # Before the cost: the carried spring targets are part of the new potential.
+                change.controller.continue_motion_of(self._controller)
+            cost = change.controller.potential_at(kin, q, now_s)
+            margin = SWITCH_MARGIN_J + change.controller.first_period_charge_J(kin)
             level = self._hold_energy.tank_J
             if cost + margin > level and isinstance(change.controller, PassiveDSController):
                 # Far from the attractor after a hold the task's potential can exceed the
                 # tank: resume with a λ_1 the tank affords; it climbs back as the arm closes in.
                 budget = max(level - 2 * margin, 0.0)
                 cost = change.controller.fit_potential(kin, q, now_s, budget)
+            affordable = SwitchCost(cost, margin).affordable(level)
         else:
-            cost = new_potential - self._controller.energy_state().potential_J
-            level = self._controller.energy_state().tank_J
-        if cost <= 0.0 or cost + margin <= level:
+            offer = switch_cost(
+                self._controller, change.controller, kin, q, now_s, change.carries_motion
+            )
+            cost, level = offer.cost_J, self._controller.energy_state().tank_J
+            affordable = offer.affordable(level)
+        if affordable:
             if self._hold_energy is not None:
                 change.controller.resume_from(self._controller, max(cost, 0.0))
                 self._hold_energy = None

@@ -262,7 +262,11 @@ def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
         _eventually(lambda: position()[2] > attractor[2] + 0.02, "the arm yielding upward")
     finally:
         pusher.wait(timeout=30)
-    _eventually(near_attractor, "the arm back at the attractor", timeout_s=20.0)
+    # The push folds the arm: without the joint-limit zones joint 2 then lies on its hard stop
+    # while the arm slides back (2.3 mm at 20 s). With them it is held 8.6° off the stops of
+    # joints 2, 4 and 6 and comes back through its redundancy, more slowly (13.7 mm at 20 s,
+    # measured in-process on this scenario).
+    _eventually(near_attractor, "the arm back at the attractor", timeout_s=45.0)
     energy = api.get(f"/v1/robots/{ROBOT}/energy").json()
     assert energy["passive"] is True, energy
 

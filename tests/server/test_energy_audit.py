@@ -207,6 +207,27 @@ def test_positive_work_of_a_held_damping_torque_is_charged_not_booked_as_negativ
     assert tankless.generated_J == pytest.approx(0.3) and tankless.dissipated_J == 0.0
 
 
+@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
+def test_positive_work_of_a_routed_term_is_paid_in_full_whatever_its_gates(share: float) -> None:
+    """f_R gated to store into a full tank (β_s = 0, β_R = 1: z < 0 at the tick) can still do
+    positive work over the period its force is held. That work is paid from the tank, not
+    booked as negative dissipation (found on `CShape-top-pqlf`: 9.6e-8 J at its fifth tick).
+    Negative work keeps the split: the tank stores its share, the rest is dissipated."""
+    import numpy as np
+
+    from pds.server.control.energy_ledger import ROUTED, HeldTorques, settle_period
+
+    components = np.zeros((ROUTED + 1, 1))
+    components[ROUTED] = [1.0]
+    held = HeldTorques(components, 0.0, fill_gate=1.0, routed_shares=(share,), clipping=None)
+    into_the_robot = settle_period(held, np.array([0.25]), 0.0, has_tank=True)
+    assert into_the_robot.tank_change_J == pytest.approx(-0.25)
+    assert into_the_robot.dissipated_J == 0.0
+    out_of_the_robot = settle_period(held, np.array([-0.25]), 0.0, has_tank=True)
+    assert out_of_the_robot.tank_change_J == pytest.approx(0.25 * share)
+    assert out_of_the_robot.dissipated_J == pytest.approx(0.25 * (1.0 - share))
+
+
 def test_the_lpv_hand_spring_run_no_longer_generates_over_an_interval(
     simulate: Simulate,
 ) -> None:

@@ -12,17 +12,20 @@ from fastapi import APIRouter, HTTPException, Query, status
 from pds.server.api.deps import AUTH_ERRORS, NOT_FOUND, Authorized, StoreDep
 from pds.server.api.schemas import TaskCreate, TaskPublic, TasksPublic, TaskUpdate
 from pds.server.api.store import StoredTask
+from pds.server.control.ds_sanity import sanity_warnings
 
 router = APIRouter(prefix="/v1/tasks", tags=["tasks"])
 
 
-def _public(task: StoredTask) -> TaskPublic:
+def _public(task: StoredTask, checked: bool = True) -> TaskPublic:
+    """The reply for `task`, with its model-sanity warnings unless `checked` is False."""
     return TaskPublic(
         id=task.id,
         name=task.name,
         spec=task.spec,
         created_at=task.created_at,
         updated_at=task.updated_at,
+        warnings=sanity_warnings(task.spec) if checked else [],
     )
 
 
@@ -37,7 +40,8 @@ def _not_found(task_id: str) -> HTTPException:
     responses=AUTH_ERRORS,
 )
 def create_task(body: TaskCreate, store: StoreDep) -> TaskPublic:
-    """Store a validated task; it can then be sent to any robot."""
+    """Store a validated task; it can then be sent to any robot. Implausible figures of its DS
+    (a model saved in mm) come back as `warnings`, and the task is stored all the same."""
     return _public(store.create(body.name or body.spec.name, body.spec))
 
 
@@ -49,7 +53,8 @@ def list_tasks(
 ) -> TasksPublic:
     """Stored tasks in creation order, one page."""
     tasks, count = store.page(skip, limit)
-    return TasksPublic(data=[_public(task) for task in tasks], count=count)
+    # Unchecked: a page of 1000 learned models would take seconds to check.
+    return TasksPublic(data=[_public(task, checked=False) for task in tasks], count=count)
 
 
 @router.get("/{task_id}", responses=NOT_FOUND)
