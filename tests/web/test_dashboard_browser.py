@@ -248,7 +248,9 @@ def test_a_push_button_moves_the_robot(page: Any, deployment: Deployment) -> Non
         largest_force = max(largest_force, float(np.linalg.norm(state["external_wrench"][:3])))
         shift = float(start[1] - state["ee_position"][1])
         largest_shift = max(largest_shift, shift)
-        if largest_force > 15 and largest_shift > 0.01:
+        # Wait for the full 20 N as well as the motion: the arm can move 1 cm before the
+        # state shows the whole force (CI saw 15.3 N at that moment).
+        if largest_force > 20.0 - 1e-6 and largest_shift > 0.01:
             break
         time.sleep(0.05)
     ARTIFACTS.mkdir(exist_ok=True)
