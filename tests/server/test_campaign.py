@@ -182,7 +182,7 @@ def test_sigterm_stops_the_workers_and_writes_nothing(tmp_path: Path) -> None:
     sweep = subprocess.Popen(
         [
             *(sys.executable, "-m", "pds.clients.cli", "sweep", "--scenarios", "50"),
-            *("--workers", "2", "--out", str(out)),
+            *("--workers", "2", "--out", str(out), "--public-models", str(tmp_path)),
         ],
         stderr=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
