@@ -71,6 +71,17 @@ _FIGURES = (
     "realtime_factor",
 )
 
+# The audit figures whose worst value over the passive-DS runs the summary reports.
+_WORST_FIGURES = (
+    "max_residual_drawup_J",
+    "max_independent_drawup_J",
+    "max_port_bound_J",
+    "max_simulator_energy_error_J",
+    "max_closure_gap_J",
+    "max_tank_difference_J",
+    "tank_deficit_J",
+)
+
 _WORKER_ROBOT: Any = None
 
 
@@ -247,18 +258,7 @@ def summarize(rows: Sequence[Row], wall_time_s: float, workers: str) -> dict[str
         "passive_ds_converged": len(converged),
         "passive_ds_crossing_a_joint_limit": len(crossed),
         "passive_ds_with_model_warnings": sum(bool(row.get("warnings")) for row in ran),
-        "worst_passive_ds": {
-            name: _worst(ran, name)
-            for name in (
-                "max_residual_drawup_J",
-                "max_independent_drawup_J",
-                "max_port_bound_J",
-                "max_simulator_energy_error_J",
-                "max_closure_gap_J",
-                "max_tank_difference_J",
-                "tank_deficit_J",
-            )
-        },
+        "worst_passive_ds": {name: _worst(ran, name) for name in _WORST_FIGURES},
         "least_flagged_negative_drawup_J": min(
             (float(row["max_residual_drawup_J"]) for row in negatives if _flagged(row)),
             default=None,

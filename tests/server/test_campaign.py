@@ -33,6 +33,17 @@ def _first_of_each_kind(count: int = 300) -> dict[str, int]:
     return first
 
 
+def _sweep(*arguments: str) -> subprocess.CompletedProcess[str]:
+    """`pds sweep` over the first 300 scenarios of SEED, as a user runs it."""
+    return subprocess.run(
+        [sys.executable, "-m", "pds.clients.cli", "sweep", "--scenarios", "300", *arguments],
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+
+
 def test_scenarios_are_seeded_data() -> None:
     a, b = scenario(17, SEED, SHARED_DATA), scenario(17, SEED, SHARED_DATA)
     assert a == b
@@ -58,29 +69,9 @@ def test_a_campaign_in_worker_processes_passes_and_flags_its_negative_controls(
     kinds = _first_of_each_kind()
     only = sorted(set(kinds.values()))
     out = tmp_path / "campaign"
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "sweep",
-            "--scenarios",
-            "300",
-            "--only",
-            ",".join(map(str, only)),
-            "--seconds",
-            "5",
-            "--workers",
-            "2",
-            "--public-models",
-            str(SHARED_DATA),
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
+    result = _sweep(
+        *("--only", ",".join(map(str, only)), "--seconds", "5", "--workers", "2"),
+        *("--public-models", str(SHARED_DATA), "--out", str(out)),
     )
     assert result.returncode == 0, result.stderr
     assert "the verdict holds" in result.stderr
@@ -133,27 +124,9 @@ def test_the_same_scenarios_run_on_a_local_ray_instance(tmp_path: Path) -> None:
     kinds = _first_of_each_kind()
     only = [kinds["linear_rotational"], kinds[BASELINE]]
     out = tmp_path / "ray"
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "sweep",
-            "--scenarios",
-            "300",
-            "--only",
-            ",".join(map(str, only)),
-            "--seconds",
-            "4",
-            "--ray",
-            "local",
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
+    result = _sweep(
+        *("--only", ",".join(map(str, only)), "--seconds", "4", "--ray", "local"),
+        *("--out", str(out)),
     )
     assert result.returncode == 0, result.stderr
     summary = json.loads((out / "summary.json").read_text())
