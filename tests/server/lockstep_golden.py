@@ -1,0 +1,110 @@
+"""The reference runs of the lockstep regression test, and the recorder of their figures.
+
+`python -m tests.server.lockstep_golden` records `tests/data/lockstep_golden.json`: for each
+run, the SHA-256 of its logged trajectories (the bits) and every 50th tick of them (the values).
+The values were recorded once, before the one-tick refactor (issue 11), and are kept: a later
+recording only refreshes the bits and the machine they were recorded on.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import platform
+import sys
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pds.protocol.perturbation import load_perturbation_file
+from pds.protocol.task import TaskSpec, load_task
+from pds.server.control.robot_model import RobotModel
+from pds.server.runtime.lockstep import RunResult, TaskChange, run_lockstep
+from pds.sim_backend.mujoco_backend import MujocoBackend
+from tests.conftest import REPO_ROOT
+
+GOLDEN_PATH = REPO_ROOT / "tests" / "data" / "lockstep_golden.json"
+SECONDS = 3.0
+SAMPLE_EVERY = 50
+COMPARED_COLUMNS = (
+    "q",
+    "dq",
+    "tau",
+    "tau_ext",
+    "ee_position",
+    "tank",
+    "storage",
+    "supplied",
+    "dissipated",
+    "residual",
+    "saturation_scale",
+)
+_TASKS = REPO_ROOT / "examples" / "tasks"
+_PERTURBATIONS = REPO_ROOT / "examples" / "perturbations"
+# (run name, task file, perturbation file, the file of a task switched to at 1.5 s or None)
+RUNS = (
+    ("linear_conservative-random", "linear_conservative", "random", None),
+    ("linear_rotational-push", "linear_rotational", "push_then_release", None),
+    ("lpv_two_phase-impulse", "lpv_two_phase", "impulse", None),
+    ("modulated_obstacle-hand_spring", "modulated_obstacle", "hand_spring", None),
+    ("baseline_rotational-push", "baseline_rotational", "push_then_release", None),
+    ("linear_rotational-switch", "linear_rotational", "random", "linear_conservative"),
+)
+
+
+def run(name: str) -> RunResult:
+    """The named reference run, on a fresh MuJoCo backend."""
+    _, task_name, perturbation_name, switch_to = next(r for r in RUNS if r[0] == name)
+    task = load_task(_TASKS / f"{task_name}.yaml")
+    changes: list[TaskChange] = []
+    if switch_to is not None:
+        target: TaskSpec = load_task(_TASKS / f"{switch_to}.yaml")
+        changes.append(TaskChange(1.5, target))
+    perturbation = load_perturbation_file(_PERTURBATIONS / f"{perturbation_name}.yaml")
+    return run_lockstep(
+        task, perturbation, SECONDS, MujocoBackend(), RobotModel(), changes=changes
+    )
+
+
+def digest(result: RunResult) -> str:
+    """SHA-256 of the compared columns' bits."""
+    sha = hashlib.sha256()
+    for column in COMPARED_COLUMNS:
+        sha.update(np.ascontiguousarray(result.log.data[column]).tobytes())
+    return sha.hexdigest()
+
+
+def samples(result: RunResult) -> dict[str, Any]:
+    """Every SAMPLE_EVERY-th tick of the compared columns."""
+    return {c: result.log.data[c][::SAMPLE_EVERY].tolist() for c in COMPARED_COLUMNS}
+
+
+def machine() -> dict[str, str]:
+    """What the bits depend on besides the code: the CPU and the numerical libraries."""
+    cpu = platform.processor()
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    versions = {name: metadata.version(name) for name in ("numpy", "mujoco", "pin")}
+    return {"cpu": cpu, "python": platform.python_version(), **versions}
+
+
+def record() -> None:
+    previous = json.loads(GOLDEN_PATH.read_text()) if GOLDEN_PATH.exists() else {}
+    runs: dict[str, Any] = {}
+    for name, *_ in RUNS:
+        result = run(name)
+        kept = previous.get("runs", {}).get(name, {}).get("samples")
+        runs[name] = {"sha256": digest(result), "samples": kept or samples(result)}
+        print(name, runs[name]["sha256"])
+    GOLDEN_PATH.write_text(json.dumps({"machine": machine(), "runs": runs}) + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(record())
