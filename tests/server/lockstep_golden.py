@@ -63,9 +63,7 @@ def run(name: str) -> RunResult:
         target: TaskSpec = load_task(_TASKS / f"{switch_to}.yaml")
         changes.append(TaskChange(1.5, target))
     perturbation = load_perturbation_file(_PERTURBATIONS / f"{perturbation_name}.yaml")
-    return run_lockstep(
-        task, perturbation, SECONDS, MujocoBackend(), RobotModel(), changes=changes
-    )
+    return run_lockstep(task, perturbation, SECONDS, MujocoBackend(), RobotModel(), changes=changes)
 
 
 def digest(result: RunResult) -> str:
