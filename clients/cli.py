@@ -51,7 +51,8 @@ def _sim(args: argparse.Namespace) -> int:
 
     from pds.server.control.factory import build_controller
     from pds.server.control.robot_model import RobotModel
-    from pds.server.runtime.lockstep import run_lockstep, start_configuration
+    from pds.server.control.start_pose import start_configuration
+    from pds.server.runtime.lockstep import run_lockstep
     from pds.server.runtime.run_output import OutputFolderError, check_output_folder, write_run
     from pds.sim_backend.errors import BackendError
     from pds.sim_backend.mujoco_backend import MujocoBackend
@@ -107,21 +108,9 @@ def _sim(args: argparse.Namespace) -> int:
 
 def _home_task() -> TaskSpec:
     """The task a controller starts with when none is given: stay at the home pose."""
-    from pds.protocol.task import TaskSpec
-    from pds.server.control.inverse_kinematics import HOME_Q_RAD
-    from pds.server.control.robot_model import RobotModel
+    from pds.server.control.start_pose import home_task
 
-    home = RobotModel().forward_position(HOME_Q_RAD)
-    return TaskSpec.model_validate(
-        {
-            "name": "home",
-            "ds": {
-                "type": "linear",
-                "A": [[-1.5, 0.0, 0.0], [0.0, -1.5, 0.0], [0.0, 0.0, -1.5]],
-                "attractor": [round(float(v), 6) for v in home],
-            },
-        }
-    )
+    return home_task()
 
 
 def _zenoh_credentials(args: argparse.Namespace) -> ZenohCredentials | None:

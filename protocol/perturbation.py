@@ -429,11 +429,16 @@ class PerturbationFile(_Spec):
         version: File format version; only 1.
         profiles: The force profiles; empty means no perturbation.
         max_force_n: Global safety clip of the summed force norm [N], > 0.
+        port: How the force reaches the arm. "physical" (the default): the simulator pushes
+            the end effector, a disturbance the controller only meters (simulation only).
+            "virtual": the controller adds it to its command as Jᵀ F, within the torque
+            bound, as a remote user's force reaches a real arm. Both are audited as supplied.
     """
 
     version: Literal[1] = 1
     profiles: list[PerturbationSpec] = []
     max_force_n: PositiveNewtons = 100.0
+    port: Literal["physical", "virtual"] = "physical"
 
     @field_validator("version", mode="before")
     @classmethod

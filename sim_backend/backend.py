@@ -18,11 +18,15 @@ class JointState(NamedTuple):
         time_s: Backend clock [s] (simulation time, or the hardware's clock).
         q: Joint positions, shape (n,) [rad].
         dq: Joint velocities, shape (n,) [rad/s].
+        disturbance_torque: Joint torque a disturbance (`DisturbancePort`) exerted over the
+            period that ended, held constant in it [N m]; None when the backend applied none or
+            cannot tell (hardware: a real push is not metered).
     """
 
     time_s: float
     q: FloatArray
     dq: FloatArray
+    disturbance_torque: FloatArray | None = None
 
 
 class AuditKinematics(NamedTuple):
@@ -44,9 +48,10 @@ class AuditKinematics(NamedTuple):
 class Backend(ABC):
     """A robot the controller can drive one control period at a time.
 
-    The controller writes joint torques that are held constant (zero-order hold) for one period;
-    an external wrench set with `apply_external_wrench` is likewise held until changed. Gravity
-    is *not* compensated by the backend: the controller adds it.
+    The controller writes joint torques that are held constant (zero-order hold) for one period.
+    Gravity is *not* compensated by the backend: the controller adds it. Virtual forces are the
+    controller's to add to the torque it writes (as Jᵀ F, `ControlLoop`): a backend knows
+    nothing of them, so a real arm can be one.
     """
 
     @property
@@ -72,16 +77,6 @@ class Backend(ABC):
         """Commanded joint torques, shape (n,) [Nm], held for the next period."""
 
     @abstractmethod
-    def apply_external_wrench(self, wrench_world: FloatArray) -> None:
-        """External wrench on the end effector, [fx, fy, fz, mx, my, mz] in world axes [N, Nm],
-        acting at the end-effector point; held until changed."""
-
-    @abstractmethod
-    def external_joint_torque(self) -> FloatArray:
-        """Joint torque [Nm] the external wrench exerts over the coming period (constant in the
-        period), so that its work is exactly `external_joint_torque() @ (q_next - q)`."""
-
-    @abstractmethod
     def step(self) -> None:
         """Advance one control period."""
 
@@ -101,3 +96,19 @@ class Backend(ABC):
         what an audit that takes no number from the controller uses. None where the backend
         cannot tell (hardware)."""
         return None
+
+
+class DisturbancePort(ABC):
+    """A simulator's physical push on the end effector: a disturbance the controller does not
+    command, only meters (a simulated human, a scripted perturbation). Simulation only."""
+
+    @abstractmethod
+    def apply_disturbance_wrench(self, wrench_world: FloatArray) -> None:
+        """Wrench on the end effector, [fx, fy, fz, mx, my, mz] in world axes [N, Nm], acting at
+        the end-effector point; held until changed."""
+
+    @abstractmethod
+    def disturbance_joint_torque(self) -> FloatArray:
+        """Joint torque [Nm] the wrench exerts over the coming period (constant in the period),
+        so that its work is exactly `disturbance_joint_torque() @ (q_next - q)`; the next
+        `read_state` reports it as `disturbance_torque`."""

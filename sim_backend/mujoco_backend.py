@@ -4,8 +4,9 @@ Dynamics simulated (n joints, no actuators, no joint damping or friction in the 
 
     M(q) q̈ + c(q, q̇) + g(q) = τ_c + τ_e + τ_lim
 
-with τ_c the controller's torque [Nm] written by `write_torques`, τ_e = J_ee(q_k)ᵀ w the joint
-torque of the external wrench w = [f; m] [N, Nm] (world axes, acting at the end-effector site),
+with τ_c the controller's torque [Nm] written by `write_torques` (virtual forces included, as
+the controller adds them), τ_e = J_ee(q_k)ᵀ w the joint torque of the disturbance wrench
+w = [f; m] [N, Nm] set by `apply_disturbance_wrench` (world axes, acting at the end-effector site),
 and τ_lim MuJoCo's joint-limit constraint force, which is zero inside the joint ranges.
 
 Both τ_c and τ_e are held constant over a step (zero-order hold) and go to `qfrc_applied`; τ_e is
@@ -26,7 +27,13 @@ import numpy as np
 
 # Relative on purpose: mypy checks this tree as `sim_backend.*` (it cannot follow the editable
 # install's `pds.*` import hook), while at run time the package is `pds.sim_backend`.
-from pds.sim_backend.backend import AuditKinematics, Backend, FloatArray, JointState
+from pds.sim_backend.backend import (
+    AuditKinematics,
+    Backend,
+    DisturbancePort,
+    FloatArray,
+    JointState,
+)
 from pds.sim_backend.errors import BackendInputError, ModelLoadError, SimulationDivergedError
 
 DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models" / "iiwa14.xml"))
@@ -50,7 +57,7 @@ def _as_vector(value: object, size: int, what: str) -> FloatArray:
     return arr
 
 
-class MujocoBackend(Backend):
+class MujocoBackend(Backend, DisturbancePort):
     """The arm simulated by MuJoCo, one `mj_step` per control period.
 
     The control period is the model's `timestep` [s]; the model's integrator (RK4 in the packaged
@@ -99,6 +106,7 @@ class MujocoBackend(Backend):
         self._wrench = np.zeros(_WRENCH_SIZE)
         self._wrench_is_zero = True  # most ticks have no external force: skip the Jacobian
         self._tau_ext = np.zeros(self._n)
+        self._last_step_disturbance: FloatArray | None = None
         self._m_dq = np.zeros(self._n)
         self._jacp = np.zeros((3, self._n))
         self._jacr = np.zeros((3, self._n))
@@ -143,12 +151,16 @@ class MujocoBackend(Backend):
         self._wrench[:] = 0.0
         self._wrench_is_zero = True
         self._tau_ext[:] = 0.0
+        self._last_step_disturbance = None
         mujoco.mj_forward(self._model, data)
 
     def read_state(self) -> JointState:
-        """Time [s], q [rad] and q̇ [rad/s] now, as copies."""
+        """Time [s], q [rad] and q̇ [rad/s] now, as copies, and the disturbance's joint torque
+        over the last step (None if there was none)."""
         data = self._data
-        return JointState(float(data.time), data.qpos.copy(), data.qvel.copy())
+        return JointState(
+            float(data.time), data.qpos.copy(), data.qvel.copy(), self._last_step_disturbance
+        )
 
     def write_torques(self, tau: FloatArray) -> None:
         """Hold controller torque τ_c [Nm], shape (n,), for the coming steps.
@@ -161,17 +173,17 @@ class MujocoBackend(Backend):
         """
         self._tau_cmd[:] = _as_vector(tau, self._n, "write_torques: tau")
 
-    def apply_external_wrench(self, wrench_world: FloatArray) -> None:
+    def apply_disturbance_wrench(self, wrench_world: FloatArray) -> None:
         """Hold wrench w = [fx, fy, fz, mx, my, mz] [N, Nm], world axes, at the ee site point.
 
         Raises:
             BackendInputError: Wrong shape or non-finite entries.
         """
-        self._wrench[:] = _as_vector(wrench_world, _WRENCH_SIZE, "apply_external_wrench: wrench")
+        self._wrench[:] = _as_vector(wrench_world, _WRENCH_SIZE, "apply_disturbance_wrench: wrench")
         self._wrench_is_zero = not np.count_nonzero(self._wrench)
         self._update_external_torque()
 
-    def external_joint_torque(self) -> FloatArray:
+    def disturbance_joint_torque(self) -> FloatArray:
         """τ_e = J_ee(q)ᵀ w [Nm] for the coming step, J_ee = [J_p; J_r] at the site (copy)."""
         return self._tau_ext.copy()
 
@@ -183,6 +195,7 @@ class MujocoBackend(Backend):
         """
         model, data = self._model, self._data
         np.add(self._tau_cmd, self._tau_ext, out=data.qfrc_applied)
+        self._last_step_disturbance = None if self._wrench_is_zero else self._tau_ext.copy()
         mujoco.mj_step(model, data)
         # A sum is NaN/inf iff some entry is (or it overflows, which is divergence anyway); this
         # is cheaper than two isfinite().all() passes in a 1 kHz loop.

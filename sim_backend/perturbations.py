@@ -6,7 +6,7 @@ state that a simulation loop calls once per control tick (1 kHz):
     w(t, x, ẋ) = [F(t, x, ẋ), 0, 0, 0],   F = clip(Σ_i F_i(t, x, ẋ), max_force_n)   [N, Nm]
 
 in world axes, acting at the end-effector point, with clip(v, m) = v · min(1, m / ‖v‖). The
-result is meant for `Backend.apply_external_wrench`. Everything that does not depend on t is
+result is meant for `Backend.apply_disturbance_wrench`. Everything that does not depend on t is
 computed once in the constructor; a call is plain float arithmetic on a few profiles.
 
 The value is a pure function of (t, x, ẋ): no state is kept between calls, so the force does

@@ -12,6 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from pds.protocol.task import BaselineImpedanceSpec, LimitsSpec, OrientationSpec, PostureSpec
+from pds.server.control.curves import rk4_step
 from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
 from pds.server.control.robot_model import JointLimits, RobotKinematics
 from pds.server.control.task_space import TaskForces, TaskSpaceController
@@ -59,19 +60,11 @@ class BaselineImpedanceController(TaskSpaceController):
             # Classical RK4 over the elapsed time: the reference follows the DS integral curve.
             elapsed = time_s - self._reference_time_s
             if elapsed > 0.0:
-                self._reference = self._integrate(self._reference, elapsed)
+                self._reference = rk4_step(self._ds, self._reference, elapsed)
                 self._reference_time_s = time_s
         self._reference_velocity = self._ds.velocity(self._reference)
         error = kin.position - self._reference
         return 0.5 * self._stiffness * float(error @ error)
-
-    def _integrate(self, x: FloatArray, h: float) -> FloatArray:
-        f = self._ds.velocity
-        k1 = f(x)
-        k2 = f(x + 0.5 * h * k1)
-        k3 = f(x + 0.5 * h * k2)
-        k4 = f(x + h * k3)
-        return x + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
     def _task_forces(self, kin: RobotKinematics, tank_level_J: float) -> TaskForces:
         if self._reference is None:

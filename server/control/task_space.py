@@ -337,6 +337,17 @@ class TaskSpaceController(ABC):
         """s̄ [J], None without a tank."""
         return None if self._tank_params is None else self._tank_params.capacity_J
 
+    @property
+    def torque_bound(self) -> FloatArray:
+        """The per-joint bound on |τ| [N·m] this controller keeps its torque within: the
+        robot's, or the task's own where it is tighter."""
+        return self._torque_bound
+
+    @property
+    def rate_bound(self) -> float:
+        """The bound on each joint's torque change per period [N·m]."""
+        return self._rate_bound
+
     def energy_state(self) -> EnergyState:
         """The controller's potentials, tank and running totals at the current tick."""
         return EnergyState(

@@ -43,10 +43,11 @@ import numpy as np
 
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.task import TaskSpec, parse_task
+from pds.server.control.curves import integrate_curve
 from pds.server.control.factory import build_task_ds
 from pds.server.control.inverse_kinematics import solve_pose, solve_position
 from pds.server.control.robot_model import FloatArray, RobotModel
-from pds.server.runtime.lockstep import RunResult, integrate_curve, run_lockstep
+from pds.server.runtime.lockstep import RunResult, run_lockstep
 from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH, MujocoBackend
 
 RACK_X_M = 0.6

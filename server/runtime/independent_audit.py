@@ -41,9 +41,9 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from pds.protocol.task import BaselineImpedanceSpec, PassiveDSControllerSpec, TaskSpec
+from pds.server.control.energy_audit import Verdict
 from pds.server.control.factory import build_task_ds
 from pds.server.control.task_space import quaternion_wxyz_to_matrix
-from pds.server.runtime.energy_audit import Verdict
 from pds.sim_backend.backend import AuditKinematics
 
 FloatArray = np.ndarray[Any, np.dtype[np.float64]]

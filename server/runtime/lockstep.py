@@ -19,22 +19,25 @@ from numpy.typing import NDArray
 
 from pds.protocol.commands import SWITCH_WAIT_S
 from pds.protocol.perturbation import PerturbationFile
-from pds.protocol.task import StartSpec, TaskSpec
+from pds.protocol.task import TaskSpec
 from pds.server.control.baseline_impedance import BaselineImpedanceController
+from pds.server.control.change_queue import ChangeQueue
+from pds.server.control.control_loop import Change, ControlLoop
+from pds.server.control.curves import integrate_curve
 from pds.server.control.ds_sanity import sanity_warnings
-from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
+from pds.server.control.dynamical_system import FloatArray
+from pds.server.control.energy_audit import TOLERANCE_RULE
 from pds.server.control.factory import build_controller, build_task_ds
-from pds.server.control.inverse_kinematics import HOME_Q_RAD, solve_position
 from pds.server.control.passive_ds import PassiveDSController
-from pds.server.control.robot_model import RobotModel, quaternion_wxyz
-from pds.server.control.switching import carries_motion, switch_cost
-from pds.server.runtime.energy_audit import TOLERANCE_RULE, EnergyAudit
+from pds.server.control.robot_model import RobotKinematics, RobotModel, quaternion_wxyz
+from pds.server.control.start_pose import start_configuration
+from pds.server.control.switching import carries_motion
 from pds.server.runtime.independent_audit import (
     INDEPENDENT_COLUMNS,
     Segment,
     audit_independently,
 )
-from pds.sim_backend.backend import Backend
+from pds.sim_backend.backend import Backend, DisturbancePort
 from pds.sim_backend.perturbations import ForceProfile
 
 ProgressCallback = Callable[[float, float], None]
@@ -58,7 +61,19 @@ def run_columns(dof: int) -> tuple[Column, ...]:
         Column("dq", "rad/s", dof, "joint velocities"),
         Column("tau", "N*m", dof, "applied joint torques (after limits)"),
         Column("tau_command", "N*m", dof, "joint torques the controller asked for, before limits"),
-        Column("tau_ext", "N*m", dof, "joint torques of the external force"),
+        Column(
+            "tau_ext",
+            "N*m",
+            dof,
+            "joint torques of the external force (the disturbance's, or the virtual port's)",
+        ),
+        Column(
+            "tau_virtual",
+            "N*m",
+            dof,
+            "joint torques of the virtual force port, J^T F, included in the torque written (0 "
+            "for a physical push)",
+        ),
         Column("ee_position", "m", 3, "end-effector position, world"),
         Column("ee_quaternion_wxyz", "1", 4, "end-effector orientation, world (w, x, y, z)"),
         Column("ee_velocity", "m/s", 3, "end-effector velocity, world"),
@@ -235,41 +250,6 @@ class TaskChange(NamedTuple):
     task: TaskSpec
 
 
-def start_configuration(robot: RobotModel, start: StartSpec) -> FloatArray:
-    """The start joint configuration a task asks for [rad]."""
-    if start.q_rad is not None:
-        q = np.asarray(start.q_rad, dtype=float)
-        if q.size != robot.dof:
-            raise ValueError(f"start.q_rad: need {robot.dof} joint values, got {q.size}")
-        outside = (q < robot.q_min) | (q > robot.q_max)
-        if np.any(outside):
-            joints = np.flatnonzero(outside).tolist()
-            raise ValueError(f"start.q_rad: joints {joints} are outside the robot's joint limits")
-        return q
-    if start.position_m is not None:
-        return solve_position(robot, np.asarray(start.position_m))
-    return HOME_Q_RAD.copy()
-
-
-def integrate_curve(
-    ds: DynamicalSystem, start: FloatArray, seconds: float, dt: float
-) -> FloatArray:
-    """The DS integral curve from `start` (classical RK4), shape (steps + 1, N) [m]."""
-    steps = max(1, round(seconds / dt))
-    curve = np.empty((steps + 1, start.size))
-    x = start.astype(float).copy()
-    curve[0] = x
-    f = ds.velocity
-    for i in range(1, steps + 1):
-        k1 = f(x)
-        k2 = f(x + 0.5 * dt * k1)
-        k3 = f(x + 0.5 * dt * k2)
-        k4 = f(x + dt * k3)
-        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
-        curve[i] = x
-    return curve
-
-
 def _joint_limit_figures(
     q: FloatArray, constraint_torque: FloatArray, robot: RobotModel
 ) -> dict[str, float | int]:
@@ -304,23 +284,36 @@ def run_lockstep(
     """
     period = backend.period_s
     ticks = round(seconds / period)
-    controller = build_controller(task, robot.joint_limits, period)
     forces = ForceProfile(perturbation)
-    q0 = start_configuration(robot, task.start)
-    backend.reset(q0)
-    audit = EnergyAudit(controller.tank_capacity_J)
+    virtual = perturbation.port == "virtual"
+    if not virtual and perturbation.profiles and not isinstance(backend, DisturbancePort):
+        raise ValueError(
+            "the perturbation pushes the arm physically (port: physical), and this backend "
+            "cannot: give it port: virtual"
+        )
+    disturbance = backend if isinstance(backend, DisturbancePort) else None
+
+    def virtual_force(
+        kin: RobotKinematics, _q: FloatArray, _dq: FloatArray, time_s: float
+    ) -> FloatArray:
+        return forces.wrench(time_s, kin.position, kin.linear_velocity)
+
+    loop = ControlLoop(
+        robot, task, period, virtual_port=virtual_force if virtual else None, contain_faults=False
+    )
+    backend.reset(start_configuration(robot, task.start))
     log = RunLog.allocate(robot.dof, ticks, leading=_TICK_COLUMNS + _GATE_COLUMNS)
     columns = log.data
     tick_rows = log.block(_TICK_COLUMNS)
     gate_rows = log.block(_GATE_COLUMNS)
-    passive = controller if isinstance(controller, PassiveDSController) else None
-    baseline = controller if isinstance(controller, BaselineImpedanceController) else None
     segments = [Segment(0, task, False)]
-    waiting = sorted(changes, key=lambda change: change.time_s)
+    queue: ChangeQueue[TaskChange] = ChangeQueue(SWITCH_WAIT_S)
+    for asked_change in sorted(changes, key=lambda c: c.time_s):
+        queue.submit(asked_change, asked_change.time_s)
+    built: dict[int, Change] = {}
     change_outcomes: list[dict[str, Any]] = []
+    no_torque = np.zeros(robot.dof)
 
-    previous_q: FloatArray | None = None
-    previous_external = np.zeros(robot.dof)
     clipped_ticks = 0
     clock = time.perf_counter_ns
     controller_ns = np.zeros(ticks if measure else 0, dtype=np.int64)
@@ -334,77 +327,84 @@ def run_lockstep(
         # which would shift force windows by a tick.
         time_s = k * period
         state = backend.read_state()
-        q, dq = state.q, state.dq
-        kin = robot.compute(q, dq)
-        gravity_potential = robot.gravity_potential(q)
-        if waiting and time_s >= waiting[0].time_s:
-            # Settled first: the switch is checked, and paid, against the tank as it is.
-            controller.settle(kin, q, gravity_potential, time_s)
-            change = waiting[0]
-            candidate = build_controller(change.task, robot.joint_limits, period)
-            carries = carries_motion(segments[-1].task, change.task)
-            offer = switch_cost(controller, candidate, kin, q, time_s, carries)
-            if offer.affordable(controller.energy_state().tank_J):
-                previous_lambda_1 = passive.lambda_1 if passive is not None else math.nan
-                candidate.take_over_from(controller, offer.cost_J)
-                controller = candidate
-                audit.tank_capacity_J = controller.tank_capacity_J
-                passive = controller if isinstance(controller, PassiveDSController) else None
-                baseline = (
-                    controller if isinstance(controller, BaselineImpedanceController) else None
+        asked = queue.due(time_s)
+        change: Change | None = None
+        if asked is not None:
+            change = built.get(id(asked))
+            if change is None:
+                change = Change(
+                    "task",
+                    asked.task,
+                    build_controller(asked.task, robot.joint_limits, period),
+                    carries_motion(loop.task, asked.task),
                 )
-                segments.append(Segment(k, change.task, carries, previous_lambda_1))
-                waiting.pop(0)
-                change_outcomes.append(
-                    {"asked_s": change.time_s, "made_s": time_s, "cost_J": offer.cost_J}
-                )
-            elif time_s >= change.time_s + SWITCH_WAIT_S:
-                waiting.pop(0)
-                change_outcomes.append(
-                    {"asked_s": change.time_s, "made_s": None, "cost_J": offer.cost_J}
-                )
-        command = controller.compute(kin, q, dq, gravity_potential, time_s)
+                built[id(asked)] = change
+        previous = loop.controller
+        record = loop.step(state, time_s, change)
         t_controller = clock()
-        port_work = 0.0 if previous_q is None else float(previous_external @ (q - previous_q))
-        kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
-        sample = audit.record(kinetic, controller.energy_state(), port_work)
-        wrench = forces.wrench(time_s, kin.position, kin.linear_velocity)
+        if asked is not None and record.attempt is not None:
+            if record.attempt.made:
+                queue.made()
+                previous_lambda_1 = (
+                    previous.lambda_1 if isinstance(previous, PassiveDSController) else math.nan
+                )
+                carried = change is not None and change.carries_motion
+                segments.append(Segment(k, asked.task, carried, previous_lambda_1))
+                change_outcomes.append(
+                    {"asked_s": asked.time_s, "made_s": time_s, "cost_J": record.attempt.cost_J}
+                )
+            elif queue.expired(time_s) is not None:
+                change_outcomes.append(
+                    {"asked_s": asked.time_s, "made_s": None, "cost_J": record.attempt.cost_J}
+                )
+        controller = loop.controller
+        kin, command = record.kin, record.command
+        if command is None:
+            raise RuntimeError("the controller left the running mode in a lockstep run")
         t_step = clock()
-        backend.write_torques(command.torque)
-        backend.apply_external_wrench(wrench)
-        external = backend.external_joint_torque()
+        backend.write_torques(record.torque)
+        if virtual:
+            wrench = no_torque[:6] if record.virtual_wrench is None else record.virtual_wrench
+            external = no_torque if record.virtual_torque is None else record.virtual_torque
+        else:
+            wrench = forces.wrench(time_s, kin.position, kin.linear_velocity)
+            external = no_torque
+            if disturbance is not None:
+                disturbance.apply_disturbance_wrench(wrench)
+                external = disturbance.disturbance_joint_torque()
         t_written = clock()
 
         np.concatenate(
             (
                 (time_s,),
-                q,
-                dq,
-                command.torque,
+                state.q,
+                state.dq,
+                record.controller_torque,
                 external,
                 kin.position,
                 kin.linear_velocity,
                 command.force,
                 wrench[:3],
-                sample,
+                record.sample,
             ),
             out=tick_rows[k],
         )
-        if passive is not None:
-            gates = passive.last_gates
+        if isinstance(controller, PassiveDSController):
+            gates = controller.last_gates
             gate_rows[k, :5] = (
                 gates.alpha,
                 gates.beta_s,
                 gates.beta_r,
-                passive.last_z,
-                passive.lambda_1,
+                controller.last_z,
+                controller.lambda_1,
             )
-            gate_rows[k, 5:] = controller.last_saturation_scale * passive.last_damping_force
+            gate_rows[k, 5:] = controller.last_saturation_scale * controller.last_damping_force
         energies = backend.mechanical_energy()
         if energies is not None:
             columns["sim_kinetic"][k], columns["sim_potential"][k] = energies
         columns["ee_quaternion_wxyz"][k] = quaternion_wxyz(kin.rotation)
         columns["tau_command"][k] = command.unlimited
+        columns["tau_virtual"][k] = 0.0 if record.virtual_torque is None else record.virtual_torque
         columns["saturation_scale"][k] = controller.last_saturation_scale
         dissipative = controller.dissipative_torque
         columns["dissipative_torque"][k] = 0.0 if dissipative is None else dissipative
@@ -414,12 +414,10 @@ def run_lockstep(
         else:
             columns["posture_routed_torque"][k] = 0.0
             columns["posture_share"][k] = 1.0
-        if baseline is not None and baseline.reference is not None:
-            columns["reference_position"][k] = baseline.reference
+        if isinstance(controller, BaselineImpedanceController) and controller.reference is not None:
+            columns["reference_position"][k] = controller.reference
         clipped_ticks += command.clipped
 
-        previous_q = q
-        previous_external = external
         t_before_step = clock()
         backend.step()
         constraint = backend.constraint_torque()
@@ -440,6 +438,7 @@ def run_lockstep(
 
     # The DS velocity column and the nominal curve are filled outside the loop: they are for
     # the log and the figure only.
+    controller, audit = loop.controller, loop.audit
     ds = controller.ds
     for segment, end in zip(segments, [s.start for s in segments[1:]] + [ticks], strict=True):
         segment_ds = build_task_ds(segment.task)

@@ -1,19 +1,23 @@
 """`pds controller`: one robot's 1 kHz control loop as a Zenoh node.
 
-The loop owns its process. Zenoh callbacks only append to bounded deques (what does not fit is
-dropped and counted); the loop drains them at the start of a tick. Each tick:
+The node joins four parts: its Zenoh ports (`ports.ControllerPorts`: the callbacks only queue
+or answer from immutable objects), the control loop (`control.control_loop.ControlLoop`: the
+tick's law, virtual force port and audit, the same as a lockstep simulation runs), the queue
+of changes (`control.change_queue.ChangeQueue`) and the status (`status`: a snapshot swapped
+in every few ticks, and an outbox thread that makes and sends every reply and event). Each
+tick:
 
-1. answer queued control requests (status, hold, sessions: at most
+1. answer queued control requests (hold, sessions, hostile status queries: at most
    `MAX_CONTROL_REQUESTS_PER_TICK`) and take wrench messages (at most
    `MAX_WRENCH_MESSAGES_PER_TICK`); answer what the change worker refused;
 2. read the backend; a non-finite state or a backend error → fault: safe hold (gravity
    compensation and joint damping), an event, and the loop ends;
-3. kinematics; a ready task switch, gain change or resume is made once the tank can pay the
-   storage it adds (else it waits, up to SWITCH_WAIT_S); controller (or the safe hold); energy
-   audit (the sessions' wrenches are the ports). A controller that raises or returns a
-   non-finite torque → fault: the loop goes on in the safe hold, reporting the fault;
-4. write torques and the summed session wrench (each scaled to its session's budget), step
-   (lockstep) or wait for the period (paced);
+3. the control loop's step: kinematics; the pending task switch, gain change or resume if the
+   tank can pay the storage it adds (else it waits, up to SWITCH_WAIT_S); the controller (or
+   the safe hold); the sessions' wrenches added to the command as Jᵀ F (each scaled to its
+   session's budget); the energy audit. A controller that raises or returns a non-finite
+   torque → fault: the loop goes on in the safe hold, reporting the fault;
+4. write the torques, step (lockstep) or wait for the period (paced);
 5. publish the state frame (every tick) and the decimated frame, without blocking.
 
 Nothing from the network can raise out of a callback, the tick or the worker: every input is
@@ -22,20 +26,19 @@ the protocol's models, and a failure is a counted, logged reject with its reason
 the status), answered with `ok: false` where there is someone to answer.
 
 Task switches, gain changes and resumes are validated and built in a worker thread (a large
-LPV model is slow to parse and to precompute), never in the tick. The worker only hands its
-results to the tick, which makes every reply: the status is the tick's to read.
+LPV model is slow to parse and to precompute), never in the tick. The worker only queues its
+results for the tick, which makes every decision; the outbox sends the replies.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import queue
 import threading
 import traceback
 from collections import Counter, deque
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
 import zenoh
@@ -49,55 +52,39 @@ from pds.protocol.commands import (
     ActiveTask,
     CloseSession,
     ControllerStatus,
-    ControlReply,
     EmptyRequest,
     GainsUpdate,
     InspectSession,
     OpenSession,
+    SessionGrant,
     SessionRequest,
-    as_json,
+    SessionStatus,
     parse_request,
 )
 from pds.protocol.errors import format_validation_error
 from pds.protocol.state_wire import WRENCH_SIZE, StateEncoder
 from pds.protocol.task import PassiveDSControllerSpec, TaskSpec, parse_task
+from pds.server.control.change_queue import ChangeQueue
+from pds.server.control.control_loop import Change, ControlLoop, TickRecord
 from pds.server.control.factory import build_controller
-from pds.server.control.passive_ds import PassiveDSController
-from pds.server.control.robot_model import (
-    FloatArray,
-    RobotKinematics,
-    RobotModel,
-    quaternion_wxyz,
-)
-from pds.server.control.switching import (
-    SWITCH_MARGIN_J,
-    SwitchCost,
-    carries_motion,
-    switch_cost,
-)
-from pds.server.control.task_space import EnergyState, TaskSpaceController
-from pds.server.runtime.energy_audit import EnergyAudit
-from pds.server.runtime.lockstep import start_configuration
+from pds.server.control.robot_model import RobotModel, quaternion_wxyz
+from pds.server.control.start_pose import start_configuration
+from pds.server.control.switching import carries_motion
 from pds.server.service.pacing import TickPacer
+from pds.server.service.ports import ControllerPorts
+from pds.server.service.status import SNAPSHOT_TICKS, Event, Outbox, Reply, StatusSnapshot
 from pds.server.service.wrench_sessions import (
     MAX_WRENCH_MESSAGES_PER_TICK,
-    PortMotion,
+    SessionForcePort,
     SessionRefusedError,
     SessionTable,
-    WrenchSession,
 )
 from pds.sim_backend.backend import Backend
 from pds.sim_backend.errors import BackendError
 
 _LOG = logging.getLogger(__name__)
 
-HOLD_DAMPING_NMS_PER_RAD = 5.0
-"""Joint damping of the safe hold [N·m·s/rad]."""
 MAX_CONTROL_REQUESTS_PER_TICK = 4
-CONTROL_INBOX = 256
-"""Control requests waiting for the loop; more are dropped (the querier gets no reply)."""
-WRENCH_INBOX = 1024
-"""Wrench messages waiting for the loop; more are dropped."""
 REPORT_INTERVAL_S = 1.0
 """Rejects of one reason are logged and published as events at most this often [s]."""
 _SESSION_ADAPTER: TypeAdapter[OpenSession | CloseSession | InspectSession] = TypeAdapter(
@@ -106,19 +93,15 @@ _SESSION_ADAPTER: TypeAdapter[OpenSession | CloseSession | InspectSession] = Typ
 _MODE_CODES = {"running": 0, "holding": 1, "fault": 2}
 
 
-@dataclass
-class _Change:
-    """A task switch, gain change or resume, built and waiting to be made."""
+@dataclass(frozen=True)
+class _QueuedChange:
+    """A task switch, gain change or resume, built, with whom to answer."""
 
-    verb: str
     query: zenoh.Query
-    task: TaskSpec
-    controller: TaskSpaceController
+    change: Change
     task_reply: bytes
-    carries_motion: bool
-    """The same DS and orientation as the running task (a gain change, a resume): the spring
-    targets, the damping basis and the schedule clock carry over."""
-    deadline_s: float = float("inf")
+    """The active task's reply once it is made (JSON of a large model is slow: made by the
+    worker, swapped in by the tick)."""
 
 
 @dataclass(frozen=True)
@@ -136,6 +119,19 @@ class _RequestError(ValueError):
     def __init__(self, reason: str, detail: str) -> None:
         super().__init__(detail)
         self.reason = reason
+
+
+class _Answer:
+    """What handling a request on the tick came to, for the outbox to send."""
+
+    def __init__(
+        self,
+        ok: bool,
+        detail: str | None = None,
+        grant: SessionGrant | None = None,
+        session: SessionStatus | None = None,
+    ) -> None:
+        self.ok, self.detail, self.grant, self.session = ok, detail, grant, session
 
 
 def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
@@ -177,7 +173,7 @@ def _request_body(verb: str, query: zenoh.Query) -> dict[str, Any]:
 
 
 class ControllerNode:
-    """One robot: a controller on a backend, with its Zenoh ports.
+    """One robot: a control loop on a backend, with its Zenoh ports.
 
     Args:
         robot_id: Name in the key expressions (`pds/<robot>/…`).
@@ -204,20 +200,19 @@ class ControllerNode:
         start_note: str | None = None,
     ) -> None:
         self._robot_id = keys.check_robot_id(robot_id)
-        self._task = task
         self._backend = backend
         self._robot = robot
         self._paced = paced
         self._decimation = decimation
         self._period = backend.period_s
-        self._controller = build_controller(task, robot.joint_limits, self._period)
-        self._active_task_reply = _active_task_reply(robot_id, task)
-        backend.reset(start_configuration(robot, task.start))
-        self._audit = EnergyAudit(self._controller.tank_capacity_J)
         self._sessions = SessionTable(robot_id)
+        self._port = SessionForcePort(self._sessions, self._period, self._event)
+        self.loop = ControlLoop(
+            robot, task, self._period, virtual_port=self._port, start_held=start_held
+        )
+        """The control loop (its controller, audit and mode)."""
+        backend.reset(start_configuration(robot, task.start))
         self._encoder = StateEncoder(robot.dof)
-        self._mode: Literal["running", "holding", "fault"] = "running"
-        self._fault: str | None = None
         self._sequence = 0
         self._time_s = 0.0
         self._pacer = TickPacer(self._period)
@@ -225,78 +220,23 @@ class ControllerNode:
         self._refused_commands = 0
         self._last_report_s: dict[str, float] = {}
         self._unreported: Counter[str] = Counter()
-        self._hold_energy: EnergyState | None = None
         self._note = start_note
-        self._pending: _Change | None = None
-        self._ready: deque[_Change] = deque()
+        self._changes: ChangeQueue[_QueuedChange] = ChangeQueue(SWITCH_WAIT_S)
         self._refusals: deque[_Refusal] = deque()
         self._build_requests: queue.Queue[tuple[str, zenoh.Query] | None] = queue.Queue(16)
+
+        self._ports = ControllerPorts(robot_id, session, _active_task_reply(robot_id, task))
+        self._outbox = Outbox(self._ports.events.put)
+        self._outbox.start()
+        self._ports.snapshot = self._snapshot()
         self._worker = threading.Thread(target=self._build_changes, name="changes", daemon=True)
         self._worker.start()
-
-        # Filled by Zenoh's threads, drained by the loop. deque.append and popleft are atomic;
-        # the lock only guards the drop counters and the length checks.
-        self._wrench_inbox: deque[tuple[str, bytes | None, int]] = deque()
-        self._control_inbox: deque[tuple[str, zenoh.Query]] = deque()
-        self._inbox_lock = threading.Lock()
-        self._dropped: Counter[str] = Counter()
-
-        self._session = session
-        self._state_pub = session.declare_publisher(
-            keys.state(robot_id),
-            congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.REAL_TIME,
-            express=True,
-        )
-        self._viz_pub = session.declare_publisher(
-            keys.state_decimated(robot_id), congestion_control=zenoh.CongestionControl.DROP
-        )
-        # Events are rare and matter: a queue of their own, apart from the state frames.
-        self._event_pub = session.declare_publisher(
-            keys.events(robot_id), priority=zenoh.Priority.INTERACTIVE_HIGH
-        )
-        self._wrench_sub = session.declare_subscriber(keys.wrench_all(robot_id), self._on_wrench)
-        self._queryables = [
-            session.declare_queryable(keys.control(robot_id, verb), self._queued(verb))
-            for verb in keys.CONTROL_VERBS
-        ]
-        self._task_queryable = session.declare_queryable(
-            keys.active_task(robot_id), self._on_active_task
-        )
-        self._alive = session.liveliness().declare_token(keys.alive(robot_id))
-        if start_held:
-            self._hold_energy = self._controller.energy_state()._replace(potential_J=0.0)
-            self._mode = "holding"
         if start_note is not None:
             self._event("restart" if start_held else "start", start_note)
 
-    # -- Zenoh callbacks: enqueue only --------------------------------------------------------
-
-    def _on_wrench(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload
-        size = len(payload)
-        with self._inbox_lock:
-            if len(self._wrench_inbox) >= WRENCH_INBOX:
-                self._dropped["wrench"] += 1
-                return
-        # A message of the wrong size is rejected for its size: not worth copying.
-        self._wrench_inbox.append(
-            (str(sample.key_expr), payload.to_bytes() if size == WRENCH_SIZE else None, size)
-        )
-
-    def _on_active_task(self, query: zenoh.Query) -> None:
-        # Read-only and prebuilt: the reply is an immutable bytes object the tick swaps whole.
-        query.reply(query.key_expr, self._active_task_reply)
-
-    def _queued(self, verb: str) -> Any:
-        def enqueue(query: zenoh.Query) -> None:
-            with self._inbox_lock:
-                if len(self._control_inbox) >= CONTROL_INBOX:
-                    self._dropped["control"] += 1
-                    return  # Zenoh ends the query without a reply once it is dropped
-            self._control_inbox.append((verb, query))
-
-        return enqueue
+    @property
+    def _task(self) -> TaskSpec:
+        return self.loop.task
 
     # -- the loop -----------------------------------------------------------------------------
 
@@ -305,131 +245,92 @@ class ControllerNode:
         ticks = None if seconds is None else round(seconds / self._period)
         if self._paced:
             self._pacer.start()
-        previous_q: FloatArray | None = None
-        previous_dq: FloatArray | None = None
-        previous_jacobian: FloatArray | None = None
-        previous_external = np.zeros(self._robot.dof)
-        applied: list[tuple[WrenchSession, FloatArray]] = []
+        loop = self.loop
         try:
             while not stop.is_set() and (ticks is None or self._sequence < ticks):
                 if self._paced:
                     self._pacer.tick_started()
                 now = self._sequence * self._period
                 self._time_s = now
-                self._take_inputs(now)
+                answered = self._take_inputs(now)
                 try:
                     state = self._backend.read_state()
-                    q, dq = state.q, state.dq
-                    if not (np.isfinite(q).all() and np.isfinite(dq).all()):
+                    if not (np.isfinite(state.q).all() and np.isfinite(state.dq).all()):
                         raise BackendError("non-finite joint state from the backend")
                 except BackendError as err:
                     self._enter_fault(str(err))
                     break
-                kin = self._robot.compute(q, dq)
-                port_work = 0.0
-                if previous_q is not None and previous_jacobian is not None:
-                    displacement = q - previous_q
-                    port_work = float(previous_external @ displacement)
-                    for name in self._sessions.account(
-                        applied, previous_jacobian @ displacement, now
-                    ):
-                        self._event("session_exhausted", f"session {name}: energy budget spent")
-
-                torque, energy = self._command(kin, q, dq, now)
-                kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
-                sample = self._audit.record(kinetic, energy, port_work)
-
-                for name in self._sessions.expire(now):
-                    self._event("session_expired", f"session {name}: its TTL ended")
-                motion = None
-                if previous_dq is not None and len(self._sessions):
-                    motion = self._port_motion(kin, dq, previous_dq)
-                applied = [] if self._mode == "fault" else self._sessions.wrenches(now, motion)
-                wrench = np.zeros(6)
-                for _session, session_wrench in applied:
-                    wrench += session_wrench
+                queued = self._changes.due(now) if loop.mode != "fault" else None
+                record = loop.step(state, now, None if queued is None else queued.change)
+                if record.fault is not None:
+                    _LOG.error(
+                        "controller %s: the control law failed\n%s",
+                        self._robot_id,
+                        loop.fault_traceback,
+                    )
+                    self._on_fault(record.fault)
+                elif queued is not None and record.attempt is not None:
+                    answered |= self._settle_change(queued, record)
+                self._port.applied_scale = record.virtual_scale
                 try:
-                    self._backend.write_torques(torque)
-                    self._backend.apply_external_wrench(wrench)
-                    previous_external = self._backend.external_joint_torque()
+                    self._backend.write_torques(record.torque)
                     self._backend.step()
                 except BackendError as err:
                     self._enter_fault(str(err))
                     break
-                previous_q, previous_dq, previous_jacobian = q, dq, kin.jacobian
-                self._publish(now, q, dq, torque, kin, wrench, sample)
+                self._publish(record)
+                if answered or self._sequence % SNAPSHOT_TICKS == 0:
+                    self._ports.snapshot = self._snapshot()
                 self._sequence += 1
                 if self._paced:
                     self._pacer.wait_for_next_tick()
         finally:
             self._build_requests.put(None)
             self._answer_remaining()
+            self._ports.snapshot = self._snapshot()
+            self._outbox.close()
 
-    def _command(
-        self, kin: RobotKinematics, q: FloatArray, dq: FloatArray, now_s: float
-    ) -> tuple[FloatArray, EnergyState]:
-        """This tick's torque and the energy state it leaves: the controller's, or the safe
-        hold's. A controller that raises or returns a non-finite torque faults into the hold."""
-        if self._mode != "fault":
-            try:
-                gravity_potential = self._robot.gravity_potential(q)
-                if self._hold_energy is None:
-                    # Settled first: a change is checked, and paid, against the tank as it is.
-                    self._controller.settle(kin, q, gravity_potential, now_s)
-                self._advance_change(kin, q, now_s)
-                if self._hold_energy is None:
-                    torque = self._controller.compute(kin, q, dq, gravity_potential, now_s).torque
-                    if not np.isfinite(torque).all():
-                        raise FloatingPointError("non-finite joint torque")
-                    return torque, self._controller.energy_state()
-                return self._hold_torque(kin, dq), self._hold_energy
-            except Exception as err:  # any failure of the law or a change: hold, never crash
-                _log_failure(f"controller {self._robot_id}: the control law failed")
-                self._enter_fault(f"controller error: {type(err).__name__}: {err}")
-        energy = self._hold_energy or self._controller.energy_state()._replace(potential_J=0.0)
-        return self._hold_torque(kin, dq), energy
+    def _settle_change(self, queued: _QueuedChange, record: TickRecord) -> bool:
+        """Answer a change the loop made, or one whose wait ran out; whether it was either."""
+        attempt = record.attempt
+        assert attempt is not None
+        change = queued.change
+        if attempt.made:
+            self._changes.made()
+            self._ports.active_task_reply = queued.task_reply
+            detail = f"{change.verb}: task {change.task.name!r} active, {attempt.cost_J:.3f} J paid"
+            self._event("task_switched" if change.verb != "resume" else "resume", detail)
+            self._reply(queued.query, True, detail)
+            return True
+        if self._changes.expired(record.time_s) is None:
+            return False
+        self._refused_commands += 1
+        detail = (
+            f"{change.verb}: refused, it would add {attempt.cost_J:.3f} J to the storage and the "
+            f"tank holds {attempt.tank_J:.3f} J (waited {SWITCH_WAIT_S:g} s for it to afford "
+            "the change)"
+        )
+        self._event("change_refused", detail)
+        self._reply(queued.query, False, detail)
+        return True
 
-    def _hold_torque(self, kin: RobotKinematics, dq: FloatArray) -> FloatArray:
-        """Gravity compensation and joint damping, within the torque and torque-rate limits of
-        the controller's (whose rate state it keeps current, for the resume)."""
-        return self._controller.hold_torque(kin, HOLD_DAMPING_NMS_PER_RAD * dq)
-
-    def _port_motion(
-        self, kin: RobotKinematics, dq: FloatArray, previous_dq: FloatArray
-    ) -> PortMotion:
-        """The end effector's predicted motion over the coming tick, for the session budgets."""
-        period = self._period
-        jacobian = kin.jacobian
-        response = (0.5 * period**2) * (jacobian @ kin.mass_matrix_inverse @ jacobian.T)
-        # The measured acceleration includes the last tick's wrench; its part is taken out so
-        # that the prediction adds this tick's wrench instead.
-        free = jacobian @ (dq * period + 0.5 * period * (dq - previous_dq))
-        free -= response @ self._sessions.applied_total()
-        return PortMotion(free, response)
-
-    def _publish(
-        self,
-        now_s: float,
-        q: FloatArray,
-        dq: FloatArray,
-        torque: FloatArray,
-        kin: RobotKinematics,
-        wrench: FloatArray,
-        sample: Any,
-    ) -> None:
+    def _publish(self, record: TickRecord) -> None:
+        sample = record.sample
+        kin = record.kin
+        wrench = record.virtual_wrench
         frame = self._encoder.encode(
             self._sequence,
-            now_s,
-            _MODE_CODES[self._mode],
+            record.time_s,
+            _MODE_CODES[self.loop.mode],
             self._sessions.rejected_total,
             (
-                q,
-                dq,
-                torque,
+                record.q,
+                record.dq,
+                record.torque,
                 kin.position,
                 quaternion_wxyz(kin.rotation),
                 kin.twist,
-                wrench,
+                _NO_WRENCH if wrench is None else wrench,
                 (
                     sample.tank_J,
                     sample.kinetic_J,
@@ -438,41 +339,42 @@ class ControllerNode:
                     sample.supplied_J,
                     sample.dissipated_J,
                     sample.residual_J,
-                    self._audit.tolerance_J,
+                    self.loop.audit.tolerance_J,
                     sample.drawup_J,
                 ),
             ),
         )
-        self._state_pub.put(frame)
+        self._ports.state.put(frame)
         if self._sequence % self._decimation == 0:
-            self._viz_pub.put(frame)
+            self._ports.state_decimated.put(frame)
+
+    def _on_fault(self, reason: str) -> None:
+        """The loop entered a fault: cancel the pending change, report."""
+        pending = self._changes.cancel_pending()
+        if pending is not None:
+            self._reply(pending.query, False, f"cancelled: fault ({reason})")
+        self._event("fault", reason)
+        _LOG.error("controller %s: fault: %s", self._robot_id, reason)
 
     def _enter_fault(self, reason: str) -> None:
         """Fault: hold with gravity compensation and damping if the backend still takes it."""
-        self._mode = "fault"
-        self._fault = reason
-        self._hold_energy = None
-        if self._pending is not None:
-            self._reply(self._pending.query, False, f"cancelled: fault ({reason})")
-            self._pending = None
-        self._event("fault", reason)
-        _LOG.error("controller %s: fault: %s", self._robot_id, reason)
+        self.loop.enter_fault(reason)
+        self._on_fault(reason)
         try:
             state = self._backend.read_state()
             if np.isfinite(state.q).all() and np.isfinite(state.dq).all():
                 kin = self._robot.compute(state.q, state.dq)
-                self._backend.write_torques(self._hold_torque(kin, state.dq))
-            self._backend.apply_external_wrench(np.zeros(6))
+                self._backend.write_torques(self.loop.hold_torque(kin, state.dq))
         except BackendError:
             pass  # the backend refuses even the hold: nothing more can be commanded
 
     # -- inputs -------------------------------------------------------------------------------
 
-    def _take_inputs(self, now_s: float) -> None:
-        """Answer control requests and worker refusals, take wrench messages, count drops."""
-        with self._inbox_lock:
-            dropped, self._dropped = self._dropped, Counter()
-        for inbox, count in dropped.items():
+    def _take_inputs(self, now_s: float) -> bool:
+        """Answer control requests and worker refusals, take wrench messages, count drops;
+        whether anything was answered (the status snapshot is then renewed)."""
+        answered = False
+        for inbox, count in self._ports.take_dropped().items():
             if inbox == "wrench":
                 self._sessions.rejected_total += count
             detail = f"{count} {inbox} messages dropped: the inbox was full"
@@ -483,22 +385,35 @@ class ControllerNode:
             refusal = self._refusals.popleft()
             self._reject(refusal.reason, refusal.detail)
             self._reply(refusal.query, False, refusal.detail)
-        for _ in range(min(MAX_CONTROL_REQUESTS_PER_TICK, len(self._control_inbox))):
-            verb, query = self._control_inbox.popleft()
+            answered = True
+        control_inbox = self._ports.control_inbox
+        for _ in range(min(MAX_CONTROL_REQUESTS_PER_TICK, len(control_inbox))):
+            verb, query = control_inbox.popleft()
             try:
-                reply = self._handle(verb, query, now_s)
+                answer = self._handle(verb, query, now_s)
             except _RequestError as err:
                 self._reject(err.reason, f"{verb}: {err}")
-                reply = ControlReply(ok=False, detail=f"{verb}: {err}", status=self.status())
+                answer = _Answer(False, f"{verb}: {err}")
             except Exception as err:  # a bug must not stop the loop: refuse, report, go on
                 _log_failure(f"controller {self._robot_id}: a {verb} request failed")
                 detail = f"{verb}: internal error ({type(err).__name__}); nothing was changed"
                 self._reject("internal_error", detail)
-                reply = ControlReply(ok=False, detail=detail, status=self.status())
-            if reply is not None:
-                self._send(query, as_json(reply))
-        for _ in range(min(MAX_WRENCH_MESSAGES_PER_TICK, len(self._wrench_inbox))):
-            key, payload, size = self._wrench_inbox.popleft()
+                answer = _Answer(False, detail)
+            if answer is not None:
+                self._outbox.put(
+                    Reply(
+                        query,
+                        answer.ok,
+                        answer.detail,
+                        self._renew_snapshot(),
+                        grant=answer.grant,
+                        session=answer.session,
+                    )
+                )
+            answered = True
+        wrench_inbox = self._ports.wrench_inbox
+        for _ in range(min(MAX_WRENCH_MESSAGES_PER_TICK, len(wrench_inbox))):
+            key, payload, size = wrench_inbox.popleft()
             try:
                 self._take_wrench(key, payload, size, now_s)
             except Exception as err:  # a bug must not stop the loop: reject, report, go on
@@ -506,6 +421,7 @@ class ControllerNode:
                 self._sessions.rejected_total += 1
                 detail = f"internal error ({type(err).__name__})"
                 self._reject("internal_error", f"{key}: {detail}", kind="wrench", public=detail)
+        return answered
 
     def _take_wrench(self, key: str, payload: bytes | None, size: int, now_s: float) -> None:
         """Take one wrench message. Rejects are logged with the key, but published without it:
@@ -526,8 +442,8 @@ class ControllerNode:
             public = f"a message for {name}: {rejected}" if name else rejected.reason
             self._reject(rejected.reason, f"{key}: {rejected}", kind="wrench", public=public)
 
-    def _handle(self, verb: str, query: zenoh.Query, now_s: float) -> ControlReply | None:
-        """The reply, or None when the request went on to the worker (which replies)."""
+    def _handle(self, verb: str, query: zenoh.Query, now_s: float) -> _Answer | None:
+        """The answer, or None when the request went on to the worker (which replies)."""
         if verb in ("task", "gains"):
             self._refuse_change(verb)
             self._to_worker(verb, query)
@@ -542,12 +458,12 @@ class ControllerNode:
                 "invalid", f"expects an empty body or {{}}: {format_validation_error(err)}"
             ) from err
         if verb == "status":
-            return ControlReply(ok=True, status=self.status())
+            return _Answer(True)
         if verb == "hold":
             return self._hold()
         self._refuse_change(verb)
-        if self._mode == "running":
-            return ControlReply(ok=True, detail="already running", status=self.status())
+        if self.loop.mode == "running":
+            return _Answer(True, "already running")
         self._to_worker(verb, query)
         return None
 
@@ -557,57 +473,59 @@ class ControllerNode:
         except queue.Full:
             raise _RequestError("inbox_full", "too many requests queued") from None
 
-    def _handle_session(self, body: dict[str, Any], now_s: float) -> ControlReply:
+    def _handle_session(self, body: dict[str, Any], now_s: float) -> _Answer:
         try:
             request = _SESSION_ADAPTER.validate_python(body)
         except ValidationError as err:
             raise _RequestError("invalid", format_validation_error(err)) from err
         try:
             if isinstance(request, OpenSession):
-                if self._mode == "fault":
-                    raise _RequestError("refused", f"the controller is in fault ({self._fault})")
+                if self.loop.mode == "fault":
+                    raise _RequestError(
+                        "refused", f"the controller is in fault ({self.loop.fault})"
+                    )
                 grant = self._sessions.open(request.limits, request.label, now_s)
                 self._event("session_opened", f"session {request.label!r}: opened")
-                return ControlReply(ok=True, status=self.status(), grant=grant)
+                return _Answer(True, grant=grant)
             if isinstance(request, CloseSession):
                 self._sessions.close(request.session, request.key)
                 self._event("session_closed", "a session was closed by its owner")
-                return ControlReply(ok=True, status=self.status())
+                return _Answer(True)
             owned = self._sessions.owned(request.session, request.key)
-            return ControlReply(ok=True, status=self.status(), session=owned.status(now_s))
+            return _Answer(True, session=owned.status(now_s))
         except SessionRefusedError as err:
             raise _RequestError(err.reason, str(err)) from err
 
     def _refuse_change(self, verb: str) -> None:
         """_RequestError if the controller's state forbids a `verb` change now."""
-        if self._mode == "fault":
-            detail = f"the controller is in fault ({self._fault})"
-        elif self._mode == "holding" and verb != "resume":
+        mode = self.loop.mode
+        if mode == "fault":
+            detail = f"the controller is in fault ({self.loop.fault})"
+        elif mode == "holding" and verb != "resume":
             detail = "the robot is holding; resume first"
-        elif self._pending is not None or self._ready:
+        elif len(self._changes):
             detail = f"another change is pending ({self._describe_pending()})"
         else:
             return
         raise _RequestError("refused", detail)
 
     def _describe_pending(self) -> str:
-        change = self._pending or (self._ready[0] if self._ready else None)
-        return "none" if change is None else f"{change.verb} to task {change.task.name!r}"
+        queued = self._changes.first
+        if queued is None:
+            return "none"
+        return f"{queued.change.verb} to task {queued.change.task.name!r}"
 
-    def _hold(self) -> ControlReply:
+    def _hold(self) -> _Answer:
         """Safe hold: gravity compensation and joint damping; the tank keeps its level."""
-        if self._mode == "fault":
+        if self.loop.mode == "fault":
             raise _RequestError("refused", "the controller is in fault")
-        if self._mode == "running":
-            if self._pending is not None:
-                self._reply(self._pending.query, False, "cancelled: the robot was told to hold")
-                self._pending = None
-            energy = self._controller.energy_state()
-            # The task's potential leaves the storage (nothing acts on it any more).
-            self._hold_energy = energy._replace(potential_J=0.0)
-            self._mode = "holding"
+        if self.loop.mode == "running":
+            pending = self._changes.cancel_pending()
+            if pending is not None:
+                self._reply(pending.query, False, "cancelled: the robot was told to hold")
+            self.loop.hold()
             self._event("hold", "holding: gravity compensation and damping")
-        return ControlReply(ok=True, status=self.status())
+        return _Answer(True)
 
     def _reject(
         self,
@@ -654,6 +572,7 @@ class ControllerNode:
 
     def _build_change(self, verb: str, query: zenoh.Query) -> None:
         body = _request_body(verb, query)
+        running = self._task
         try:
             if verb == "task":
                 unknown = set(body) - {"task"}
@@ -661,141 +580,85 @@ class ControllerNode:
                     raise _RequestError("invalid", 'expected {"task": <task>} and nothing else')
                 task = parse_task(body["task"])
             elif verb == "gains":
-                task = with_gains(self._task, GainsUpdate.model_validate(body))
+                task = with_gains(running, GainsUpdate.model_validate(body))
             else:
-                task = self._task
+                task = running
             controller = build_controller(task, self._robot.joint_limits, self._period)
         except ValidationError as err:
             raise _RequestError("invalid", format_validation_error(err)) from err
         except ValueError as err:
             message = str(err).removeprefix(f"{verb}: ")
             raise _RequestError("invalid", message) from err
-        # JSON of a large model is slow: made here, swapped in by the tick when it switches.
-        task_reply = _active_task_reply(self._robot_id, task)
-        self._ready.append(
-            _Change(verb, query, task, controller, task_reply, carries_motion(self._task, task))
-        )
+        change = Change(verb, task, controller, carries_motion(running, task))
+        self._changes.submit(_QueuedChange(query, change, _active_task_reply(self._robot_id, task)))
 
-    def _advance_change(self, kin: RobotKinematics, q: FloatArray, now_s: float) -> None:
-        """Make the pending change once the tank can pay the storage it adds."""
-        if self._pending is None:
-            if not self._ready:
-                return
-            self._pending = self._ready.popleft()
-            self._pending.deadline_s = now_s + SWITCH_WAIT_S
-        change = self._pending
-        if self._hold_energy is not None:
-            if change.carries_motion:
-                # Before the cost: the carried spring targets are part of the new potential.
-                change.controller.continue_motion_of(self._controller)
-            cost = change.controller.potential_at(kin, q, now_s)
-            margin = SWITCH_MARGIN_J + change.controller.first_period_charge_J(kin)
-            level = self._hold_energy.tank_J
-            if cost + margin > level and isinstance(change.controller, PassiveDSController):
-                # Far from the attractor after a hold the task's potential can exceed the
-                # tank: resume with a λ_1 the tank affords; it climbs back as the arm closes in.
-                budget = max(level - 2 * margin, 0.0)
-                cost = change.controller.fit_potential(kin, q, now_s, budget)
-            affordable = SwitchCost(cost, margin).affordable(level)
-        else:
-            offer = switch_cost(
-                self._controller, change.controller, kin, q, now_s, change.carries_motion
-            )
-            cost, level = offer.cost_J, self._controller.energy_state().tank_J
-            affordable = offer.affordable(level)
-        if affordable:
-            if self._hold_energy is not None:
-                change.controller.resume_from(self._controller, max(cost, 0.0))
-                self._hold_energy = None
-                self._mode = "running"
-            else:
-                change.controller.take_over_from(self._controller, cost)
-            self._controller = change.controller
-            self._audit.tank_capacity_J = change.controller.tank_capacity_J
-            self._task = change.task
-            self._active_task_reply = change.task_reply
-            self._pending = None
-            detail = f"{change.verb}: task {change.task.name!r} active, {cost:.3f} J paid"
-            self._event("task_switched" if change.verb != "resume" else "resume", detail)
-            self._reply(change.query, True, detail)
-        elif now_s >= change.deadline_s:
-            self._pending = None
-            self._refused_commands += 1
-            detail = (
-                f"{change.verb}: refused, it would add {cost:.3f} J to the storage and the tank "
-                f"holds {level:.3f} J (waited {SWITCH_WAIT_S:g} s for it to afford the change)"
-            )
-            self._event("change_refused", detail)
-            self._reply(change.query, False, detail)
-
-    # -- replies and events -------------------------------------------------------------------
+    # -- replies, events, status --------------------------------------------------------------
 
     def _reply(self, query: zenoh.Query, ok: bool, detail: str) -> None:
-        self._send(query, as_json(ControlReply(ok=ok, detail=detail, status=self.status())))
+        self._outbox.put(Reply(query, ok, detail, self._renew_snapshot()))
 
-    def _send(self, query: zenoh.Query, payload: bytes) -> None:
-        try:
-            query.reply(query.key_expr, payload)
-        except zenoh.ZError as err:  # the querier is gone: nobody to answer
-            _LOG.debug("controller %s: reply not sent: %s", self._robot_id, err)
+    def _renew_snapshot(self) -> StatusSnapshot:
+        """A snapshot now, swapped in before the reply that carries it is queued: a status
+        query sent after a reply is never answered from an older one."""
+        snapshot = self._snapshot()
+        self._ports.snapshot = snapshot
+        return snapshot
 
     def _answer_remaining(self) -> None:
-        pending = [c.query for c in ([self._pending] if self._pending else []) + list(self._ready)]
-        pending += [query for _verb, query in self._control_inbox]
+        pending = [queued.query for queued in self._changes.clear()]
+        pending += [query for _verb, query in self._ports.control_inbox]
         pending += [refusal.query for refusal in self._refusals]
-        self._control_inbox.clear()
-        self._ready.clear()
+        self._ports.control_inbox.clear()
         self._refusals.clear()
-        self._pending = None
         for query in pending:
             self._reply(query, False, "controller stopping")
 
     def _event(self, kind: str, detail: str) -> None:
         """Publish an event (rare and small: callers rate-limit the frequent kinds)."""
-        self._event_pub.put(
-            json.dumps(
-                {"type": kind, "robot": self._robot_id, "time_s": self._time_s, "detail": detail}
-            ).encode()
-        )
+        self._outbox.put(Event(kind, self._robot_id, self._time_s, detail))
 
     def timing_report(self) -> dict[str, Any]:
         """Pacing figures of the run so far (paced mode; see `TickPacer.report`)."""
         return self._pacer.report()
 
-    def status(self) -> ControllerStatus:
-        """The controller's status now (the tick's thread only)."""
-        energy = self._hold_energy or self._controller.energy_state()
-        verdict = self._audit.verdict
-        return ControllerStatus(
+    def _snapshot(self) -> StatusSnapshot:
+        """The status now, as plain values (the tick's thread only)."""
+        loop = self.loop
+        audit = loop.audit
+        verdict = audit.verdict
+        return StatusSnapshot(
             robot=self._robot_id,
-            mode=self._mode,
-            task=self._task.name,
+            mode=loop.mode,
+            task=loop.task.name,
             sequence=self._sequence,
             time_s=self._time_s,
-            tank_J=energy.tank_J,
-            max_passivity_residual_J=max(self._audit.max_residual_J, 0.0),
-            max_residual_drawup_J=self._audit.max_drawup_J,
-            passivity_tolerance_J=self._audit.tolerance_J,
+            tank_J=loop.energy.tank_J,
+            max_passivity_residual_J=max(audit.max_residual_J, 0.0),
+            max_residual_drawup_J=audit.max_drawup_J,
+            passivity_tolerance_J=audit.tolerance_J,
             passive=verdict.passive,
-            verdict_reasons=list(verdict.reasons),
+            verdict_reasons=verdict.reasons,
             rejected_wrenches=self._sessions.rejected_total,
             rejected_commands=self._refused_commands,
             rejects=dict(self._rejects),
             deadline_misses=self._pacer.deadline_misses,
-            sessions=self._sessions.statuses(self._time_s),
-            pending_change=None if self._pending is None else self._describe_pending(),
-            fault=self._fault,
+            sessions=tuple(self._sessions.statuses(self._time_s)),
+            pending_change=None if self._changes.pending is None else self._describe_pending(),
+            fault=loop.fault,
             note=self._note,
         )
 
+    def status(self) -> ControllerStatus:
+        """The controller's status now (the tick's thread, or after the run)."""
+        return self._snapshot().status()
+
     def close(self) -> None:
         """Undeclare everything (the session itself belongs to the caller)."""
-        self._alive.undeclare()
-        for queryable in (*self._queryables, self._task_queryable):
-            queryable.undeclare()
-        self._wrench_sub.undeclare()
-        for publisher in (self._state_pub, self._viz_pub, self._event_pub):
-            publisher.undeclare()
+        self._outbox.close()
+        self._ports.close()
+
+
+_NO_WRENCH = np.zeros(6)
 
 
 def _log_failure(what: str) -> None:

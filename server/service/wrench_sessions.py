@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import math
 import secrets
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
@@ -31,6 +32,7 @@ from numpy.typing import NDArray
 from pds.protocol import keys
 from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus
 from pds.protocol.state_wire import WireError, WrenchSigner, decode_wrench
+from pds.server.control.robot_model import RobotKinematics
 
 FloatArray = NDArray[np.float64]
 
@@ -325,3 +327,62 @@ class SessionTable:
 
     def statuses(self, now_s: float) -> list[SessionStatus]:
         return [s.status(now_s, self._applied.get(s.session_id)) for s in self._sessions.values()]
+
+
+class SessionForcePort:
+    """The open sessions as the control loop's virtual force port (`VirtualForcePort`): each
+    tick, the last tick's work is booked to each session's budget, sessions past their TTL
+    close, and the sum of the sessions' wrenches (each scaled to its budget) is returned, for
+    the loop to add to the command as Jᵀ F.
+
+    Args:
+        sessions: The robot's sessions.
+        period_s: Control period [s].
+        event: Publishes an event (kind, detail): a session exhausted or expired.
+    """
+
+    def __init__(
+        self, sessions: SessionTable, period_s: float, event: Callable[[str, str], None]
+    ) -> None:
+        self._sessions = sessions
+        self._period_s = period_s
+        self._event = event
+        self._applied: list[tuple[WrenchSession, FloatArray]] = []
+        self._previous: tuple[FloatArray, FloatArray, FloatArray] | None = None
+        self.applied_scale = 1.0
+        """The share of the last tick's wrench the loop let through (its torque headroom)."""
+
+    def __call__(
+        self, kin: RobotKinematics, q: FloatArray, dq: FloatArray, now_s: float
+    ) -> FloatArray | None:
+        sessions = self._sessions
+        previous = self._previous
+        self._previous = (q, dq, kin.jacobian)
+        if previous is not None and self._applied:
+            previous_q, _previous_dq, previous_jacobian = previous
+            scale = self.applied_scale
+            applied = self._applied if scale == 1.0 else [(s, scale * w) for s, w in self._applied]
+            for name in sessions.account(applied, previous_jacobian @ (q - previous_q), now_s):
+                self._event("session_exhausted", f"session {name}: energy budget spent")
+        for name in sessions.expire(now_s):
+            self._event("session_expired", f"session {name}: its TTL ended")
+        if not len(sessions):
+            self._applied = []
+            return None
+        motion = None if previous is None else self._motion(kin, dq, previous[1])
+        self._applied = sessions.wrenches(now_s, motion)
+        wrench = np.zeros(6)
+        for _session, session_wrench in self._applied:
+            wrench += session_wrench
+        return wrench
+
+    def _motion(self, kin: RobotKinematics, dq: FloatArray, previous_dq: FloatArray) -> PortMotion:
+        """The end effector's predicted motion over the coming tick, for the session budgets."""
+        period = self._period_s
+        jacobian = kin.jacobian
+        response = (0.5 * period**2) * (jacobian @ kin.mass_matrix_inverse @ jacobian.T)
+        # The measured acceleration includes the last tick's wrench; its part is taken out so
+        # that the prediction adds this tick's wrench instead.
+        free = jacobian @ (dq * period + 0.5 * period * (dq - previous_dq))
+        free -= response @ (self.applied_scale * self._sessions.applied_total())
+        return PortMotion(free, response)

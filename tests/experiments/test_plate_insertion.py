@@ -58,8 +58,8 @@ def test_the_start_holds_the_plate_upright_and_parallel_to_the_walls(tmp_path: P
 
 def test_the_nominal_motion_enters_the_slot_from_above() -> None:
     from pds.protocol.task import parse_task
+    from pds.server.control.curves import integrate_curve
     from pds.server.control.factory import build_task_ds
-    from pds.server.runtime.lockstep import integrate_curve
 
     wall_top_flange_z = setup.BASE_TOP_Z_M + setup.WALL_HEIGHT_M + setup.PLATE_BOTTOM_BELOW_FLANGE_M
     for location in setup.LOCATIONS:

@@ -8,9 +8,9 @@ from typing import Any
 import pytest
 
 from pds.server.control import passive_ds, task_space
+from pds.server.control.energy_audit import EnergyAudit
 from pds.server.control.tank import TankGates, TankStep
 from pds.server.control.task_space import EnergyState
-from pds.server.runtime.energy_audit import EnergyAudit
 from tests.conftest import Simulate
 
 

@@ -39,7 +39,7 @@ def _task(schedule: dict, capacity: float = 10.0) -> TaskSpec:
 def _run(task: TaskSpec, robot: RobotModel, seconds: float) -> tuple[dict, PassiveDSController]:
     """run_lockstep, keeping the controller it built to look at its final gains."""
     built: list[PassiveDSController] = []
-    import pds.server.runtime.lockstep as lockstep
+    import pds.server.control.control_loop as lockstep
 
     def keep(*args: object, **kwargs: object) -> PassiveDSController:
         controller = build_controller(*args, **kwargs)  # type: ignore[arg-type]

@@ -132,6 +132,13 @@ def test_a_push_from_another_process_moves_the_arm_and_stops_when_the_pusher_die
     status = peer.query("status").status
     assert status is not None and [s.state for s in status.sessions] == ["silent"]
     assert status.max_passivity_residual_J <= status.passivity_tolerance_J
+    # The push is the loop's virtual force port (Jᵀ F in the torque written, no simulator
+    # port): its work is in the audit as supplied energy, and the session booked it alike.
+    supplied = peer.frames[-1].energy["supplied"] - peer.frames[0].energy["supplied"]
+    (session,) = status.sessions
+    assert supplied > 0.05 and session.work_J > 0.05
+    assert abs(supplied - session.work_J) < 0.05 * session.work_J + 1e-3
+    assert all(f.energy["drawup"] <= f.energy["tolerance"] for f in peer.frames)
 
 
 def test_malformed_wrench_messages_are_counted_and_change_nothing(peer: Peer) -> None:

@@ -77,7 +77,7 @@ def test_a_change_that_fails_to_build_is_refused_and_the_worker_goes_on(
 def test_a_control_law_that_raises_puts_the_robot_in_a_reported_safe_hold(
     running: InProcess, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    controller = running.node._controller
+    controller = running.node.loop.controller
 
     def broken(*_args: object) -> object:
         raise FloatingPointError("injected")

@@ -45,6 +45,11 @@ def test_hold_and_resume_keep_the_torque_rate_limit() -> None:
     with node_in_thread(_task(), full_rate=True) as node:
         node.wait_frames(500)
         node.push((0.0, 25.0, 0.0, 0.0, 0.0, 0.0), seconds=0.5, max_force_N=30.0)
+        # The push's own torque is added to the command as Jᵀ F and is not rate limited (a
+        # push that stops at once is a torque that stops at once): measured from when the
+        # watchdog has ramped it out, with the arm still moving.
+        while node.last().external_wrench.any():
+            time.sleep(0.005)
         start = node.count
         assert node.query("hold").ok
         node.wait_frames(300)
@@ -95,7 +100,7 @@ def test_after_a_low_tank_resume_lambda_1_climbs_back_to_the_tasks_value() -> No
         node.wait_frames(50)  # the hold damps the motion
         resumed = node.query("resume")
         assert resumed.ok, resumed.detail
-        controller = node.node._controller
+        controller = node.node.loop.controller
         lowered = controller.lambdas[0]
         assert lowered < 20.0
         deadline = time.monotonic() + 30.0

@@ -78,12 +78,12 @@ def test_gravity_compensation_holds_arm_still(robot: RobotModel, seed: int) -> N
 def test_external_torque_is_jacobian_transpose_wrench(
     backend: MujocoBackend, robot: RobotModel
 ) -> None:
-    np.testing.assert_array_equal(backend.external_joint_torque(), np.zeros(7))
-    backend.apply_external_wrench(WRENCH)
+    np.testing.assert_array_equal(backend.disturbance_joint_torque(), np.zeros(7))
+    backend.apply_disturbance_wrench(WRENCH)
     for _ in range(5):
         state = backend.read_state()
         expected = robot.compute(state.q, state.dq).jacobian.T @ WRENCH
-        np.testing.assert_allclose(backend.external_joint_torque(), expected, atol=1e-9)
+        np.testing.assert_allclose(backend.disturbance_joint_torque(), expected, atol=1e-9)
         np.testing.assert_allclose(
             backend.ee_position(), robot.forward_position(state.q), atol=1e-9
         )
@@ -91,10 +91,10 @@ def test_external_torque_is_jacobian_transpose_wrench(
 
 
 def test_reset_clears_wrench_and_torque(backend: MujocoBackend) -> None:
-    backend.apply_external_wrench(WRENCH)
+    backend.apply_disturbance_wrench(WRENCH)
     backend.write_torques(np.full(7, 5.0))
     backend.reset(Q_READY)
-    np.testing.assert_array_equal(backend.external_joint_torque(), np.zeros(7))
+    np.testing.assert_array_equal(backend.disturbance_joint_torque(), np.zeros(7))
     # Only gravity acts now: compare with a fresh backend stepping from the same state.
     fresh = MujocoBackend()
     fresh.reset(Q_READY)
@@ -108,12 +108,12 @@ def _run_push(
 ) -> tuple[float, float, float, float]:
     """Push a resting arm; return (W_ext, W_ctrl, ΔT, ΔV) [J] summed over `steps` steps."""
     sim.reset(Q_READY)
-    sim.apply_external_wrench(WRENCH)
+    sim.apply_disturbance_wrench(WRENCH)
     state = sim.read_state()
     v_start = robot.gravity_potential(state.q)
     work_ext = work_ctrl = 0.0
     for _ in range(steps):
-        tau_e = sim.external_joint_torque()
+        tau_e = sim.disturbance_joint_torque()
         tau_c = robot.compute(state.q, state.dq).gravity_torque if compensate_gravity else None
         sim.write_torques(np.zeros(7) if tau_c is None else tau_c)
         sim.step()
@@ -161,12 +161,12 @@ def test_energy_balance_of_gravity_compensated_push(robot: RobotModel) -> None:
             r"write_torques: tau: non-finite entries at indices \[2\]",
         ),
         (
-            lambda b: b.apply_external_wrench(np.zeros(3)),
-            r"apply_external_wrench: wrench: expected shape \(6,\), got \(3,\)",
+            lambda b: b.apply_disturbance_wrench(np.zeros(3)),
+            r"apply_disturbance_wrench: wrench: expected shape \(6,\), got \(3,\)",
         ),
         (
-            lambda b: b.apply_external_wrench(np.array([0, 0, 0, 0, np.inf, 0])),
-            r"apply_external_wrench: wrench: non-finite entries at indices \[4\]",
+            lambda b: b.apply_disturbance_wrench(np.array([0, 0, 0, 0, np.inf, 0])),
+            r"apply_disturbance_wrench: wrench: non-finite entries at indices \[4\]",
         ),
         (lambda b: b.reset(np.zeros(8)), r"reset: q: expected shape \(7,\), got \(8,\)"),
         (lambda b: b.reset(np.zeros(7), np.full(7, np.nan)), r"reset: dq: non-finite"),
@@ -186,11 +186,11 @@ def test_bad_inputs_raise_backend_error(
 
 
 def test_rejected_input_leaves_state_untouched(backend: MujocoBackend) -> None:
-    backend.apply_external_wrench(WRENCH)
-    tau_e = backend.external_joint_torque()
+    backend.apply_disturbance_wrench(WRENCH)
+    tau_e = backend.disturbance_joint_torque()
     with pytest.raises(BackendError):
-        backend.apply_external_wrench(np.full(6, np.nan))
-    np.testing.assert_array_equal(backend.external_joint_torque(), tau_e)
+        backend.apply_disturbance_wrench(np.full(6, np.nan))
+    np.testing.assert_array_equal(backend.disturbance_joint_torque(), tau_e)
 
 
 def test_bad_model_raises_model_load_error(tmp_path: Path) -> None:
