@@ -335,9 +335,9 @@ def _perturb(args: argparse.Namespace) -> int:
     from pds.clients.robot_link import ControllerRefusedError, LinkError, RobotLink
     from pds.protocol.commands import SessionLimits
     from pds.protocol.errors import SpecError
+    from pds.protocol.force_profile import ForceProfile
     from pds.protocol.perturbation import load_perturbation_file
     from pds.protocol.transport import CredentialsError
-    from pds.sim_backend.perturbations import ForceProfile
 
     try:
         profile = ForceProfile(load_perturbation_file(args.profile))

@@ -10,8 +10,8 @@ import numpy as np
 from pds.clients.robot_link import RobotLink
 from pds.protocol import keys
 from pds.protocol.commands import SessionLimits
+from pds.protocol.force_profile import ForceProfile
 from pds.protocol.state_wire import StateFrame, decode_state
-from pds.sim_backend.perturbations import ForceProfile
 
 SEND_PERIOD_S = 0.005
 """Wrench messages are sent at 200 Hz: well inside the controller's 100 ms watchdog."""

@@ -7,7 +7,7 @@ A file is a list of force profiles that are summed, then clipped in norm to a gl
 All forces are in world axes [N] and act at the end-effector point (no torque); all times are
 simulation time [s] from the start of the run. Each profile is non-zero only inside its window
 [start, end) (half-open: at t = end the profile is already zero). The evaluation of a file is
-`pds.sim_backend.perturbations.ForceProfile`; this module only defines and validates the data.
+`pds.protocol.force_profile.ForceProfile`; this module only defines and validates the data.
 
 Example (YAML)::
 
@@ -369,7 +369,7 @@ class RandomSpec(_Spec):
     and amplitudes, multiplied by a raised-cosine fade-in/out of length `fade_s` at each end of
     the window, scaled so that the largest norm over the window is `max_force`, and finally
     norm-clipped to `max_force` (the construction is in
-    `pds.sim_backend.perturbations.random_components`). The same seed gives the same sinusoids
+    `pds.protocol.force_profile.random_components`). The same seed gives the same sinusoids
     on every machine and numpy version (the generator is SplitMix64, not numpy's), hence the
     same force up to floating-point rounding; the value at t depends on t only, not on how
     often or in which order it is evaluated.

@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pds.protocol.commands import SWITCH_WAIT_S
+from pds.protocol.force_profile import ForceProfile
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.task import StartSpec, TaskSpec
 from pds.server.control.baseline_impedance import BaselineImpedanceController
@@ -35,7 +36,6 @@ from pds.server.runtime.independent_audit import (
     audit_independently,
 )
 from pds.sim_backend.backend import Backend
-from pds.sim_backend.perturbations import ForceProfile
 
 ProgressCallback = Callable[[float, float], None]
 """Called with (simulated time [s], total time [s]) about once per wall-clock second."""

@@ -1,17 +1,27 @@
-"""A client only validating task and perturbation files must not pull in the simulator stack."""
+"""A client only validating task and perturbation files, or playing one live (`pds perturb`),
+must not pull in the simulator stack."""
 
 from __future__ import annotations
 
 import subprocess
 import sys
 
+import pytest
 
-def test_protocol_imports_without_mujoco_pinocchio_or_pyarrow() -> None:
+HEAVY = "{'mujoco', 'pinocchio', 'pyarrow', 'matplotlib', 'pds.sim_backend', 'pds.server'}"
+
+
+@pytest.mark.parametrize(
+    "modules",
+    [
+        "pds.protocol.task, pds.protocol.perturbation, pds.protocol.ds",
+        # What `pds perturb` imports: the profile evaluator and the live client.
+        "pds.protocol.force_profile, pds.clients.live, pds.clients.robot_link",
+    ],
+)
+def test_imports_without_mujoco_pinocchio_or_the_server(modules: str) -> None:
     code = (
-        "import sys\n"
-        "import pds.protocol.task, pds.protocol.perturbation, pds.protocol.ds\n"
-        "heavy = {'mujoco', 'pinocchio', 'pyarrow', 'matplotlib'} & set(sys.modules)\n"
-        "print(sorted(heavy))\n"
+        f"import sys\nimport {modules}\nheavy = {HEAVY} & set(sys.modules)\nprint(sorted(heavy))\n"
     )
     result = subprocess.run(
         [sys.executable, "-c", code], capture_output=True, text=True, check=True, timeout=60

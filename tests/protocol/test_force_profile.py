@@ -10,13 +10,13 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pds.protocol.perturbation import RandomSpec, parse_perturbation
-from pds.sim_backend.perturbations import (
+from pds.protocol.force_profile import (
     RANDOM_COMPONENTS,
     ForceProfile,
     _splitmix64,
     random_components,
 )
+from pds.protocol.perturbation import RandomSpec, parse_perturbation
 
 EXAMPLES = Path(__file__).resolve().parents[2] / "examples" / "perturbations"
 X0 = np.array([0.5, 0.0, 0.5])

@@ -1,12 +1,14 @@
 """Evaluate a perturbation file: the "virtual human" force on the end effector.
 
 `ForceProfile` turns a validated `PerturbationFile` into a function of time and end-effector
-state that a simulation loop calls once per control tick (1 kHz):
+state that a simulation loop calls once per control tick (1 kHz), and that `pds perturb` plays
+live over a perturbation session (200 Hz):
 
     w(t, x, ẋ) = [F(t, x, ẋ), 0, 0, 0],   F = clip(Σ_i F_i(t, x, ẋ), max_force_n)   [N, Nm]
 
 in world axes, acting at the end-effector point, with clip(v, m) = v · min(1, m / ‖v‖). The
-result is meant for `Backend.apply_external_wrench`. Everything that does not depend on t is
+result is meant for `Backend.apply_external_wrench` or a wrench message. Numpy only, so that a
+client needs no simulator to play a file. Everything that does not depend on t is
 computed once in the constructor; a call is plain float arithmetic on a few profiles.
 
 The value is a pure function of (t, x, ẋ): no state is kept between calls, so the force does
@@ -22,6 +24,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pds.protocol.perturbation import (
     HandSpringSpec,
@@ -33,9 +36,10 @@ from pds.protocol.perturbation import (
     StepSpec,
     load_perturbation_file,
 )
-from pds.sim_backend.backend import FloatArray
 
 __all__ = ["RANDOM_COMPONENTS", "ForceProfile", "random_components"]
+
+FloatArray = NDArray[np.float64]
 
 Vec3 = tuple[float, float, float]
 """A 3-vector as plain floats (cheaper than a numpy array at this size)."""
