@@ -2,30 +2,47 @@
 
 All little-endian. A frame is a fixed header followed by float64 values.
 
-State frame, version 2 (`pds/<robot>/state`, every tick), n = number of joints:
+State frame, wire version 3 (`pds/<robot>/state`, every tick), n = number of joints. Issue 11
+calls it "state frame v2": the second layout of the frame, the third wire version. Besides the
+robot's state and the energy audit, it carries what a reader needs to plot the tracking and to
+judge the run without rebuilding the task's DS: f(x), the attractor, the distance to it, the
+audit's per-interval verdict, and a task revision that says when to re-fetch the active task.
 
     offset  type        field
     0       4 bytes     magic b"PDSS"
-    4       uint16      version (2)
+    4       uint16      version (3)
     6       uint16      n
     8       uint8       mode (0 running, 1 holding, 2 fault)
-    9       3 bytes     reserved (0)
+    9       uint8       audit failures so far, a bit field (0: passive so far):
+                        bit 0 the residual rose more than the tolerance over some interval
+                        (drawup > tolerance), bit 1 the tank owed energy it could not pay,
+                        bit 2 the tank went below empty (`AUDIT_CHECKS`)
+    10      2 bytes     reserved (0)
     12      uint32      rejected wrench messages so far
     16      uint64      sequence (tick index)
     24      float64     time [s] since the controller started
-    32      float64[n]  q [rad]
+    32      uint32      task revision: changes on every task switch, gain change and resume
+                        (re-fetch the active task when it differs from the one you fetched at)
+    36      4 bytes     reserved (0)
+    40      float64[n]  q [rad]
             float64[n]  dq [rad/s]
             float64[n]  tau, applied joint torque [N m]
-            float64[3]  end-effector position, world [m]
+            float64[3]  end-effector position x, world [m]
             float64[4]  end-effector orientation, quaternion (w, x, y, z)
             float64[6]  end-effector twist, world axes (vx, vy, vz [m/s], wx, wy, wz [rad/s])
             float64[6]  external wrench at the end effector, world
                         (fx, fy, fz [N], mx, my, mz [N m])
+            float64[3]  f(x), the task DS's velocity at the end effector, world [m/s]
+                        (what the task asks; also while holding)
+            float64[3]  the task DS's attractor x*, world [m]
+            float64     ‖x − x*‖, the distance to the attractor [m]
             float64[9]  energy [J]: tank, kinetic, potential, storage, supplied, dissipated,
                         residual, tolerance, drawup (the largest rise of the residual over any
                         interval so far: the passivity verdict compares it with the tolerance)
 
-Size: 32 + 8·(3n + 28) bytes (424 bytes for n = 7). Version 1 had no drawup (8 energy values).
+Size: 40 + 8·(3n + 35) bytes (488 bytes for n = 7). Wire version 2 (424 bytes for n = 7) had a
+32-byte header (no audit failures, no task revision) and no f(x), attractor or distance;
+version 1 also had no drawup. A reader refuses every version but its own, naming both.
 With numpy:
 
     header = np.frombuffer(buf, dtype=STATE_HEADER, count=1)[0]
@@ -53,6 +70,7 @@ import hmac
 import math
 import struct
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -60,19 +78,24 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 STATE_MAGIC = b"PDSS"
-STATE_VERSION = 2
+STATE_VERSION = 3
 STATE_HEADER = np.dtype(
     [
         ("magic", "S4"),
         ("version", "<u2"),
         ("dof", "<u2"),
         ("mode", "u1"),
-        ("reserved", "V3"),
+        ("audit_failures", "u1"),
+        ("reserved", "V2"),
         ("rejected", "<u4"),
         ("sequence", "<u8"),
         ("time", "<f8"),
+        ("task_revision", "<u4"),
+        ("reserved_2", "V4"),
     ]
 )
+_PREAMBLE = struct.Struct("<4sH")
+"""Magic and version: the part of the header every version shares."""
 ENERGY_FIELDS = (
     "tank",
     "kinetic",
@@ -85,6 +108,11 @@ ENERGY_FIELDS = (
     "drawup",
 )
 MODES = ("running", "holding", "fault")
+AUDIT_CHECKS = ("drawup", "tank_deficit", "tank_below_empty")
+"""The audit's checks, by bit of the header's audit failures (bit i set: check i failed)."""
+_FIXED_VALUES = 3 + 4 + 6 + 6 + 3 + 3 + 1
+"""Float64 values after q, dq and tau, before the energy: position, quaternion, twist,
+wrench, f(x), attractor, distance."""
 
 WRENCH_MAGIC = b"PDSW"
 WRENCH_VERSION = 2
@@ -97,7 +125,8 @@ class WireError(ValueError):
     """A frame or message that does not decode; the message says why.
 
     Attributes:
-        reason: A short label for counters: "malformed", "non_finite" or "bad_tag".
+        reason: A short label for counters: "malformed", "version" (another wire version),
+            "non_finite" or "bad_tag".
     """
 
     def __init__(self, detail: str, reason: str = "malformed") -> None:
@@ -107,7 +136,7 @@ class WireError(ValueError):
 
 def state_size(dof: int) -> int:
     """Bytes of a state frame for `dof` joints."""
-    return STATE_HEADER.itemsize + 8 * (3 * dof + 19 + len(ENERGY_FIELDS))
+    return STATE_HEADER.itemsize + 8 * (3 * dof + _FIXED_VALUES + len(ENERGY_FIELDS))
 
 
 @dataclass(frozen=True)
@@ -125,7 +154,61 @@ class StateFrame:
     ee_quaternion_wxyz: FloatArray
     ee_twist: FloatArray
     external_wrench: FloatArray
+    ds_velocity: FloatArray
+    """f(x), the task DS's velocity at the end effector, world [m/s]."""
+    attractor: FloatArray
+    """x*, world [m]."""
+    distance_to_attractor_m: float
     energy: dict[str, float]
+    task_revision: int
+    audit_failures: int
+    """Bit field of failed audit checks (`AUDIT_CHECKS`); 0 while the run is passive."""
+
+    @property
+    def passive(self) -> bool:
+        """The audit's verdict so far: every check of `AUDIT_CHECKS` holds."""
+        return self.audit_failures == 0
+
+    @property
+    def failed_checks(self) -> tuple[str, ...]:
+        """The names of the failed checks (bits beyond `AUDIT_CHECKS` as "bit<i>")."""
+        return tuple(
+            AUDIT_CHECKS[bit] if bit < len(AUDIT_CHECKS) else f"bit{bit}"
+            for bit in range(8)
+            if self.audit_failures >> bit & 1
+        )
+
+    @property
+    def velocity_error_m_s(self) -> float:
+        """‖ẋ − f(x)‖, how far the end effector's velocity is from what the DS asks [m/s]."""
+        return float(np.linalg.norm(self.ee_twist[:3] - self.ds_velocity))
+
+    def as_dict(self) -> dict[str, Any]:
+        """The frame as JSON-ready values, keys as the fields (energy names with `_J`), with the
+        derived `passive`, `failed_checks`, `external_force_N` and `velocity_error_m_s`. The one
+        conversion of a frame to JSON: `pds state`, the REST state and the stream use it."""
+        return {
+            "sequence": self.sequence,
+            "time_s": self.time_s,
+            "mode": self.mode,
+            "rejected_wrenches": self.rejected_wrenches,
+            "task_revision": self.task_revision,
+            "q": self.q.tolist(),
+            "dq": self.dq.tolist(),
+            "tau": self.tau.tolist(),
+            "ee_position": self.ee_position.tolist(),
+            "ee_quaternion_wxyz": self.ee_quaternion_wxyz.tolist(),
+            "ee_twist": self.ee_twist.tolist(),
+            "external_wrench": self.external_wrench.tolist(),
+            "external_force_N": float(np.linalg.norm(self.external_wrench[:3])),
+            "ds_velocity": self.ds_velocity.tolist(),
+            "attractor": self.attractor.tolist(),
+            "distance_to_attractor_m": self.distance_to_attractor_m,
+            "velocity_error_m_s": self.velocity_error_m_s,
+            "passive": self.passive,
+            "failed_checks": list(self.failed_checks),
+            "energy": {f"{name}_J": value for name, value in self.energy.items()},
+        }
 
 
 class StateEncoder:
@@ -146,34 +229,46 @@ class StateEncoder:
         time_s: float,
         mode: int,
         rejected: int,
+        task_revision: int,
+        audit_failures: int,
         values: tuple[FloatArray | tuple[float, ...], ...],
     ) -> bytes:
         """A frame; `values` are the float64 blocks in layout order (q, dq, tau, position,
-        quaternion, twist, wrench, energy)."""
+        quaternion, twist, wrench, f(x), attractor, (distance,), energy)."""
         header = self._header
         header["mode"] = mode
+        header["audit_failures"] = audit_failures
         header["rejected"] = rejected
         header["sequence"] = sequence
         header["time"] = time_s
+        header["task_revision"] = task_revision
         np.concatenate(values, out=self._values)
         return bytes(self._buffer)
 
 
 def decode_state(buffer: bytes) -> StateFrame:
-    """Decode a state frame; WireError if it is not one."""
+    """Decode a state frame; WireError if it is not one of this wire version."""
+    if len(buffer) < _PREAMBLE.size:
+        raise WireError(f"state frame: {len(buffer)} bytes is shorter than its header")
+    magic, version = _PREAMBLE.unpack_from(buffer)
+    if magic != STATE_MAGIC:
+        raise WireError(f"state frame: magic {magic!r}, expected {STATE_MAGIC!r}")
+    if version != STATE_VERSION:
+        raise WireError(
+            f"state frame: wire version {version}; this reader reads version {STATE_VERSION} "
+            "only (update the side that is older)",
+            "version",
+        )
     if len(buffer) < STATE_HEADER.itemsize:
         raise WireError(f"state frame: {len(buffer)} bytes is shorter than its header")
     header = np.frombuffer(buffer, dtype=STATE_HEADER, count=1)[0]
-    if bytes(header["magic"]) != STATE_MAGIC:
-        raise WireError(f"state frame: magic {bytes(header['magic'])!r}, expected {STATE_MAGIC!r}")
-    if int(header["version"]) != STATE_VERSION:
-        raise WireError(f"state frame: version {int(header['version'])}, expected {STATE_VERSION}")
     dof = int(header["dof"])
     if len(buffer) != state_size(dof):
         raise WireError(f"state frame: {len(buffer)} bytes, expected {state_size(dof)} for n={dof}")
     values = np.frombuffer(buffer, dtype="<f8", offset=STATE_HEADER.itemsize)
-    cuts = np.cumsum([dof, dof, dof, 3, 4, 6, 6])
-    q, dq, tau, position, quaternion, twist, wrench, energy = np.split(values.copy(), cuts)
+    cuts = np.cumsum([dof, dof, dof, 3, 4, 6, 6, 3, 3, 1])
+    blocks = np.split(values.copy(), cuts)
+    q, dq, tau, position, quaternion, twist, wrench, ds_velocity, attractor, distance = blocks[:-1]
     mode = int(header["mode"])
     return StateFrame(
         sequence=int(header["sequence"]),
@@ -187,7 +282,12 @@ def decode_state(buffer: bytes) -> StateFrame:
         ee_quaternion_wxyz=quaternion,
         ee_twist=twist,
         external_wrench=wrench,
-        energy=dict(zip(ENERGY_FIELDS, map(float, energy), strict=True)),
+        ds_velocity=ds_velocity,
+        attractor=attractor,
+        distance_to_attractor_m=float(distance[0]),
+        energy=dict(zip(ENERGY_FIELDS, map(float, blocks[-1]), strict=True)),
+        task_revision=int(header["task_revision"]),
+        audit_failures=int(header["audit_failures"]),
     )
 
 

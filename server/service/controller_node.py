@@ -216,6 +216,10 @@ class ControllerNode:
         self._audit = EnergyAudit(self._controller.tank_capacity_J)
         self._sessions = SessionTable(robot_id)
         self._encoder = StateEncoder(robot.dof)
+        self._task_revision = 0
+        """In the state frame: bumped whenever a new controller takes over (every switch, gain
+        change and resume builds one), so that readers re-fetch the active task only then."""
+        self._revision_controller = self._controller
         self._mode: Literal["running", "holding", "fault"] = "running"
         self._fault: str | None = None
         self._sequence = 0
@@ -417,11 +421,25 @@ class ControllerNode:
         wrench: FloatArray,
         sample: Any,
     ) -> None:
+        controller = self._controller
+        if controller is not self._revision_controller:
+            self._revision_controller = controller
+            self._task_revision += 1
+        ds = controller.ds
+        attractor = ds.attractor
+        audit = self._audit
+        audit_failures = (
+            int(audit.max_drawup_J > audit.tolerance_J)
+            | int(audit.deficit_J > 0.0) << 1
+            | int(audit.tank_min_J < 0.0) << 2
+        )
         frame = self._encoder.encode(
             self._sequence,
             now_s,
             _MODE_CODES[self._mode],
             self._sessions.rejected_total,
+            self._task_revision,
+            audit_failures,
             (
                 q,
                 dq,
@@ -430,6 +448,9 @@ class ControllerNode:
                 quaternion_wxyz(kin.rotation),
                 kin.twist,
                 wrench,
+                ds.velocity(kin.position),
+                attractor,
+                (float(np.linalg.norm(kin.position - attractor)),),
                 (
                     sample.tank_J,
                     sample.kinetic_J,

@@ -3,13 +3,17 @@ clear refusals of anything else."""
 
 from __future__ import annotations
 
+import json
 import struct
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from pds.protocol import keys
 from pds.protocol.state_wire import (
+    AUDIT_CHECKS,
     STATE_HEADER,
     WRENCH_SIZE,
     StateEncoder,
@@ -22,19 +26,25 @@ from pds.protocol.state_wire import (
 )
 
 
-def _frame(dof: int = 7) -> bytes:
+def _blocks(dof: int = 7) -> tuple[np.ndarray, ...]:
     rng = np.random.default_rng(1)
-    blocks = (
+    return (
         rng.normal(size=dof),
         rng.normal(size=dof),
         rng.normal(size=dof),
-        rng.normal(size=3),
+        np.array([0.6, 0.1, 0.4]),
         np.array([1.0, 0.0, 0.0, 0.0]),
+        np.array([0.1, 0.2, 0.3, 0.0, 0.0, 0.0]),
         rng.normal(size=6),
-        rng.normal(size=6),
+        np.array([-0.15, 0.3, 0.15]),
+        np.array([0.5, 0.1, 0.5]),
+        (0.15,),
         np.arange(9.0),
     )
-    return StateEncoder(dof).encode(42, 0.042, 1, 3, blocks)
+
+
+def _frame(dof: int = 7, audit_failures: int = 0) -> bytes:
+    return StateEncoder(dof).encode(42, 0.042, 1, 3, 5, audit_failures, _blocks(dof))
 
 
 def test_state_frame_round_trips() -> None:
@@ -47,29 +57,110 @@ def test_state_frame_round_trips() -> None:
     )
     assert frame.q.shape == (7,) and frame.energy["tolerance"] == 7.0
     assert frame.energy["drawup"] == 8.0
-    assert len(_frame()) == state_size(7) == 424
+    assert frame.ds_velocity.tolist() == [-0.15, 0.3, 0.15]
+    assert frame.attractor.tolist() == [0.5, 0.1, 0.5]
+    assert frame.distance_to_attractor_m == 0.15
+    assert frame.task_revision == 5
+    assert frame.passive and frame.failed_checks == ()
+    assert frame.velocity_error_m_s == pytest.approx(np.linalg.norm([0.25, -0.1, 0.15]))
+    assert len(_frame()) == state_size(7) == 488
+
+
+def test_the_audit_failures_name_the_failed_checks() -> None:
+    assert AUDIT_CHECKS == ("drawup", "tank_deficit", "tank_below_empty")
+    frame = decode_state(_frame(audit_failures=0b101))
+    assert not frame.passive
+    assert frame.failed_checks == ("drawup", "tank_below_empty")
+    assert decode_state(_frame(audit_failures=0b1000_0010)).failed_checks == (
+        "tank_deficit",
+        "bit7",
+    )
+
+
+def test_a_frame_as_a_dict_is_json_with_units_in_the_energy_names() -> None:
+    as_dict = decode_state(_frame(audit_failures=1)).as_dict()
+    assert json.loads(json.dumps(as_dict)) == as_dict
+    assert as_dict["energy"]["drawup_J"] == 8.0 and len(as_dict["energy"]) == 9
+    assert as_dict["passive"] is False and as_dict["failed_checks"] == ["drawup"]
+    assert as_dict["task_revision"] == 5 and as_dict["distance_to_attractor_m"] == 0.15
+    assert as_dict["attractor"] == [0.5, 0.1, 0.5]
 
 
 def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
     """The documented layout, read with nothing but the standard library and numpy."""
-    buffer = _frame()
-    magic, version, dof, mode, rejected, sequence, time_s = struct.unpack_from(
-        "<4sHHB3xIQd", buffer
+    buffer = _frame(audit_failures=2)
+    magic, version, dof, mode, failures, rejected, sequence, time_s, revision = struct.unpack_from(
+        "<4sHHBB2xIQdI4x", buffer
     )
-    assert (magic, version, dof, mode, rejected, sequence) == (b"PDSS", 2, 7, 1, 3, 42)
-    assert time_s == 0.042
-    values = np.frombuffer(buffer, dtype="<f8", offset=32)
-    assert values.size == 3 * 7 + 28 and STATE_HEADER.itemsize == 32
+    assert (magic, version, dof, mode, failures, rejected, sequence) == (
+        b"PDSS",
+        3,
+        7,
+        1,
+        2,
+        3,
+        42,
+    )
+    assert time_s == 0.042 and revision == 5
+    values = np.frombuffer(buffer, dtype="<f8", offset=40)
+    assert values.size == 3 * 7 + 35 and STATE_HEADER.itemsize == 40
     assert values[-9:].tolist() == list(range(9))
+    assert values[-16:-9].tolist() == [-0.15, 0.3, 0.15, 0.5, 0.1, 0.5, 0.15]
+
+
+def _older_frame(version: int, dof: int = 7) -> bytes:
+    """A frame of wire version 1 (416 bytes for n = 7) or 2 (424 bytes), as their writers
+    made them: a 32-byte header, then 3n + 27 or 3n + 28 float64 values."""
+    values = 3 * dof + (27 if version == 1 else 28)
+    header = struct.pack("<4sHHB3xIQd", b"PDSS", version, dof, 0, 0, 7, 0.007)
+    return header + bytes(8 * values)
+
+
+@pytest.mark.parametrize(("version", "size"), [(1, 416), (2, 424)])
+def test_an_older_frame_is_refused_naming_its_version_and_ours(version: int, size: int) -> None:
+    buffer = _older_frame(version)
+    assert len(buffer) == size
+    with pytest.raises(WireError, match=f"wire version {version}; this reader reads version 3"):
+        decode_state(buffer)
+    try:
+        decode_state(buffer)
+    except WireError as err:
+        assert err.reason == "version"
+
+
+def test_a_newer_frame_is_refused_naming_its_version_and_ours() -> None:
+    buffer = bytearray(_frame())
+    struct.pack_into("<H", buffer, 4, 4)
+    with pytest.raises(WireError, match="wire version 4; this reader reads version 3"):
+        decode_state(bytes(buffer))
 
 
 @pytest.mark.parametrize(
     "buffer",
-    [b"", b"PDSS", b"XXXX" + _frame()[4:], _frame()[:-8], _frame() + b"\0" * 8],
+    [b"", b"PDSS", b"PDSS\x03\x00", b"XXXX" + _frame()[4:], _frame()[:-8], _frame() + b"\0" * 8],
 )
 def test_bad_state_frames_are_refused(buffer: bytes) -> None:
     with pytest.raises(WireError, match="state frame"):
         decode_state(buffer)
+
+
+@settings(max_examples=2000, deadline=None)
+@given(
+    st.one_of(
+        st.binary(max_size=600),
+        # Mostly well-formed: a valid frame with some bytes overwritten, or cut.
+        st.tuples(st.integers(0, 487), st.binary(min_size=1, max_size=16)).map(
+            lambda cut: _frame()[: cut[0]] + cut[1] + _frame()[cut[0] + len(cut[1]) :]
+        ),
+        st.integers(0, 488).map(lambda end: _frame()[:end]),
+    )
+)
+def test_decoding_arbitrary_bytes_raises_nothing_but_wire_error(buffer: bytes) -> None:
+    try:
+        frame = decode_state(buffer)
+    except WireError:
+        return
+    assert len(buffer) == state_size(frame.q.size)
 
 
 SIGNER = WrenchSigner("k" * 43, "arm1", "0123456789abcdef")

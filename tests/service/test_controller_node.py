@@ -97,6 +97,13 @@ def test_state_frames_arrive_every_tick_and_status_answers(peer: Peer) -> None:
     frame = peer.frames[-1]
     assert frame.q.shape == (7,) and frame.mode == "running"
     assert frame.energy["residual"] <= frame.energy["tolerance"]
+    # The task's DS as the frame carries it: f(x) = -1.5 (x - x*) for this task.
+    attractor = np.array([0.55, 0.0, 0.35])
+    assert frame.attractor.tolist() == attractor.tolist()
+    offset = frame.ee_position - attractor
+    assert frame.distance_to_attractor_m == pytest.approx(np.linalg.norm(offset), abs=1e-12)
+    np.testing.assert_allclose(frame.ds_velocity, -1.5 * offset, atol=1e-12)
+    assert frame.passive and frame.task_revision == 0
     reply = peer.query("status")
     assert reply.ok and reply.status is not None
     assert reply.status.robot == ROBOT and reply.status.mode == "running"
@@ -249,6 +256,11 @@ def test_task_switch_during_motion_is_paid_from_the_tank_and_completes(peer: Pee
     peer.wait_frames(6000)
     final = peer.frames[-1]
     assert np.linalg.norm(final.ee_position - target) < 5e-3
+    # One new revision, from the first frame with the new attractor on.
+    switched = next(i for i, f in enumerate(peer.frames) if f.attractor.tolist() == target)
+    assert {f.task_revision for f in peer.frames[:switched]} == {0}
+    assert {f.task_revision for f in peer.frames[switched:]} == {1}
+    assert final.distance_to_attractor_m < 5e-3 and final.passive
     residuals = [f.energy["residual"] - f.energy["tolerance"] for f in peer.frames]
     assert max(residuals) <= 0.0
     assert peer.saw_event("task_switched")
@@ -270,6 +282,8 @@ def test_gain_change_and_invalid_requests(peer: Peer) -> None:
     points = [{"at": 0.0, "lambdas_Ns_per_m": [30.0]}, {"at": 1.0, "lambdas_Ns_per_m": [45.0]}]
     scheduled = peer.query("gains", {"schedule": {"variable": "time", "points": points}})
     assert scheduled.ok, scheduled.detail
+    peer.wait_frames(50)
+    assert peer.frames[-1].task_revision == 2  # one per gain change
     for verb, body, expected in [
         ("gains", {"lambdas_Ns_per_m": [-1.0]}, "lambdas_Ns_per_m"),
         ("gains", {"capacity": 3.0}, "capacity"),
@@ -295,6 +309,7 @@ def test_hold_then_resume(peer: Peer) -> None:
     assert resumed.ok, resumed.detail
     peer.wait_frames(3000)
     assert peer.frames[-1].mode == "running"
+    assert peer.frames[-1].task_revision == 1  # the hold changed nothing, the resume did
     assert max(f.energy["residual"] - f.energy["tolerance"] for f in peer.frames) <= 0.0
 
 

@@ -108,8 +108,9 @@ def _attack(endpoint: str, credentials_file: Path | None, password: str | None =
             session.put(key, body[:72])
             time.sleep(0.002)
         # A state frame that looks right, under the robot's keys; a fault event; a robot.
-        frame = bytearray(424)
-        struct.pack_into("<4sHHB3xIQd", frame, 0, b"PDSS", 2, 7, 2, 0, {FAKE_SEQUENCE}, 1.0)
+        frame = bytearray(488)
+        struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 3, 7, 2, 0, 0, {FAKE_SEQUENCE},
+                         1.0, 0)
         token = session.liveliness().declare_token("pds/fake/alive")
         for _ in range(100):
             session.put("pds/{ROBOT}/state/viz", bytes(frame))
