@@ -7,23 +7,33 @@
     for frame in link.states(count=10):
         print(frame.ee_position)
 
-Needs only the base install (no MuJoCo, no pinocchio). Controller errors come back as
-`ControllerRefusedError` with the controller's detail; a controller that cannot be reached (or
-that refuses the credentials) as `LinkError`.
+Needs only the base install (no MuJoCo, no pinocchio). Errors are the fleet client's
+(`pds.clients.fleet`): `ControllerRefusedError` with the controller's detail, and the other
+`LinkError`s for a controller that cannot be reached, refuses the credentials, answers nonsense
+or publishes another wire version (checked on connect).
 """
 
 from __future__ import annotations
 
-import contextlib
 import json
-import queue
+import threading
 import time
-from collections.abc import Iterator
+from collections import deque
+from collections.abc import Generator
 from types import TracebackType
 from typing import Any
 
 import zenoh
 
+from pds.clients.fleet import (
+    QUERY_TIMEOUT_S,
+    ControllerRefusedError,
+    InvalidReplyError,
+    LinkError,
+    RobotUnreachableError,
+    WireVersionError,
+    query,
+)
 from pds.protocol import keys
 from pds.protocol.commands import (
     ControllerStatus,
@@ -33,25 +43,29 @@ from pds.protocol.commands import (
     SessionLimits,
     SessionStatus,
 )
-from pds.protocol.state_wire import StateFrame, WrenchSigner, decode_state, encode_wrench
+from pds.protocol.state_wire import (
+    StateFrame,
+    WireError,
+    WrenchSigner,
+    decode_state,
+    encode_wrench,
+)
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import ConnectError, ZenohCredentials, open_session, query_first
+from pds.protocol.transport import ConnectError, ZenohCredentials, open_session
 
-QUERY_TIMEOUT_S = 10.0
-"""Longer than a change may wait in the controller for the tank (5 s)."""
+__all__ = [
+    "ControllerRefusedError",
+    "LinkError",
+    "PerturbationSession",
+    "RobotLink",
+    "WireVersionError",
+]
 
-
-class LinkError(RuntimeError):
-    """The controller could not be reached or answered nonsense."""
-
-
-class ControllerRefusedError(RuntimeError):
-    """The controller answered ok=false; `detail` says why."""
-
-    def __init__(self, verb: str, detail: str | None) -> None:
-        self.verb = verb
-        self.detail = detail or "(no detail)"
-        super().__init__(f"{verb}: {self.detail}")
+STATES_KEPT = 20
+"""Unread frames `RobotLink.states` keeps for a reader that falls behind: the newest (0.4 s of
+the 50 Hz stream, 20 ms of the full-rate one); older ones are dropped."""
+CONNECT_TIMEOUT_S = 5.0
+"""How long `RobotLink.connect` waits for the controller's first state frame [s]."""
 
 
 class PerturbationSession:
@@ -94,7 +108,7 @@ class PerturbationSession:
         """This session as the controller sees it (work done, budget left, state)."""
         reply = self._link.request("session", self._owner_request("inspect"))
         if reply.session is None:
-            raise LinkError("session: the reply carried no session status")
+            raise InvalidReplyError("session: the reply carried no session status")
         return reply.session
 
     def close(self) -> None:
@@ -129,15 +143,50 @@ class RobotLink:
 
     @classmethod
     def connect(
-        cls, robot: str, endpoints: list[str], credentials: ZenohCredentials | None = None
+        cls,
+        robot: str,
+        endpoints: list[str],
+        credentials: ZenohCredentials | None = None,
+        timeout_s: float = CONNECT_TIMEOUT_S,
     ) -> RobotLink:
         """Open a Zenoh session to `endpoints` as `credentials` (None: without authentication,
-        for a trusted bench) and link to `robot` on it; LinkError if no endpoint takes it."""
+        for a trusted bench) and link to `robot` on it, once its first state frame says it
+        speaks this client's wire version. RobotUnreachableError if no endpoint takes the
+        session or no frame comes within `timeout_s`; WireVersionError for another version."""
         try:
             session = open_session([], endpoints, credentials, client=True)
         except ConnectError as err:
-            raise LinkError(str(err)) from err
-        return cls(robot, session, owns_session=True)
+            raise RobotUnreachableError(str(err)) from err
+        link = cls(robot, session, owns_session=True)
+        try:
+            link.check_wire_version(timeout_s)
+        except LinkError:
+            link.close()
+            raise
+        return link
+
+    def check_wire_version(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
+        """Wait for one frame of the robot's 50 Hz stream and check its wire version.
+
+        WireVersionError, naming both versions, if the controller speaks another one;
+        RobotUnreachableError if no frame comes within `timeout_s`."""
+        stream = self.states(count=1, timeout_s=timeout_s)
+        try:
+            next(stream)  # decodes only a frame of this client's version (STATE_VERSION)
+        except WireError as err:
+            if err.reason != "version":
+                raise InvalidReplyError(f"state: {err}") from err
+            raise WireVersionError(
+                f"controller {self.robot!r} publishes another wire version than this client "
+                f"reads ({err}); use a pds of the controller's version"
+            ) from err
+        except LinkError as err:
+            raise RobotUnreachableError(
+                f"{err}: is controller {self.robot!r} running, and reachable with these "
+                "credentials?"
+            ) from err
+        finally:
+            stream.close()
 
     def close(self) -> None:
         if self._owns_session:
@@ -154,27 +203,23 @@ class RobotLink:
     def request(self, verb: str, body: dict[str, Any] | None = None) -> ControlReply:
         """Send a control request; ControllerRefusedError if the controller says no."""
         payload = json.dumps(body).encode() if body is not None else None
-        answer, errors = query_first(
+        reply = query(
             self.session,
+            self.robot,
+            verb,
             keys.control(self.robot, verb),
             ControlReply.model_validate_json,
             payload,
             QUERY_TIMEOUT_S,
         )
-        if answer is None:
-            why = f" ({errors[0]})" if errors else ""
-            raise LinkError(
-                f"{verb}: no controller {self.robot!r} answered{why}; is it running, and may "
-                "these credentials use this verb?"
-            )
-        if not answer.ok:
-            raise ControllerRefusedError(verb, answer.detail)
-        return answer
+        if not reply.ok:
+            raise ControllerRefusedError(verb, reply.detail, reply)
+        return reply
 
     def status(self) -> ControllerStatus:
         status = self.request("status").status
         if status is None:
-            raise LinkError("status: the reply carried no status")
+            raise InvalidReplyError("status: the reply carried no status")
         return status
 
     def hold(self) -> ControlReply:
@@ -201,33 +246,46 @@ class RobotLink:
         }
         grant = self.request("session", body).grant
         if grant is None:
-            raise LinkError("session: the controller accepted the open but sent no grant")
+            raise InvalidReplyError("session: the controller accepted the open but sent no grant")
         return PerturbationSession(self, grant)
 
     # -- streams ------------------------------------------------------------------------------
 
     def states(
-        self, count: int | None = None, decimated: bool = True, timeout_s: float = 5.0
-    ) -> Iterator[StateFrame]:
-        """State frames as they arrive (the 50 Hz stream unless `decimated` is False)."""
-        frames: queue.Queue[bytes] = queue.Queue(maxsize=1000)
+        self,
+        count: int | None = None,
+        decimated: bool = True,
+        timeout_s: float = 5.0,
+        keep: int = STATES_KEPT,
+    ) -> Generator[StateFrame, None, None]:
+        """State frames as they arrive (the 50 Hz stream unless `decimated` is False).
 
-        def on_sample(sample: zenoh.Sample) -> None:
-            # A slow reader loses frames; the controller never waits for it.
-            with contextlib.suppress(queue.Full):
-                frames.put_nowait(sample.payload.to_bytes())
+        A reader that falls behind gets the newest frames: of those it has not read, the
+        newest `keep` are kept and older ones dropped (the controller never waits for a
+        reader). RobotUnreachableError when no frame comes for `timeout_s`; WireError for a
+        frame that does not decode (another wire version: reason "version")."""
+        if keep < 1:
+            raise ValueError(f"keep: at least 1 frame, got {keep}")
+        frames: deque[bytes] = deque(maxlen=keep)
+        arrived = threading.Condition()
+
+        def on_sample(sample: Any) -> None:
+            payload = sample.payload.to_bytes()
+            with arrived:
+                frames.append(payload)  # a full deque drops its oldest
+                arrived.notify()
 
         key = keys.state_decimated(self.robot) if decimated else keys.state(self.robot)
         subscriber = self.session.declare_subscriber(key, on_sample)
         try:
             received = 0
             while count is None or received < count:
-                try:
-                    payload = frames.get(timeout=timeout_s)
-                except queue.Empty:
-                    raise LinkError(
-                        f"state: no frame from {self.robot!r} for {timeout_s:g} s"
-                    ) from None
+                with arrived:
+                    if not arrived.wait_for(lambda: frames, timeout=timeout_s):
+                        raise RobotUnreachableError(
+                            f"state: no frame from {self.robot!r} for {timeout_s:g} s"
+                        )
+                    payload = frames.popleft()
                 received += 1
                 yield decode_state(payload)
         finally:

@@ -1,15 +1,15 @@
-"""The tests' own Zenoh peer of a controller: state frames, events, queries."""
+"""The tests' own Zenoh peer of a controller: every state frame (through the fleet client),
+events, and raw queries (a test looks at refusals as the controller sends them)."""
 
 from __future__ import annotations
 
 import json
 import time
 
-import zenoh
-
+from pds.clients.fleet import Fleet
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply, SessionGrant
-from pds.protocol.state_wire import StateFrame, decode_state
+from pds.protocol.state_wire import StateFrame
 from pds.protocol.transport import open_session
 from tests.conftest import Credentials, as_role
 
@@ -29,18 +29,16 @@ class Peer:
         """`full_rate`: every tick's frame, else the 50 Hz stream (cheaper to decode)."""
         self.session = open_session([], [endpoint], as_role(credentials, role), client=True)
         self.frames: list[StateFrame] = []
-        self.events: list[dict] = []
-        self._subscribers = [
-            self.session.declare_subscriber(
-                keys.state(ROBOT) if full_rate else keys.state_decimated(ROBOT), self._on_frame
-            ),
-            self.session.declare_subscriber(
-                keys.events(ROBOT), lambda s: self.events.append(json.loads(s.payload.to_bytes()))
-            ),
-        ]
+        self._fleet = Fleet(self.session, full_rate=full_rate, on_frame=self._on_frame)
 
-    def _on_frame(self, sample: zenoh.Sample) -> None:
-        self.frames.append(decode_state(sample.payload.to_bytes()))
+    def _on_frame(self, robot: str, frame: StateFrame) -> None:
+        if robot == ROBOT:
+            self.frames.append(frame)
+
+    @property
+    def events(self) -> list[dict]:
+        """The controller's events so far, as JSON objects."""
+        return [event.model_dump() for _n, event in self._fleet.events_after(ROBOT, 0)]
 
     def query(self, verb: str, body: dict | None = None) -> ControlReply:
         payload = json.dumps(body).encode() if body is not None else None
@@ -73,6 +71,5 @@ class Peer:
         return True
 
     def close(self) -> None:
-        for subscriber in self._subscribers:
-            subscriber.undeclare()
+        self._fleet.close()
         self.session.close()
