@@ -24,19 +24,22 @@ from fastapi.security.utils import get_authorization_scheme_param
 from pydantic import BaseModel
 from starlette.requests import HTTPConnection
 
-from pds.protocol import keys
-from pds.protocol.commands import ActiveTask, ControllerStatus, ControlReply
-from pds.server.api.gateway import (
-    ControllerUnreachableError,
-    Gateway,
-    GatewayError,
+from pds.clients.fleet import (
+    ControllerRefusedError,
+    LinkError,
+    QueryTimeoutError,
     ReceivedFrame,
+    RobotUnreachableError,
     UnsupportedVerbError,
 )
+from pds.protocol import keys
+from pds.protocol.commands import ActiveTask, ControllerStatus, ControlReply
+from pds.server.api.gateway import Gateway
 from pds.server.api.metrics import ApiMetrics
 from pds.server.api.pulses import PulsePlayer
 from pds.server.api.settings import Settings, parse_origin
 from pds.server.api.store import TaskStore
+from pds.server.api.task_checks import TaskChecker
 
 
 class ErrorDetail(BaseModel):
@@ -72,6 +75,7 @@ class Services:
     gateway: Gateway
     metrics: ApiMetrics
     pulses: PulsePlayer
+    checker: TaskChecker
 
 
 def _services(connection: HTTPConnection) -> Services:
@@ -101,11 +105,16 @@ async def get_pulses(connection: HTTPConnection) -> PulsePlayer:
     return _services(connection).pulses
 
 
+async def get_checker(connection: HTTPConnection) -> TaskChecker:
+    return _services(connection).checker
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[TaskStore, Depends(get_store)]
 GatewayDep = Annotated[Gateway, Depends(get_gateway)]
 MetricsDep = Annotated[ApiMetrics, Depends(get_metrics)]
 PulsesDep = Annotated[PulsePlayer, Depends(get_pulses)]
+CheckerDep = Annotated[TaskChecker, Depends(get_checker)]
 
 # auto_error=False: a missing token is 401 and a wrong one 403, told apart below.
 _bearer = HTTPBearer(auto_error=False, description="The token `pds api` printed or was given")
@@ -192,8 +201,11 @@ async def robot_id(
 RobotIdDep = Annotated[str, Depends(robot_id)]
 
 
-def _gateway_error_status(err: GatewayError) -> int:
-    if isinstance(err, ControllerUnreachableError):
+def link_error_status(err: LinkError) -> int:
+    """The HTTP status of a failed controller query (the rule in the module docstring)."""
+    if isinstance(err, ControllerRefusedError):
+        return status.HTTP_409_CONFLICT
+    if isinstance(err, RobotUnreachableError | QueryTimeoutError):
         return status.HTTP_503_SERVICE_UNAVAILABLE
     if isinstance(err, UnsupportedVerbError):
         return status.HTTP_501_NOT_IMPLEMENTED
@@ -209,32 +221,23 @@ class RobotController:
         self._metrics = metrics
 
     async def reply(self, verb: str, body: dict[str, Any] | None = None) -> ControlReply:
-        """The controller's reply, refusals included; HTTP 5xx without a usable one."""
+        """The controller's accepted reply; 409 with the controller's detail if it refused,
+        5xx without a usable answer."""
         try:
             return await self._gateway.query(self.robot, verb, body)
-        except GatewayError as err:
-            self._metrics.gateway_errors.labels(verb, err.kind).inc()
-            raise HTTPException(_gateway_error_status(err), str(err)) from err
+        except LinkError as err:
+            raise self._http_error(verb, err) from err
 
     async def active_task(self) -> ActiveTask:
         """The task the controller runs now; HTTP 5xx without a usable answer."""
         try:
             return await self._gateway.active_task(self.robot)
-        except GatewayError as err:
-            self._metrics.gateway_errors.labels("active_task", err.kind).inc()
-            raise HTTPException(_gateway_error_status(err), str(err)) from err
+        except LinkError as err:
+            raise self._http_error("active_task", err) from err
 
     async def request(self, verb: str, body: dict[str, Any] | None = None) -> ControllerStatus:
         """The controller's status after an accepted request; 409 if it refused."""
-        return self.accepted(verb, await self.reply(verb, body))
-
-    def accepted(self, verb: str, reply: ControlReply) -> ControllerStatus:
-        """The status of an accepted reply; 409 with the controller's detail if refused."""
-        if not reply.ok:
-            raise HTTPException(
-                status.HTTP_409_CONFLICT,
-                reply.detail or f"controller {self.robot!r} refused {verb!r} without a reason",
-            )
+        reply = await self.reply(verb, body)
         if reply.status is None:
             self._metrics.gateway_errors.labels(verb, "invalid_reply").inc()
             raise HTTPException(
@@ -242,6 +245,12 @@ class RobotController:
                 f"controller {self.robot!r} accepted {verb!r} but sent no status",
             )
         return reply.status
+
+    def _http_error(self, verb: str, err: LinkError) -> HTTPException:
+        if isinstance(err, ControllerRefusedError):
+            return HTTPException(status.HTTP_409_CONFLICT, err.detail)
+        self._metrics.gateway_errors.labels(verb, err.kind).inc()
+        return HTTPException(link_error_status(err), str(err))
 
     def latest_frame(self) -> ReceivedFrame:
         """The newest state frame from this robot; 404 if none arrived yet."""

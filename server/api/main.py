@@ -19,6 +19,7 @@ from pds.server.api.pulses import PulsePlayer
 from pds.server.api.routes import health, live, perturbations, robots, tasks
 from pds.server.api.settings import Settings
 from pds.server.api.store import TaskStore
+from pds.server.api.task_checks import TaskChecker
 from pds.web import DASHBOARD_DIR
 
 DESCRIPTION = """\
@@ -38,6 +39,7 @@ def create_app(settings: Settings) -> FastAPI:
         settings.connect, settings.query_timeout_s, settings.max_robots, settings.zenoh_credentials
     )
     pulses = PulsePlayer()
+    checker = TaskChecker()
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -49,6 +51,7 @@ def create_app(settings: Settings) -> FastAPI:
         finally:
             await pulses.close()
             await anyio.to_thread.run_sync(gateway.close)
+            await anyio.to_thread.run_sync(checker.close)
 
     app = FastAPI(
         title="pds",
@@ -57,7 +60,7 @@ def create_app(settings: Settings) -> FastAPI:
         lifespan=lifespan,
     )
     metrics = ApiMetrics()
-    app.state.services = Services(settings, store, gateway, metrics, pulses)
+    app.state.services = Services(settings, store, gateway, metrics, pulses, checker)
     # The last added runs first: metrics count the guard's refusals too.
     app.add_middleware(BodyGuard, settings=settings)
     app.add_middleware(MetricsMiddleware, metrics=metrics)

@@ -12,10 +12,10 @@ from typing import Annotated, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from pds.clients.fleet import ReceivedFrame
 from pds.protocol.commands import ControllerEvent, SessionLabel, SessionLimits
 from pds.protocol.state_wire import ENERGY_FIELDS
 from pds.protocol.task import TaskSpec
-from pds.server.api.gateway import ReceivedFrame
 
 TaskName = Annotated[str, Field(min_length=1, max_length=200)]
 
@@ -140,40 +140,45 @@ class ConfigPublic(BaseModel):
 
 
 class StatePublic(BaseModel):
-    """The newest state frame the API received from the robot (decimated stream, 50 Hz)."""
+    """The newest state frame the API received from the robot (decimated stream, 50 Hz), as
+    `StateFrame.as_dict` makes it (protocol/state_wire.py)."""
 
     robot: str
+    age_s: float = Field(description="Time since the API received this frame [s]")
     sequence: int = Field(description="Tick index")
     time_s: float = Field(description="Controller time [s]")
-    age_s: float = Field(description="Time since the API received this frame [s]")
     mode: str = Field(description="running, holding or fault")
     rejected_wrenches: int
+    task_revision: int = Field(
+        description="Changes on every task switch, gain change and resume: re-read the task "
+        "(GET /v1/robots/{robot}/task) when it differs from the one you read it at"
+    )
     q: list[float] = Field(description="Joint positions [rad]")
     dq: list[float] = Field(description="Joint velocities [rad/s]")
     tau: list[float] = Field(description="Applied joint torques [N·m]")
-    ee_position: list[float] = Field(description="End-effector position, world [m]")
+    ee_position: list[float] = Field(description="End-effector position x, world [m]")
     ee_quaternion_wxyz: list[float] = Field(description="End-effector orientation (w, x, y, z)")
     ee_twist: list[float] = Field(description="(v [m/s], ω [rad/s]), world axes")
     external_wrench: list[float] = Field(description="(f [N], m [N·m]) at the end effector")
+    external_force_N: float = Field(description="‖f‖ of the external wrench [N]")
+    ds_velocity: list[float] = Field(description="f(x), the task DS's velocity at x [m/s]")
+    attractor: list[float] = Field(description="The task DS's attractor x*, world [m]")
+    distance_to_attractor_m: float = Field(description="‖x − x*‖ [m]")
+    velocity_error_m_s: float = Field(description="‖ẋ − f(x)‖ [m/s]")
+    passive: bool = Field(
+        description="The audit's checks so far (the drawup within the tolerance, no tank "
+        "deficit, the tank never below empty); GET …/energy has the full verdict"
+    )
+    failed_checks: list[str] = Field(
+        description="Which of drawup, tank_deficit, tank_below_empty failed (empty if passive)"
+    )
+    energy: dict[str, float] = Field(
+        description=f"[J]: {', '.join(f'{name}_J' for name in ENERGY_FIELDS)}"
+    )
 
     @classmethod
     def of(cls, robot: str, received: ReceivedFrame) -> StatePublic:
-        frame = received.frame
-        return cls(
-            robot=robot,
-            sequence=frame.sequence,
-            time_s=frame.time_s,
-            age_s=received.age_s,
-            mode=frame.mode,
-            rejected_wrenches=frame.rejected_wrenches,
-            q=frame.q.tolist(),
-            dq=frame.dq.tolist(),
-            tau=frame.tau.tolist(),
-            ee_position=frame.ee_position.tolist(),
-            ee_quaternion_wxyz=frame.ee_quaternion_wxyz.tolist(),
-            ee_twist=frame.ee_twist.tolist(),
-            external_wrench=frame.external_wrench.tolist(),
-        )
+        return cls(robot=robot, age_s=received.age_s, **received.frame.as_dict())
 
 
 class EnergyPublic(BaseModel):

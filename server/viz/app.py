@@ -4,12 +4,13 @@ Three threads, none of them a controller's:
 
 - meshcat's web server (tornado, its own asyncio loop), serving the viewer from the installed
   meshcat package (offline) on loopback, and forwarding scene commands to the browsers;
-- a poller asking each robot's controller for its active task (every `TASK_POLL_S`) and its
-  status (every `STATUS_POLL_S`, for the forces of its perturbation sessions);
+- a poller asking each robot's controller for its status (every `STATUS_POLL_S`, for the
+  forces of its perturbation sessions) and for its active task when the frame's task revision
+  changes (the scene draws the task's streamlines);
 - the main loop: each period, it adds the robots whose liveliness token appeared, removes those
   whose token went, and redraws each robot that sent a new frame on its 50 Hz stream.
 
-Zenoh callbacks only store the newest frame and the liveliness changes.
+The fleet client (`pds.clients.fleet`) keeps the newest frame of each robot and which are alive.
 """
 
 from __future__ import annotations
@@ -27,24 +28,21 @@ import meshcat.transformations as tf
 import mujoco
 import numpy as np
 import tornado.ioloop
-import zenoh
 from meshcat.servers.tree import SceneTree
 from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
-from pds.protocol import keys
-from pds.protocol.commands import ActiveTask, ControlReply
-from pds.protocol.state_wire import StateFrame, WireError, decode_state
-from pds.protocol.transport import ZenohCredentials, open_session, query_first
+from pds.clients.fleet import Fleet, LinkError
+from pds.protocol.commands import ActiveTask
+from pds.protocol.state_wire import StateFrame
+from pds.protocol.transport import ZenohCredentials
 from pds.server.control.dynamical_system import FloatArray
 from pds.server.viz.scene import RobotScene
 from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH
 
 _LOG = logging.getLogger(__name__)
 
-TASK_POLL_S = 1.0
 STATUS_POLL_S = 0.1
 QUERY_TIMEOUT_S = 1.0
-STATE_KEYS = f"{keys.PREFIX}/*/state/viz"
 
 
 class _LoopbackBridge(ZMQWebSocketBridge):
@@ -107,98 +105,66 @@ class MeshcatServer:
 
 
 class VizNode:
-    """The Zenoh side of `pds viz`: newest frames, alive robots, tasks and session forces."""
+    """The Zenoh side of `pds viz`: newest frames and alive robots (the fleet's), and the
+    tasks and session forces the poller fetches."""
 
-    def __init__(self, session: zenoh.Session) -> None:
-        self._session = session
+    def __init__(self, fleet: Fleet) -> None:
+        self._fleet = fleet
         self._lock = threading.Lock()
-        self.frames: dict[str, StateFrame] = {}
-        self.alive: set[str] = set()
-        self.tasks: dict[str, ActiveTask] = {}
+        self.tasks: dict[str, tuple[int, ActiveTask]] = {}
+        """Per robot: the active task, and the task revision it was fetched at."""
         self.forces: dict[str, dict[str, FloatArray]] = {}
-        self._subscriber = session.declare_subscriber(STATE_KEYS, self._on_frame)
-        self._liveliness = session.liveliness().declare_subscriber(
-            keys.ALL_ALIVE, self._on_alive, history=True
-        )
-
-    def _on_frame(self, sample: zenoh.Sample) -> None:
-        robot = keys.robot_of(str(sample.key_expr))
-        if robot is None:
-            return
-        try:
-            frame = decode_state(sample.payload.to_bytes())
-        except WireError:
-            return
-        with self._lock:
-            if robot in self.alive:
-                self.frames[robot] = frame
-
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        robot = keys.robot_of(str(sample.key_expr))
-        if robot is None:
-            return
-        with self._lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.alive.add(robot)
-            else:
-                self.alive.discard(robot)
-                self.frames.pop(robot, None)
-                self.tasks.pop(robot, None)
-                self.forces.pop(robot, None)
 
     def snapshot(
         self,
     ) -> tuple[set[str], dict[str, StateFrame], dict[str, ActiveTask], dict[str, dict[str, Any]]]:
+        """The alive robots, and their frames, tasks and session forces."""
+        alive = self._fleet.alive()
+        frames = {
+            robot: received.frame
+            for robot, received in self._fleet.frames().items()
+            if robot in alive
+        }
         with self._lock:
-            return set(self.alive), dict(self.frames), dict(self.tasks), dict(self.forces)
+            for robot in set(self.tasks) - alive:
+                del self.tasks[robot]  # a controller that comes back counts revisions anew
+            for robot in set(self.forces) - alive:
+                del self.forces[robot]
+            tasks = {robot: task for robot, (_revision, task) in self.tasks.items()}
+            return alive, frames, tasks, dict(self.forces)
 
     def poll(self, stop: threading.Event) -> None:
-        """Poller thread: active tasks and session forces of the alive robots."""
-        task_checked = 0.0
+        """Poller thread: session forces of the alive robots, and their active tasks when the
+        task revision of their frames differs from the one the task was fetched at."""
         while not stop.wait(STATUS_POLL_S):
-            robots = self.snapshot()[0]
-            check_tasks = time.monotonic() - task_checked >= TASK_POLL_S
-            if check_tasks:
-                task_checked = time.monotonic()
-            for robot in robots:
+            alive, frames, _tasks, _forces = self.snapshot()
+            for robot in alive:
                 forces = self._session_forces(robot)
+                frame = frames.get(robot)
                 with self._lock:
-                    if robot in self.alive and forces is not None:
+                    if forces is not None:
                         self.forces[robot] = forces
-                if check_tasks:
-                    active = self._active_task(robot)
-                    with self._lock:
-                        if robot in self.alive and active is not None:
-                            self.tasks[robot] = active
-
-    def _active_task(self, robot: str) -> ActiveTask | None:
-        active, _errors = query_first(
-            self._session,
-            keys.active_task(robot),
-            ActiveTask.model_validate_json,
-            timeout_s=QUERY_TIMEOUT_S,
-        )
-        return active
+                    fetched = self.tasks.get(robot)
+                if frame is None or (fetched is not None and fetched[0] == frame.task_revision):
+                    continue
+                try:
+                    active = self._fleet.active_task(robot)
+                except LinkError:
+                    continue  # asked again at the next poll
+                with self._lock:
+                    self.tasks[robot] = (frame.task_revision, active)
 
     def _session_forces(self, robot: str) -> dict[str, FloatArray] | None:
         """The force of each open session, by its place in the status (sessions have no
         public id)."""
-        reply, _errors = query_first(
-            self._session,
-            keys.control(robot, "status"),
-            ControlReply.model_validate_json,
-            timeout_s=QUERY_TIMEOUT_S,
-        )
-        if reply is None or reply.status is None:
+        try:
+            status = self._fleet.status(robot)
+        except LinkError:
             return None
         return {
             f"session-{index}": np.asarray(s.force_N, dtype=float)
-            for index, s in enumerate(reply.status.sessions)
+            for index, s in enumerate(status.sessions)
         }
-
-    def close(self) -> None:
-        self._liveliness.undeclare()
-        self._subscriber.undeclare()
 
 
 def _frame_the_arm(visualizer: meshcat.Visualizer) -> None:
@@ -226,8 +192,8 @@ def run_viz(
     visualizer["pds"].delete()
     _frame_the_arm(visualizer)
     model = mujoco.MjModel.from_xml_path(str(model_path))
-    session = open_session([], connect, credentials)
-    node = VizNode(session)
+    fleet = Fleet.connect(connect, credentials, client=False, timeout_s=QUERY_TIMEOUT_S)
+    node = VizNode(fleet)
     poller = threading.Thread(target=node.poll, args=(stop,), name="viz-poller", daemon=True)
     poller.start()
     print(f"pds viz: serving meshcat at {server.web_url}", flush=True)
@@ -262,7 +228,6 @@ def run_viz(
     finally:
         stop.set()
         poller.join(timeout=5.0)
-        node.close()
-        session.close()
+        fleet.close()
         with contextlib.suppress(Exception):
             server.stop()

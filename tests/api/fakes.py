@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 from pydantic import TypeAdapter
 
+from pds.clients.fleet import ControllerRefusedError, ReceivedFrame, RobotUnreachableError
 from pds.protocol.commands import (
     ActiveTask,
     CloseSession,
@@ -20,7 +21,6 @@ from pds.protocol.commands import (
 )
 from pds.protocol.state_wire import ENERGY_FIELDS, StateFrame
 from pds.protocol.task import TaskSpec, parse_task
-from pds.server.api.gateway import ControllerUnreachableError, ReceivedFrame
 from pds.server.service.wrench_sessions import SessionRefusedError, SessionTable
 
 _SESSION_REQUEST: TypeAdapter[Any] = TypeAdapter(SessionRequest)
@@ -56,7 +56,8 @@ def controller_status(robot: str, sessions: list[SessionStatus] | None = None) -
     )
 
 
-def state_frame(sequence: int = 42) -> StateFrame:
+def state_frame(sequence: int = 42, task_revision: int = 0) -> StateFrame:
+    """A frame of the TASK's robot at its attractor, at rest."""
     seven = np.linspace(0.1, 0.7, 7)
     return StateFrame(
         sequence=sequence,
@@ -70,7 +71,12 @@ def state_frame(sequence: int = 42) -> StateFrame:
         ee_quaternion_wxyz=np.array([1.0, 0.0, 0.0, 0.0]),
         ee_twist=np.zeros(6),
         external_wrench=np.zeros(6),
+        ds_velocity=np.zeros(3),
+        attractor=np.array([0.55, 0.0, 0.35]),
+        distance_to_attractor_m=0.0,
         energy={name: float(i) for i, name in enumerate(ENERGY_FIELDS)},
+        task_revision=task_revision,
+        audit_failures=0,
     )
 
 
@@ -78,7 +84,8 @@ class FakeGateway:
     """Answers every query like a willing controller, and records what it was asked. Sessions
     are the controller's own `SessionTable`: capabilities with real keys.
 
-    `refuse[verb] = detail` makes that verb answer ok=false with the detail.
+    `refuse[verb] = detail` makes that verb answer ok=false with the detail (raised as the
+    fleet client raises it). `task_queries` counts the active-task queries.
     """
 
     def __init__(self) -> None:
@@ -91,13 +98,18 @@ class FakeGateway:
         self.sessions = SessionTable("arm1")
         self.events: dict[str, list[tuple[int, ControllerEvent]]] = {}
         self.wrenches: list[tuple[str, str, str, tuple[float, ...]]] = []
+        self.task_queries = 0
+        self.wire_errors: dict[str, str] = {}
 
     async def query(
         self, robot: str, verb: str, body: dict[str, Any] | None = None
     ) -> ControlReply:
         self.calls.append((robot, verb, body))
         if verb in self.refuse:
-            return ControlReply(ok=False, detail=self.refuse[verb], status=controller_status(robot))
+            reply = ControlReply(
+                ok=False, detail=self.refuse[verb], status=controller_status(robot)
+            )
+            raise ControllerRefusedError(verb, reply.detail, reply)
         if verb != "session":
             return ControlReply(ok=True, status=self.status(robot))
         request = _SESSION_REQUEST.validate_python(body)
@@ -111,7 +123,8 @@ class FakeGateway:
                 return ControlReply(ok=True, status=self.status(robot))
             return ControlReply(ok=True, status=self.status(robot), session=owned.status(1.0))
         except SessionRefusedError as err:
-            return ControlReply(ok=False, detail=f"session: {err}", status=self.status(robot))
+            reply = ControlReply(ok=False, detail=f"session: {err}", status=self.status(robot))
+            raise ControllerRefusedError(verb, reply.detail, reply) from err
 
     def status(self, robot: str) -> ControllerStatus:
         return controller_status(robot, self.sessions.statuses(1.0))
@@ -121,12 +134,16 @@ class FakeGateway:
 
     async def active_task(self, robot: str) -> ActiveTask:
         """`tasks[robot]`, TASK by default; `absent` robots are unreachable."""
+        self.task_queries += 1
         if robot in self.absent:
-            raise ControllerUnreachableError(f"controller {robot!r} unreachable", "unreachable")
+            raise RobotUnreachableError(f"controller {robot!r} unreachable")
         return ActiveTask(robot=robot, task=self.tasks.get(robot) or parse_task(TASK))
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return self.frames.get(robot)
+
+    def wire_error(self, robot: str) -> str | None:
+        return self.wire_errors.get(robot)
 
     def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]:
         return [item for item in self.events.get(robot, []) if item[0] > index]

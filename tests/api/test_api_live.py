@@ -10,10 +10,10 @@ from fastapi.testclient import TestClient
 from starlette.websockets import WebSocketDisconnect
 
 from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
-from pds.protocol.commands import ActiveTask, ControllerEvent
+from pds.protocol.commands import ControllerEvent
 from pds.protocol.task import parse_task
 from pds.server.api.deps import get_gateway
-from pds.server.api.routes.live import _view, stream_message
+from pds.server.api.routes.live import stream_message
 from tests.api.conftest import MakeApp
 from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
 
@@ -28,25 +28,62 @@ def test_the_active_task_is_the_controllers(client: TestClient, fake_gateway: Fa
     assert unreachable.json()["detail"] == "controller 'arm2' unreachable"
 
 
-def test_a_stream_message_carries_plots_and_tracking() -> None:
+def test_a_stream_message_carries_the_frame_and_its_tracking() -> None:
     frame = state_frame()
     frame.ee_twist[:3] = [0.1, 0.0, 0.0]
-    frame.ee_position[:] = [0.65, 0.0, 0.35]
     frame.external_wrench[:3] = [3.0, 4.0, 0.0]
-    view = _view(ActiveTask(robot="arm1", task=parse_task(TASK)))
-    message = stream_message("arm1", received(frame), view)
+    frame.ds_velocity[:] = [-0.15, 0.0, 0.0]  # what the controller computed: f(x)
+    message = stream_message("arm1", received(frame), "reach")
     assert message["type"] == "state" and message["task"] == "reach"
     assert message["external_force_N"] == pytest.approx(5.0)
     assert message["attractor"] == [0.55, 0.0, 0.35]
-    assert message["distance_to_attractor_m"] == pytest.approx(0.1)
-    # f(x) = −1.5 (x − x*) = (−0.15, 0, 0); ẋ = (0.1, 0, 0): ‖ẋ − f‖ = 0.25.
+    assert message["distance_to_attractor_m"] == 0.0
+    # ẋ = (0.1, 0, 0), f(x) = (−0.15, 0, 0): ‖ẋ − f‖ = 0.25.
     assert message["velocity_error_m_s"] == pytest.approx(0.25)
+    assert message["passive"] is True and message["task_revision"] == 0
     assert set(message["energy"]) >= {"tank_J", "storage_J", "residual_J", "tolerance_J"}
+    # The frame's own dict, with the stream's additions: one conversion of a frame.
+    assert (
+        message
+        == {"type": "state", "robot": "arm1", "age_s": message["age_s"]}
+        | {"task": "reach"}
+        | frame.as_dict()
+    )
 
 
-def test_a_stream_message_without_a_task_has_no_tracking() -> None:
-    message = stream_message("arm1", received(state_frame()), None)
-    assert message["task"] is None and message["velocity_error_m_s"] is None
+def test_a_non_finite_figure_goes_out_as_null() -> None:
+    frame = state_frame()
+    frame.ds_velocity[0] = float("nan")
+    message = stream_message("arm1", received(frame), None)
+    assert message["task"] is None and message["ds_velocity"][0] is None
+    assert message["velocity_error_m_s"] is None
+
+
+def test_the_stream_asks_for_the_task_only_when_its_revision_changes(
+    client: TestClient, fake_gateway: FakeGateway
+) -> None:
+    with client.websocket_connect("/v1/robots/arm1/stream") as socket:
+        names = []
+        for sequence in range(1, 13):
+            revision = 0 if sequence <= 6 else 1
+            fake_gateway.frames["arm1"] = received(state_frame(sequence, task_revision=revision))
+            if sequence == 7:
+                fake_gateway.tasks["arm1"] = parse_task({**TASK, "name": "other"})
+            message = socket.receive_json()
+            while message["type"] != "state" or message["sequence"] != sequence:
+                message = socket.receive_json()
+            names.append(message["task"])
+    assert names == ["reach"] * 6 + ["other"] * 6
+    assert fake_gateway.task_queries == 2
+
+
+def test_the_stream_says_which_wire_version_the_robot_speaks(
+    client: TestClient, fake_gateway: FakeGateway
+) -> None:
+    fake_gateway.wire_errors["arm1"] = "state frame: wire version 2; this reader reads version 3"
+    with client.websocket_connect("/v1/robots/arm1/stream") as socket:
+        message = socket.receive_json()
+    assert message["type"] == "waiting" and "wire version 2" in message["detail"]
 
 
 def test_the_stream_sends_new_frames(client: TestClient, fake_gateway: FakeGateway) -> None:

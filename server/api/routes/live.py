@@ -1,27 +1,25 @@
 """What a robot does now: its active task, and a live state stream over WebSocket.
 
 The stream is for dashboards: at `STREAM_HZ` it sends the newest state frame the API holds (the
-controller's 50 Hz stream) with what a plot needs derived from it: the force norm, the energy
-audit's terms, and the tracking figures against the active task's DS, distance to the attractor
-and ‖ẋ − f(x)‖. It never queries the controller per frame: the active task is refreshed once per
-`TASK_REFRESH_S`, and the DS is built from it outside the event loop.
+controller's 50 Hz stream), as `StateFrame.as_dict` makes it: the robot's state, the energy
+audit's terms and verdict, and the tracking figures the controller computed with the task's DS,
+f(x), the attractor, the distance to it and ‖ẋ − f(x)‖. The API builds no DS (it never loads
+the control core). It asks the controller for its active task (for the task's name) only when
+the frame's task revision changes, or the controller came back.
 """
 
 from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
 from typing import Annotated, Any
 
 import anyio
-import anyio.to_thread
-import numpy as np
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 
+from pds.clients.fleet import EVENTS_KEPT, LinkError, ReceivedFrame
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent
-from pds.protocol.task import TaskSpec
 from pds.server.api.deps import (
     CONTROLLER_ERRORS,
     AllowedOrigin,
@@ -29,17 +27,15 @@ from pds.server.api.deps import (
     GatewayDep,
     RobotIdDep,
 )
-from pds.server.api.gateway import EVENTS_KEPT, GatewayError, ReceivedFrame
+from pds.server.api.gateway import Gateway
 from pds.server.api.schemas import EventsPublic
-from pds.server.control.dynamical_system import DynamicalSystem
-from pds.server.control.factory import build_task_ds
 
 router = APIRouter(prefix="/v1/robots", tags=["live"])
 
 STREAM_HZ = 25.0
 """Messages per second on a stream: smooth plots, and 1/2 of the frames the API receives."""
-TASK_REFRESH_S = 1.0
-"""How often a stream asks the controller for its active task (switches show within this)."""
+TASK_RETRY_S = 1.0
+"""After a failed active-task query, the stream asks again no sooner than this [s]."""
 STALE_AFTER_S = 0.5
 """A frame older than this means the controller stopped publishing (10 missed 50 Hz frames)."""
 
@@ -63,61 +59,41 @@ async def read_active_task(controller: ControllerDep) -> ActiveTask:
     return await controller.active_task()
 
 
-@dataclass(frozen=True)
-class _TaskView:
-    """The active task as the stream uses it."""
-
-    spec: TaskSpec
-    ds: DynamicalSystem | None
-    """None for a DS the API cannot build (then no tracking figures)."""
-
-
-def _view(active: ActiveTask) -> _TaskView:
-    try:
-        ds: DynamicalSystem | None = build_task_ds(active.task)
-    except (ValueError, TypeError):
-        ds = None
-    return _TaskView(active.task, ds)
-
-
-def stream_message(robot: str, received: ReceivedFrame, task: _TaskView | None) -> dict[str, Any]:
-    """One stream message: the frame's figures, and tracking against `task`'s DS."""
-    frame = received.frame
-    position = frame.ee_position
-    velocity = frame.ee_twist[:3]
-    force = frame.external_wrench[:3]
-    message: dict[str, Any] = {
+def stream_message(robot: str, received: ReceivedFrame, task: str | None) -> dict[str, Any]:
+    """One stream message: the frame (`StateFrame.as_dict`), its age and the task's name."""
+    message = {
         "type": "state",
         "robot": robot,
-        "sequence": frame.sequence,
-        "time_s": frame.time_s,
         "age_s": round(received.age_s, 4),
-        "mode": frame.mode,
-        "rejected_wrenches": frame.rejected_wrenches,
-        "q": frame.q.tolist(),
-        "ee_position": position.tolist(),
-        "ee_velocity": velocity.tolist(),
-        "external_force": force.tolist(),
-        "external_force_N": float(np.linalg.norm(force)),
-        "energy": {f"{name}_J": value for name, value in frame.energy.items()},
-        "task": None,
-        "attractor": None,
-        "distance_to_attractor_m": None,
-        "velocity_error_m_s": None,
+        "task": task,
+        **received.frame.as_dict(),
     }
-    if task is not None:
-        message["task"] = task.spec.name
-        if task.ds is not None and task.ds.dim == 3:
-            attractor = task.ds.attractor
-            desired = task.ds.velocity(position)
-            message |= {
-                "attractor": attractor.tolist(),
-                "distance_to_attractor_m": float(np.linalg.norm(position - attractor)),
-                "velocity_error_m_s": float(np.linalg.norm(velocity - desired)),
-            }
-    # JSON has no NaN or infinity: the gateway drops non-finite frames, and a DS never yields one
-    # at a finite point, but a dashboard must never receive an unparsable message.
+    # JSON has no NaN or infinity: the gateway drops non-finite frames, but a dashboard must
+    # never receive an unparsable message.
     return _finite(message)
+
+
+class _TaskName:
+    """The active task's name, fetched again only when the frame's task revision changes (or
+    the controller came back: a new process counts revisions from 0 again)."""
+
+    def __init__(self) -> None:
+        self.name: str | None = None
+        self._revision: int | None = None
+        self._failed_s = -math.inf
+
+    def forget(self) -> None:
+        self._revision = None
+
+    async def refresh(self, gateway: Gateway, robot: str, revision: int) -> None:
+        if revision == self._revision or time.monotonic() - self._failed_s < TASK_RETRY_S:
+            return
+        try:
+            active = await gateway.active_task(robot)
+        except LinkError:
+            self._failed_s = time.monotonic()
+            return  # keep the last name; asked again after TASK_RETRY_S
+        self.name, self._revision = active.task.name, revision
 
 
 def _event_message(event: ControllerEvent) -> dict[str, Any]:
@@ -150,8 +126,7 @@ async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) ->
         await websocket.close(code=1008, reason="robot id: 1-64 characters from A-Z a-z 0-9 _ -")
         return
     await websocket.accept()
-    task: _TaskView | None = None
-    task_checked_s = -math.inf
+    task = _TaskName()
     last_sequence = -1
     # Events from now on (the REST route gives the ones before).
     events = gateway.events_after(robot, 0)
@@ -160,22 +135,15 @@ async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) ->
     try:
         while True:
             started = time.monotonic()
-            if started - task_checked_s >= TASK_REFRESH_S:
-                task_checked_s = started
-                try:
-                    active = await gateway.active_task(robot)
-                    if task is None or active.task != task.spec:
-                        task = await anyio.to_thread.run_sync(_view, active)
-                except GatewayError:
-                    pass  # keep the last view; the frames say whether the robot is there
             for index, event in gateway.events_after(robot, last_event):
                 last_event = index
+                if event.type in ("controller_up", "controller_lost"):
+                    task.forget()
                 await websocket.send_json(_event_message(event))
             received = gateway.latest_frame(robot)
             if received is None:
-                await websocket.send_json(
-                    {"type": "waiting", "robot": robot, "detail": "no state frame received yet"}
-                )
+                detail = gateway.wire_error(robot) or "no state frame received yet"
+                await websocket.send_json({"type": "waiting", "robot": robot, "detail": detail})
             elif received.age_s > STALE_AFTER_S:
                 await websocket.send_json(
                     {
@@ -187,7 +155,8 @@ async def stream_state(websocket: WebSocket, robot: str, gateway: GatewayDep) ->
                 )
             elif received.frame.sequence != last_sequence:
                 last_sequence = received.frame.sequence
-                await websocket.send_json(stream_message(robot, received, task))
+                await task.refresh(gateway, robot, received.frame.task_revision)
+                await websocket.send_json(stream_message(robot, received, task.name))
             await anyio.sleep(max(0.0, period_s - (time.monotonic() - started)))
     except WebSocketDisconnect:
         return

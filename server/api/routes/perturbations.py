@@ -72,10 +72,13 @@ async def _owned_request(
     controller: RobotController, request: CloseSession | InspectSession
 ) -> SessionStatus | None:
     """Send a keyed session request; 404 if the session is not open or not the key's."""
-    reply = await controller.reply("session", request.model_dump(mode="json"))
-    if not reply.ok and (reply.detail or "").startswith(_NOT_OWNED):
-        raise _not_found(request.session, controller.robot)
-    controller.accepted("session", reply)
+    try:
+        reply = await controller.reply("session", request.model_dump(mode="json"))
+    except HTTPException as err:
+        refused = err.status_code == status.HTTP_409_CONFLICT
+        if refused and str(err.detail).startswith(_NOT_OWNED):
+            raise _not_found(request.session, controller.robot) from err
+        raise
     return reply.session
 
 
@@ -94,7 +97,6 @@ async def open_perturbation(
     body = body or PerturbationCreate()
     request = OpenSession(limits=body.limits, label=body.label)
     reply = await controller.reply("session", request.model_dump(mode="json"))
-    controller.accepted("session", reply)
     grant = reply.grant
     if grant is None:
         raise HTTPException(

@@ -9,6 +9,7 @@ from __future__ import annotations
 from fastapi import APIRouter, HTTPException, status
 from fastapi.concurrency import run_in_threadpool
 
+from pds.clients.fleet import LinkError
 from pds.protocol.commands import ControllerStatus, GainsUpdate
 from pds.server.api.deps import (
     AUTH_ERRORS,
@@ -21,7 +22,6 @@ from pds.server.api.deps import (
     MetricsDep,
     StoreDep,
 )
-from pds.server.api.gateway import GatewayError
 from pds.server.api.schemas import EnergyPublic, RobotsPublic, StatePublic, TaskAssignment
 
 router = APIRouter(prefix="/v1/robots", tags=["robots"])
@@ -34,7 +34,7 @@ async def list_robots(gateway: GatewayDep, metrics: MetricsDep) -> RobotsPublic:
     """Robots whose controllers are alive now (their Zenoh liveliness tokens)."""
     try:
         robots = await gateway.robots()
-    except GatewayError as err:
+    except LinkError as err:
         metrics.gateway_errors.labels("alive", err.kind).inc()
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(err)) from err
     return RobotsPublic(data=robots, count=len(robots))

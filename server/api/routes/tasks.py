@@ -1,6 +1,7 @@
 """Stored tasks: create, list, read, replace, delete.
 
-Plain `def` routes: FastAPI runs them in its thread pool, so SQLite never blocks the event loop.
+Plain `def` routes: FastAPI runs them in its thread pool, so neither SQLite nor the model-sanity
+checks (made in a child process, `task_checks`) block the event loop.
 """
 
 from __future__ import annotations
@@ -9,23 +10,23 @@ from typing import Annotated
 
 from fastapi import APIRouter, HTTPException, Query, status
 
-from pds.server.api.deps import AUTH_ERRORS, NOT_FOUND, Authorized, StoreDep
+from pds.server.api.deps import AUTH_ERRORS, NOT_FOUND, Authorized, CheckerDep, StoreDep
 from pds.server.api.schemas import TaskCreate, TaskPublic, TasksPublic, TaskUpdate
 from pds.server.api.store import StoredTask
-from pds.server.control.ds_sanity import sanity_warnings
+from pds.server.api.task_checks import TaskChecker
 
 router = APIRouter(prefix="/v1/tasks", tags=["tasks"])
 
 
-def _public(task: StoredTask, checked: bool = True) -> TaskPublic:
-    """The reply for `task`, with its model-sanity warnings unless `checked` is False."""
+def _public(task: StoredTask, checker: TaskChecker | None) -> TaskPublic:
+    """The reply for `task`, with its model-sanity warnings unless `checker` is None."""
     return TaskPublic(
         id=task.id,
         name=task.name,
         spec=task.spec,
         created_at=task.created_at,
         updated_at=task.updated_at,
-        warnings=sanity_warnings(task.spec) if checked else [],
+        warnings=checker.warnings(task.spec) if checker is not None else [],
     )
 
 
@@ -39,10 +40,10 @@ def _not_found(task_id: str) -> HTTPException:
     dependencies=[Authorized],
     responses=AUTH_ERRORS,
 )
-def create_task(body: TaskCreate, store: StoreDep) -> TaskPublic:
+def create_task(body: TaskCreate, store: StoreDep, checker: CheckerDep) -> TaskPublic:
     """Store a validated task; it can then be sent to any robot. Implausible figures of its DS
     (a model saved in mm) come back as `warnings`, and the task is stored all the same."""
-    return _public(store.create(body.name or body.spec.name, body.spec))
+    return _public(store.create(body.name or body.spec.name, body.spec), checker)
 
 
 @router.get("")
@@ -54,24 +55,26 @@ def list_tasks(
     """Stored tasks in creation order, one page."""
     tasks, count = store.page(skip, limit)
     # Unchecked: a page of 1000 learned models would take seconds to check.
-    return TasksPublic(data=[_public(task, checked=False) for task in tasks], count=count)
+    return TasksPublic(data=[_public(task, None) for task in tasks], count=count)
 
 
 @router.get("/{task_id}", responses=NOT_FOUND)
-def read_task(task_id: str, store: StoreDep) -> TaskPublic:
+def read_task(task_id: str, store: StoreDep, checker: CheckerDep) -> TaskPublic:
     task = store.get(task_id)
     if task is None:
         raise _not_found(task_id)
-    return _public(task)
+    return _public(task, checker)
 
 
 @router.put("/{task_id}", dependencies=[Authorized], responses={**AUTH_ERRORS, **NOT_FOUND})
-def replace_task(task_id: str, body: TaskUpdate, store: StoreDep) -> TaskPublic:
+def replace_task(
+    task_id: str, body: TaskUpdate, store: StoreDep, checker: CheckerDep
+) -> TaskPublic:
     """Replace a task's name and spec (robots running it keep their copy)."""
     task = store.update(task_id, body.name or body.spec.name, body.spec)
     if task is None:
         raise _not_found(task_id)
-    return _public(task)
+    return _public(task, checker)
 
 
 @router.delete(
