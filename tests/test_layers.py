@@ -25,7 +25,7 @@ ALLOWED: dict[str, tuple[set[str], set[str]]] = {
     ),
     "pds.server.runtime": (
         {"pds.protocol", "pds.server.control", "pds.server.runtime", "pds.sim_backend"},
-        {"numpy", "mujoco", "pyarrow", "matplotlib", "ray", "yaml"},
+        {"numpy", "mujoco", "pyarrow", "matplotlib", "ray", "yaml", "pydantic"},
     ),
     "pds.server.experiments": (
         {

@@ -213,6 +213,9 @@ class ControllerNode:
         """The control loop (its controller, audit and mode)."""
         backend.reset(start_configuration(robot, task.start))
         self._encoder = StateEncoder(robot.dof)
+        self._task_revision = 0
+        """In the state frame: bumped on every switch, gain change and resume the loop makes,
+        so that readers re-fetch the active task only then."""
         self._sequence = 0
         self._time_s = 0.0
         self._pacer = TickPacer(self._period)
@@ -297,6 +300,7 @@ class ControllerNode:
         change = queued.change
         if attempt.made:
             self._changes.made()
+            self._task_revision += 1
             self._ports.active_task_reply = queued.task_reply
             detail = f"{change.verb}: task {change.task.name!r} active, {attempt.cost_J:.3f} J paid"
             self._event("task_switched" if change.verb != "resume" else "resume", detail)
@@ -318,11 +322,21 @@ class ControllerNode:
         sample = record.sample
         kin = record.kin
         wrench = record.virtual_wrench
+        controller = self.loop.controller
+        attractor = controller.ds.attractor
+        audit = self.loop.audit
+        audit_failures = (
+            int(audit.max_drawup_J > audit.tolerance_J)
+            | int(audit.deficit_J > 0.0) << 1
+            | int(audit.tank_min_J < 0.0) << 2
+        )
         frame = self._encoder.encode(
             self._sequence,
             record.time_s,
             _MODE_CODES[self.loop.mode],
             self._sessions.rejected_total,
+            self._task_revision,
+            audit_failures,
             (
                 record.q,
                 record.dq,
@@ -331,6 +345,9 @@ class ControllerNode:
                 quaternion_wxyz(kin.rotation),
                 kin.twist,
                 _NO_WRENCH if wrench is None else wrench,
+                controller.ds.velocity(kin.position),
+                attractor,
+                (float(np.linalg.norm(kin.position - attractor)),),
                 (
                     sample.tank_J,
                     sample.kinetic_J,
