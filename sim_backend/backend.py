@@ -30,7 +30,7 @@ class JointState(NamedTuple):
 
 
 class AuditKinematics(NamedTuple):
-    """A backend's own kinematics at logged configurations.
+    """A backend's own kinematics and energies at logged states.
 
     Attributes:
         jacobians: [J_p; J_r] at the end-effector point, world axes, shape (k, 6, n).
@@ -38,11 +38,15 @@ class AuditKinematics(NamedTuple):
             [N m].
         joint_ranges: Each joint's (lower, upper) position limit in the backend's own model,
             (n, 2) [rad].
+        kinetic_J: ½ q̇ᵀ M(q) q̇ by the backend's own inertia, (k,) [J] (NaN without q̇).
+        gravity_potential_J: The gravity potential by the backend's own model, (k,) [J].
     """
 
     jacobians: FloatArray
     gravity_torques: FloatArray
     joint_ranges: FloatArray
+    kinetic_J: FloatArray
+    gravity_potential_J: FloatArray
 
 
 class Backend(ABC):
@@ -80,21 +84,18 @@ class Backend(ABC):
     def step(self) -> None:
         """Advance one control period."""
 
-    def audit_kinematics(self, q: FloatArray) -> AuditKinematics | None:
-        """The end-effector Jacobians and the gravity torques at each row of `q` (k, n) [rad],
-        by the backend's own model and without disturbing its state: for audits after a run.
-        None where the backend cannot tell."""
+    def audit_kinematics(
+        self, q: FloatArray, dq: FloatArray | None = None
+    ) -> AuditKinematics | None:
+        """The end-effector Jacobians, the gravity torques and the mechanical energies at each
+        row of `q` (k, n) [rad] and `dq` (k, n) [rad/s], by the backend's own model and without
+        disturbing its state: what an audit that takes no number from the controller uses,
+        after a run. None where the backend cannot tell (hardware)."""
         return None
 
     def constraint_torque(self) -> FloatArray | None:
         """The joint torque the simulator's constraints (joint limits, contacts) applied over the
         last step [N m], for metering; None for a backend that cannot tell."""
-        return None
-
-    def mechanical_energy(self) -> tuple[float, float] | None:
-        """(kinetic, gravity potential) [J] by the backend's own model, at the current state:
-        what an audit that takes no number from the controller uses. None where the backend
-        cannot tell (hardware)."""
         return None
 
 

@@ -222,15 +222,21 @@ class MujocoBackend(Backend, DisturbancePort):
         """The underlying `MjData`; position-dependent fields are current after every call."""
         return self._data
 
-    def audit_kinematics(self, q: FloatArray) -> AuditKinematics:
-        """[J_p; J_r] at the end-effector site and g(q) (MuJoCo's bias force at rest) for each
-        row of `q` (k, n) [rad], computed on a scratch `MjData`: the simulation's state is
+    def audit_kinematics(self, q: FloatArray, dq: FloatArray | None = None) -> AuditKinematics:
+        """[J_p; J_r] at the end-effector site, g(q) (MuJoCo's bias force at rest), ½ q̇ᵀ M q̇
+        (its CRBA, armature included) and the gravity potential for each row of `q` (k, n)
+        [rad] and `dq` (k, n) [rad/s], computed on a scratch `MjData`: the simulation's state is
         untouched."""
         model = self._model
         scratch = mujoco.MjData(model)
         rows = np.atleast_2d(np.asarray(q, dtype=float))
-        jacobians = np.empty((rows.shape[0], 6, self._n))
-        gravity = np.empty((rows.shape[0], self._n))
+        velocities = None if dq is None else np.atleast_2d(np.asarray(dq, dtype=float))
+        ticks = rows.shape[0]
+        jacobians = np.empty((ticks, 6, self._n))
+        gravity = np.empty((ticks, self._n))
+        kinetic = np.full(ticks, np.nan)
+        potential = np.empty(ticks)
+        momentum = np.empty(self._n)
         for k, positions in enumerate(rows):
             scratch.qpos[:] = positions
             scratch.qvel[:] = 0.0
@@ -239,23 +245,21 @@ class MujocoBackend(Backend, DisturbancePort):
             mujoco.mj_comVel(model, scratch)
             mujoco.mj_jacSite(model, scratch, jacobians[k, :3], jacobians[k, 3:], self._site_id)
             mujoco.mj_rne(model, scratch, 0, gravity[k])
-        return AuditKinematics(jacobians, gravity, model.jnt_range[: self._n].copy())
+            mujoco.mj_energyPos(model, scratch)
+            potential[k] = scratch.energy[0]
+            if velocities is not None:
+                mujoco.mj_crb(model, scratch)
+                mujoco.mj_mulM(model, scratch, momentum, velocities[k])
+                kinetic[k] = 0.5 * float(velocities[k] @ momentum)
+        return AuditKinematics(
+            jacobians, gravity, model.jnt_range[: self._n].copy(), kinetic, potential
+        )
 
     def constraint_torque(self) -> FloatArray:
         """MuJoCo's constraint force in joint space (`qfrc_constraint`) as its last step computed
         it [N m]: with the RK4 integrator, at the step's first stage, so its work over the step
         is an estimate."""
         return self._data.qfrc_constraint[: self._n].copy()
-
-    def mechanical_energy(self) -> tuple[float, float]:
-        """(½ q̇ᵀ M q̇, gravity potential) [J] by MuJoCo's own model (armature included), at the
-        current state: its inertia from its CRBA at the current kinematics, which `reset` and
-        `step` keep current."""
-        model, data = self._model, self._data
-        mujoco.mj_crb(model, data)
-        mujoco.mj_mulM(model, data, self._m_dq, data.qvel)
-        mujoco.mj_energyPos(model, data)
-        return 0.5 * float(data.qvel @ self._m_dq), float(data.energy[0])
 
     def ee_position(self) -> FloatArray:
         """End-effector site position in the world frame [m], shape (3,)."""

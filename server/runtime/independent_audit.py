@@ -5,7 +5,8 @@ The ledger's audit (`energy_audit`) uses the controller's own potential and tank
 controller its residual is an identity of the ledger (`closure_gap` below is that identity). This
 one recomputes each term from what the robot did:
 
-- kinetic energy by the simulator's own model (`Backend.mechanical_energy`: MuJoCo's CRBA);
+- kinetic energy by the simulator's own model (`Backend.audit_kinematics`: MuJoCo's CRBA at
+  each logged state);
 - the controller potential from the logged pose by a DS evaluator built anew from the task,
   λ_1 V_C(x) (λ_1 as logged: a schedule moves it), the posture, orientation and wall springs
   from the task's targets, and the joint-limit zones from the simulator's own joint ranges;
@@ -308,7 +309,11 @@ def _recompute(
             piece["lambda_1"] = piece["lambda_1"].copy()
             piece["lambda_1"][-1] = segments[index + 1].previous_lambda_1
         piece_kinematics = AuditKinematics(
-            kinematics.jacobians[rows], kinematics.gravity_torques[rows], kinematics.joint_ranges
+            kinematics.jacobians[rows],
+            kinematics.gravity_torques[rows],
+            kinematics.joint_ranges,
+            kinematics.kinetic_J[rows],
+            kinematics.gravity_potential_J[rows],
         )
         targets = _segment_targets(segment.task, data, start, targets if segment.carries else None)
         springs = _springs(segment.task, piece, kinematics.joint_ranges, targets)

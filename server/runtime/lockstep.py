@@ -30,7 +30,8 @@ from pds.server.control.dynamical_system import FloatArray
 from pds.server.control.energy_audit import TOLERANCE_RULE
 from pds.server.control.factory import build_controller, build_task_ds
 from pds.server.control.passive_ds import PassiveDSController
-from pds.server.control.robot_model import RobotKinematics, RobotModel, quaternion_wxyz
+from pds.server.control.robot_model import RobotKinematics, RobotModel
+from pds.server.control.rotations import quaternions_wxyz
 from pds.server.control.start_pose import start_configuration
 from pds.server.control.switching import carries_motion
 from pds.server.runtime.independent_audit import (
@@ -192,7 +193,7 @@ class RunLog:
 
 
 # The quantities every tick logs, and the passive-DS gates, side by side in the log's table so
-# that a tick writes each group with one assignment; the audit sample's fields end the first.
+# that a tick writes each group with one assignment; the audit sample's fields are in the middle.
 _TICK_COLUMNS = (
     "time",
     "q",
@@ -213,6 +214,12 @@ _TICK_COLUMNS = (
     "tank_deficit",
     "residual",
     "residual_drawup",
+    "tau_command",
+    "tau_virtual",
+    "saturation_scale",
+    "dissipative_torque",
+    "posture_routed_torque",
+    "posture_share",
 )
 _GATE_COLUMNS = ("alpha", "beta_s", "beta_r", "z", "lambda_1", "damping_force")
 
@@ -313,6 +320,10 @@ def run_lockstep(
     built: dict[int, Change] = {}
     change_outcomes: list[dict[str, Any]] = []
     no_torque = np.zeros(robot.dof)
+    no_wrench = np.zeros(6)
+    no_routing = (no_torque, 1.0)
+    rotations = np.empty((ticks, 3, 3))
+    pushing = False
 
     clipped_ticks = 0
     clock = time.perf_counter_ns
@@ -364,16 +375,20 @@ def run_lockstep(
         t_step = clock()
         backend.write_torques(record.torque)
         if virtual:
-            wrench = no_torque[:6] if record.virtual_wrench is None else record.virtual_wrench
+            wrench = no_wrench if record.virtual_wrench is None else record.virtual_wrench
             external = no_torque if record.virtual_torque is None else record.virtual_torque
         else:
             wrench = forces.wrench(time_s, kin.position, kin.linear_velocity)
             external = no_torque
-            if disturbance is not None:
+            if disturbance is not None and (pushing or wrench.any()):
+                # A zero wrench after a zero one changes nothing: most ticks have no push.
                 disturbance.apply_disturbance_wrench(wrench)
                 external = disturbance.disturbance_joint_torque()
+                pushing = bool(wrench.any())
         t_written = clock()
 
+        dissipative = controller.dissipative_torque
+        routed = controller.routed_posture or no_routing
         np.concatenate(
             (
                 (time_s,),
@@ -386,9 +401,16 @@ def run_lockstep(
                 command.force,
                 wrench[:3],
                 record.sample,
+                command.unlimited,
+                no_torque if record.virtual_torque is None else record.virtual_torque,
+                (controller.last_saturation_scale,),
+                no_torque if dissipative is None else dissipative,
+                routed[0],
+                (routed[1],),
             ),
             out=tick_rows[k],
         )
+        rotations[k] = kin.rotation
         if isinstance(controller, PassiveDSController):
             gates = controller.last_gates
             gate_rows[k, :5] = (
@@ -399,22 +421,9 @@ def run_lockstep(
                 controller.lambda_1,
             )
             gate_rows[k, 5:] = controller.last_saturation_scale * controller.last_damping_force
-        energies = backend.mechanical_energy()
-        if energies is not None:
-            columns["sim_kinetic"][k], columns["sim_potential"][k] = energies
-        columns["ee_quaternion_wxyz"][k] = quaternion_wxyz(kin.rotation)
-        columns["tau_command"][k] = command.unlimited
-        columns["tau_virtual"][k] = 0.0 if record.virtual_torque is None else record.virtual_torque
-        columns["saturation_scale"][k] = controller.last_saturation_scale
-        dissipative = controller.dissipative_torque
-        columns["dissipative_torque"][k] = 0.0 if dissipative is None else dissipative
-        routed = controller.routed_posture
-        if routed is not None:
-            columns["posture_routed_torque"][k], columns["posture_share"][k] = routed
-        else:
-            columns["posture_routed_torque"][k] = 0.0
-            columns["posture_share"][k] = 1.0
-        if isinstance(controller, BaselineImpedanceController) and controller.reference is not None:
+        elif (
+            isinstance(controller, BaselineImpedanceController) and controller.reference is not None
+        ):
             columns["reference_position"][k] = controller.reference
         clipped_ticks += command.clipped
 
@@ -435,6 +444,7 @@ def run_lockstep(
                 progress(time_s, seconds)
                 next_report = now + 1.0
     wall_time = time.perf_counter() - wall_start
+    columns["ee_quaternion_wxyz"][:] = quaternions_wxyz(rotations)
 
     # The DS velocity column and the nominal curve are filled outside the loop: they are for
     # the log and the figure only.
@@ -447,8 +457,14 @@ def run_lockstep(
     x0 = columns["ee_position"][0]
     nominal = integrate_curve(build_task_ds(task), x0, seconds, dt=0.01)
     final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
+    # The simulator's own kinematics and energies at every logged state, for the independent
+    # audit: computed after the run, on the simulator's scratch data.
+    simulator = backend.audit_kinematics(columns["q"], columns["dq"])
+    if simulator is not None:
+        columns["sim_kinetic"][:] = simulator.kinetic_J
+        columns["sim_potential"][:] = simulator.gravity_potential_J
     independent_columns, independent, independent_verdict = audit_independently(
-        segments, columns, audit.tolerance_J, backend.audit_kinematics(columns["q"])
+        segments, columns, audit.tolerance_J, simulator
     )
     for name, values in independent_columns.items():
         columns[name][:] = values
