@@ -171,7 +171,7 @@ def _controller(args: argparse.Namespace) -> int:
     if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
         return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
 
-    from pds.protocol.transport import open_session
+    from pds.clients.zenoh_session import open_session
     from pds.server.control.robot_model import RobotModel
     from pds.server.service.controller_node import ControllerNode
     from pds.server.service.logs import log_off_the_loop

@@ -24,6 +24,7 @@ from typing import Any
 
 import zenoh
 
+from pds.clients.zenoh_session import ConnectError, open_session, query_first
 from pds.protocol import keys
 from pds.protocol.commands import (
     ControllerStatus,
@@ -35,7 +36,7 @@ from pds.protocol.commands import (
 )
 from pds.protocol.state_wire import StateFrame, WrenchSigner, decode_state, encode_wrench
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import ConnectError, ZenohCredentials, open_session, query_first
+from pds.protocol.transport import ZenohCredentials
 
 QUERY_TIMEOUT_S = 10.0
 """Longer than a change may wait in the controller for the tank (5 s)."""

@@ -1,5 +1,6 @@
 """How every process of the service joins Zenoh: a peer with explicit endpoints, authenticated,
-under access control (docs/security.md).
+under access control (docs/security.md). This module says how, as plain data and files; it
+opens no session (`pds.clients.zenoh_session` does, from `session_config`).
 
 The topology is exactly what `listen` and `connect` say: multicast and gossip scouting are off,
 so a process links only to the endpoints it is given (and tests on loopback never reach other
@@ -24,7 +25,7 @@ certificates closes that gap across hosts.
 
 The credentials of a role are a JSON file, `{"user": ..., "password": ..., "dictionary_file":
 ...}` (the last for controllers only), written by `write_credentials` (`pds credentials` and
-`pds up`): mode 0600 in a 0700 folder. Lightweight: no simulator or model imports.
+`pds up`): mode 0600 in a 0700 folder. Lightweight: no zenoh, simulator or model imports.
 """
 
 from __future__ import annotations
@@ -32,16 +33,11 @@ from __future__ import annotations
 import json
 import os
 import secrets
-from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, TypeVar
-
-import zenoh
+from typing import Any
 
 from pds.protocol.keys import PREFIX
-
-T = TypeVar("T")
 
 ROLES = ("controller", "operator", "observer", "perturber")
 """Zenoh users of a deployment: the controllers; the API (and trusted operator tools); the
@@ -223,8 +219,11 @@ def session_config(
     connect: list[str],
     credentials: ZenohCredentials | None,
     client: bool = False,
-) -> zenoh.Config:
-    """The Zenoh configuration of a peer listening on `listen` and connecting to `connect`.
+) -> dict[str, Any]:
+    """The Zenoh configuration of a peer listening on `listen` and connecting to `connect`, as
+    plain data: Zenoh configuration paths → JSON values (`zenoh.Config.insert_json5` takes
+    each as `path, json.dumps(value)`). `pds.clients.zenoh_session.open_session` opens it.
+    With `credentials`, it holds the password: never log it.
 
     Args:
         listen: Endpoints to listen on (e.g. "tcp/127.0.0.1:7447").
@@ -234,77 +233,21 @@ def session_config(
             endpoint takes it (nothing listens, or it refused the credentials), instead of
             retrying in the background as the long-running services do.
     """
-    config = zenoh.Config()
-    config.insert_json5("mode", '"peer"')
-    config.insert_json5("scouting/multicast/enabled", "false")
-    config.insert_json5("scouting/gossip/enabled", "false")
-    config.insert_json5("listen/endpoints", json.dumps(listen))
-    config.insert_json5("connect/endpoints", json.dumps(connect))
-    config.insert_json5("transport/link/rx/max_message_size", str(MAX_MESSAGE_BYTES))
+    config: dict[str, Any] = {
+        "mode": "peer",
+        "scouting/multicast/enabled": False,
+        "scouting/gossip/enabled": False,
+        "listen/endpoints": list(listen),
+        "connect/endpoints": list(connect),
+        "transport/link/rx/max_message_size": MAX_MESSAGE_BYTES,
+    }
     if client:
-        config.insert_json5("connect/timeout_ms", str(round(CLIENT_CONNECT_TIMEOUT_S * 1000)))
-        config.insert_json5("connect/exit_on_failure", "true")
+        config["connect/timeout_ms"] = round(CLIENT_CONNECT_TIMEOUT_S * 1000)
+        config["connect/exit_on_failure"] = True
     if credentials is not None:
         auth: dict[str, str] = {"user": credentials.user, "password": credentials.password}
         if credentials.dictionary_file is not None:
             auth["dictionary_file"] = str(credentials.dictionary_file)
-            config.insert_json5("access_control", json.dumps(access_control_config()))
-        config.insert_json5("transport/auth/usrpwd", json.dumps(auth))
+            config["access_control"] = access_control_config()
+        config["transport/auth/usrpwd"] = auth
     return config
-
-
-class ConnectError(RuntimeError):
-    """A client could not join Zenoh; `str(err)` says where and what to check."""
-
-
-def open_session(
-    listen: list[str],
-    connect: list[str],
-    credentials: ZenohCredentials | None = None,
-    client: bool = False,
-) -> zenoh.Session:
-    """A Zenoh peer session (see `session_config`); ConnectError if a client cannot join."""
-    config = session_config(listen, connect, credentials, client)
-    try:
-        return zenoh.open(config)
-    except zenoh.ZError as err:
-        who = "without credentials" if credentials is None else f"as {credentials.user!r}"
-        raise ConnectError(
-            f"cannot join Zenoh at {', '.join(connect) or '(no endpoint)'} {who}: nothing "
-            "listens there, or it refused these credentials (a deployment with authentication "
-            f"needs --zenoh-credentials FILE or ${CREDENTIALS_ENV}) ({err})"
-        ) from err
-
-
-def query_first(
-    session: zenoh.Session,
-    key: str,
-    parse: Callable[[bytes], T],
-    payload: bytes | None = None,
-    timeout_s: float = 10.0,
-) -> tuple[T | None, list[str]]:
-    """The first reply to a query on `key` that `parse` accepts, and the errors seen before it.
-
-    The query goes to every matching queryable and replies are taken as they arrive
-    (consolidation off): one valid answer ends the wait, whatever peers that left, or that
-    answer nonsense, still owe. `parse` raises ValueError (pydantic's ValidationError is one)
-    for a reply it does not accept. (None, errors) when no reply was accepted.
-    """
-    replies = session.get(
-        key,
-        payload=payload,
-        timeout=timeout_s,
-        target=zenoh.QueryTarget.ALL,
-        consolidation=zenoh.ConsolidationMode.NONE,
-    )
-    errors: list[str] = []
-    for reply in replies:
-        if reply.ok is None:
-            error = reply.err
-            errors.append("error reply" if error is None else error.payload.to_string())
-            continue
-        try:
-            return parse(reply.ok.payload.to_bytes()), errors
-        except ValueError as err:
-            errors.append(f"invalid reply: {str(err).splitlines()[0]}")
-    return None, errors

@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 from pydantic import ValidationError
 
+from pds.clients.zenoh_session import open_session, query_first
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply
 from pds.protocol.state_wire import (
@@ -30,7 +31,7 @@ from pds.protocol.state_wire import (
     decode_state,
     encode_wrench,
 )
-from pds.protocol.transport import ZenohCredentials, open_session, query_first
+from pds.protocol.transport import ZenohCredentials
 
 Answer = TypeVar("Answer")
 

@@ -337,8 +337,8 @@ def _own_credentials() -> ZenohCredentials | None:
 
 def _subscriber_main(endpoint: str, out: Path) -> int:
     """A process taking the full-rate state stream; on SIGTERM it writes (arrival, sequence)."""
+    from pds.clients.zenoh_session import open_session
     from pds.protocol import keys
-    from pds.protocol.transport import open_session
 
     stop = threading.Event()
     for signum in (signal.SIGINT, signal.SIGTERM):

@@ -32,8 +32,9 @@ from typing import Any
 
 import numpy as np
 
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
-from pds.protocol.transport import ZenohCredentials, open_session
+from pds.protocol.transport import ZenohCredentials
 from pds.server.runtime.bench_service import (
     CREDENTIALS_DIR_ENV,
     ROBOT,

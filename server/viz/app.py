@@ -31,10 +31,11 @@ import zenoh
 from meshcat.servers.tree import SceneTree
 from meshcat.servers.zmqserver import ZMQWebSocketBridge
 
+from pds.clients.zenoh_session import open_session, query_first
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControlReply
 from pds.protocol.state_wire import StateFrame, WireError, decode_state
-from pds.protocol.transport import ZenohCredentials, open_session, query_first
+from pds.protocol.transport import ZenohCredentials
 from pds.server.control.dynamical_system import FloatArray
 from pds.server.viz.scene import RobotScene
 from pds.sim_backend.mujoco_backend import DEFAULT_MODEL_PATH

@@ -15,9 +15,9 @@ import httpx
 import pytest
 
 from pds.clients.rest import SESSION_KEY_HEADER
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.state_wire import WrenchSigner, encode_wrench
-from pds.protocol.transport import open_session
 from tests.conftest import (
     REPO_ROOT,
     Credentials,
@@ -240,8 +240,9 @@ def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
             "-c",
             (
                 "import time, sys\n"
+                "from pds.clients.zenoh_session import open_session\n"
                 "from pds.protocol.state_wire import WrenchSigner, encode_wrench\n"
-                "from pds.protocol.transport import ZenohCredentials, open_session\n"
+                "from pds.protocol.transport import ZenohCredentials\n"
                 f"c = ZenohCredentials.load({str(credentials['perturber'])!r})\n"
                 f"s = open_session([], [{controller_endpoint!r}], c, client=True)\n"
                 f"p = s.declare_publisher({opened['wrench_key']!r})\n"

@@ -10,8 +10,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
-from pds.protocol.transport import open_session
 from tests.api.conftest import MakeApp
 from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
 from tests.conftest import free_port

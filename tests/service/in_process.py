@@ -13,11 +13,11 @@ from typing import Any
 
 import zenoh
 
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply, SessionGrant
 from pds.protocol.state_wire import StateFrame, WrenchSigner, decode_state, encode_wrench
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import open_session
 from pds.server.control.robot_model import RobotModel
 from pds.server.service.controller_node import ControllerNode
 from pds.sim_backend.mujoco_backend import MujocoBackend

@@ -7,10 +7,10 @@ import time
 
 import zenoh
 
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply, SessionGrant
 from pds.protocol.state_wire import StateFrame, decode_state
-from pds.protocol.transport import open_session
 from tests.conftest import Credentials, as_role
 
 ROBOT = "arm1"

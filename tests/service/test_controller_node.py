@@ -55,8 +55,9 @@ def _pusher(
     script = textwrap.dedent(
         f"""
         import time
+        from pds.clients.zenoh_session import open_session
         from pds.protocol.state_wire import WrenchSigner, encode_wrench
-        from pds.protocol.transport import ZenohCredentials, open_session
+        from pds.protocol.transport import ZenohCredentials
         credentials = ZenohCredentials.load({str(credentials["perturber"])!r})
         session = open_session([], [{endpoint!r}], credentials, client=True)
         publisher = session.declare_publisher({grant.wrench_key!r})
