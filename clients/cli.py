@@ -447,19 +447,19 @@ def _gains(args: argparse.Namespace) -> int:
 _BENCHMARKS = {
     # kind: (module, runner, help, what --seconds means)
     "tick": (
-        "bench",
+        "pds.server.runtime.bench",
         "run_tick_benchmark",
         "controller and lockstep tick timing",
         "length of the RSS run [s]",
     ),
     "loop": (
-        "bench_service",
+        "pds.clients.bench.loop",
         "run_loop_benchmark",
         "paced loop, idle and under API and subscriber load (real processes)",
         "controller time per scenario [s]",
     ),
     "viz": (
-        "bench_viz",
+        "pds.clients.bench.viz",
         "run_viz_benchmark",
         "paced loop alone, with viz and API, and with a browser on the dashboard",
         "controller time per scenario [s]",
@@ -471,7 +471,7 @@ def _bench(args: argparse.Namespace) -> int:
     import importlib
 
     module, runner, _help, _seconds = _BENCHMARKS[args.kind]
-    run = getattr(importlib.import_module(f"pds.server.runtime.{module}"), runner)
+    run = getattr(importlib.import_module(module), runner)
     try:
         report = run(seconds=args.seconds, record=None if args.no_record else Path(args.record))
     except RuntimeError as err:
@@ -483,7 +483,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _soak(args: argparse.Namespace) -> int:
     if not args.minutes > 0:
         return _fail(f"--minutes: expected a positive number, got {args.minutes:g}")
-    from pds.server.runtime.soak import run_soak
+    from pds.clients.bench.soak import run_soak
 
     try:
         report = run_soak(

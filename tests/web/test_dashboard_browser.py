@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from pds.server.runtime.bench_viz import CHROMIUM_ARGS
+from pds.clients.bench.viz import CHROMIUM_ARGS
 from tests.conftest import REPO_ROOT, free_port, stop_process
 
 playwright_api = pytest.importorskip("playwright.sync_api")

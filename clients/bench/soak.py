@@ -32,10 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from pds.clients.zenoh_session import open_session
-from pds.protocol import keys
-from pds.protocol.transport import ZenohCredentials
-from pds.server.runtime.bench_service import (
+from pds.clients.bench.loop import (
     CREDENTIALS_DIR_ENV,
     ROBOT,
     _cli,
@@ -46,6 +43,9 @@ from pds.server.runtime.bench_service import (
     _wait_for_ok,
     with_credentials,
 )
+from pds.clients.zenoh_session import open_session
+from pds.protocol import keys
+from pds.protocol.transport import ZenohCredentials
 
 SAMPLE_INTERVAL_S = 10.0
 READS_PER_S = 20.0

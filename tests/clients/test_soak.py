@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pytest
 
-from pds.server.runtime.soak import growth_mb_per_10_min, rss_mb
+from pds.clients.bench.soak import growth_mb_per_10_min, rss_mb
 from tests.conftest import run_pds
 
 

@@ -61,7 +61,7 @@ SUBSCRIBERS = 3
 FORCE_FLIPS = 100
 FORCE_FLIP_INTERVAL_S = 0.02
 FORCE_PROBE_N = 5.0
-_SELF = ["-m", "pds.server.runtime.bench_service"]
+_SELF = ["-m", "pds.clients.bench.loop"]
 REALTIME_PRIORITY = 80
 """SCHED_FIFO priority of the controller in the loaded-realtime scenario: above the kernel's
 threaded interrupt handlers (50), where real-time control loops usually run."""
@@ -840,6 +840,6 @@ if __name__ == "__main__":
     if len(sys.argv) == 4 and sys.argv[1] == "--floor":
         sys.exit(_floor_main(float(sys.argv[2]), Path(sys.argv[3])))
     sys.exit(
-        "usage: python -m pds.server.runtime.bench_service "
+        "usage: python -m pds.clients.bench.loop "
         "--subscribe ENDPOINT OUT.npz | --force-probe ENDPOINT OUT.npz | --floor SECONDS OUT.json"
     )

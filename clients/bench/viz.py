@@ -3,7 +3,7 @@
 The paced controller (`seconds` each, the same task) in four scenarios, every part a separate
 process on loopback, measured in one run:
 
-1. floor: the bare pacer with no work (what the machine alone costs; `bench_service`);
+1. floor: the bare pacer with no work (what the machine alone costs; `loop.py`);
 2. alone: `pds controller`;
 3. served: the controller with `pds viz` and `pds api` running, nobody watching;
 4. watched: the same, with headless Chromium showing the dashboard: its WebSocket state stream,
@@ -28,7 +28,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from pds.server.runtime.bench_service import (
+from pds.clients.bench.loop import (
     PACING_FIGURES,
     READY_TIMEOUT_S,
     REALTIME_PRIORITY,
