@@ -9,20 +9,19 @@ a resume), while the others stay up. Ctrl-C or SIGTERM stops everything.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 import signal
-import subprocess
 import sys
 import threading
 import time
-import urllib.request
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from pds.clients.launcher import ChildProcess, LaunchError, launch, pds_command, stop_all
 from pds.protocol.transport import credentials_in, write_credentials
 
-READY_TIMEOUT_S = 60.0
 DEFAULT_REALTIME_PRIORITY = 80
 """On a small machine the dashboard's browser and the visualiser compete with the loop for the
 cores; under SCHED_FIFO the loop keeps its pacing (docs/benchmarks.md, `pds bench viz`)."""
@@ -32,50 +31,11 @@ HEALTHY_AFTER_S = 60.0
 """A part that ran this long before it exited starts again from the first delay."""
 
 
-def _spawn(args: list[str], env: dict[str, str]) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "pds.clients.cli", *args],
-        stdout=subprocess.PIPE,
-        stderr=None,  # the parts' errors go straight to the terminal
-        text=True,
-        env=env,
-    )
-
-
-def _wait_for_line(process: subprocess.Popen[str], marker: str, what: str) -> str:
-    assert process.stdout is not None
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        line = process.stdout.readline()
-        if marker in line:
-            return line.strip()
-        if not line and process.poll() is not None:
-            raise RuntimeError(f"{what} exited with code {process.returncode} before it was ready")
-    raise RuntimeError(f"{what} was not ready within {READY_TIMEOUT_S:g} s")
-
-
-def _wait_for_http(url: str, process: subprocess.Popen[str]) -> None:
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if process.poll() is not None:
-            raise RuntimeError(f"the API exited with code {process.returncode}")
-        try:
-            with urllib.request.urlopen(url, timeout=1.0) as response:
-                if response.status == 200:
-                    return
-        except OSError:
-            time.sleep(0.1)
-    raise RuntimeError(f"the API did not answer {url} within {READY_TIMEOUT_S:g} s")
-
-
-def _drain(process: subprocess.Popen[str], name: str, marker: str | None) -> None:
-    """Keep reading a part's stdout so that it never blocks on a full pipe; say when a
-    restarted part is ready again."""
-    assert process.stdout is not None
-    for line in process.stdout:
-        if marker is not None and marker in line:
-            print(f"pds up: {name} is back: {line.strip()}", flush=True)
-            marker = None
+def _say_when_back(name: str, process: ChildProcess, marker: str) -> None:
+    """Say when a restarted part is ready again (nothing if it exits first)."""
+    with contextlib.suppress(LaunchError):
+        line = process.wait_for_line(marker, timeout_s=None)
+        print(f"pds up: {name} is back: {line.strip()}", flush=True)
 
 
 @dataclass
@@ -87,14 +47,14 @@ class _Part:
     ready_marker: str
     restart_args: list[str] = field(default_factory=list)
     """Added to `args` on a restart (a controller starts held)."""
-    process: subprocess.Popen[str] | None = None
+    process: ChildProcess | None = None
     started_s: float = 0.0
     restarts: int = 0
     delay_index: int = 0
     restart_at_s: float | None = None
     last_exit: int | None = None
 
-    def start(self, env: dict[str, str], restart: bool) -> subprocess.Popen[str]:
+    def start(self, env: dict[str, str], restart: bool) -> ChildProcess:
         args = list(self.args)
         if restart:
             note = (
@@ -102,7 +62,8 @@ class _Part:
                 f"(restart {self.restarts})"
             )
             args += [*self.restart_args, *(["--start-note", note] if self.restart_args else [])]
-        self.process = _spawn(args, env)
+        # The parts' errors go straight to the terminal.
+        self.process = launch(f"pds {args[0]}", pds_command(*args), env, stderr_to_terminal=True)
         self.started_s = time.monotonic()
         return self.process
 
@@ -187,14 +148,9 @@ def run_up(deployment: Deployment) -> int:
         for part in parts:
             process = part.start(env, restart=False)
             if part.name == "api":
-                _wait_for_http(f"{base}/healthz", process)
+                process.wait_for_http(f"{base}/healthz")
             else:
-                _wait_for_line(process, part.ready_marker, f"the {part.name}")
-        for part in parts:
-            assert part.process is not None
-            threading.Thread(
-                target=_drain, args=(part.process, part.name, None), daemon=True
-            ).start()
+                process.wait_for_line(part.ready_marker)
         print(
             f"pds up: robot {robot!r} on Zenoh {endpoint}, loop under the {scheduling}\n"
             f"pds up: Zenoh       {zenoh_line}\n"
@@ -210,20 +166,11 @@ def run_up(deployment: Deployment) -> int:
             for part in parts:
                 _supervise(part, env)
         return 0
-    except RuntimeError as err:
+    except LaunchError as err:
         print(f"pds up: error: {err}", file=sys.stderr)
         return 1
     finally:
-        running = [p.process for p in reversed(parts) if p.process is not None]
-        for process in running:
-            if process.poll() is None:
-                process.terminate()
-        for process in running:
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+        stop_all(p.process for p in reversed(parts) if p.process is not None)
         print("pds up: stopped", flush=True)
 
 
@@ -252,5 +199,5 @@ def _supervise(part: _Part, env: dict[str, str]) -> None:
     part.restarts += 1
     process = part.start(env, restart=True)
     threading.Thread(
-        target=_drain, args=(process, part.name, part.ready_marker), daemon=True
+        target=_say_when_back, args=(part.name, process, part.ready_marker), daemon=True
     ).start()

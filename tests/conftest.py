@@ -1,22 +1,18 @@
 """Shared fixtures: the robot model, closed-loop runs on the MuJoCo arm, Zenoh credentials, and
-controller processes."""
+controller and API processes (started with `pds.clients.launcher`)."""
 
 from __future__ import annotations
 
 import contextlib
 import os
-import socket
 import subprocess
-import sys
-import threading
-import time
-import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from pds.clients.launcher import ChildProcess, free_port, launch, pds_command
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.task import TaskSpec
 from pds.protocol.transport import ZenohCredentials, write_credentials
@@ -71,24 +67,6 @@ def as_role(credentials: Credentials, role: str) -> ZenohCredentials:
     return ZenohCredentials.load(credentials[role])
 
 
-def free_port() -> int:
-    """A TCP port free on loopback now."""
-    with socket.socket() as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-def stop_process(process: subprocess.Popen[Any]) -> None:
-    """SIGTERM, then SIGKILL if it does not stop within 10 s."""
-    process.terminate()
-    try:
-        process.wait(timeout=10)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-
-
 def zenoh_args(credentials: Credentials | None, role: str) -> list[str]:
     """The command-line flags that make a `pds` verb join Zenoh as `role` (or without
     authentication, when `credentials` is None)."""
@@ -100,16 +78,15 @@ def zenoh_args(credentials: Credentials | None, role: str) -> list[str]:
 @contextlib.contextmanager
 def running_controller(
     robot: str, task: Path, credentials: Credentials | None, *extra: str
-) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+) -> Iterator[tuple[str, ChildProcess]]:
     """A `pds controller` process listening on a free loopback port, until the block ends:
     (its Zenoh endpoint, the process). With `credentials`, it authenticates its peers and
-    applies the access-control rules; None runs it on a "trusted bench", without either."""
+    applies the access-control rules; None runs it on a "trusted bench", without either.
+    Its stderr (where it logs rejects) is read with its stdout."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
+    process = launch(
+        "pds controller",
+        pds_command(
             "controller",
             "--robot",
             robot,
@@ -119,83 +96,48 @@ def running_controller(
             endpoint,
             *zenoh_args(credentials, "controller"),
             *extra,
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        ),
     )
-    errors: list[str] = []
-    # Read stderr all along: the controller logs rejects there, and a full pipe would stall its
-    # logging thread.
-    reader = threading.Thread(target=lambda: errors.extend(process.stderr or ()), daemon=True)
-    reader.start()
     try:
-        assert process.stdout is not None
-        ready = process.stdout.readline()
-        if "running" not in ready:
-            process.wait(timeout=30)
-            reader.join(timeout=5)
-            raise AssertionError(f"the controller did not start: {ready}{''.join(errors)}")
+        process.wait_for_line("running")
         yield endpoint, process
     finally:
-        stop_process(process)
-        reader.join(timeout=5)
+        process.stop()
 
 
 def run_pds(*args: str, **options: Any) -> subprocess.CompletedProcess[str]:
     """`pds ARGS…` run to its end (60 s at most), its output captured."""
     return subprocess.run(
-        [sys.executable, "-m", "pds.clients.cli", *args],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
-        **options,
+        pds_command(*args), capture_output=True, text=True, timeout=60, check=False, **options
     )
 
 
 @contextlib.contextmanager
 def running_api(
     connect: str, credentials: Credentials | None, folder: Path, token: str
-) -> Iterator[tuple[str, subprocess.Popen[bytes]]]:
+) -> Iterator[tuple[str, ChildProcess]]:
     """A `pds api` process on a free loopback port, connected to `connect` as the operator,
-    with its database and log in `folder`, once it answers /healthz: (its base URL, the
-    process)."""
+    with its database and its output (`api.log`) in `folder`, once it answers /healthz: (its
+    base URL, the process)."""
     port = free_port()
-    log_path = folder / "api.log"
-    # A file, not a pipe: uvicorn logs every request, and a full pipe would stall the server.
-    with log_path.open("w") as log:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "pds.clients.cli",
-                "api",
-                "--port",
-                str(port),
-                "--db",
-                str(folder / "api.sqlite3"),
-                "--connect",
-                connect,
-                *zenoh_args(credentials, "operator"),
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env={**os.environ, "PDS_API_TOKEN": token},
-        )
+    process = launch(
+        "pds api",
+        pds_command(
+            "api",
+            "--port",
+            str(port),
+            "--db",
+            str(folder / "api.sqlite3"),
+            "--connect",
+            connect,
+            *zenoh_args(credentials, "operator"),
+        ),
+        {**os.environ, "PDS_API_TOKEN": token},
+        log=folder / "api.log",
+    )
     base = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + 30
-        while True:
-            assert process.poll() is None, log_path.read_text()
-            try:
-                with urllib.request.urlopen(f"{base}/healthz", timeout=2) as response:
-                    if response.status == 200:
-                        break
-            except OSError:
-                pass
-            assert time.monotonic() < deadline, log_path.read_text()
-            time.sleep(0.1)
+        process.wait_for_http(f"{base}/healthz")
         yield base, process
     finally:
-        stop_process(process)
+        process.stop()

@@ -36,11 +36,8 @@ import datetime
 import http.client
 import json
 import os
-import queue
 import secrets
 import signal
-import socket
-import subprocess
 import sys
 import tempfile
 import threading
@@ -51,6 +48,14 @@ from typing import Any
 
 import numpy as np
 
+from pds.clients.launcher import (
+    READY_TIMEOUT_S,
+    ChildProcess,
+    free_port,
+    launch,
+    pds_command,
+    stop_all,
+)
 from pds.protocol.transport import CREDENTIALS_ENV, ZenohCredentials, write_credentials
 from pds.server.service.pacing import realtime_permitted, run_bare, scheduled_start
 
@@ -61,14 +66,13 @@ SUBSCRIBERS = 3
 FORCE_FLIPS = 100
 FORCE_FLIP_INTERVAL_S = 0.02
 FORCE_PROBE_N = 5.0
-_SELF = ["-m", "pds.clients.bench.loop"]
+_SELF = [sys.executable, "-m", "pds.clients.bench.loop"]
 REALTIME_PRIORITY = 80
 """SCHED_FIFO priority of the controller in the loaded-realtime scenario: above the kernel's
 threaded interrupt handlers (50), where real-time control loops usually run."""
 SWITCHES = 20
 CONCURRENT_CLIENTS = 50
 REQUESTS_PER_CLIENT = 10
-READY_TIMEOUT_S = 60.0
 
 MISS_RATE_TARGET = 1e-3
 LATENESS_P99_TARGET_US = 200.0
@@ -81,62 +85,8 @@ factor of idle, and the loaded run itself within the miss and p99 targets."""
 # -- processes ---------------------------------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as probe:
-        probe.bind(("127.0.0.1", 0))
-        return int(probe.getsockname()[1])
-
-
-class _Child(subprocess.Popen[str]):
-    """A process whose stdout is read from the start by a thread of its own.
-
-    A pipe nobody reads fills after ~64 KiB and then blocks the child's next write: `pds api`
-    logs every request to stdout, so an unread pipe froze it a few seconds into the loaded run.
-    """
-
-    def __init__(self, args: list[str], env: dict[str, str]) -> None:
-        super().__init__(
-            [sys.executable, *args],
-            stdout=subprocess.PIPE,
-            stderr=subprocess.DEVNULL,
-            text=True,
-            env=env,
-        )
-        self.lines: queue.Queue[str | None] = queue.Queue()
-        threading.Thread(target=self._read, daemon=True).start()
-
-    def _read(self) -> None:
-        assert self.stdout is not None
-        with contextlib.suppress(ValueError, OSError):
-            for line in self.stdout:
-                self.lines.put(line)
-        self.lines.put(None)  # end of output
-
-    def wait_for_line(self, marker: str, what: str) -> None:
-        """Until a line containing `marker`; RuntimeError if the child exits or is too slow."""
-        deadline = time.monotonic() + READY_TIMEOUT_S
-        while (left := deadline - time.monotonic()) > 0:
-            try:
-                line = self.lines.get(timeout=left)
-            except queue.Empty:
-                break
-            if line is None:
-                self.wait(timeout=READY_TIMEOUT_S)
-                raise RuntimeError(f"{what} exited with code {self.returncode} before it was ready")
-            if marker in line:
-                return
-        raise RuntimeError(f"{what} was not ready within {READY_TIMEOUT_S:g} s")
-
-
 CREDENTIALS_DIR_ENV = "PDS_BENCH_CREDENTIALS_DIR"
 """Where a benchmark run keeps its deployment's Zenoh credentials (`with_credentials`)."""
-_ROLES = {
-    "controller": "controller",
-    "api": "operator",
-    "viz": "observer",
-    "force probe": "perturber",
-}
-"""The Zenoh role of each kind of child (subscribers are observers); the floor joins nothing."""
 
 
 def with_credentials(env: dict[str, str], work: Path) -> dict[str, str]:
@@ -147,33 +97,26 @@ def with_credentials(env: dict[str, str], work: Path) -> dict[str, str]:
 
 
 class _Processes:
-    """The processes of one scenario; `stop_all` terminates (then kills) every one still up.
-    Each child joins Zenoh as its role (`_ROLES`), through $PDS_ZENOH_CREDENTIALS."""
+    """The processes of one scenario (`pds.clients.launcher`); `stop_all` stops every one still
+    up. Each joins Zenoh as the role it is started with, through $PDS_ZENOH_CREDENTIALS."""
 
     def __init__(self, env: dict[str, str]) -> None:
         self._env = env
-        self._running: list[tuple[str, _Child]] = []
+        self._running: list[ChildProcess] = []
 
-    def start(self, name: str, args: list[str]) -> _Child:
+    def start(self, name: str, argv: list[str], role: str | None) -> ChildProcess:
+        """Start `argv` as `name` (in error messages), as the Zenoh user `role` (None: it
+        joins nothing)."""
         env = self._env
-        role = "observer" if name.startswith("subscriber") else _ROLES.get(name)
         if role is not None and CREDENTIALS_DIR_ENV in env:
             credentials = Path(env[CREDENTIALS_DIR_ENV]) / f"{role}.json"
             env = {**env, CREDENTIALS_ENV: str(credentials)}
-        process = _Child(args, env)
-        self._running.append((name, process))
+        process = launch(name, argv, env)
+        self._running.append(process)
         return process
 
     def stop_all(self) -> None:
-        for _name, process in reversed(self._running):
-            if process.poll() is None:
-                process.send_signal(signal.SIGTERM)
-        for _name, process in reversed(self._running):
-            try:
-                process.wait(timeout=10)
-            except subprocess.TimeoutExpired:
-                process.kill()
-                process.wait()
+        stop_all(reversed(self._running))
         self._running.clear()
 
 
@@ -186,14 +129,10 @@ def _scenario(env: dict[str, str]) -> Iterator[_Processes]:
         processes.stop_all()
 
 
-def _cli(*args: str) -> list[str]:
-    return ["-m", "pds.clients.cli", *args]
-
-
 def _controller_args(
     endpoint: str, seconds: float, timing: Path, realtime_priority: int | None = None
 ) -> list[str]:
-    args = _cli(
+    args = pds_command(
         "controller",
         "--robot",
         ROBOT,
@@ -207,15 +146,6 @@ def _controller_args(
     if realtime_priority is not None:
         args += ["--realtime-priority", str(realtime_priority)]
     return args
-
-
-def _wait_exit(process: subprocess.Popen[str], timeout_s: float, what: str) -> None:
-    try:
-        code = process.wait(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        raise RuntimeError(f"{what} did not stop within {timeout_s:g} s") from None
-    if code != 0:
-        raise RuntimeError(f"{what} exited with code {code}")
 
 
 # -- HTTP --------------------------------------------------------------------------------------
@@ -238,25 +168,6 @@ def _request(
     connection.request(method, path, body=data, headers=headers)
     response = connection.getresponse()
     return response.status, response.read()
-
-
-def _wait_for_ok(port: int, api: subprocess.Popen[str], path: str) -> None:
-    """Until the API answers GET `path` with 200 (for /v1/robots/<robot>/status: up and joined
-    to the controller)."""
-    deadline = time.monotonic() + READY_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if api.poll() is not None:
-            raise RuntimeError(f"the API exited with code {api.returncode}")
-        try:
-            connection = http.client.HTTPConnection("127.0.0.1", port, timeout=2)
-            status, _ = _request(connection, "GET", path)
-            connection.close()
-            if status == 200:
-                return
-        except OSError:
-            pass  # not listening yet
-        time.sleep(0.05)
-    raise RuntimeError(f"the API did not answer {path} within {READY_TIMEOUT_S:g} s")
 
 
 def _load(port: int, stop: threading.Event) -> dict[str, Any]:
@@ -485,38 +396,46 @@ def _pacing(timing: dict[str, Any]) -> dict[str, Any]:
 def _floor(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
     out = work / "floor_timing.json"
     with _scenario(env) as processes:
-        floor = processes.start("floor", [*_SELF, "--floor", str(seconds), str(out)])
-        _wait_exit(floor, seconds + READY_TIMEOUT_S, "the bare pacing loop")
+        floor = processes.start(
+            "the bare pacing loop", [*_SELF, "--floor", str(seconds), str(out)], role=None
+        )
+        floor.wait_for_exit(seconds + READY_TIMEOUT_S)
     return _pacing(json.loads(out.read_text()))
 
 
 def _force(env: dict[str, str], work: Path) -> dict[str, Any]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     timing_path = work / "force_timing.json"
     out = work / "force_probe.npz"
     with _scenario(env) as processes:
         # Long enough for the probe; stopped with SIGTERM once it is done.
-        controller = processes.start("controller", _controller_args(endpoint, 600, timing_path))
-        controller.wait_for_line("running", "the controller")
-        probe = processes.start("force probe", [*_SELF, "--force-probe", endpoint, str(out)])
-        _wait_exit(probe, READY_TIMEOUT_S + FORCE_FLIPS * FORCE_FLIP_INTERVAL_S, "the probe")
+        controller = processes.start(
+            "the force controller", _controller_args(endpoint, 600, timing_path), "controller"
+        )
+        controller.wait_for_line("running")
+        probe = processes.start(
+            "the force probe", [*_SELF, "--force-probe", endpoint, str(out)], "perturber"
+        )
+        probe.wait_for_exit(READY_TIMEOUT_S + FORCE_FLIPS * FORCE_FLIP_INTERVAL_S)
         controller.send_signal(signal.SIGTERM)
-        _wait_exit(controller, 30, "the force controller")
+        controller.wait_for_exit(30)
     return _force_figures(out, json.loads(timing_path.read_text()))
 
 
 def _idle(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     timing_path = work / "idle_timing.json"
     with _scenario(env) as processes:
-        controller = processes.start("controller", _controller_args(endpoint, seconds, timing_path))
-        controller.wait_for_line("running", "the controller")
-        _wait_exit(controller, seconds + READY_TIMEOUT_S, "the idle controller")
+        controller = processes.start(
+            "the idle controller", _controller_args(endpoint, seconds, timing_path), "controller"
+        )
+        controller.wait_for_line("running")
+        controller.wait_for_exit(seconds + READY_TIMEOUT_S)
     return _pacing(json.loads(timing_path.read_text()))
 
 
 def _api_args(endpoint: str, port: int, work: Path, tag: str) -> list[str]:
-    return _cli(
+    return pds_command(
         "api", "--port", str(port), "--connect", endpoint, "--db", str(work / f"{tag}.sqlite3")
     )
 
@@ -524,47 +443,43 @@ def _api_args(endpoint: str, port: int, work: Path, tag: str) -> list[str]:
 def _loaded(
     seconds: float, env: dict[str, str], work: Path, realtime_priority: int | None = None
 ) -> dict[str, Any]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
     tag = "loaded" if realtime_priority is None else "loaded_realtime"
     timing_path = work / f"{tag}_timing.json"
     outputs = [work / f"{tag}_subscriber{i}.npz" for i in range(SUBSCRIBERS)]
     with _scenario(env) as processes:
-        api = processes.start("api", _api_args(endpoint, port, work, tag))
+        api = processes.start(f"the {tag} API", _api_args(endpoint, port, work, tag), "operator")
         subscribers = [
             processes.start(
-                f"subscriber{i}",
-                [
-                    *_SELF,
-                    "--subscribe",
-                    endpoint,
-                    str(out),
-                ],
+                f"subscriber {i}", [*_SELF, "--subscribe", endpoint, str(out)], "observer"
             )
             for i, out in enumerate(outputs)
         ]
-        for i, subscriber in enumerate(subscribers):
-            subscriber.wait_for_line("subscriber ready", f"subscriber {i}")
-        _wait_for_ok(port, api, "/healthz")
+        for subscriber in subscribers:
+            subscriber.wait_for_line("subscriber ready")
+        api.wait_for_http(f"http://127.0.0.1:{port}/healthz")
         controller = processes.start(
-            "controller", _controller_args(endpoint, seconds, timing_path, realtime_priority)
+            f"the {tag} controller",
+            _controller_args(endpoint, seconds, timing_path, realtime_priority),
+            "controller",
         )
-        controller.wait_for_line("running", "the controller")
-        _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
+        controller.wait_for_line("running")
+        api.wait_for_http(f"http://127.0.0.1:{port}/v1/robots/{ROBOT}/status")
         load_started = time.monotonic()
         stop = threading.Event()
         result: dict[str, Any] = {}
         loader = threading.Thread(target=lambda: result.update(_load(port, stop)), daemon=True)
         loader.start()
         try:
-            _wait_exit(controller, seconds + READY_TIMEOUT_S, "the loaded controller")
+            controller.wait_for_exit(seconds + READY_TIMEOUT_S)
         finally:
             stop.set()
             loader.join(timeout=30)
         for subscriber in subscribers:
             subscriber.send_signal(signal.SIGTERM)
-        for i, subscriber in enumerate(subscribers):
-            _wait_exit(subscriber, 30, f"subscriber {i}")
+        for subscriber in subscribers:
+            subscriber.wait_for_exit(30)
     timing = json.loads(timing_path.read_text())
     streams = [_state_figures(out, timing) for out in outputs]
     origin = timing["clock_origin_monotonic_s"]
@@ -600,17 +515,19 @@ def _switch_tasks() -> list[dict[str, Any]]:
 
 
 def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
-    port = _free_port()
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
     token = env["PDS_API_TOKEN"]
     timing_path = work / "rest_timing.json"
     with _scenario(env) as processes:
-        api = processes.start("api", _api_args(endpoint, port, work, "rest"))
-        _wait_for_ok(port, api, "/healthz")
+        api = processes.start("the REST API", _api_args(endpoint, port, work, "rest"), "operator")
+        api.wait_for_http(f"http://127.0.0.1:{port}/healthz")
         # Long enough for the measurements; stopped with SIGTERM once they are done.
-        controller = processes.start("controller", _controller_args(endpoint, 600, timing_path))
-        controller.wait_for_line("running", "the controller")
-        _wait_for_ok(port, api, f"/v1/robots/{ROBOT}/status")
+        controller = processes.start(
+            "the REST controller", _controller_args(endpoint, 600, timing_path), "controller"
+        )
+        controller.wait_for_line("running")
+        api.wait_for_http(f"http://127.0.0.1:{port}/v1/robots/{ROBOT}/status")
 
         specs = _switch_tasks()
         switch_ms: list[float] = []
@@ -665,7 +582,7 @@ def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
         for thread in threads:
             thread.join(timeout=120)
         controller.send_signal(signal.SIGTERM)
-        _wait_exit(controller, 30, "the REST controller")
+        controller.wait_for_exit(30)
     timing = json.loads(timing_path.read_text())
     status_ms = np.concatenate([np.asarray(x) for x in latencies])
     report: dict[str, Any] = {"switches": SWITCHES, "switches_refused": refused}

@@ -35,14 +35,12 @@ import numpy as np
 from pds.clients.bench.loop import (
     CREDENTIALS_DIR_ENV,
     ROBOT,
-    _cli,
-    _free_port,
     _Processes,
     _request,
     _scenario,
-    _wait_for_ok,
     with_credentials,
 )
+from pds.clients.launcher import ChildProcess, free_port, pds_command
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.transport import ZenohCredentials
@@ -238,10 +236,10 @@ def run_soak(
     with tempfile.TemporaryDirectory(prefix="pds-soak-") as folder:
         work = Path(folder)
         env = with_credentials(env, work)
-        endpoint, port = f"tcp/127.0.0.1:{_free_port()}", _free_port()
+        endpoint, port = f"tcp/127.0.0.1:{free_port()}", free_port()
         with _scenario(env) as processes:
             parts = _start(processes, endpoint, port, work)
-            _wait_for_ok(port, parts["api"], f"/v1/robots/{ROBOT}/status")
+            parts["api"].wait_for_http(f"http://127.0.0.1:{port}/v1/robots/{ROBOT}/status")
             stop = threading.Event()
             load = _Load(port, token, errors, stop)
             threads = load.start()
@@ -272,23 +270,26 @@ def run_soak(
     return report
 
 
-def _start(processes: _Processes, endpoint: str, port: int, work: Path) -> dict[str, Any]:
+def _start(processes: _Processes, endpoint: str, port: int, work: Path) -> dict[str, ChildProcess]:
     """The deployment's parts, as `pds up` starts them."""
     controller = processes.start(
-        "controller", _cli("controller", "--robot", ROBOT, "--listen", endpoint)
+        "the controller",
+        pds_command("controller", "--robot", ROBOT, "--listen", endpoint),
+        "controller",
     )
-    controller.wait_for_line("running", "the controller")
-    viz_port = _free_port()
+    controller.wait_for_line("running")
+    viz_port = free_port()
     viz = processes.start(
-        "viz",
-        _cli(
-            "viz", "--connect", endpoint, "--port", str(viz_port), "--zmq-port", str(_free_port())
+        "the visualiser",
+        pds_command(
+            "viz", "--connect", endpoint, "--port", str(viz_port), "--zmq-port", str(free_port())
         ),
+        "observer",
     )
-    viz.wait_for_line("pds viz: serving", "the visualiser")
+    viz.wait_for_line("pds viz: serving")
     api = processes.start(
-        "api",
-        _cli(
+        "the API",
+        pds_command(
             "api",
             "--port",
             str(port),
@@ -299,11 +300,12 @@ def _start(processes: _Processes, endpoint: str, port: int, work: Path) -> dict[
             "--meshcat-url",
             f"http://127.0.0.1:{viz_port}/static/",
         ),
+        "operator",
     )
     return {"controller": controller, "viz": viz, "api": api}
 
 
-def _sample(parts: dict[str, Any], port: int, elapsed_s: float) -> dict[str, Any]:
+def _sample(parts: dict[str, ChildProcess], port: int, elapsed_s: float) -> dict[str, Any]:
     rss = {name: rss_mb(process.pid) for name, process in parts.items()}
     dead = [name for name, process in parts.items() if process.poll() is not None]
     misses = None

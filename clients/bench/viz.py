@@ -30,18 +30,15 @@ from typing import Any
 
 from pds.clients.bench.loop import (
     PACING_FIGURES,
-    READY_TIMEOUT_S,
     REALTIME_PRIORITY,
     ROBOT,
     _controller_args,
     _floor,
-    _free_port,
     _pacing,
     _scenario,
-    _wait_exit,
-    _wait_for_ok,
     with_credentials,
 )
+from pds.clients.launcher import READY_TIMEOUT_S, ChildProcess, free_port, pds_command
 from pds.server.service.pacing import realtime_permitted
 
 MIN_SECONDS = 10.0
@@ -69,38 +66,37 @@ def _run(
 ) -> dict[str, Any]:
     """The controller for `seconds`; with viz and API unless `watch` is None; with a browser
     on the dashboard if `watch`; under SCHED_FIFO if `realtime_priority`."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     timing_path = work / f"{tag}_timing.json"
     with _scenario(env) as processes:
         controller = processes.start(
-            "controller", _controller_args(endpoint, seconds, timing_path, realtime_priority)
+            f"the {tag} controller",
+            _controller_args(endpoint, seconds, timing_path, realtime_priority),
+            "controller",
         )
-        controller.wait_for_line("running", "the controller")
+        controller.wait_for_line("running")
         browser_report: dict[str, Any] = {}
         if watch is None:
-            _wait_exit(controller, seconds + READY_TIMEOUT_S, f"the {tag} controller")
+            controller.wait_for_exit(seconds + READY_TIMEOUT_S)
         else:
-            viz_port, api_port = _free_port(), _free_port()
+            viz_port, api_port = free_port(), free_port()
             viz = processes.start(
-                "viz",
-                [
-                    "-m",
-                    "pds.clients.cli",
+                "the visualiser",
+                pds_command(
                     "viz",
                     "--connect",
                     endpoint,
                     "--port",
                     str(viz_port),
                     "--zmq-port",
-                    str(_free_port()),
-                ],
+                    str(free_port()),
+                ),
+                "observer",
             )
-            viz.wait_for_line("pds viz: serving", "the visualiser")
+            viz.wait_for_line("pds viz: serving")
             api = processes.start(
-                "api",
-                [
-                    "-m",
-                    "pds.clients.cli",
+                "the API",
+                pds_command(
                     "api",
                     "--port",
                     str(api_port),
@@ -110,18 +106,19 @@ def _run(
                     str(work / f"{tag}.sqlite3"),
                     "--meshcat-url",
                     f"http://127.0.0.1:{viz_port}/static/",
-                ],
+                ),
+                "operator",
             )
-            _wait_for_ok(api_port, api, f"/v1/robots/{ROBOT}/status")
+            api.wait_for_http(f"http://127.0.0.1:{api_port}/v1/robots/{ROBOT}/status")
             if watch:
                 browser_report = _watch(
                     f"http://127.0.0.1:{api_port}/ui/?robot={ROBOT}", controller
                 )
-            _wait_exit(controller, seconds + READY_TIMEOUT_S, f"the {tag} controller")
+            controller.wait_for_exit(seconds + READY_TIMEOUT_S)
     return _pacing(json.loads(timing_path.read_text())) | browser_report
 
 
-def _watch(url: str, controller: Any) -> dict[str, Any]:
+def _watch(url: str, controller: ChildProcess) -> dict[str, Any]:
     """Show the dashboard in headless Chromium until the controller exits."""
     from playwright.sync_api import sync_playwright
 

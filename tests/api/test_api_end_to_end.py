@@ -14,6 +14,7 @@ from typing import Any
 import httpx
 import pytest
 
+from pds.clients.launcher import free_port, launch, pds_command
 from pds.clients.rest import SESSION_KEY_HEADER
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
@@ -22,10 +23,9 @@ from tests.conftest import (
     REPO_ROOT,
     Credentials,
     as_role,
-    free_port,
+    run_pds,
     running_api,
     running_controller,
-    stop_process,
 )
 
 ROBOT = "arm1"
@@ -163,43 +163,18 @@ def test_a_robot_without_a_controller_is_503_quickly(api: httpx.Client) -> None:
 def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> None:
     port = free_port()
     environment = {k: v for k, v in os.environ.items() if k != "PDS_API_TOKEN"}
-    log_path = tmp_path / "api.log"
-    with log_path.open("w") as log:
-        process = subprocess.Popen(
-            [
-                sys.executable,
-                "-m",
-                "pds.clients.cli",
-                "api",
-                "--port",
-                str(port),
-                "--no-zenoh-auth",
-            ],
-            stdout=log,
-            stderr=subprocess.STDOUT,
-            env=environment,
-            cwd=tmp_path,
-        )
+    process = launch(
+        "pds api",
+        pds_command("api", "--port", str(port), "--no-zenoh-auth"),
+        environment,
+        cwd=tmp_path,
+    )
     try:
-        line = _eventually(
-            lambda: next(
-                (x for x in log_path.read_text().splitlines() if x.startswith("pds api: token")),
-                None,
-            ),
-            "the token line",
-            timeout_s=30.0,
-        )
+        line = process.wait_for_line("pds api: token")
         token = line.rsplit(" ", 1)[1]
         assert len(token) >= 32
+        process.wait_for_http(f"http://127.0.0.1:{port}/healthz")
         with httpx.Client(base_url=f"http://127.0.0.1:{port}", timeout=10.0) as client:
-
-            def healthy() -> bool:
-                try:
-                    return client.get("/healthz").status_code == 200
-                except httpx.TransportError:
-                    return False
-
-            _eventually(healthy, "/healthz", timeout_s=30.0)
             response = client.post(
                 "/v1/tasks",
                 json={"spec": SPEC},
@@ -207,7 +182,7 @@ def test_without_a_token_pds_api_generates_one_and_prints_it(tmp_path: Path) -> 
             )
             assert response.status_code == 201, response.text
     finally:
-        stop_process(process)
+        process.stop()
     assert (tmp_path / ".pds" / "api.sqlite3").is_file()  # the default database, under the cwd
 
 
@@ -234,7 +209,8 @@ def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
     _eventually(near_attractor, "the arm at the REST task's attractor", timeout_s=20.0)
 
     opened = api.post(f"/v1/robots/{ROBOT}/perturbations", json={}, headers=AUTH).json()
-    pusher = subprocess.Popen(
+    pusher = launch(
+        "the pusher",
         [
             sys.executable,
             "-c",
@@ -255,14 +231,13 @@ def test_a_task_over_rest_moves_the_arm_a_push_makes_it_yield_and_it_recovers(
                 "s.close()\n"
             ),
         ],
-        stdout=subprocess.PIPE,
-        text=True,
     )
     try:
-        assert pusher.stdout is not None and "pushing" in pusher.stdout.readline()
+        pusher.wait_for_line("pushing")
         _eventually(lambda: position()[2] > attractor[2] + 0.02, "the arm yielding upward")
+        pusher.wait_for_exit(30)
     finally:
-        pusher.wait(timeout=30)
+        pusher.stop()
     # A 0.5 s push. One of 1.5 s sends the arm 0.4 m up and folds it, and it then comes back
     # through its redundancy along its joint-limit zones, slowly: 13.7 mm from the attractor
     # after 20 s in one run, still farther than 5 mm after 45 s in another
@@ -296,14 +271,7 @@ def test_rest_client_and_cli_verbs(api: httpx.Client, tmp_path: Path) -> None:
     env = {**os.environ, "PDS_API_TOKEN": TOKEN}
 
     def pds(*args: str) -> subprocess.CompletedProcess[str]:
-        return subprocess.run(
-            [sys.executable, "-m", "pds.clients.cli", *args, "--api", base],
-            capture_output=True,
-            text=True,
-            timeout=60,
-            check=False,
-            env=env,
-        )
+        return run_pds(*args, "--api", base, env=env)
 
     submitted = pds("task", "submit", str(task_file))
     assert submitted.returncode == 0, submitted.stderr

@@ -9,12 +9,12 @@ from collections.abc import Iterator
 import pytest
 from fastapi.testclient import TestClient
 
+from pds.clients.launcher import free_port
 from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from tests.api.conftest import MakeApp
 from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
-from tests.conftest import free_port
 
 
 def test_robots_are_listed(client: TestClient, fake_gateway: FakeGateway) -> None:

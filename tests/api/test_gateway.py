@@ -7,7 +7,6 @@ were consolidated until the query ended), and took the first reply, valid or not
 
 from __future__ import annotations
 
-import subprocess
 import sys
 import textwrap
 import time
@@ -16,15 +15,16 @@ from collections.abc import Iterator
 import anyio
 import pytest
 
+from pds.clients.launcher import ChildProcess, free_port, launch
 from pds.server.api.gateway import ZenohGateway
-from tests.conftest import REPO_ROOT, free_port, running_controller, stop_process
+from tests.conftest import REPO_ROOT, running_controller
 
 ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 TIMEOUT_S = 10.0
 
 
-def _impostor(endpoint: str, behaviour: str) -> subprocess.Popen[str]:
+def _impostor(endpoint: str, behaviour: str) -> ChildProcess:
     """A peer listening on `endpoint` with a queryable on the robot's status that either never
     answers ("silent": it keeps every query) or answers nonsense ("nonsense")."""
     script = textwrap.dedent(
@@ -46,10 +46,8 @@ def _impostor(endpoint: str, behaviour: str) -> subprocess.Popen[str]:
             time.sleep(1)
         """
     )
-    process = subprocess.Popen(
-        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-    assert process.stdout is not None and "ready" in process.stdout.readline()
+    process = launch(f"the {behaviour} impostor", [sys.executable, "-c", script])
+    process.wait_for_line("ready")
     return process
 
 
@@ -90,4 +88,4 @@ def test_the_first_valid_reply_ends_the_query(controller: str, behaviour: str) -
             assert robot == ROBOT and took < TIMEOUT_S / 2, took
     finally:
         gateway.close()
-        stop_process(impostor)
+        impostor.stop()

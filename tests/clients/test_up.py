@@ -9,8 +9,6 @@ import os
 import signal
 import stat
 import subprocess
-import sys
-import threading
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -18,7 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from tests.conftest import free_port
+from pds.clients.launcher import ChildProcess, free_port, launch, pds_command
 
 TOKEN = "up-test-token"
 
@@ -50,26 +48,27 @@ def _eventually(probe: Any, what: str, timeout_s: float = 30.0) -> Any:
 
 @dataclass
 class _Up:
-    process: subprocess.Popen[str]
+    process: ChildProcess
     base: str
     viewer: str
     zenoh_port: int
     state: Path
-    lines: list[str]
+
+    @property
+    def printed(self) -> str:
+        return "\n".join(self.process.last_lines())
 
     def said(self, text: str) -> bool:
-        return any(text in line for line in self.lines)
+        return text in self.printed
 
 
 @contextlib.contextmanager
 def _up(tmp_path: Path) -> Iterator[_Up]:
     api_port, zenoh_port, viz_port, zmq_port = (free_port() for _ in range(4))
     state = tmp_path / "state"
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
+    process = launch(
+        "pds up",
+        pds_command(
             "up",
             "--api-port",
             str(api_port),
@@ -82,36 +81,27 @@ def _up(tmp_path: Path) -> Iterator[_Up]:
             "--state-dir",
             str(state),
             "--no-realtime",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env={**os.environ, "PDS_API_TOKEN": TOKEN},
+        ),
+        {**os.environ, "PDS_API_TOKEN": TOKEN},
+        keep_lines=10_000,  # all it prints: the tests read every line
     )
-    lines: list[str] = []
-    reader = threading.Thread(target=lambda: lines.extend(process.stdout or ()), daemon=True)
-    reader.start()
     up = _Up(
         process,
         f"http://127.0.0.1:{api_port}",
         f"http://127.0.0.1:{viz_port}/static/",
         zenoh_port,
         state,
-        lines,
     )
     try:
-        _eventually(lambda: up.said("Ctrl-C stops everything") or process.poll(), "pds up")
-        assert process.poll() is None, "".join(lines)
+        process.wait_for_line("Ctrl-C stops everything")
         yield up
     finally:
-        process.send_signal(signal.SIGTERM)
-        process.wait(timeout=30)
-        reader.join(timeout=5)
+        process.stop(timeout_s=30)
 
 
 def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path) -> None:
     with _up(tmp_path) as up:
-        printed = "".join(up.lines)
+        printed = up.printed
         assert f"{up.base}/ui/" in printed and "API token" in printed
         assert up.viewer in printed
         assert "authenticated, access-controlled" in printed
@@ -128,7 +118,7 @@ def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path
         for role in ("controller", "operator", "observer", "perturber"):
             assert stat.S_IMODE((zenoh / f"{role}.json").stat().st_mode) == 0o600
         assert (up.state / "api.sqlite3").is_file()
-    assert up.process.returncode == 0, "".join(up.lines)
+    assert up.process.returncode == 0, up.printed
     assert up.said("pds up: stopped")
     leftovers = subprocess.run(
         ["pgrep", "-f", f"tcp/127.0.0.1:{up.zenoh_port}"],

@@ -6,9 +6,9 @@ import json
 
 import pytest
 
+from pds.clients.launcher import free_port
 from pds.clients.zenoh_session import ConnectError, open_session, zenoh_config
 from pds.protocol.transport import ZenohCredentials, session_config
-from tests.conftest import free_port
 
 
 def test_every_entry_of_the_session_config_reaches_the_zenoh_config() -> None:

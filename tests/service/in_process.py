@@ -13,6 +13,7 @@ from typing import Any
 
 import zenoh
 
+from pds.clients.launcher import free_port
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply, SessionGrant
@@ -21,7 +22,6 @@ from pds.protocol.task import TaskSpec
 from pds.server.control.robot_model import RobotModel
 from pds.server.service.controller_node import ControllerNode
 from pds.sim_backend.mujoco_backend import MujocoBackend
-from tests.conftest import free_port
 
 ROBOT = "arm1"
 

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 import textwrap
 import time
@@ -13,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from pds.clients.launcher import ChildProcess, launch
 from pds.protocol import keys
 from pds.protocol.commands import SessionGrant
 from pds.protocol.state_wire import WrenchSigner, encode_wrench
@@ -31,13 +31,13 @@ TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 
 
 @pytest.fixture
-def controller(credentials: Credentials) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+def controller(credentials: Credentials) -> Iterator[tuple[str, ChildProcess]]:
     with running_controller(ROBOT, TASK, credentials) as running:
         yield running
 
 
 @pytest.fixture
-def peer(controller: tuple[str, subprocess.Popen[str]], credentials: Credentials) -> Iterator[Peer]:
+def peer(controller: tuple[str, ChildProcess], credentials: Credentials) -> Iterator[Peer]:
     endpoint, _ = controller
     peer = Peer(endpoint, credentials)
     deadline = time.monotonic() + 10
@@ -50,7 +50,7 @@ def peer(controller: tuple[str, subprocess.Popen[str]], credentials: Credentials
 
 def _pusher(
     endpoint: str, credentials: Credentials, grant: SessionGrant, force: list[float]
-) -> subprocess.Popen[str]:
+) -> ChildProcess:
     """Another process that pushes `force` at 200 Hz through `grant`'s session until killed."""
     script = textwrap.dedent(
         f"""
@@ -71,10 +71,8 @@ def _pusher(
             time.sleep(0.005)
         """
     )
-    process = subprocess.Popen(
-        [sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
-    )
-    assert process.stdout is not None and "pushing" in process.stdout.readline()
+    process = launch("the pusher", [sys.executable, "-c", script])
+    process.wait_for_line("pushing")
     return process
 
 
@@ -104,7 +102,7 @@ def test_state_frames_arrive_every_tick_and_status_answers(peer: Peer) -> None:
 
 
 def test_a_push_from_another_process_moves_the_arm_and_stops_when_the_pusher_dies(
-    controller: tuple[str, subprocess.Popen[str]], peer: Peer, credentials: Credentials
+    controller: tuple[str, ChildProcess], peer: Peer, credentials: Credentials
 ) -> None:
     endpoint, _ = controller
     grant = peer.open_session(max_force_N=30.0)
@@ -119,7 +117,7 @@ def test_a_push_from_another_process_moves_the_arm_and_stops_when_the_pusher_die
         peer.wait_frames(800)
     finally:
         pusher.kill()
-        pusher.wait()
+        pusher.stop()
     pushed = peer.frames[-1].ee_position
     assert pushed[1] - before[1] > 0.02  # the arm yields to 20 N
     peer.wait_frames(500)
@@ -300,7 +298,7 @@ def test_hold_then_resume(peer: Peer) -> None:
 
 
 def test_robot_link_client_and_pds_perturb(
-    controller: tuple[str, subprocess.Popen[str]],
+    controller: tuple[str, ChildProcess],
     peer: Peer,
     tmp_path: Path,
     credentials: Credentials,
@@ -332,46 +330,28 @@ def test_robot_link_client_and_pds_perturb(
     profile.write_text(
         "profiles:\n  - {type: step, start_s: 0.1, end_s: 0.6, force: [0.0, -12.0, 0.0]}\n"
     )
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "perturb",
-            "--robot",
-            ROBOT,
-            "--connect",
-            endpoint,
-            *zenoh_args(credentials, "perturber"),
-            str(profile),
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
+    result = run_pds(
+        "perturb",
+        "--robot",
+        ROBOT,
+        "--connect",
+        endpoint,
+        *zenoh_args(credentials, "perturber"),
+        str(profile),
     )
     assert result.returncode == 0, result.stderr
     assert json.loads(result.stdout)["peak_force_N"] == pytest.approx(12.0)
     assert min(f.external_wrench[1] for f in peer.frames) == -12.0
 
-    result = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
-            "state",
-            "--robot",
-            ROBOT,
-            "--connect",
-            endpoint,
-            *zenoh_args(credentials, "observer"),
-            "--count",
-            "3",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=False,
+    result = run_pds(
+        "state",
+        "--robot",
+        ROBOT,
+        "--connect",
+        endpoint,
+        *zenoh_args(credentials, "observer"),
+        "--count",
+        "3",
     )
     assert result.returncode == 0, result.stderr
     lines = [json.loads(line) for line in result.stdout.splitlines()]

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import subprocess
 import time
 from collections.abc import Callable, Iterator
 from typing import Any
@@ -23,6 +22,7 @@ from hypothesis import HealthCheck, assume, given, seed, settings
 from hypothesis import strategies as st
 from pydantic import TypeAdapter, ValidationError
 
+from pds.clients.launcher import ChildProcess
 from pds.protocol import keys
 from pds.protocol.bounded_json import BoundedJSONError
 from pds.protocol.commands import (
@@ -187,7 +187,7 @@ def _hostile(verb: str) -> st.SearchStrategy[bytes]:
 @pytest.fixture(scope="module")
 def controller(
     credentials: Credentials, tmp_path_factory: pytest.TempPathFactory
-) -> Iterator[tuple[str, subprocess.Popen[str]]]:
+) -> Iterator[tuple[str, ChildProcess]]:
     """A controller holding its arm at its attractor: any motion would be the fuzz's doing."""
     task = tmp_path_factory.mktemp("fuzz") / "hold_here.json"
     task.write_text(json.dumps({**VALID_TASK, "start": {"position_m": [0.5, 0.1, 0.4]}}))
@@ -196,7 +196,7 @@ def controller(
 
 
 @pytest.fixture(scope="module")
-def peer(controller: tuple[str, subprocess.Popen[str]], credentials: Credentials) -> Iterator[Peer]:
+def peer(controller: tuple[str, ChildProcess], credentials: Credentials) -> Iterator[Peer]:
     endpoint, _ = controller
     peer = Peer(endpoint, credentials, full_rate=False)
     peer.wait_frames(100)  # 2 s: the arm settles at its attractor
@@ -208,7 +208,7 @@ class _Watch:
     """What must hold around a fuzzing run: the loop ticks on at a kilohertz, the count of
     refused requests grows by exactly what was sent, and the robot's state is unchanged."""
 
-    def __init__(self, peer: Peer, controller: subprocess.Popen[str]) -> None:
+    def __init__(self, peer: Peer, controller: ChildProcess) -> None:
         self.peer = peer
         self.controller = controller
         status = peer.query("status").status
@@ -242,7 +242,7 @@ class _Watch:
         assert max(f.energy["residual"] - f.energy["tolerance"] for f in self.peer.frames) <= 0.0
 
 
-def _fuzz_queries(verb: str, peer: Peer, controller: subprocess.Popen[str]) -> None:
+def _fuzz_queries(verb: str, peer: Peer, controller: ChildProcess) -> None:
     sent: list[int] = []
 
     @seed(20261216)
@@ -266,7 +266,7 @@ def _fuzz_queries(verb: str, peer: Peer, controller: subprocess.Popen[str]) -> N
 @pytest.mark.slow
 @pytest.mark.parametrize("verb", keys.CONTROL_VERBS)
 def test_every_control_verb_refuses_hostile_payloads_and_keeps_ticking(
-    verb: str, peer: Peer, controller: tuple[str, subprocess.Popen[str]]
+    verb: str, peer: Peer, controller: tuple[str, ChildProcess]
 ) -> None:
     _fuzz_queries(verb, peer, controller[1])
     if verb == "session":  # the valid open above made a session: close it again
@@ -277,7 +277,7 @@ def test_every_control_verb_refuses_hostile_payloads_and_keeps_ticking(
 
 
 def test_an_oversized_task_is_refused_before_it_is_parsed(
-    peer: Peer, controller: tuple[str, subprocess.Popen[str]]
+    peer: Peer, controller: tuple[str, ChildProcess]
 ) -> None:
     watch = _Watch(peer, controller[1])
     limit = MAX_REQUEST_BYTES["task"]
@@ -288,7 +288,7 @@ def test_an_oversized_task_is_refused_before_it_is_parsed(
 
 @pytest.mark.slow
 def test_the_active_task_queryable_answers_whatever_it_is_sent(
-    peer: Peer, controller: tuple[str, subprocess.Popen[str]]
+    peer: Peer, controller: tuple[str, ChildProcess]
 ) -> None:
     from pds.protocol.commands import ActiveTask
 
@@ -343,7 +343,7 @@ def _wrench_payloads(grant: SessionGrant) -> st.SearchStrategy[tuple[str, bytes]
 
 @pytest.mark.slow
 def test_the_wrench_port_refuses_hostile_messages_and_keeps_ticking(
-    peer: Peer, controller: tuple[str, subprocess.Popen[str]]
+    peer: Peer, controller: tuple[str, ChildProcess]
 ) -> None:
     grant = peer.open_session(max_force_N=10.0)
     publisher: Callable[[str, bytes], None] = peer.session.put

@@ -22,10 +22,10 @@ import httpx
 import numpy as np
 import pytest
 
+from pds.clients.launcher import free_port
 from tests.conftest import (
     REPO_ROOT,
     Credentials,
-    free_port,
     run_pds,
     running_api,
     running_controller,

@@ -5,8 +5,6 @@ from __future__ import annotations
 
 import contextlib
 import re
-import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -17,6 +15,7 @@ import pytest
 import umsgpack
 from websockets.sync.client import connect
 
+from pds.clients.launcher import free_port, launch, pds_command
 from pds.clients.robot_link import RobotLink
 from pds.protocol.commands import SessionLimits
 from pds.protocol.task import parse_task
@@ -32,9 +31,7 @@ from tests.conftest import (
     REPO_ROOT,
     Credentials,
     as_role,
-    free_port,
     running_controller,
-    stop_process,
     zenoh_args,
 )
 
@@ -116,11 +113,9 @@ def test_obstacles_are_placed_by_the_ds_frame() -> None:
 @contextlib.contextmanager
 def _viz(endpoint: str, credentials: Credentials) -> Iterator[int]:
     port, zmq_port = free_port(), free_port()
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
+    process = launch(
+        "pds viz",
+        pds_command(
             "viz",
             "--connect",
             endpoint,
@@ -129,19 +124,13 @@ def _viz(endpoint: str, credentials: Credentials) -> Iterator[int]:
             "--zmq-port",
             str(zmq_port),
             *zenoh_args(credentials, "observer"),
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
+        ),
     )
     try:
-        assert process.stdout is not None
-        deadline = time.monotonic() + 60
-        while "pds viz: serving meshcat" not in process.stdout.readline():
-            assert time.monotonic() < deadline and process.poll() is None
+        process.wait_for_line("pds viz: serving meshcat")
         yield port
     finally:
-        stop_process(process)
+        process.stop()
 
 
 def _commands(socket: Any, seconds: float) -> list[dict[str, Any]]:
@@ -198,6 +187,6 @@ def test_the_viewer_draws_a_running_robot_its_task_and_its_forces(
         updates = _paths(pushing, "set_transform").count(link)
         assert updates >= 30, updates
 
-        stop_process(controller)  # the robot leaves: its liveliness token goes
+        controller.stop()  # the robot leaves: its liveliness token goes
         leaving = _commands(socket, 5.0)
         assert root in _paths(leaving, "delete")

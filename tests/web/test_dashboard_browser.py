@@ -8,9 +8,6 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import subprocess
-import sys
 import time
 import urllib.request
 from collections.abc import Iterator
@@ -22,7 +19,8 @@ import numpy as np
 import pytest
 
 from pds.clients.bench.viz import CHROMIUM_ARGS
-from tests.conftest import REPO_ROOT, free_port, stop_process
+from pds.clients.launcher import free_port, launch, pds_command
+from tests.conftest import REPO_ROOT
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -57,11 +55,9 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
     api_port, zenoh_port, viz_port, zmq_port, second = (free_port() for _ in range(5))
     env = dict(os.environ, PDS_API_TOKEN=TOKEN)
     state = tmp_path_factory.mktemp("dashboard")
-    process = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
+    process = launch(
+        "pds up",
+        pds_command(
             "up",
             "--robot",
             ROBOT,
@@ -79,19 +75,11 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
             str(state),
             "--connect",
             f"tcp/127.0.0.1:{second}",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=env,
+        ),
+        env,
     )
     try:
-        assert process.stdout is not None
-        lines: list[str] = []
-        deadline = time.monotonic() + 90
-        while not any("Ctrl-C stops everything" in line for line in lines):
-            assert time.monotonic() < deadline and process.poll() is None, lines
-            lines.append(process.stdout.readline())
+        process.wait_for_line("Ctrl-C stops everything", timeout_s=90)
         base = f"http://127.0.0.1:{api_port}"
         deadline = time.monotonic() + 20
         while not _has_state(base):
@@ -105,8 +93,7 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
             state / "zenoh",
         )
     finally:
-        process.send_signal(signal.SIGTERM)
-        process.communicate(timeout=30)
+        process.stop(timeout_s=30)
 
 
 def _has_state(base: str) -> bool:
@@ -262,11 +249,9 @@ def test_a_push_button_moves_the_robot(page: Any, deployment: Deployment) -> Non
 
 
 def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deployment) -> None:
-    second = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "pds.clients.cli",
+    second = launch(
+        "the second controller",
+        pds_command(
             "controller",
             "--robot",
             "arm2",
@@ -278,9 +263,7 @@ def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deploy
             deployment.second_robot,
             "--zenoh-credentials",
             str(deployment.credentials / "controller.json"),
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
+        ),
     )
     try:
         page.wait_for_function(
@@ -294,7 +277,7 @@ def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deploy
         )
         assert page.text_content("#connection") == "connected"
     finally:
-        stop_process(second)
+        second.stop()
     # Gone from the network: the dashboard says the stream went stale.
     page.wait_for_function(
         "['stale', 'disconnected'].includes(document.querySelector('#connection').dataset.state)",
