@@ -160,61 +160,25 @@ def _controller(args: argparse.Namespace) -> int:
     if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
         return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
 
-    from pds.protocol.transport import open_session
+    from pds.clients.zenoh_session import open_session
     from pds.server.control.robot_model import RobotModel
-    from pds.server.service.controller_node import ControllerNode
-    from pds.server.service.logs import log_off_the_loop
+    from pds.server.service.main import ControllerOptions, run_controller
     from pds.sim_backend.mujoco_backend import MujocoBackend
 
-    stop = threading.Event()
-    for signum in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(signum, lambda *_: stop.set())
-    logs = log_off_the_loop()
+    options = ControllerOptions(
+        lockstep=args.lockstep,
+        start_held=args.start_held,
+        start_note=args.start_note,
+        seconds=args.seconds,
+        realtime_priority=args.realtime_priority,
+        timing_out=Path(args.timing_out) if args.timing_out else None,
+        task_source=args.task,
+    )
     session = open_session(args.listen, args.connect, credentials)
     try:
-        try:
-            node = ControllerNode(
-                args.robot,
-                task,
-                session,
-                MujocoBackend(),
-                RobotModel(),
-                paced=not args.lockstep,
-                start_held=args.start_held,
-                start_note=args.start_note,
-            )
-        except ValueError as err:
-            return _fail(f"{args.task}: {err}")
-        if args.realtime_priority is not None:
-            from pds.server.service.pacing import use_realtime_scheduling
-
-            # Now, in the loop's thread: Zenoh's and the worker's threads, started above, keep
-            # the ordinary scheduler (threads inherit their creator's policy).
-            try:
-                use_realtime_scheduling(args.realtime_priority)
-            except OSError as err:
-                node.close()
-                return _fail(f"--realtime-priority: {err.strerror} (needs root or CAP_SYS_NICE)")
-        held = " (holding: resume to run it)" if args.start_held else ""
-        print(f"pds controller: {args.robot} running {task.name!r}{held}", flush=True)
-        try:
-            node.run(stop, seconds=args.seconds)
-        finally:
-            status = node.status()
-            timing = node.timing_report()
-            node.close()
-        if args.timing_out:
-            Path(args.timing_out).write_text(json.dumps(timing, indent=2) + "\n")
-        print(
-            f"pds controller: {args.robot} stopped after {status.sequence} ticks "
-            f"({status.deadline_misses} deadline misses, {status.rejected_wrenches} rejected "
-            f"wrench messages, {status.rejected_commands} refused requests), mode {status.mode}",
-            file=sys.stderr,
-        )
-        return EXIT_RUN_FAILED if status.mode == "fault" else 0
+        return run_controller(args.robot, task, session, MujocoBackend(), RobotModel(), options)
     finally:
         session.close()
-        logs.stop()
 
 
 def _api(args: argparse.Namespace) -> int:
@@ -436,19 +400,19 @@ def _gains(args: argparse.Namespace) -> int:
 _BENCHMARKS = {
     # kind: (module, runner, help, what --seconds means)
     "tick": (
-        "bench",
+        "pds.server.runtime.bench",
         "run_tick_benchmark",
         "controller and lockstep tick timing",
         "length of the RSS run [s]",
     ),
     "loop": (
-        "bench_service",
+        "pds.clients.bench.loop",
         "run_loop_benchmark",
         "paced loop, idle and under API and subscriber load (real processes)",
         "controller time per scenario [s]",
     ),
     "viz": (
-        "bench_viz",
+        "pds.clients.bench.viz",
         "run_viz_benchmark",
         "paced loop alone, with viz and API, and with a browser on the dashboard",
         "controller time per scenario [s]",
@@ -460,7 +424,7 @@ def _bench(args: argparse.Namespace) -> int:
     import importlib
 
     module, runner, _help, _seconds = _BENCHMARKS[args.kind]
-    run = getattr(importlib.import_module(f"pds.server.runtime.{module}"), runner)
+    run = getattr(importlib.import_module(module), runner)
     try:
         report = run(seconds=args.seconds, record=None if args.no_record else Path(args.record))
     except RuntimeError as err:
@@ -472,7 +436,7 @@ def _bench(args: argparse.Namespace) -> int:
 def _soak(args: argparse.Namespace) -> int:
     if not args.minutes > 0:
         return _fail(f"--minutes: expected a positive number, got {args.minutes:g}")
-    from pds.server.runtime.soak import run_soak
+    from pds.clients.bench.soak import run_soak
 
     try:
         report = run_soak(

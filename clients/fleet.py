@@ -38,6 +38,7 @@ import numpy as np
 import zenoh
 from pydantic import ValidationError
 
+from pds.clients.zenoh_session import ConnectError, open_session, query_first
 from pds.protocol import keys
 from pds.protocol.commands import (
     ActiveTask,
@@ -48,7 +49,7 @@ from pds.protocol.commands import (
 )
 from pds.protocol.state_wire import StateFrame, WireError, decode_state
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import ConnectError, ZenohCredentials, open_session, query_first
+from pds.protocol.transport import ZenohCredentials
 
 Answer = TypeVar("Answer")
 

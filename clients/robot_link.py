@@ -34,6 +34,7 @@ from pds.clients.fleet import (
     WireVersionError,
     query,
 )
+from pds.clients.zenoh_session import ConnectError, open_session
 from pds.protocol import keys
 from pds.protocol.commands import (
     ControllerStatus,
@@ -51,7 +52,7 @@ from pds.protocol.state_wire import (
     encode_wrench,
 )
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import ConnectError, ZenohCredentials, open_session
+from pds.protocol.transport import ZenohCredentials
 
 __all__ = [
     "ControllerRefusedError",

@@ -17,10 +17,11 @@ import anyio
 import anyio.to_thread
 
 from pds.clients.fleet import EVENTS_KEPT, Fleet, ReceivedFrame, RobotUnreachableError
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply
 from pds.protocol.state_wire import WrenchSigner, encode_wrench
-from pds.protocol.transport import ZenohCredentials, open_session
+from pds.protocol.transport import ZenohCredentials
 
 __all__ = ["EVENTS_KEPT", "Gateway", "ReceivedFrame", "ZenohGateway"]
 

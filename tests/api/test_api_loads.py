@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import re
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -20,13 +19,13 @@ from typing import NamedTuple
 import pytest
 from websockets.sync.client import connect
 
+from pds.clients.launcher import launch, pds_command
 from tests.conftest import (
     REPO_ROOT,
     Credentials,
     free_port,
     running_api,
     running_controller,
-    stop_process,
     zenoh_args,
 )
 
@@ -88,14 +87,13 @@ def test_the_probe_finds_pinocchio_mujoco_and_the_control_core_in_a_controller(
     tmp_path: Path,
 ) -> None:
     log = tmp_path / "controller.log"
-    with log.open("w") as stderr:
-        controller = subprocess.Popen(
-            [
-                sys.executable,
-                "-X",
-                "importtime",
-                "-m",
-                "pds.clients.cli",
+    controller = launch(
+        "pds controller",
+        [
+            sys.executable,
+            "-X",
+            "importtime",
+            *pds_command(
                 "controller",
                 "--robot",
                 ROBOT,
@@ -104,17 +102,15 @@ def test_the_probe_finds_pinocchio_mujoco_and_the_control_core_in_a_controller(
                 "--listen",
                 f"tcp/127.0.0.1:{free_port()}",
                 *zenoh_args(None, "controller"),
-            ],
-            stdout=subprocess.PIPE,
-            stderr=stderr,
-            text=True,
-        )
+            )[1:],
+        ],
+        log=log,
+    )
     try:
-        assert controller.stdout is not None
-        assert "running" in controller.stdout.readline(), log.read_text()[-2000:]
+        controller.wait_for_line("running")
         loaded = probe(controller.pid, log.read_text())
     finally:
-        stop_process(controller)
+        controller.stop()
     assert any("pinocchio" in name for name in loaded.native), loaded.native
     assert any("mujoco" in name for name in loaded.native), loaded.native
     assert "pds.server.control.robot_model" in loaded.heavy_modules

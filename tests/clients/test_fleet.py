@@ -21,10 +21,10 @@ from pds.clients.fleet import (
     RobotUnreachableError,
     UnsupportedVerbError,
 )
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ControllerStatus, ControlReply
 from pds.protocol.state_wire import StateEncoder
-from pds.protocol.transport import open_session
 from tests.conftest import free_port
 
 

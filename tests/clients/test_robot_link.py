@@ -12,8 +12,8 @@ import pytest
 
 from pds.clients.fleet import RobotUnreachableError, WireVersionError
 from pds.clients.robot_link import STATES_KEPT, RobotLink
+from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
-from pds.protocol.transport import open_session
 from tests.conftest import REPO_ROOT, Credentials, as_role, free_port, running_controller
 
 ROBOT = "arm1"
