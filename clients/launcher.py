@@ -142,7 +142,8 @@ class ChildProcess(subprocess.Popen[str]):
 
     def wait_for_line(self, marker: str, timeout_s: float | None = READY_TIMEOUT_S) -> str:
         """The first line containing `marker`, among the lines kept and those printed while
-        waiting (None: wait as long as the output goes on).
+        waiting (None: wait as long as the output goes on). The reader matches lines as it
+        reads them, so a marker is found however many lines follow it before this wakes.
 
         LaunchError if the output ends first (the process exited) or after `timeout_s`.
         """
