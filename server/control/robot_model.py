@@ -202,6 +202,14 @@ class RobotModel:
         lower = np.tril_indices(self.dof, -1)
         self._flat_lower = np.ravel_multi_index(lower, (self.dof, self.dof))
         self._flat_upper = np.ravel_multi_index((lower[1], lower[0]), (self.dof, self.dof))
+        # pinocchio's C++ CRBA and M⁻¹ fill only the upper triangle; pinocchio 4.1's bindings
+        # return both mirrored. Whether they do is a property of the bindings, not of q, so it
+        # is asked once here rather than the mirror being paid on every tick.
+        probe = 0.5 * (self.q_min + self.q_max) + 0.1
+        mass = pin.crba(model, self._data, probe, _CRBA_WORLD)
+        self._mirror_mass = not np.array_equal(mass, mass.T)
+        inverse = pin.computeMinverse(model, self._data, probe)
+        self._mirror_inverse = not np.array_equal(inverse, inverse.T)
 
     @property
     def joint_limits(self) -> JointLimits:
@@ -230,17 +238,20 @@ class RobotModel:
         # pinocchio's bindings return their results by value (a fresh array each call, which
         # test_compute_returns_fresh_arrays checks), so no copy is needed here.
         mass = pin.crba(self._model, self._data, q, convention)
-        # pinocchio's C++ CRBA fills only the upper triangle; mirror it rather than rely on the
-        # Python binding doing so.
-        flat = mass.reshape(-1)
-        flat[self._flat_lower] = flat[self._flat_upper]
+        if self._mirror_mass:
+            self._mirror(mass)
         return mass
+
+    def _mirror(self, upper: FloatArray) -> None:
+        """Copy the upper triangle of `upper` onto its lower one."""
+        flat = upper.reshape(-1)
+        flat[self._flat_lower] = flat[self._flat_upper]
 
     def compute(self, q: FloatArray, dq: FloatArray) -> RobotKinematics:
         """Kinematics, Jacobian, M(q) and g(q) at (q [rad], q̇ [rad/s]) in one pass.
 
-        Four pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
-        and world Jacobians), the ee frame placement, the ee frame Jacobian, and g(q). The ee
+        Five pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
+        and world Jacobians), the ee frame placement, the ee frame Jacobian, g(q) and M⁻¹. The ee
         twist is J q̇ rather than a velocity pass, which is exact for a fixed-base chain.
         """
         q = self._checked(q, "q")
@@ -252,10 +263,9 @@ class RobotModel:
         # Fresh arrays, like crba's (see _mass_matrix).
         gravity = pin.computeGeneralizedGravity(model, data, q)
         inverse = pin.computeMinverse(model, data, q)
-        # computeMinverse fills the upper triangle only.
-        flat = inverse.reshape(-1)
-        flat[self._flat_lower] = flat[self._flat_upper]
-        twist = jacobian @ dq
+        if self._mirror_inverse:
+            self._mirror(inverse)
+        twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
         return RobotKinematics(
             position=placement.translation.copy(),
             rotation=placement.rotation.copy(),
