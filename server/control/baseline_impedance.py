@@ -76,13 +76,18 @@ class BaselineImpedanceController(TaskSpaceController):
     def _task_forces(self, kin: RobotKinematics, tank_level_J: float) -> TaskForces:
         if self._reference is None:
             raise RuntimeError("_task_forces called before _prepare")
-        zero = np.zeros(3)
+        # On Python floats, as the base class's wrenches (see task_space.Vector3).
+        k, d = self._stiffness, self._damping
+        zero = (0.0, 0.0, 0.0)
         return TaskForces(
-            conservative=-self._stiffness * (kin.position - self._reference),
+            conservative=[
+                -k * (x - x_d)
+                for x, x_d in zip(kin.position.tolist(), self._reference.tolist(), strict=True)
+            ],
             tank_damping=zero,
             fill_gate=0.0,
             routed=zero,
             routed_share=1.0,
-            dissipative=-self._damping * kin.linear_velocity,
-            active=self._damping * self._reference_velocity,
+            dissipative=[-d * v for v in kin.linear_velocity.tolist()],
+            active=[d * v for v in self._reference_velocity.tolist()],
         )

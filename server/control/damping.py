@@ -81,19 +81,29 @@ class DampingMatrix:
         return weight * exact + (1.0 - weight) * self._rest_matrix
 
     def force(self, f: FloatArray, velocity: FloatArray) -> FloatArray:
-        """−D(f) ẋ [N] for the desired velocity f [m/s] and velocity ẋ [m/s].
+        """−D(f) ẋ [N] for the desired velocity f [m/s] and velocity ẋ [m/s], shape (N,)."""
+        gains = self.closed_form_gains(float(f.dot(f)), float(f.dot(velocity)))
+        if gains is None:
+            return -(self.matrix(f) @ velocity)
+        rest, along = gains
+        return -rest * velocity - along * f
 
-        Equal orthogonal eigenvalues take the basis-free closed form without building D:
-        −D ẋ = −λ̄ ẋ − (λ_1 − λ̄) w (fᵀẋ / ‖f‖²) f.
+    def closed_form_gains(
+        self, speed_squared: float, flow_dot_velocity: float
+    ) -> tuple[float, float] | None:
+        """(λ̄, c) such that −D(f) ẋ = −λ̄ ẋ − c f, from ‖f‖² [m²/s²] and fᵀẋ [m²/s²], when the
+        orthogonal eigenvalues are equal; None otherwise (D then needs the carried basis).
+
+        The basis-free closed form: c = (λ_1 − λ̄) w fᵀẋ / ‖f‖², w = S(‖f‖/ε). Given as two
+        scalars so that the control tick can apply it to a 3-vector of Python floats, several
+        times faster than numpy's per-operation overhead at that size.
         """
         if not self._isotropic:
-            return -(self.matrix(f) @ velocity)
-        speed_squared = float(f @ f)
+            return None
         weight = smooth_step(math.sqrt(speed_squared) / self._epsilon)
         if weight == 0.0:
-            return -self._rest * velocity
-        along = self._along_excess * weight * float(f @ velocity) / speed_squared
-        return -self._rest * velocity - along * f
+            return self._rest, 0.0
+        return self._rest, self._along_excess * weight * flow_dot_velocity / speed_squared
 
     def _rotated_basis_matrix(self, e1: FloatArray) -> FloatArray:
         """Q Λ Qᵀ with Q from Gram–Schmidt of [e_1, previous e_2..e_N]."""

@@ -118,8 +118,10 @@ class QuadraticSplitDS(DynamicalSystem):
         neg_p = self._neg_p
         if neg_p is None:
             return DSValue(f, np.zeros_like(f), f.copy(), 0.0)
-        f_c = neg_p @ e
-        return DSValue(f, f_c, f - f_c, -0.5 * float(e @ f_c))
+        # `a.dot(b)`, the same product as `a @ b` to the bit: for 3-vectors the matmul ufunc's
+        # dispatch costs more than the product.
+        f_c = neg_p.dot(e)
+        return DSValue(f, f_c, f - f_c, -0.5 * float(e.dot(f_c)))
 
 
 class LinearDS(QuadraticSplitDS):
@@ -164,7 +166,7 @@ class LinearDS(QuadraticSplitDS):
 
     def flow(self, x: FloatArray, e: FloatArray) -> FloatArray:
         """f = A e [m/s]."""
-        return self._a @ e
+        return self._a.dot(e)
 
     def jacobian_at_attractor(self) -> FloatArray:
         """J = A [1/s]."""

@@ -81,7 +81,7 @@ def settle_period(
     held: HeldTorques, displacement: FloatArray, potential_after_J: float, has_tank: bool
 ) -> PeriodEnergy:
     """Account one period: held torques, Δq = q_next − q [rad] and the potential at q_next [J]."""
-    works = (held.components @ displacement).tolist()
+    works = held.components.dot(displacement).tolist()
     spring_generation = works[CONSERVATIVE] + potential_after_J - held.potential_J
     damping_dissipation = max(-works[TANK_DAMPING], 0.0)
     other_dissipation = max(-works[DISSIPATIVE], 0.0)
@@ -90,17 +90,17 @@ def settle_period(
     active_work = works[ACTIVE] + damping_generation
     if held.clipping is not None:
         active_work += float(held.clipping @ displacement)
-    routed_work = works[ROUTED:]
 
     if not has_tank:
         return PeriodEnergy(
             tank_change_J=0.0,
             dissipated_J=damping_dissipation + other_dissipation,
-            generated_J=spring_generation + active_work + sum(routed_work),
+            generated_J=spring_generation + active_work + sum(works[ROUTED:]),
         )
     stored = held.fill_gate * damping_dissipation
     paid = routed_loss = 0.0
-    for share, work in zip(held.routed_shares, routed_work, strict=True):
+    for row, share in enumerate(held.routed_shares, ROUTED):
+        work = works[row]
         if work > 0.0:
             # Energy a routed term put into the robot is paid in full, whatever its gates: held
             # over a period, its power can change sign from the one the gates were set for.
@@ -112,9 +112,9 @@ def settle_period(
             paid += kept * work
             routed_loss += (kept - 1.0) * work
     return PeriodEnergy(
-        tank_change_J=stored - paid - spring_generation - active_work,
-        dissipated_J=damping_dissipation - stored + other_dissipation + routed_loss,
-        generated_J=0.0,
+        stored - paid - spring_generation - active_work,
+        damping_dissipation - stored + other_dissipation + routed_loss,
+        0.0,
     )
 
 

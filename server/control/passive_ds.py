@@ -24,7 +24,7 @@ from pds.server.control.damping import DampingMatrix
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
 from pds.server.control.robot_model import JointLimits, RobotKinematics
 from pds.server.control.tank import TankGates, TankParameters, flow_gates
-from pds.server.control.task_space import TaskForces, TaskSpaceController
+from pds.server.control.task_space import TaskForces, TaskSpaceController, Vector3
 
 # Least tank energy a gain schedule leaves untouched [J].
 _SCHEDULE_RESERVE_J = 1e-3
@@ -55,9 +55,8 @@ class _Schedule:
 
 # Smallest width of the β switch in z [m²/s²], where f_R itself vanishes.
 _Z_BAND_FLOOR = 1e-8
-# The roles a law leaves empty (read-only: shared by every tick's TaskForces).
-_ZERO_FORCE = np.zeros(3)
-_ZERO_FORCE.flags.writeable = False
+# The roles a law leaves empty.
+_ZERO_FORCE = (0.0, 0.0, 0.0)
 
 
 class PassiveDSController(TaskSpaceController):
@@ -99,7 +98,7 @@ class PassiveDSController(TaskSpaceController):
         self._value: DSValue | None = None
         self.last_gates = TankGates(1.0, 1.0, 1.0)
         self.last_z = 0.0
-        self.last_damping_force = np.zeros(3)
+        self._last_damping_force: Vector3 = (0.0, 0.0, 0.0)
 
     @property
     def ds(self) -> DynamicalSystem:
@@ -201,37 +200,61 @@ class PassiveDSController(TaskSpaceController):
         self._value = self._ds.evaluate(kin.position)
         return self._lambda_1 * self._value.potential
 
+    @property
+    def last_damping_force(self) -> FloatArray:
+        """The DS damping force −D(f) ẋ of the last tick, before the torque limits, (3,) [N]."""
+        return np.array(self._last_damping_force)
+
     def _task_forces(self, kin: RobotKinematics, tank_level_J: float) -> TaskForces:
         value = self._value
         if value is None:
             raise RuntimeError("_task_forces called before _prepare")
-        velocity = kin.linear_velocity
-        damping_force = self._damping.force(value.f, velocity)
-        self.last_damping_force = damping_force
-        z = float(velocity @ value.f_r)
-        lambda_1 = self._lambda_1
-        zero = _ZERO_FORCE
+        # Component by component on Python floats, as the base class's wrenches (see
+        # task_space.Vector3): the end-effector DS is 3-D. Dot products stay numpy's, whose
+        # bits a sum of float products does not always reproduce.
+        velocity, f, f_r = kin.linear_velocity, value.f, value.f_r
+        vx, vy, vz = velocity.tolist()
+        fx, fy, fz = f.tolist()
+        cx, cy, cz = value.f_c.tolist()
+        rx, ry, rz = f_r.tolist()
+        gains = self._damping.closed_form_gains(float(f.dot(f)), float(f.dot(velocity)))
+        damping_force: Vector3
+        if gains is None:
+            damping_force = self._damping.force(f, velocity).tolist()
+        else:
+            rest, along = gains
+            damping_force = (
+                -rest * vx - along * fx,
+                -rest * vy - along * fy,
+                -rest * vz - along * fz,
+            )
+        self._last_damping_force = damping_force
+        z = float(velocity.dot(f_r))
         self.last_z = z
+        lambda_1 = self._lambda_1
+        conservative = (lambda_1 * cx, lambda_1 * cy, lambda_1 * cz)
         if self._tank_params is None:
             self.last_gates = TankGates(0.0, 1.0, 1.0)
             return TaskForces(
-                conservative=lambda_1 * value.f_c,
-                tank_damping=zero,
-                fill_gate=0.0,
-                routed=zero,
-                routed_share=1.0,
-                dissipative=damping_force,
-                active=lambda_1 * value.f_r,
+                conservative,
+                _ZERO_FORCE,
+                0.0,
+                _ZERO_FORCE,
+                1.0,
+                damping_force,
+                (lambda_1 * rx, lambda_1 * ry, lambda_1 * rz),
             )
-        z_band = self._z_band_relative * float(value.f_r @ value.f_r) + _Z_BAND_FLOOR
+        z_band = self._z_band_relative * float(f_r.dot(f_r)) + _Z_BAND_FLOOR
         gates = flow_gates(z, tank_level_J, self._tank_params, z_band)
         self.last_gates = gates
+        alpha, beta_s, beta_r = gates
+        routed_gain = beta_r * lambda_1
         return TaskForces(
-            conservative=lambda_1 * value.f_c,
-            tank_damping=damping_force,
-            fill_gate=gates.alpha,
-            routed=(gates.beta_r * lambda_1) * value.f_r,
-            routed_share=gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0,
-            dissipative=zero,
-            active=zero,
+            conservative,
+            damping_force,
+            alpha,
+            (routed_gain * rx, routed_gain * ry, routed_gain * rz),
+            beta_s / beta_r if beta_r > 0.0 else 1.0,
+            _ZERO_FORCE,
+            _ZERO_FORCE,
         )

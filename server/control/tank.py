@@ -60,15 +60,21 @@ def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> Tan
     switch is not a high-gain loop through the robot's velocity: the DS port uses ε_e = c‖f_R‖²
     (see PassiveDSController).
     """
-    full = smooth_step((s - params.capacity_J + params.band_J) / params.band_J)
-    empty = 1.0 - smooth_step(s / params.band_J)
-    eps_empty = z_band
-    eps_full = FULL_SIDE_BAND_RATIO * z_band
-    a = 1.0 - smooth_step((z + eps_empty) / eps_empty) * empty
-    b = 1.0 - smooth_step((eps_full - z) / eps_full) * full
-    b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps_full))
-    alpha = 1.0 - smooth_step((s - params.capacity_J + 2.0 * params.band_J) / params.band_J)
-    return TankGates(alpha=alpha, beta_s=a * b, beta_r=a * b_r)
+    capacity, band = params
+    full = smooth_step((s - capacity + band) / band)
+    empty = 1.0 - smooth_step(s / band)
+    alpha = 1.0 - smooth_step((s - capacity + 2.0 * band) / band)
+    # Away from a band its switch in z is multiplied by 0, so it is not evaluated (the gate is
+    # exactly 1 either way): the usual tick, mid-tank, evaluates three smooth steps, not six.
+    a = b = b_r = 1.0
+    if empty != 0.0:
+        eps_empty = z_band
+        a = 1.0 - smooth_step((z + eps_empty) / eps_empty) * empty
+    if full != 0.0:
+        eps_full = FULL_SIDE_BAND_RATIO * z_band
+        b = 1.0 - smooth_step((eps_full - z) / eps_full) * full
+        b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps_full))
+    return TankGates(alpha, a * b, a * b_r)
 
 
 class TankStep(NamedTuple):
@@ -87,8 +93,9 @@ def update_level(s: float, change_J: float, params: TankParameters) -> TankStep:
     audit shows as a passivity residual. The gates make both rare and tiny.
     """
     level = s + change_J
-    if level > params.capacity_J:
-        return TankStep(params.capacity_J, level - params.capacity_J, 0.0)
+    capacity = params.capacity_J
+    if level > capacity:
+        return TankStep(capacity, level - capacity, 0.0)
     if level < 0.0:
         return TankStep(0.0, 0.0, -level)
     return TankStep(level, 0.0, 0.0)

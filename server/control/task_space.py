@@ -22,10 +22,12 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Sequence
 from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
+from numpy.linalg import _umath_linalg
 from numpy.typing import NDArray
 
 from pds.protocol.task import LimitsSpec, OrientationSpec, PostureSpec
@@ -35,7 +37,6 @@ from pds.server.control.energy_ledger import (
     CONSERVATIVE,
     DISSIPATIVE,
     ROUTED,
-    TANK_DAMPING,
     HeldTorques,
     PeriodEnergy,
     settle_period,
@@ -47,6 +48,10 @@ FloatArray = NDArray[np.float64]
 
 # Regularisation of the task-space inertia inverse near singular configurations [1/kg].
 _TASK_INERTIA_REGULARISATION = 1e-6
+# The gufunc np.linalg.inv computes with (the same bits), without its Python wrapper: the
+# wrapper's checks and the errstate that turns a singular matrix into LinAlgError cost three
+# times the inverse of a 6 × 6, and the regularised task inertia is positive definite.
+_inverse = _umath_linalg.inv
 # Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
@@ -68,18 +73,27 @@ def joint_limit_zone_excess(q: FloatArray, low_rad: FloatArray, high_rad: FloatA
     return q - np.clip(q, low_rad, high_rad)
 
 
+Vector3 = Sequence[float]
+"""A 3-vector of the tick's end-effector arithmetic, as Python floats: for three entries, float
+arithmetic is several times faster than numpy's per-operation overhead, and an elementwise
+operation rounds alike. Dot products stay numpy's: its BLAS fuses each multiply-add, which a sum
+of float products does not reproduce to the bit."""
+
+_NO_MOMENT = (0.0, 0.0, 0.0)
+
+
 class _PotentialTerms(NamedTuple):
     """The controller potential at a state [J], and the errors of the springs in it."""
 
     potential_J: float
     posture_error: FloatArray | None
     rotation_error: FloatArray | None
-    wall_offset: FloatArray | None
+    wall_offset: Vector3 | None
     zone_excess: FloatArray | None
 
 
 class TaskForces(NamedTuple):
-    """A DS law's end-effector forces for one tick, split by energetic role, all (3,) [N].
+    """A DS law's end-effector forces for one tick, split by energetic role, all 3-vectors [N].
 
     Attributes:
         conservative: −∇(potential) part (the potential is what `_prepare` returned).
@@ -91,13 +105,13 @@ class TaskForces(NamedTuple):
         active: Parts with no passivity guarantee.
     """
 
-    conservative: FloatArray
-    tank_damping: FloatArray
+    conservative: Vector3
+    tank_damping: Vector3
     fill_gate: float
-    routed: FloatArray
+    routed: Vector3
     routed_share: float
-    dissipative: FloatArray
-    active: FloatArray
+    dissipative: Vector3
+    active: Vector3
 
 
 class Command(NamedTuple):
@@ -151,6 +165,25 @@ def quaternion_wxyz_to_matrix(quaternion: list[float]) -> FloatArray:
     )
 
 
+def _meets_bounds(
+    command: FloatArray, bound: FloatArray, previous: FloatArray, rate: float
+) -> bool:
+    """Whether max(−bound, previous − rate) ≤ command ≤ min(bound, previous + rate) on every
+    joint, with the roundings of `saturation_scale`.
+
+    Then σ = 1 is feasible there and `saturation_scale` returns exactly 1: subtracting gravity
+    from both sides keeps each ≤ (rounding is monotonic), so every joint's ratio interval holds
+    1 (a correctly rounded quotient of a ≥ b > 0 by b is ≥ 1). A Python loop over the joints
+    is several times faster than the numpy expressions for a 7-vector; comparing with each
+    bound, rather than with their max and min, saves two calls per joint.
+    """
+    # zip without strict=: the keyword costs CPython 3.11 a slower call path, 0.4 µs here.
+    for torque, last, most in zip(command.tolist(), previous.tolist(), bound.tolist()):  # noqa: B905
+        if torque > most or -torque > most or torque > last + rate or torque < last - rate:
+            return False
+    return True
+
+
 def saturation_scale(
     command: FloatArray,
     gravity: FloatArray,
@@ -164,6 +197,10 @@ def saturation_scale(
     Scaling the whole non-gravity command, rather than clipping each joint, keeps the
     direction of the commanded wrench and the sign of every role's power.
     """
+    if _meets_bounds(command, bound, previous, rate):
+        # The usual tick, answered without the dozen small array operations below; they would
+        # give exactly 1 here too (see _meets_bounds).
+        return 1.0
     excess = command - gravity
     low = np.maximum(-bound, previous - rate) - gravity  # σ·excess must lie in [low, high]
     high = np.minimum(bound, previous + rate) - gravity
@@ -248,8 +285,8 @@ class TaskSpaceController(ABC):
         self._rotation_stiffness = orientation.stiffness_Nm_per_rad
         workspace = limits.workspace
         self._wall_stiffness = workspace.stiffness_N_per_m if workspace is not None else 0.0
-        self._box: tuple[FloatArray, FloatArray] | None = (
-            (np.asarray(workspace.min_m), np.asarray(workspace.max_m))
+        self._box: tuple[list[float], list[float]] | None = (
+            ([float(v) for v in workspace.min_m], [float(v) for v in workspace.max_m])
             if workspace is not None and self._wall_stiffness > 0.0
             else None
         )
@@ -262,12 +299,18 @@ class TaskSpaceController(ABC):
         self._zone_low = np.minimum(joint_limits.position_min_rad + zone.width_rad, middle)
         self._zone_high = np.maximum(joint_limits.position_max_rad - zone.width_rad, middle)
         self._uses_zone = self._zone_stiffness > 0.0 or self._zone_damping > 0.0
+        self._zone_low_list = self._zone_low.tolist()
+        self._zone_high_list = self._zone_high.tolist()
 
         self._uses_nullspace = (
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
         self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
+        # The per-role wrenches [F; m] of a tick, one row each, written through the flat view in
+        # one assignment; rows and entries of springs that are off stay zero.
         self._wrenches = np.zeros((_WRENCH_ROLES, 6))
+        self._wrench_entries = self._wrenches.reshape(-1)
+        self._orientation_damping = orientation.damping_Nms_per_rad
         # With a tank, the posture spring's projection is routed through it in a row of its own.
         self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
         self._component_rows = _WRENCH_ROLES + (1 if self._routes_posture else 0)
@@ -391,33 +434,49 @@ class TaskSpaceController(ABC):
         terms, potential_with_gravity = self._settled_terms
         _potential, posture_error, rotation_error, wall_offset, zone_excess = terms
         k_q = self._posture_stiffness
-        k_r = self._rotation_stiffness
-        k_w = self._wall_stiffness
 
         forces = self._task_forces(kin, self._tank_level)
 
         # One matrix product maps every role's end-effector wrench to joint torques, straight
-        # into the ledger's rows; rows and entries of springs that are off stay zero.
-        wrenches = self._wrenches
+        # into the ledger's rows.
+        twist = kin.twist.tolist()
         force_conservative = forces.conservative
         if wall_offset is not None:
-            force_conservative = force_conservative - k_w * wall_offset
-        wrenches[CONSERVATIVE, :3] = force_conservative
+            k_w = self._wall_stiffness
+            force_conservative = [
+                f - k_w * offset for f, offset in zip(force_conservative, wall_offset, strict=True)
+            ]
+        moment_conservative: Vector3 = _NO_MOMENT
         if rotation_error is not None:
-            wrenches[CONSERVATIVE, 3:] = -k_r * (kin.rotation @ rotation_error)
+            moment_conservative = (
+                -self._rotation_stiffness * (kin.rotation @ rotation_error)
+            ).tolist()
         force_dissipative = forces.dissipative
         overspeed = self._overspeed_force(kin.linear_velocity)
         if overspeed is not None:
-            force_dissipative = force_dissipative + overspeed
-        wrenches[DISSIPATIVE, :3] = force_dissipative
-        wrenches[DISSIPATIVE, 3:] = -self._orientation.damping_Nms_per_rad * kin.angular_velocity
-        wrenches[TANK_DAMPING, :3] = forces.tank_damping
-        wrenches[ACTIVE, :3] = forces.active
-        wrenches[ROUTED, :3] = forces.routed
+            force_dissipative = [f + o for f, o in zip(force_dissipative, overspeed, strict=True)]
+        d_w = -self._orientation_damping
+        # Row by row in the ledger's order: CONSERVATIVE, DISSIPATIVE, TANK_DAMPING, ACTIVE,
+        # ROUTED.
+        self._wrench_entries[:] = (
+            *force_conservative,
+            *moment_conservative,
+            *force_dissipative,
+            d_w * twist[3],
+            d_w * twist[4],
+            d_w * twist[5],
+            *forces.tank_damping,
+            *_NO_MOMENT,
+            *forces.active,
+            *_NO_MOMENT,
+            *forces.routed,
+            *_NO_MOMENT,
+        )
         jacobian = kin.jacobian
         components = np.empty((self._component_rows, jacobian.shape[1]))
-        np.matmul(wrenches, jacobian, out=components[:_WRENCH_ROLES])
-        components[CONSERVATIVE] += kin.gravity_torque
+        self._wrenches.dot(jacobian, out=components[:_WRENCH_ROLES])
+        conservative_row = components[CONSERVATIVE]  # a view: += needs no write-back
+        conservative_row += kin.gravity_torque
         if posture_error is not None:
             components[CONSERVATIVE] -= k_q * posture_error
         if zone_excess is not None:
@@ -428,13 +487,19 @@ class TaskSpaceController(ABC):
         shares: tuple[float, ...] = (forces.routed_share,)
         if self._uses_nullspace:
             # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ.
-            j_minv = jacobian @ kin.mass_matrix_inverse
-            jbar_t = np.linalg.inv(j_minv @ jacobian.T + self._task_regularisation) @ j_minv
-            nullspace_velocity = dq - jbar_t.T @ kin.twist  # Nᵀ q̇, with J q̇ the twist
+            # `a.dot(b)` rather than `a @ b` (the same product, to the bit): for arrays this
+            # small the matmul ufunc's dispatch costs as much as the product; and vᵀA rather
+            # than Aᵀv, which saves the transpose.
+            j_minv = jacobian.dot(kin.mass_matrix_inverse)
+            task_inertia_inverse = j_minv.dot(jacobian.T)
+            task_inertia_inverse += self._task_regularisation
+            jbar_t = _inverse(task_inertia_inverse).dot(j_minv)
+            nullspace_velocity = dq - kin.twist.dot(jbar_t)  # Nᵀ q̇, with J q̇ the twist
             damping = self._posture.damping_Nms_per_rad * nullspace_velocity
-            components[DISSIPATIVE] -= damping - jacobian.T @ (jbar_t @ damping)
+            dissipative_row = components[DISSIPATIVE]  # a view: -= needs no write-back
+            dissipative_row -= damping - jbar_t.dot(damping).dot(jacobian)
             if posture_error is not None:
-                projection = jacobian.T @ (jbar_t @ (k_q * posture_error))
+                projection = jbar_t.dot(k_q * posture_error).dot(jacobian)
                 if self._tank_params is not None:
                     share, gate = self._posture_gates(
                         float(projection @ dq),
@@ -447,7 +512,8 @@ class TaskSpaceController(ABC):
                 else:
                     components[ACTIVE] += projection
 
-        command = components.sum(axis=0)
+        # np.add.reduce is what ndarray.sum calls, without its Python-level wrapper.
+        command = np.add.reduce(components, axis=0)
         gravity = kin.gravity_torque
         previous = gravity if self._previous_torque is None else self._previous_torque
         scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
@@ -471,7 +537,9 @@ class TaskSpaceController(ABC):
             # the gated terms stay gated; gravity compensation stays whole.
             components *= scale
             components[CONSERVATIVE] += (1.0 - scale) * gravity
-        applied = components.sum(axis=0)
+            applied = np.add.reduce(components, axis=0)
+        else:
+            applied = command.copy()  # the same sum of the same rows
         clipping: FloatArray | None = None
         if limited is not None:
             # Limited per joint: the difference's work is paid from the tank as an active term.
@@ -486,7 +554,19 @@ class TaskSpaceController(ABC):
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
-        force = wrenches[:, :3].sum(axis=0)  # every role's force part
+        # Every role's force part, added in the order of the rows, as a sum over them would.
+        force = np.array(
+            [
+                c + d + t + a + r
+                for c, d, t, a, r in zip(  # noqa: B905 (see _meets_bounds)
+                    force_conservative,
+                    force_dissipative,
+                    forces.tank_damping,
+                    forces.active,
+                    forces.routed,
+                )
+            ]
+        )
         return Command(
             torque=applied,
             force=force,
@@ -631,20 +711,28 @@ class TaskSpaceController(ABC):
             potential += 0.5 * self._rotation_stiffness * float(rotation_error @ rotation_error)
         wall_offset = self._wall_offset(kin.position)
         if wall_offset is not None:
-            potential += 0.5 * self._wall_stiffness * float(wall_offset @ wall_offset)
+            potential += 0.5 * self._wall_stiffness * float(np.dot(wall_offset, wall_offset))
         zone_excess: FloatArray | None = None
-        if self._uses_zone:
-            excess = joint_limit_zone_excess(q, self._zone_low, self._zone_high)
-            if excess.any():
-                zone_excess = excess
-                potential += 0.5 * self._zone_stiffness * float(excess @ excess)
+        if self._uses_zone and self._in_a_zone(q):
+            zone_excess = joint_limit_zone_excess(q, self._zone_low, self._zone_high)
+            potential += 0.5 * self._zone_stiffness * float(zone_excess @ zone_excess)
         return _PotentialTerms(potential, posture_error, rotation_error, wall_offset, zone_excess)
+
+    def _in_a_zone(self, q: FloatArray) -> bool:
+        """Whether a joint is inside its limit zone: outside [low, high], where
+        `joint_limit_zone_excess` is not 0 (a loop over Python floats: several times cheaper
+        than computing the excess of every tick)."""
+        # zip without strict= (see _meets_bounds).
+        for angle, low, high in zip(q.tolist(), self._zone_low_list, self._zone_high_list):  # noqa: B905
+            if angle < low or angle > high:
+                return True
+        return False
 
     def _settle(self, q: FloatArray, potential_after_J: float) -> None:
         if self._held is None or self._previous_q is None:
             return
         energy: PeriodEnergy = settle_period(
-            self._held, q - self._previous_q, potential_after_J, self.has_tank
+            self._held, q - self._previous_q, potential_after_J, self._tank_params is not None
         )
         self._dissipated_J += energy.dissipated_J
         self._generated_J += energy.generated_J
@@ -662,20 +750,24 @@ class TaskSpaceController(ABC):
         share = gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0
         return share, gates.beta_r
 
-    def _wall_offset(self, position: FloatArray) -> FloatArray | None:
+    def _wall_offset(self, position: FloatArray) -> Vector3 | None:
         """x − clip(x) to the workspace box, or None without (stiff) walls."""
         if self._box is None:
             return None
         low, high = self._box
-        return position - np.clip(position, low, high)
+        return [
+            x - min(max(x, lo), hi) for x, lo, hi in zip(position.tolist(), low, high, strict=True)
+        ]
 
-    def _overspeed_force(self, velocity: FloatArray) -> FloatArray | None:
+    def _overspeed_force(self, velocity: FloatArray) -> Vector3 | None:
         """The overspeed damping force, or None below the speed limit."""
-        speed = math.sqrt(float(velocity @ velocity))
+        speed = math.sqrt(float(velocity.dot(velocity)))
         excess = speed - self._limits.max_speed_m_per_s
         if excess <= 0.0:
             return None
-        return -(self._limits.overspeed_damping_Ns_per_m * excess / speed) * velocity
+        gain = -(self._limits.overspeed_damping_Ns_per_m * excess / speed)
+        vx, vy, vz = velocity.tolist()
+        return (gain * vx, gain * vy, gain * vz)
 
     def _limit(self, command: FloatArray, previous: FloatArray) -> FloatArray:
         """`command` clipped per joint to the torque bound and within the rate bound of
