@@ -100,7 +100,9 @@ class DampingMatrix:
         """
         if not self._isotropic:
             return None
-        weight = smooth_step(math.sqrt(speed_squared) / self._epsilon)
+        relative_speed = math.sqrt(speed_squared) / self._epsilon
+        # S(r) = 1 for r ≥ 1: the call is spared away from the attractor.
+        weight = 1.0 if relative_speed >= 1.0 else smooth_step(relative_speed)
         if weight == 0.0:
             return self._rest, 0.0
         return self._rest, self._along_excess * weight * flow_dot_velocity / speed_squared

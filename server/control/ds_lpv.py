@@ -83,7 +83,9 @@ class GaussianGate:
         el = e.tolist()
         features = el + [el[i] * el[j] for i, j in self._pairs]
         features.append(1.0)
-        return self._weights @ np.array(features)
+        # `dot` and `np.maximum.reduce` below: the same results as `@` and `.max()`, without
+        # the matmul ufunc's dispatch and ndarray.max's Python-level wrapper (per-tick path).
+        return self._weights.dot(np.array(features))
 
     def unnormalised_weights(self, e: FloatArray) -> FloatArray:
         """exp(ℓ_k(e) − max_j ℓ_j(e)), shape (K,): the largest entry is 1, so Σ_k ≥ 1.
@@ -91,13 +93,13 @@ class GaussianGate:
         Non-finite ℓ_k count as −∞ (weight 0); if none is finite, all weights are 1 (uniform).
         """
         log_w = self.log_densities(e)
-        peak = float(log_w.max())
+        peak = float(np.maximum.reduce(log_w))
         if not math.isfinite(peak):
             finite = np.isfinite(log_w)
             if not finite.any():
                 return self._ones.copy()
             log_w = np.where(finite, log_w, -np.inf)
-            peak = float(log_w.max())
+            peak = float(np.maximum.reduce(log_w))
         log_w -= peak
         return np.exp(log_w, out=log_w)
 
@@ -170,8 +172,8 @@ class LPVDS(QuadraticSplitDS):
     def flow(self, x: FloatArray, e: FloatArray) -> FloatArray:
         """f = Σ_k γ_k (A_k e) [m/s]."""
         w = self._gate.unnormalised_weights(e)
-        f: FloatArray = w @ (self._a_stack @ e).reshape(w.shape[0], self._m)
-        f /= w.sum()
+        f: FloatArray = w.dot(self._a_stack.dot(e).reshape(w.shape[0], self._m))
+        f /= np.add.reduce(w)  # what w.sum() computes, without its Python-level wrapper
         return f
 
     def jacobian_at_attractor(self) -> FloatArray:

@@ -81,6 +81,7 @@ class RobotKinematics(NamedTuple):
     gravity_torque: FloatArray
 
 
+_FLOAT64 = np.dtype(np.float64)
 _MUJOCO_DEFAULT_GRAVITY = (0.0, 0.0, -9.81)  # [m/s²], MuJoCo's value when <option> omits it
 
 
@@ -228,6 +229,8 @@ class RobotModel:
 
     def _checked(self, value: FloatArray, what: str) -> FloatArray:
         """`value` as float64 of shape (n,), or a ValueError naming `what`."""
+        if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == self._shape:
+            return value  # what every tick passes: spared np.asarray's conversion machinery
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != self._shape:
             raise ValueError(f"{what}: expected shape {self._shape}, got {arr.shape}")
@@ -257,25 +260,29 @@ class RobotModel:
         q = self._checked(q, "q")
         dq = self._checked(dq, "dq")
         model, data, frame = self._model, self._data, self._ee_frame_id
-        mass = self._mass_matrix(q, _CRBA_WORLD)
+        # Fresh arrays, as pinocchio's bindings return them (see _mass_matrix, whose CRBA this
+        # repeats in line: a call less on the 1 kHz path).
+        mass = pin.crba(model, data, q, _CRBA_WORLD)
+        if self._mirror_mass:
+            self._mirror(mass)
         placement = pin.updateFramePlacement(model, data, frame)
         jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
-        # Fresh arrays, like crba's (see _mass_matrix).
         gravity = pin.computeGeneralizedGravity(model, data, q)
         inverse = pin.computeMinverse(model, data, q)
         if self._mirror_inverse:
             self._mirror(inverse)
         twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
+        # Positional: a NamedTuple's keyword construction costs twice as much.
         return RobotKinematics(
-            position=placement.translation.copy(),
-            rotation=placement.rotation.copy(),
-            jacobian=jacobian,
-            twist=twist,
-            linear_velocity=twist[:3],
-            angular_velocity=twist[3:],
-            mass_matrix=mass,
-            mass_matrix_inverse=inverse,
-            gravity_torque=gravity,
+            placement.translation.copy(),
+            placement.rotation.copy(),
+            jacobian,
+            twist,
+            twist[:3],
+            twist[3:],
+            mass,
+            inverse,
+            gravity,
         )
 
     def kinetic_energy(self, q: FloatArray, dq: FloatArray) -> float:

@@ -52,6 +52,20 @@ class TankParameters(NamedTuple):
     band_J: float
 
 
+_OPEN_GATES = TankGates(1.0, 1.0, 1.0)  # every flow open: the gates away from both bands
+
+
+def _between_bands(s: float, params: TankParameters) -> bool:
+    """Whether δ ≤ s ≤ s̄ − 2δ, where every gate is 1 whatever z.
+
+    The tests are those of `flow_gates`' smooth steps at their flat ends, S(r) = 0 for r ≤ 0 and
+    1 for r ≥ 1, with the same roundings: s/δ ≥ 1 exactly when s ≥ δ, and α's argument is ≤ 0
+    exactly when its numerator is (which also puts the full side's below 0).
+    """
+    capacity, band = params
+    return s >= band and s - capacity + 2.0 * band <= 0.0
+
+
 def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> TankGates:
     """α(s), β_s(z, s), β_R(z, s) for the port flow z and tank level s [J].
 
@@ -60,6 +74,8 @@ def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> Tan
     switch is not a high-gain loop through the robot's velocity: the DS port uses ε_e = c‖f_R‖²
     (see PassiveDSController).
     """
+    if _between_bands(s, params):
+        return _OPEN_GATES  # the smooth steps below would all be at their flat ends
     capacity, band = params
     full = smooth_step((s - capacity + band) / band)
     empty = 1.0 - smooth_step(s / band)

@@ -21,6 +21,7 @@ part: a controller with a tank routes it through the tank, gated like f_R.
 from __future__ import annotations
 
 import math
+import struct
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import NamedTuple
@@ -55,6 +56,7 @@ _inverse = _umath_linalg.inv
 # Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
+_write_wrenches = struct.Struct(f"{_WRENCH_ROLES * 6}d").pack_into
 
 # The torque-rate bound is kept while the tank can pay this share of its level for what meeting
 # it is predicted to cost over the period; beyond it the rate bound yields (see `compute`).
@@ -163,6 +165,11 @@ def quaternion_wxyz_to_matrix(quaternion: list[float]) -> FloatArray:
             [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
         ]
     )
+
+
+def _offset_from_box(position: FloatArray, low: list[float], high: list[float]) -> list[float]:
+    """x − clip(x, low, high), the offset of the point x [m] from the box [low, high] (0 inside)."""
+    return [x - min(max(x, lo), hi) for x, lo, hi in zip(position.tolist(), low, high, strict=True)]
 
 
 def _meets_bounds(
@@ -306,14 +313,18 @@ class TaskSpaceController(ABC):
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
         self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
-        # The per-role wrenches [F; m] of a tick, one row each, written through the flat view in
-        # one assignment; rows and entries of springs that are off stay zero.
+        # The per-role wrenches [F; m] of a tick, one row each, written into the array's memory
+        # by one struct.pack_into (half the cost of assigning a tuple to it); rows and entries
+        # of springs that are off stay zero.
         self._wrenches = np.zeros((_WRENCH_ROLES, 6))
-        self._wrench_entries = self._wrenches.reshape(-1)
+        self._wrench_memory = memoryview(self._wrenches.data)
         self._orientation_damping = orientation.damping_Nms_per_rad
+        self._nullspace_damping = posture.damping_Nms_per_rad
+        # ‖ẋ‖² [m²/s²] below which the speed is under its limit whatever the rounding (a margin
+        # of 1e-9, millions of times the roundings of a 3-term sum).
+        self._clearly_below_speed_limit = (1.0 - 1e-9) * limits.max_speed_m_per_s**2
         # With a tank, the posture spring's projection is routed through it in a row of its own.
         self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
-        self._component_rows = _WRENCH_ROLES + (1 if self._routes_posture else 0)
         self._tank_params = tank[0] if tank is not None else None
         self._tank_level = tank[1] if tank is not None else 0.0
         self._held: HeldTorques | None = None
@@ -452,13 +463,15 @@ class TaskSpaceController(ABC):
                 -self._rotation_stiffness * (kin.rotation @ rotation_error)
             ).tolist()
         force_dissipative = forces.dissipative
-        overspeed = self._overspeed_force(kin.linear_velocity)
+        overspeed = self._overspeed_force(kin.linear_velocity, twist)
         if overspeed is not None:
             force_dissipative = [f + o for f, o in zip(force_dissipative, overspeed, strict=True)]
         d_w = -self._orientation_damping
         # Row by row in the ledger's order: CONSERVATIVE, DISSIPATIVE, TANK_DAMPING, ACTIVE,
         # ROUTED.
-        self._wrench_entries[:] = (
+        _write_wrenches(
+            self._wrench_memory,
+            0,
             *force_conservative,
             *moment_conservative,
             *force_dissipative,
@@ -473,8 +486,11 @@ class TaskSpaceController(ABC):
             *_NO_MOMENT,
         )
         jacobian = kin.jacobian
-        components = np.empty((self._component_rows, jacobian.shape[1]))
-        self._wrenches.dot(jacobian, out=components[:_WRENCH_ROLES])
+        if self._routes_posture:
+            components = np.empty((_WRENCH_ROLES + 1, jacobian.shape[1]))
+            self._wrenches.dot(jacobian, out=components[:_WRENCH_ROLES])
+        else:
+            components = self._wrenches.dot(jacobian)
         conservative_row = components[CONSERVATIVE]  # a view: += needs no write-back
         conservative_row += kin.gravity_torque
         if posture_error is not None:
@@ -495,7 +511,7 @@ class TaskSpaceController(ABC):
             task_inertia_inverse += self._task_regularisation
             jbar_t = _inverse(task_inertia_inverse).dot(j_minv)
             nullspace_velocity = dq - kin.twist.dot(jbar_t)  # Nᵀ q̇, with J q̇ the twist
-            damping = self._posture.damping_Nms_per_rad * nullspace_velocity
+            damping = self._nullspace_damping * nullspace_velocity
             dissipative_row = components[DISSIPATIVE]  # a view: -= needs no write-back
             dissipative_row -= damping - jbar_t.dot(damping).dot(jacobian)
             if posture_error is not None:
@@ -545,34 +561,28 @@ class TaskSpaceController(ABC):
             # Limited per joint: the difference's work is paid from the tank as an active term.
             clipping = limited - applied
             applied = limited
+        # Positional, here and below: a NamedTuple's keyword construction costs twice as much.
         self._held = HeldTorques(
-            components=components,
-            potential_J=potential_with_gravity,
-            fill_gate=forces.fill_gate,
-            routed_shares=shares,
-            clipping=clipping,
+            components, potential_with_gravity, forces.fill_gate, shares, clipping
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
         # Every role's force part, added in the order of the rows, as a sum over them would.
+        c, d, t, a, r = (
+            force_conservative,
+            force_dissipative,
+            forces.tank_damping,
+            forces.active,
+            forces.routed,
+        )
         force = np.array(
-            [
-                c + d + t + a + r
-                for c, d, t, a, r in zip(  # noqa: B905 (see _meets_bounds)
-                    force_conservative,
-                    force_dissipative,
-                    forces.tank_damping,
-                    forces.active,
-                    forces.routed,
-                )
-            ]
+            (
+                c[0] + d[0] + t[0] + a[0] + r[0],
+                c[1] + d[1] + t[1] + a[1] + r[1],
+                c[2] + d[2] + t[2] + a[2] + r[2],
+            )
         )
-        return Command(
-            torque=applied,
-            force=force,
-            clipped=scale is None or scale < 1.0,
-            unlimited=command,
-        )
+        return Command(applied, force, scale is None or scale < 1.0, command)
 
     def _predicted_limit_charge(
         self,
@@ -709,8 +719,9 @@ class TaskSpaceController(ABC):
         if self._rotation_stiffness > 0.0:
             rotation_error = _log_rotation(self._target_rotation.T @ kin.rotation)
             potential += 0.5 * self._rotation_stiffness * float(rotation_error @ rotation_error)
-        wall_offset = self._wall_offset(kin.position)
-        if wall_offset is not None:
+        wall_offset: Vector3 | None = None
+        if self._box is not None:
+            wall_offset = _offset_from_box(kin.position, *self._box)
             potential += 0.5 * self._wall_stiffness * float(np.dot(wall_offset, wall_offset))
         zone_excess: FloatArray | None = None
         if self._uses_zone and self._in_a_zone(q):
@@ -750,23 +761,19 @@ class TaskSpaceController(ABC):
         share = gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0
         return share, gates.beta_r
 
-    def _wall_offset(self, position: FloatArray) -> Vector3 | None:
-        """x − clip(x) to the workspace box, or None without (stiff) walls."""
-        if self._box is None:
+    def _overspeed_force(self, velocity: FloatArray, twist: Sequence[float]) -> Vector3 | None:
+        """The overspeed damping force for ẋ, or None below the speed limit (`twist`: [ẋ; ω]
+        as floats)."""
+        vx, vy, vz = twist[0], twist[1], twist[2]
+        if vx * vx + vy * vy + vz * vz < self._clearly_below_speed_limit:
+            # numpy's ‖ẋ‖², which decides, is within a few roundings of this sum (three
+            # products of one sign): below the limit too, so its dot product is spared.
             return None
-        low, high = self._box
-        return [
-            x - min(max(x, lo), hi) for x, lo, hi in zip(position.tolist(), low, high, strict=True)
-        ]
-
-    def _overspeed_force(self, velocity: FloatArray) -> Vector3 | None:
-        """The overspeed damping force, or None below the speed limit."""
         speed = math.sqrt(float(velocity.dot(velocity)))
         excess = speed - self._limits.max_speed_m_per_s
         if excess <= 0.0:
             return None
         gain = -(self._limits.overspeed_damping_Ns_per_m * excess / speed)
-        vx, vy, vz = velocity.tolist()
         return (gain * vx, gain * vy, gain * vz)
 
     def _limit(self, command: FloatArray, previous: FloatArray) -> FloatArray:
