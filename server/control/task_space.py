@@ -182,11 +182,12 @@ def _meets_bounds(
     from both sides keeps each ≤ (rounding is monotonic), so every joint's ratio interval holds
     1 (a correctly rounded quotient of a ≥ b > 0 by b is ≥ 1). A Python loop over the joints
     is several times faster than the numpy expressions for a 7-vector; comparing with each
-    bound, rather than with their max and min, saves two calls per joint.
+    bound, rather than with their max and min, saves two calls per joint. A NaN meets no bound,
+    so it takes `saturation_scale`'s own path, as before.
     """
     # zip without strict=: the keyword costs CPython 3.11 a slower call path, 0.4 µs here.
     for torque, last, most in zip(command.tolist(), previous.tolist(), bound.tolist()):  # noqa: B905
-        if torque > most or -torque > most or torque > last + rate or torque < last - rate:
+        if not (-most <= torque <= most and last - rate <= torque <= last + rate):
             return False
     return True
 
@@ -731,11 +732,11 @@ class TaskSpaceController(ABC):
 
     def _in_a_zone(self, q: FloatArray) -> bool:
         """Whether a joint is inside its limit zone: outside [low, high], where
-        `joint_limit_zone_excess` is not 0 (a loop over Python floats: several times cheaper
-        than computing the excess of every tick)."""
+        `joint_limit_zone_excess` is not 0 (or NaN) — a loop over Python floats, several times
+        cheaper than computing the excess of every tick."""
         # zip without strict= (see _meets_bounds).
         for angle, low, high in zip(q.tolist(), self._zone_low_list, self._zone_high_list):  # noqa: B905
-            if angle < low or angle > high:
+            if not low <= angle <= high:
                 return True
         return False
 
