@@ -81,6 +81,7 @@ class RobotKinematics(NamedTuple):
     gravity_torque: FloatArray
 
 
+_FLOAT64 = np.dtype(np.float64)
 _MUJOCO_DEFAULT_GRAVITY = (0.0, 0.0, -9.81)  # [m/s²], MuJoCo's value when <option> omits it
 
 
@@ -202,6 +203,14 @@ class RobotModel:
         lower = np.tril_indices(self.dof, -1)
         self._flat_lower = np.ravel_multi_index(lower, (self.dof, self.dof))
         self._flat_upper = np.ravel_multi_index((lower[1], lower[0]), (self.dof, self.dof))
+        # pinocchio's C++ CRBA and M⁻¹ fill only the upper triangle; pinocchio 4.1's bindings
+        # return both mirrored. Whether they do is a property of the bindings, not of q, so it
+        # is asked once here rather than the mirror being paid on every tick.
+        probe = 0.5 * (self.q_min + self.q_max) + 0.1
+        mass = pin.crba(model, self._data, probe, _CRBA_WORLD)
+        self._mirror_mass = not np.array_equal(mass, mass.T)
+        inverse = pin.computeMinverse(model, self._data, probe)
+        self._mirror_inverse = not np.array_equal(inverse, inverse.T)
 
     @property
     def joint_limits(self) -> JointLimits:
@@ -220,6 +229,8 @@ class RobotModel:
 
     def _checked(self, value: FloatArray, what: str) -> FloatArray:
         """`value` as float64 of shape (n,), or a ValueError naming `what`."""
+        if type(value) is np.ndarray and value.dtype is _FLOAT64 and value.shape == self._shape:
+            return value  # what every tick passes: spared np.asarray's conversion machinery
         arr = np.asarray(value, dtype=np.float64)
         if arr.shape != self._shape:
             raise ValueError(f"{what}: expected shape {self._shape}, got {arr.shape}")
@@ -230,42 +241,48 @@ class RobotModel:
         # pinocchio's bindings return their results by value (a fresh array each call, which
         # test_compute_returns_fresh_arrays checks), so no copy is needed here.
         mass = pin.crba(self._model, self._data, q, convention)
-        # pinocchio's C++ CRBA fills only the upper triangle; mirror it rather than rely on the
-        # Python binding doing so.
-        flat = mass.reshape(-1)
-        flat[self._flat_lower] = flat[self._flat_upper]
+        if self._mirror_mass:
+            self._mirror(mass)
         return mass
+
+    def _mirror(self, upper: FloatArray) -> None:
+        """Copy the upper triangle of `upper` onto its lower one."""
+        flat = upper.reshape(-1)
+        flat[self._flat_lower] = flat[self._flat_upper]
 
     def compute(self, q: FloatArray, dq: FloatArray) -> RobotKinematics:
         """Kinematics, Jacobian, M(q) and g(q) at (q [rad], q̇ [rad/s]) in one pass.
 
-        Four pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
-        and world Jacobians), the ee frame placement, the ee frame Jacobian, and g(q). The ee
+        Five pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
+        and world Jacobians), the ee frame placement, the ee frame Jacobian, g(q) and M⁻¹. The ee
         twist is J q̇ rather than a velocity pass, which is exact for a fixed-base chain.
         """
         q = self._checked(q, "q")
         dq = self._checked(dq, "dq")
         model, data, frame = self._model, self._data, self._ee_frame_id
-        mass = self._mass_matrix(q, _CRBA_WORLD)
+        # Fresh arrays, as pinocchio's bindings return them (see _mass_matrix, whose CRBA this
+        # repeats in line: a call less on the 1 kHz path).
+        mass = pin.crba(model, data, q, _CRBA_WORLD)
+        if self._mirror_mass:
+            self._mirror(mass)
         placement = pin.updateFramePlacement(model, data, frame)
         jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
-        # Fresh arrays, like crba's (see _mass_matrix).
         gravity = pin.computeGeneralizedGravity(model, data, q)
         inverse = pin.computeMinverse(model, data, q)
-        # computeMinverse fills the upper triangle only.
-        flat = inverse.reshape(-1)
-        flat[self._flat_lower] = flat[self._flat_upper]
-        twist = jacobian @ dq
+        if self._mirror_inverse:
+            self._mirror(inverse)
+        twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
+        # Positional: a NamedTuple's keyword construction costs twice as much.
         return RobotKinematics(
-            position=placement.translation.copy(),
-            rotation=placement.rotation.copy(),
-            jacobian=jacobian,
-            twist=twist,
-            linear_velocity=twist[:3],
-            angular_velocity=twist[3:],
-            mass_matrix=mass,
-            mass_matrix_inverse=inverse,
-            gravity_torque=gravity,
+            placement.translation.copy(),
+            placement.rotation.copy(),
+            jacobian,
+            twist,
+            twist[:3],
+            twist[3:],
+            mass,
+            inverse,
+            gravity,
         )
 
     def kinetic_energy(self, q: FloatArray, dq: FloatArray) -> float:
