@@ -400,7 +400,7 @@ def _gains(args: argparse.Namespace) -> int:
 _BENCHMARKS = {
     # kind: (module, runner, help, what --seconds means)
     "tick": (
-        "pds.server.runtime.bench",
+        "pds.clients.bench.tick",
         "run_tick_benchmark",
         "controller and lockstep tick timing",
         "length of the RSS run [s]",

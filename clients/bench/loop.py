@@ -632,7 +632,7 @@ def _verdicts(report: dict[str, Any]) -> dict[str, bool]:
 def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     """Run the scenarios (`seconds` of controller time each for idle and loaded), append a
     section to `record` (markdown) and return the figures."""
-    from pds.server.runtime.bench import _machine
+    from pds.clients.bench.tick import _machine
 
     env = dict(os.environ)
     env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)

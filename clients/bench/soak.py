@@ -225,7 +225,7 @@ def run_soak(
     progress: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Soak the deployment for `minutes`; the report (appended to `record` as markdown)."""
-    from pds.server.runtime.bench import _machine
+    from pds.clients.bench.tick import _machine
 
     env = dict(os.environ)
     token = env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)

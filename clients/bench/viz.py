@@ -145,7 +145,7 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     """Run the scenarios, append a section to `record` (markdown), return the figures."""
     if seconds < MIN_SECONDS:
         raise RuntimeError(f"pds bench viz: --seconds must be at least {MIN_SECONDS:g}")
-    from pds.server.runtime.bench import _machine
+    from pds.clients.bench.tick import _machine
 
     env = dict(os.environ)
     env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)

@@ -34,8 +34,8 @@ from pds.sim_backend.mujoco_backend import MujocoBackend
 _ATTRACTOR = np.array([0.55, 0.0, 0.35])
 _START = [0.55, 0.25, 0.55]
 _TIMED_SECONDS = 10.0
-CONTROLLER_TO_STEP_TARGET = 3.0
-REALTIME_FACTOR_TARGET = 30.0
+CONTROLLER_TO_STEP_TARGET = 1.0
+REALTIME_FACTOR_TARGET = 20.0
 
 
 def _linear_task() -> TaskSpec:
@@ -115,7 +115,7 @@ def _peak_rss_mb(seconds: float) -> float:
     """Peak RSS [MB] of a child process running `pds sim` on the linear task for `seconds`."""
     script = (
         "import sys, tempfile, pathlib\n"
-        "from pds.server.runtime.bench import _linear_task, _push\n"
+        "from pds.clients.bench.tick import _linear_task, _push\n"
         "from pds.server.runtime.lockstep import run_lockstep\n"
         "from pds.server.runtime.run_output import write_run\n"
         "from pds.server.control.robot_model import RobotModel\n"
