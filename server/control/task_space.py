@@ -24,6 +24,7 @@ import math
 import struct
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -242,6 +243,17 @@ def _torque_bounds(limits: LimitsSpec, robot_limits: FloatArray) -> FloatArray:
     return bounds
 
 
+@dataclass(slots=True)
+class EnergyTotals:
+    """The running totals of a run's energy ledger [J], and how often the rate bound yielded.
+    One object for the whole run: a switch hands it to the new controller."""
+
+    dissipated_J: float = 0.0
+    generated_J: float = 0.0
+    deficit_J: float = 0.0
+    rate_limit_yields: int = 0
+
+
 class TaskSpaceController(ABC):
     """Base of the end-effector controllers: subclasses give the DS law, this does the rest.
 
@@ -332,8 +344,6 @@ class TaskSpaceController(ABC):
         self._previous_q: FloatArray | None = None
         self._previous_torque: FloatArray | None = None
         self.last_saturation_scale = 1.0
-        self.rate_limit_yields = 0
-        """Ticks on which the torque-rate bound yielded to passivity (see `compute`)."""
         self._settled_s: float | None = None
         # A switch is paid at the first settle after it, from the previous controller's tank
         # level and potential, kept here meanwhile: the new potential is then the one after this
@@ -345,9 +355,7 @@ class TaskSpaceController(ABC):
             0.0,
         )
         self._potential_no_gravity_J = 0.0
-        self._dissipated_J = 0.0
-        self._generated_J = 0.0
-        self._deficit_J = 0.0
+        self._totals = EnergyTotals()
 
     # -- what subclasses provide ------------------------------------------------------------
 
@@ -393,6 +401,12 @@ class TaskSpaceController(ABC):
         return None if self._tank_params is None else self._tank_params.capacity_J
 
     @property
+    def rate_limit_yields(self) -> int:
+        """Ticks on which the torque-rate bound yielded to passivity (see `compute`), over the
+        run (the count is handed over on a switch)."""
+        return self._totals.rate_limit_yields
+
+    @property
     def torque_bound(self) -> FloatArray:
         """The per-joint bound on |τ| [N·m] this controller keeps its torque within: the
         robot's, or the task's own where it is tighter."""
@@ -408,9 +422,9 @@ class TaskSpaceController(ABC):
         return EnergyState(
             potential_J=self._potential_no_gravity_J,
             tank_J=self._tank_level,
-            dissipated_J=self._dissipated_J,
-            generated_J=self._generated_J,
-            tank_deficit_J=self._deficit_J,
+            dissipated_J=self._totals.dissipated_J,
+            generated_J=self._totals.generated_J,
+            tank_deficit_J=self._totals.deficit_J,
         )
 
     def settle(
@@ -558,7 +572,7 @@ class TaskSpaceController(ABC):
                 relaxed = saturation_scale(command, gravity, self._torque_bound, previous, math.inf)
                 if relaxed is not None and (scale is None or relaxed > scale):
                     scale, limited = relaxed, None
-                    self.rate_limit_yields += 1
+                    self._totals.rate_limit_yields += 1
         self.last_saturation_scale = 1.0 if scale is None else scale
         if scale is not None and scale < 1.0:
             # Every role scaled alike keeps the sign of its power: damping still dissipates,
@@ -661,11 +675,10 @@ class TaskSpaceController(ABC):
         self._defer_payment(previous._tank_level, paid_J)
 
     def _carry_totals(self, previous: TaskSpaceController) -> None:
+        # The running totals are handed over, not copied: one object books the whole run,
+        # whichever controller holds it.
+        self._totals = previous._totals
         self._previous_torque = previous._previous_torque
-        self.rate_limit_yields = previous.rate_limit_yields
-        self._dissipated_J = previous._dissipated_J
-        self._generated_J = previous._generated_J
-        self._deficit_J = previous._deficit_J
 
     def continue_motion_of(self, previous: TaskSpaceController) -> None:
         """For a change that keeps the DS and the orientation (a gain change, a resume): keep
@@ -691,8 +704,8 @@ class TaskSpaceController(ABC):
     def _pay(self, level_J: float, cost_J: float) -> None:
         """Take over a tank at `level_J` less `cost_J` [J] (negative: a refund)."""
         if self._tank_params is None:
-            self._dissipated_J += max(level_J - max(cost_J, 0.0), 0.0)
-            self._generated_J += max(cost_J - level_J, 0.0)
+            self._totals.dissipated_J += max(level_J - max(cost_J, 0.0), 0.0)
+            self._totals.generated_J += max(cost_J - level_J, 0.0)
             self._tank_level = 0.0
             return
         capacity, band = self._tank_params.capacity_J, self._tank_params.band_J
@@ -701,13 +714,13 @@ class TaskSpaceController(ABC):
             # A refund stops at s̄ − δ (or where the tank already was, if above).
             ceiling = max(min(level_J, capacity), capacity - band)
             kept = min(level, ceiling)
-            self._dissipated_J += level - kept
+            self._totals.dissipated_J += level - kept
             level = kept
         if level < 0.0:
-            self._deficit_J += -level
+            self._totals.deficit_J += -level
             level = 0.0
         if level > capacity:
-            self._dissipated_J += level - capacity
+            self._totals.dissipated_J += level - capacity
             level = capacity
         self._tank_level = level
 
@@ -757,13 +770,13 @@ class TaskSpaceController(ABC):
         energy: PeriodEnergy = settle_period(
             self._held, q - self._previous_q, potential_after_J, self._tank_params is not None
         )
-        self._dissipated_J += energy.dissipated_J
-        self._generated_J += energy.generated_J
+        self._totals.dissipated_J += energy.dissipated_J
+        self._totals.generated_J += energy.generated_J
         if self._tank_params is not None:
             step = update_level(self._tank_level, energy.tank_change_J, self._tank_params)
             self._tank_level = step.level_J
-            self._dissipated_J += step.overflow_J
-            self._deficit_J += step.deficit_J
+            self._totals.dissipated_J += step.overflow_J
+            self._totals.deficit_J += step.deficit_J
 
     def _posture_gates(
         self, power_W: float, band_W: float, params: TankParameters

@@ -119,3 +119,17 @@ def test_a_switch_into_a_schedule_pays_its_first_step() -> None:
     assert summary["passive"], summary["verdict_reasons"]
     assert summary["max_tank_difference_J"] < 1e-9
     assert summary["max_closure_gap_J"] < 1e-9
+
+
+def test_a_switch_hands_the_energy_totals_over_rather_than_copying_them() -> None:
+    """One totals object books the whole run: the new controller takes the old one's."""
+    from pds.server.control.factory import build_controller
+
+    robot = RobotModel()
+    first = build_controller(TaskSpec.model_validate(FIRST), robot.joint_limits, 1e-3)
+    second = build_controller(TaskSpec.model_validate(OTHER), robot.joint_limits, 1e-3)
+    totals = first._totals
+    totals.dissipated_J = 1.25
+    second.take_over_from(first, 0.0)
+    assert second._totals is totals
+    assert second.energy_state().dissipated_J == 1.25
