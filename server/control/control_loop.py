@@ -118,6 +118,7 @@ class TickRecord(NamedTuple):
         sample: The audit's sample of the tick.
         attempt: What trying the given change came to, or None when none was given.
         fault: The reason, on the tick the loop entered a fault; else None.
+        ds_velocity: The active task DS's f(x) at the end effector [m/s].
     """
 
     time_s: float
@@ -136,6 +137,7 @@ class TickRecord(NamedTuple):
     sample: AuditSample
     attempt: SwitchAttempt | None
     fault: str | None
+    ds_velocity: FloatArray
 
 
 def headroom_scale(torque: FloatArray, added: FloatArray, bound: FloatArray) -> float:
@@ -282,6 +284,7 @@ class ControlLoop:
             sample=sample,
             attempt=attempt,
             fault=fault_now,
+            ds_velocity=self.controller.ds_velocity(kin, time_s),
         )
 
     def _virtual(

@@ -196,6 +196,12 @@ class PassiveDSController(TaskSpaceController):
         self._damping.set_lambdas(lowered)
         return self.potential_at(kin, q, time_s)
 
+    def ds_velocity(self, kin: RobotKinematics, time_s: float) -> FloatArray:
+        # The tick's own evaluation when the tick was settled (not in a hold): no second one.
+        if self._value is not None and self._settled_s == time_s:
+            return self._value.f
+        return self.ds.velocity(kin.position)
+
     def _prepare(self, kin: RobotKinematics, time_s: float) -> float:
         self._value = self._ds.evaluate(kin.position)
         return self._lambda_1 * self._value.potential

@@ -400,6 +400,10 @@ class TaskSpaceController(ABC):
         """s̄ [J], None without a tank."""
         return None if self._tank_params is None else self._tank_params.capacity_J
 
+    def ds_velocity(self, kin: RobotKinematics, time_s: float) -> FloatArray:
+        """The task DS's velocity f(x) at the end effector at `time_s` [m/s]."""
+        return self.ds.velocity(kin.position)
+
     @property
     def rate_limit_yields(self) -> int:
         """Ticks on which the torque-rate bound yielded to passivity (see `compute`), over the

@@ -220,6 +220,7 @@ _TICK_COLUMNS = (
     "dissipative_torque",
     "posture_routed_torque",
     "posture_share",
+    "ds_velocity",
 )
 _GATE_COLUMNS = ("alpha", "beta_s", "beta_r", "z", "lambda_1", "damping_force")
 
@@ -407,6 +408,7 @@ def run_lockstep(
                 no_torque if dissipative is None else dissipative,
                 routed[0],
                 (routed[1],),
+                record.ds_velocity,
             ),
             out=tick_rows[k],
         )
@@ -446,14 +448,9 @@ def run_lockstep(
     wall_time = time.perf_counter() - wall_start
     columns["ee_quaternion_wxyz"][:] = quaternions_wxyz(rotations)
 
-    # The DS velocity column and the nominal curve are filled outside the loop: they are for
-    # the log and the figure only.
+    # The nominal curve is made outside the loop: it is for the figure only.
     controller, audit = loop.controller, loop.audit
     ds = controller.ds
-    for segment, end in zip(segments, [s.start for s in segments[1:]] + [ticks], strict=True):
-        segment_ds = build_task_ds(segment.task)
-        positions = columns["ee_position"][segment.start : end]
-        columns["ds_velocity"][segment.start : end] = [segment_ds.velocity(x) for x in positions]
     x0 = columns["ee_position"][0]
     nominal = integrate_curve(build_task_ds(task), x0, seconds, dt=0.01)
     final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))

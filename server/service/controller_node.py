@@ -345,7 +345,7 @@ class ControllerNode:
                 quaternion_wxyz(kin.rotation),
                 kin.twist,
                 _NO_WRENCH if wrench is None else wrench,
-                controller.ds.velocity(kin.position),
+                record.ds_velocity,
                 attractor,
                 (float(np.linalg.norm(kin.position - attractor)),),
                 (
