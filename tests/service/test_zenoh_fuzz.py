@@ -236,7 +236,9 @@ class _Watch:
         ticks = after.sequence - before.sequence
         assert ticks >= 500 * elapsed, f"{ticks} ticks in {elapsed:.1f} s"
         frames = len(self.peer.frames) - self.frames_before
-        assert frames >= 25 * elapsed, f"{frames} frames of the 50 Hz stream in {elapsed:.1f} s"
+        # Less one frame: a window shorter than the stream's 20 ms period may hold none (a
+        # status is answered from the snapshot, without waiting for a tick).
+        assert frames >= 25 * elapsed - 1, f"{frames} frames of the 50 Hz stream in {elapsed:.3f} s"
         moved = np.linalg.norm(self.peer.frames[-1].ee_position - self.position)
         assert moved < 1e-3, f"the arm moved {moved * 1e3:.2f} mm"
         assert max(f.energy["residual"] - f.energy["tolerance"] for f in self.peer.frames) <= 0.0
