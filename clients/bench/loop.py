@@ -632,7 +632,7 @@ def _verdicts(report: dict[str, Any]) -> dict[str, bool]:
 def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     """Run the scenarios (`seconds` of controller time each for idle and loaded), append a
     section to `record` (markdown) and return the figures."""
-    from pds.clients.bench.tick import _machine
+    from pds.clients.bench.tick import describe_machine
 
     env = dict(os.environ)
     env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)
@@ -658,7 +658,7 @@ def run_loop_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     floor_p99 = report["floor"]["lateness_p99_us"]
     report["idle_to_floor_p99_lateness_ratio"] = round(idle_p99 / max(floor_p99, 1e-9), 2)
     report["targets_met"] = _verdicts(report)
-    report["machine"] = _machine()
+    report["machine"] = describe_machine()
     if record is not None:
         _append_record(record, report)
     return report

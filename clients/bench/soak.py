@@ -225,7 +225,7 @@ def run_soak(
     progress: Callable[[str], None] = print,
 ) -> dict[str, Any]:
     """Soak the deployment for `minutes`; the report (appended to `record` as markdown)."""
-    from pds.clients.bench.tick import _machine
+    from pds.clients.bench.tick import describe_machine
 
     env = dict(os.environ)
     token = env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)
@@ -264,7 +264,7 @@ def run_soak(
                     thread.join(timeout=20)
                 watch.close()
     report = _report(minutes, warm_up_s, samples, errors, load.requests, watch)
-    report["machine"] = _machine()
+    report["machine"] = describe_machine()
     if record is not None:
         _append_record(record, report)
     return report

@@ -92,7 +92,7 @@ def _percentiles_us(samples_ns: np.ndarray) -> tuple[float, float]:
     return round(float(p50), 2), round(float(p99), 2)
 
 
-def _machine() -> dict[str, Any]:
+def describe_machine() -> dict[str, Any]:
     cpu = platform.processor() or "unknown"
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
@@ -158,7 +158,7 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
     report["realtime_factor"] = report["realtime_factor_linear"]
     report["peak_rss_mb"] = _peak_rss_mb(seconds)
     report["peak_rss_run_s"] = seconds
-    report["machine"] = _machine()
+    report["machine"] = describe_machine()
     if record is not None:
         _append_record(record, report)
     return report

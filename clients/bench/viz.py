@@ -145,7 +145,7 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     """Run the scenarios, append a section to `record` (markdown), return the figures."""
     if seconds < MIN_SECONDS:
         raise RuntimeError(f"pds bench viz: --seconds must be at least {MIN_SECONDS:g}")
-    from pds.clients.bench.tick import _machine
+    from pds.clients.bench.tick import describe_machine
 
     env = dict(os.environ)
     env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)
@@ -170,7 +170,7 @@ def run_viz_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
         if report[name] is None:
             continue
         report[f"{name}_to_alone_p99_ratio"] = round(report[name]["lateness_p99_us"] / alone_p99, 2)
-    report["machine"] = _machine()
+    report["machine"] = describe_machine()
     if record is not None:
         _append_record(record, report)
     return report
