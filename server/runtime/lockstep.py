@@ -318,7 +318,8 @@ def run_lockstep(
     queue: ChangeQueue[TaskChange] = ChangeQueue(SWITCH_WAIT_S)
     for asked_change in sorted(changes, key=lambda c: c.time_s):
         queue.submit(asked_change, asked_change.time_s)
-    built: dict[int, Change] = {}
+    # The pending change, built once: it may wait several ticks for the tank.
+    trying: tuple[TaskChange, Change] | None = None
     change_outcomes: list[dict[str, Any]] = []
     no_torque = np.zeros(robot.dof)
     no_wrench = np.zeros(6)
@@ -340,28 +341,23 @@ def run_lockstep(
         time_s = k * period
         state = backend.read_state()
         asked = queue.due(time_s)
-        change: Change | None = None
-        if asked is not None:
-            change = built.get(id(asked))
-            if change is None:
-                change = Change(
-                    "task",
-                    asked.task,
-                    build_controller(asked.task, robot.joint_limits, period),
-                    carries_motion(loop.task, asked.task),
-                )
-                built[id(asked)] = change
+        if asked is not None and (trying is None or trying[0] is not asked):
+            built = build_controller(asked.task, robot.joint_limits, period)
+            trying = (
+                asked,
+                Change("task", asked.task, built, carries_motion(loop.task, asked.task)),
+            )
+        change = trying[1] if asked is not None and trying is not None else None
         previous = loop.controller
         record = loop.step(state, time_s, change)
         t_controller = clock()
-        if asked is not None and record.attempt is not None:
+        if asked is not None and change is not None and record.attempt is not None:
             if record.attempt.made:
                 queue.made()
                 previous_lambda_1 = (
                     previous.lambda_1 if isinstance(previous, PassiveDSController) else math.nan
                 )
-                carried = change is not None and change.carries_motion
-                segments.append(Segment(k, asked.task, carried, previous_lambda_1))
+                segments.append(Segment(k, asked.task, change.carries_motion, previous_lambda_1))
                 change_outcomes.append(
                     {"asked_s": asked.time_s, "made_s": time_s, "cost_J": record.attempt.cost_J}
                 )

@@ -356,7 +356,7 @@ class ControllerNode:
                     sample.supplied_J,
                     sample.dissipated_J,
                     sample.residual_J,
-                    self.loop.audit.tolerance_J,
+                    audit.tolerance_J,
                     sample.drawup_J,
                 ),
             ),

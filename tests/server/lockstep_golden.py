@@ -10,14 +10,12 @@ from __future__ import annotations
 
 import hashlib
 import json
-import platform
 import sys
-from importlib import metadata
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from pds.clients.bench.tick import describe_machine
 from pds.protocol.perturbation import load_perturbation_file
 from pds.protocol.task import TaskSpec, load_task
 from pds.server.control.robot_model import RobotModel
@@ -81,16 +79,8 @@ def samples(result: RunResult) -> dict[str, Any]:
 
 def machine() -> dict[str, str]:
     """What the bits depend on besides the code: the CPU and the numerical libraries."""
-    cpu = platform.processor()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    versions = {name: metadata.version(name) for name in ("numpy", "mujoco", "pin")}
-    return {"cpu": cpu, "python": platform.python_version(), **versions}
+    described = describe_machine()
+    return {key: described[key] for key in ("cpu", "python", "numpy", "mujoco", "pin")}
 
 
 def record() -> None:
