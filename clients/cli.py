@@ -288,17 +288,24 @@ def _perturb(args: argparse.Namespace) -> int:
     from pds.clients.robot_link import ControllerRefusedError, LinkError, RobotLink
     from pds.protocol.commands import SessionLimits
     from pds.protocol.errors import SpecError
-    from pds.protocol.force_profile import ForceProfile
+    from pds.protocol.force_profile import ForceProfile, TwoPortSpring
     from pds.protocol.perturbation import load_perturbation_file
     from pds.protocol.transport import CredentialsError
 
     try:
         profile = ForceProfile(load_perturbation_file(args.profile))
+        passivity = args.passivity
+        if passivity == "auto":
+            kinds = [p.type for p in profile.spec.profiles]
+            passivity = "enforce" if kinds == ["hand_spring"] else "off"
         limits = SessionLimits(
             max_force_N=args.max_force,
             max_torque_Nm=args.max_torque,
             energy_budget_J=args.budget,
+            passivity=passivity,
         )
+        if passivity != "off":
+            TwoPortSpring(profile)  # a force source cannot be a two-port: say so now
         credentials = _zenoh_credentials(args)
     except (SpecError, CredentialsError, ValueError) as err:
         return _fail(str(err))
@@ -416,6 +423,12 @@ _BENCHMARKS = {
         "run_viz_benchmark",
         "paced loop alone, with viz and API, and with a browser on the dashboard",
         "controller time per scenario [s]",
+    ),
+    "port": (
+        "pds.clients.bench.port",
+        "run_port_benchmark",
+        "a remote K_h = 1000 N/m spring over a delayed network, with and without passivity",
+        "simulated time per run [s]",
     ),
 }
 
@@ -666,6 +679,15 @@ def build_parser() -> argparse.ArgumentParser:
     perturb.add_argument("--max-force", type=float, default=30.0, help="session limit [N]")
     perturb.add_argument("--max-torque", type=float, default=5.0, help="session torque limit [N m]")
     perturb.add_argument("--budget", type=float, default=20.0, help="session energy budget [J]")
+    perturb.add_argument(
+        "--passivity",
+        choices=("auto", "off", "observe", "enforce"),
+        default="auto",
+        help="a hand-spring file is a two-port reporting its hand's energy: 'enforce' (the "
+        "default for one hand spring, 'auto') lets the session deliver no more than that "
+        "whatever the network's delay; 'observe' only watches, and the audit flags energy "
+        "the network made; 'off' (the default for force sources) relies on the budget alone",
+    )
     perturb.set_defaults(handler=_perturb)
 
     up = verbs.add_parser(

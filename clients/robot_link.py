@@ -100,10 +100,14 @@ class PerturbationSession:
     def limits(self) -> SessionLimits:
         return self.grant.limits
 
-    def send(self, wrench: tuple[float, ...]) -> None:
-        """Apply (fx, fy, fz [N], mx, my, mz [N m]), world axes, until the next send."""
+    def send(self, wrench: tuple[float, ...], energy_in_J: float | None = None) -> None:
+        """Apply (fx, fy, fz [N], mx, my, mz [N m]), world axes, until the next send. A two-port
+        client (a session opened with passivity "observe" or "enforce") reports the energy its
+        side has put in so far [J], never decreasing."""
         self._sequence += 1
-        self._publisher.put(encode_wrench(self._sequence, time.time(), wrench, self._signer))
+        self._publisher.put(
+            encode_wrench(self._sequence, time.time(), wrench, self._signer, energy_in_J)
+        )
 
     def status(self) -> SessionStatus:
         """This session as the controller sees it (work done, budget left, state)."""

@@ -81,6 +81,16 @@ class SessionLimits(_Message):
     ttl_s: Annotated[float, Field(strict=True, gt=0.0, le=86400.0, allow_inf_nan=False)] = Field(
         600.0, description="The session closes itself this long after opening [s]"
     )
+    passivity: Literal["off", "observe", "enforce"] = Field(
+        "off",
+        description="For a client that is a two-port (a virtual spring from a hand, a "
+        "teleoperation master), whose wrench messages report the energy its side has put in: "
+        "'enforce' lets the session deliver no more energy to the robot than that (a "
+        "time-domain passivity observer and controller on the port, which delay and loss only "
+        "make more cautious); 'observe' only watches, and the audit fails if the session "
+        "delivers more; 'off' (a force source, e.g. a push) is bounded by energy_budget_J "
+        "alone. The energy budget holds in every mode",
+    )
 
 
 class OpenSession(_Message):
@@ -159,6 +169,22 @@ class SessionStatus(_Message):
     torque_Nm: list[float] = Field(description="Torque currently applied, world axes [N m]")
     state: Literal["active", "silent", "exhausted"]
     expires_in_s: float
+    energy_in_J: float = Field(
+        0.0, description="The energy the client reports its side has put in (two-port) [J]"
+    )
+    delivered_J: float = Field(
+        0.0,
+        description="Net work the session's wrench has done on the robot (what it absorbed "
+        "counted negative) [J]",
+    )
+    passivity_margin_J: float = Field(
+        0.0,
+        description="energy_in_J − delivered_J: what the session may still deliver (two-port); "
+        "below zero, the network made energy",
+    )
+    passivity_interventions: int = Field(
+        0, description="Ticks in which the passivity controller reduced the session's wrench"
+    )
 
 
 class SessionGrant(_Message):
@@ -235,7 +261,8 @@ class ControllerStatus(_Message):
         description="Rejected inputs by reason: oversized, too_deep, not_json, non_finite, "
         "invalid, refused (not now: holding, fault, another change pending), inbox_full, "
         "session_cap, bad_key, unknown_session, malformed, malformed_key, bad_tag, "
-        "stale_sequence, over_limit, budget_spent, internal_error",
+        "stale_sequence, over_limit, budget_spent, energy_missing, energy_decreased, "
+        "internal_error",
     )
     deadline_misses: int
     sessions: list[SessionStatus]

@@ -38,7 +38,7 @@ from pds.protocol.perturbation import (
     load_perturbation_file,
 )
 
-__all__ = ["RANDOM_COMPONENTS", "ForceProfile", "random_components"]
+__all__ = ["RANDOM_COMPONENTS", "ForceProfile", "TwoPortSpring", "random_components"]
 
 FloatArray = NDArray[np.float64]
 
@@ -365,3 +365,78 @@ class ForceProfile:
                     fz += az
             fx, fy, fz = _clip3(fx, fy, fz, self.max_force_n)
         return np.array((fx, fy, fz, 0.0, 0.0, 0.0))
+
+
+class TwoPortSpring:
+    """A hand-spring profile played by a remote client as a two-port: the wrench it sends, and
+    the energy its side has put in so far, E_in, which it reports with each wrench message
+    (a session opened with `passivity: enforce` delivers no more than E_in to the robot).
+
+    The spring joins two ports: the hand, which moves it, and the end effector, which it pulls.
+    With the force F held over each send period, the hand's work over the period is
+    F · Δp_hand; only the positive part is counted (what the hand gives back is not paid back
+    to the robot side), so E_in never decreases and a late or lost report is a smaller one:
+
+        E_in(t_k) = S(e₀) + Σ_{j ≤ k} max(0, F_{j−1} · (p_hand(t_j) − p_hand(t_{j−1})))
+
+    S(e₀) is what the spring holds when the hand takes hold at distance e₀ from the end effector
+    (½ K e₀², linear beyond the force clip). Undelayed, the work the spring does on the robot,
+    Σ F · Δx, is at most E_in (the spring's storage and its damping take the rest); a delay
+    breaks that, and the controller's passivity observer catches it.
+
+    Args:
+        profile: A profile of exactly one `hand_spring` (ValueError otherwise: a force source
+            has no input energy to report).
+    """
+
+    def __init__(self, profile: ForceProfile) -> None:
+        parts = profile._parts
+        if len(parts) != 1 or not isinstance(parts[0], _HandSpring):
+            kinds = [p.type for p in profile.spec.profiles]
+            raise ValueError(
+                f"a two-port needs exactly one hand_spring profile, got {kinds or 'none'}: a "
+                "force source has no input energy to report (open its session with passivity "
+                "'off')"
+            )
+        self._profile = profile
+        self._spring = parts[0]
+        self._force: Vec3 = (0.0, 0.0, 0.0)
+        self._hand: Vec3 | None = None
+        self.energy_in_J = 0.0
+        """E_in so far [J]."""
+
+    def hand(self, t: float) -> Vec3:
+        """Where the hand is at t [s] [m]."""
+        return self._spring.hand(t)
+
+    def update(self, t: float, position: FloatArray, velocity: FloatArray) -> FloatArray:
+        """The wrench to send at t [s] for the end effector at `position` [m] moving at
+        `velocity` [m/s] (as last seen); books the hand's work since the previous call."""
+        spring = self._spring
+        wrench = self._profile.wrench(t, position, velocity)
+        if not spring.t0 <= t < spring.t1:
+            self._force = (0.0, 0.0, 0.0)
+            return wrench
+        hand = spring.hand(t)
+        if self._hand is None:
+            gap = math.dist(hand, _xyz(position, "position"))
+            self.energy_in_J += _clipped_spring_storage(spring.stiffness, spring.limit, gap)
+        else:
+            (fx, fy, fz), (ax, ay, az) = self._force, self._hand
+            work = fx * (hand[0] - ax) + fy * (hand[1] - ay) + fz * (hand[2] - az)
+            if work > 0.0:
+                self.energy_in_J += work
+        self._hand = hand
+        self._force = (float(wrench[0]), float(wrench[1]), float(wrench[2]))
+        return wrench
+
+
+def _clipped_spring_storage(stiffness: float, limit: float, gap: float) -> float:
+    """Energy in a spring of stiffness K [N/m] whose force is clipped at `limit` [N], stretched
+    by `gap` [m]: ½ K e² up to the clip, linear beyond [J]."""
+    if stiffness <= 0.0:
+        return 0.0
+    knee = limit / stiffness
+    if gap <= knee:
+        return 0.5 * stiffness * gap * gap
+    return 0.5 * limit * knee + limit * (gap - knee)

@@ -2,11 +2,12 @@
 
 All little-endian. A frame is a fixed header followed by float64 values.
 
-State frame, wire version 3 (`pds/<robot>/state`, every tick), n = number of joints. Issue 11
-calls it "state frame v2": the second layout of the frame, the third wire version. Besides the
-robot's state and the energy audit, it carries what a reader needs to plot the tracking and to
-judge the run without rebuilding the task's DS: f(x), the attractor, the distance to it, the
-audit's per-interval verdict, and a task revision that says when to re-fetch the active task.
+State frame, wire version 4 (`pds/<robot>/state`, every tick), n = number of joints. Besides
+the robot's state and the energy audit, it carries what a reader needs to plot the tracking and
+to judge the run without rebuilding the task's DS: f(x), the attractor, the distance to it, the
+audit's per-interval verdict, a task revision that says when to re-fetch the active task, and
+the passivity observer of the remote two-port ports (perturbation sessions whose clients report
+their input energy).
 
     offset  type        field
     0       4 bytes     magic b"PDSS"
@@ -16,14 +17,16 @@ audit's per-interval verdict, and a task revision that says when to re-fetch the
     9       uint8       audit failures so far, a bit field (0: passive so far):
                         bit 0 the residual rose more than the tolerance over some interval
                         (drawup > tolerance), bit 1 the tank owed energy it could not pay,
-                        bit 2 the tank went below empty (`AUDIT_CHECKS`)
+                        bit 2 the tank went below empty, bit 3 a remote two-port port
+                        delivered more than its client put in (`AUDIT_CHECKS`)
     10      2 bytes     reserved (0)
     12      uint32      rejected wrench messages so far
     16      uint64      sequence (tick index)
     24      float64     time [s] since the controller started
     32      uint32      task revision: changes on every task switch, gain change and resume
                         (re-fetch the active task when it differs from the one you fetched at)
-    36      4 bytes     reserved (0)
+    36      uint32      ticks in which the passivity controller of a remote port reduced
+                        a wrench, so far (all sessions)
     40      float64[n]  q [rad]
             float64[n]  dq [rad/s]
             float64[n]  tau, applied joint torque [N m]
@@ -36,29 +39,39 @@ audit's per-interval verdict, and a task revision that says when to re-fetch the
                         (what the task asks; also while holding)
             float64[3]  the task DS's attractor x*, world [m]
             float64     ‖x − x*‖, the distance to the attractor [m]
-            float64[9]  energy [J]: tank, kinetic, potential, storage, supplied, dissipated,
+            float64[11] energy [J]: tank, kinetic, potential, storage, supplied, dissipated,
                         residual, tolerance, drawup (the largest rise of the residual over any
-                        interval so far: the passivity verdict compares it with the tolerance)
+                        interval so far: the passivity verdict compares it with the tolerance),
+                        port_in (the energy the two-port sessions' clients report they put in,
+                        summed, closed sessions included), port_out (the net work those
+                        sessions' wrenches did on the robot)
 
-Size: 40 + 8·(3n + 35) bytes (488 bytes for n = 7). Wire version 2 (424 bytes for n = 7) had a
-32-byte header (no audit failures, no task revision) and no f(x), attractor or distance;
-version 1 also had no drawup. A reader refuses every version but its own, naming both.
+Size: 40 + 8·(3n + 37) bytes (504 bytes for n = 7). Wire version 3 (488 bytes) had no port
+energies and no interventions; version 2 (424 bytes) had a 32-byte header (no audit failures, no
+task revision) and no f(x), attractor or distance; version 1 also had no drawup. A reader
+refuses every version but its own, naming both.
 With numpy:
 
     header = np.frombuffer(buf, dtype=STATE_HEADER, count=1)[0]
     values = np.frombuffer(buf, dtype="<f8", offset=STATE_HEADER.itemsize)
 
-Wrench message, version 2 (`pds/<robot>/wrench/<session>`), 88 bytes:
+Wrench message, version 3 (`pds/<robot>/wrench/<session>`), 96 bytes:
 
     0   4 bytes     magic b"PDSW"
-    4   uint16      version (2)
-    6   2 bytes     reserved (0)
+    4   uint16      version (3)
+    6   uint16      flags: bit 0 set when `energy in` is reported (the others 0)
     8   uint64      sequence (per session, increasing)
     16  float64     sender time [s] (any clock; informational)
     24  float64[6]  wrench at the end effector, world (fx, fy, fz [N], mx, my, mz [N m])
-    72  16 bytes    tag: the first 16 bytes of HMAC-SHA256(key, b"pds-wrench-v2" 0x00 robot
-                    0x00 session 0x00 bytes[0:72]), key = the session key's ASCII bytes
+    72  float64     energy in [J]: for a client that is a two-port (a virtual spring from a
+                    hand, a teleoperation master), the energy its own side has put in so far:
+                    finite, ≥ 0, never decreasing; 0 when bit 0 is clear. The controller lets
+                    the session deliver no more than this (docs/perturbations.md, "Passivity
+                    over a delayed network")
+    80  16 bytes    tag: the first 16 bytes of HMAC-SHA256(key, b"pds-wrench-v3" 0x00 robot
+                    0x00 session 0x00 bytes[0:80]), key = the session key's ASCII bytes
 
+Version 2 (88 bytes) had no flags and no energy.
 Only the holder of the session's key can make a valid tag, so nobody else can feed a session,
 nor lock it out with a large sequence number: a message whose tag does not match is rejected
 before its sequence is looked at. A replayed message is rejected by its sequence.
@@ -70,7 +83,7 @@ import hmac
 import math
 import struct
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -78,7 +91,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 STATE_MAGIC = b"PDSS"
-STATE_VERSION = 3
+STATE_VERSION = 4
 STATE_HEADER = np.dtype(
     [
         ("magic", "S4"),
@@ -91,7 +104,7 @@ STATE_HEADER = np.dtype(
         ("sequence", "<u8"),
         ("time", "<f8"),
         ("task_revision", "<u4"),
-        ("reserved_2", "V4"),
+        ("port_interventions", "<u4"),
     ]
 )
 _PREAMBLE = struct.Struct("<4sH")
@@ -106,17 +119,21 @@ ENERGY_FIELDS = (
     "residual",
     "tolerance",
     "drawup",
+    "port_in",
+    "port_out",
 )
 MODES = ("running", "holding", "fault")
-AUDIT_CHECKS = ("drawup", "tank_deficit", "tank_below_empty")
+AUDIT_CHECKS = ("drawup", "tank_deficit", "tank_below_empty", "port_active")
 """The audit's checks, by bit of the header's audit failures (bit i set: check i failed)."""
 _FIXED_VALUES = 3 + 4 + 6 + 6 + 3 + 3 + 1
 """Float64 values after q, dq and tau, before the energy: position, quaternion, twist,
 wrench, f(x), attractor, distance."""
 
 WRENCH_MAGIC = b"PDSW"
-WRENCH_VERSION = 2
-_WRENCH_BODY = struct.Struct("<4sH2xQd6d")
+WRENCH_VERSION = 3
+_WRENCH_BODY = struct.Struct("<4sHHQd6dd")
+WRENCH_ENERGY_REPORTED = 1
+"""Flag bit: the message reports the client's input energy."""
 WRENCH_TAG_SIZE = 16
 WRENCH_SIZE = _WRENCH_BODY.size + WRENCH_TAG_SIZE
 
@@ -163,6 +180,8 @@ class StateFrame:
     task_revision: int
     audit_failures: int
     """Bit field of failed audit checks (`AUDIT_CHECKS`); 0 while the run is passive."""
+    port_interventions: int = 0
+    """Ticks in which a remote port's passivity controller reduced a wrench, so far."""
 
     @property
     def passive(self) -> bool:
@@ -193,6 +212,7 @@ class StateFrame:
             "mode": self.mode,
             "rejected_wrenches": self.rejected_wrenches,
             "task_revision": self.task_revision,
+            "port_interventions": self.port_interventions,
             "q": self.q.tolist(),
             "dq": self.dq.tolist(),
             "tau": self.tau.tolist(),
@@ -232,6 +252,7 @@ class StateEncoder:
         task_revision: int,
         audit_failures: int,
         values: tuple[FloatArray | tuple[float, ...], ...],
+        port_interventions: int = 0,
     ) -> bytes:
         """A frame; `values` are the float64 blocks in layout order (q, dq, tau, position,
         quaternion, twist, wrench, f(x), attractor, (distance,), energy)."""
@@ -242,6 +263,7 @@ class StateEncoder:
         header["sequence"] = sequence
         header["time"] = time_s
         header["task_revision"] = task_revision
+        header["port_interventions"] = port_interventions
         np.concatenate(values, out=self._values)
         return bytes(self._buffer)
 
@@ -288,6 +310,7 @@ def decode_state(buffer: bytes) -> StateFrame:
         energy=dict(zip(ENERGY_FIELDS, map(float, blocks[-1]), strict=True)),
         task_revision=int(header["task_revision"]),
         audit_failures=int(header["audit_failures"]),
+        port_interventions=int(header["port_interventions"]),
     )
 
 
@@ -302,7 +325,7 @@ class WrenchSigner:
 
     def __init__(self, key: str, robot: str, session: str) -> None:
         self._key = key.encode("ascii")
-        self._context = b"pds-wrench-v2\x00" + robot.encode() + b"\x00" + session.encode() + b"\x00"
+        self._context = b"pds-wrench-v3\x00" + robot.encode() + b"\x00" + session.encode() + b"\x00"
 
     def tag(self, body: bytes) -> bytes:
         return hmac.digest(self._key, self._context + body, "sha256")[:WRENCH_TAG_SIZE]
@@ -313,28 +336,64 @@ class WrenchSigner:
 
 
 def encode_wrench(
-    sequence: int, sender_time_s: float, wrench: tuple[float, ...], signer: WrenchSigner
+    sequence: int,
+    sender_time_s: float,
+    wrench: tuple[float, ...],
+    signer: WrenchSigner,
+    energy_in_J: float | None = None,
 ) -> bytes:
-    """A signed wrench message: (fx, fy, fz [N], mx, my, mz [N m]) in world axes."""
+    """A signed wrench message: (fx, fy, fz [N], mx, my, mz [N m]) in world axes, and, for a
+    two-port client, the energy its side has put in so far [J] (None: not reported)."""
     if len(wrench) != 6:
         raise WireError(f"wrench: expected 6 values (fx, fy, fz, mx, my, mz), got {len(wrench)}")
-    body = _WRENCH_BODY.pack(WRENCH_MAGIC, WRENCH_VERSION, sequence, sender_time_s, *wrench)
+    flags = 0 if energy_in_J is None else WRENCH_ENERGY_REPORTED
+    body = _WRENCH_BODY.pack(
+        WRENCH_MAGIC,
+        WRENCH_VERSION,
+        flags,
+        sequence,
+        sender_time_s,
+        *wrench,
+        0.0 if energy_in_J is None else energy_in_J,
+    )
     return body + signer.tag(body)
 
 
-def decode_wrench(buffer: bytes, signer: WrenchSigner) -> tuple[int, tuple[float, ...]]:
-    """(sequence, wrench) of a wrench message; WireError if malformed, badly signed or not
-    finite. The tag is checked before anything in the message is believed."""
+class WrenchMessage(NamedTuple):
+    """A decoded wrench message.
+
+    Attributes:
+        sequence: Per-session sequence number.
+        wrench: (fx, fy, fz [N], mx, my, mz [N m]), world axes.
+        energy_in_J: The client's reported input energy so far [J], None if not reported.
+    """
+
+    sequence: int
+    wrench: tuple[float, ...]
+    energy_in_J: float | None
+
+
+def decode_wrench(buffer: bytes, signer: WrenchSigner) -> WrenchMessage:
+    """A wrench message; WireError if malformed, badly signed or not finite. The tag is
+    checked before anything in the message is believed."""
     if len(buffer) != WRENCH_SIZE:
         raise WireError(f"wrench message: {len(buffer)} bytes, expected {WRENCH_SIZE}")
     body, tag = buffer[: _WRENCH_BODY.size], buffer[_WRENCH_BODY.size :]
     if not signer.matches(body, tag):
         raise WireError("wrench message: the tag does not match the session key", "bad_tag")
-    magic, version, sequence, _sent, *values = _WRENCH_BODY.unpack(body)
+    magic, version, flags, sequence, _sent, *values, energy = _WRENCH_BODY.unpack(body)
     if magic != WRENCH_MAGIC:
         raise WireError(f"wrench message: magic {magic!r}, expected {WRENCH_MAGIC!r}")
     if version != WRENCH_VERSION:
         raise WireError(f"wrench message: version {version}, expected {WRENCH_VERSION}")
-    if not all(math.isfinite(v) for v in values):
+    if flags & ~WRENCH_ENERGY_REPORTED:
+        raise WireError(f"wrench message: unknown flags {flags:#06x} (only bit 0 is defined)")
+    if not all(math.isfinite(v) for v in values) or not math.isfinite(energy):
         raise WireError("wrench message: non-finite value", "non_finite")
-    return sequence, tuple(values)
+    if flags & WRENCH_ENERGY_REPORTED:
+        if energy < 0.0:
+            raise WireError(f"wrench message: energy in {energy:g} J, expected ≥ 0")
+        return WrenchMessage(sequence, tuple(values), energy)
+    if energy != 0.0:
+        raise WireError("wrench message: an energy without the flag that reports it")
+    return WrenchMessage(sequence, tuple(values), None)

@@ -97,7 +97,7 @@ class PerturbationPublic(BaseModel):
     )
     label: str
     limits: SessionLimits
-    wrench_key: str = Field(description="Zenoh key to put 88-byte signed wrench messages on")
+    wrench_key: str = Field(description="Zenoh key to put 96-byte signed wrench messages on")
     expires_in_s: float = Field(description="The session closes itself after this long [s]")
 
 

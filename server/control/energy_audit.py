@@ -13,7 +13,10 @@ max(1e-2 J, 0.1 % of (W(0) + the energy that entered through the ports)):
 - the largest rise of the residual over any interval (its drawup, max over t₀ ≤ t₁ of
   r(t₁) − r(t₀), kept in O(1) per tick from the running minimum) within the tolerance;
 - no tank deficit: energy the tank owed and could not pay;
-- the tank within [0, s̄] on every tick.
+- the tank within [0, s̄] on every tick;
+- no remote two-port port (a perturbation session whose client reports the energy its side
+  put in) ever delivered more than that energy, by more than the tolerance: the network in
+  between must not make energy (`record_port_margin`).
 
 The largest cumulative residual (from t = 0) is reported too; it bounds the drawup from below.
 """
@@ -72,6 +75,7 @@ class EnergyAudit:
         self._tank_max_J = float("-inf")
         self._tank_above_capacity_J = 0.0
         self._deficit_J = 0.0
+        self._worst_port_margin_J = 0.0
 
     def record(self, kinetic_J: float, energy: EnergyState, port_work_J: float) -> AuditSample:
         """Add the last period's port work [J] and audit the current tick."""
@@ -110,6 +114,22 @@ class EnergyAudit:
             residual_J=residual,
             drawup_J=self._max_drawup_J,
         )
+
+    def record_port_margin(self, worst_margin_J: float) -> None:
+        """The lowest margin E_in − E_out any remote two-port port has had so far [J]."""
+        if worst_margin_J < self._worst_port_margin_J:
+            self._worst_port_margin_J = worst_margin_J
+
+    @property
+    def worst_port_margin_J(self) -> float:
+        """The lowest two-port margin recorded [J] (0 when none went below zero)."""
+        return self._worst_port_margin_J
+
+    @property
+    def port_active(self) -> bool:
+        """Whether a remote two-port port delivered more than its client put in (beyond the
+        tolerance)."""
+        return self._worst_port_margin_J < -self.tolerance_J
 
     @property
     def initial_storage_J(self) -> float:
@@ -153,7 +173,8 @@ class EnergyAudit:
 
     @property
     def verdict(self) -> Verdict:
-        """The dissipation inequality on every interval, no deficit, the tank in [0, s̄]."""
+        """The dissipation inequality on every interval, no deficit, the tank in [0, s̄], no
+        remote two-port port active."""
         reasons = []
         tolerance = self.tolerance_J
         if self._max_drawup_J > tolerance:
@@ -167,6 +188,11 @@ class EnergyAudit:
             reasons.append(f"the tank went below empty ({self._tank_min_J:.3g} J)")
         if self._tank_above_capacity_J > 0.0:
             reasons.append(f"the tank went {self._tank_above_capacity_J:.3g} J above its capacity")
+        if self._worst_port_margin_J < -tolerance:
+            reasons.append(
+                f"a remote port delivered {-self._worst_port_margin_J:.3g} J more than its client "
+                f"put in (tolerance {tolerance:.3g} J): the network made energy"
+            )
         return Verdict(not reasons, tuple(reasons))
 
     @property

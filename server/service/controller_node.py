@@ -325,10 +325,14 @@ class ControllerNode:
         controller = self.loop.controller
         attractor = controller.ds.attractor
         audit = self.loop.audit
+        sessions = self._sessions
+        audit.record_port_margin(sessions.worst_margin_J)
+        port_in, port_out, interventions = sessions.port_totals()
         audit_failures = (
             int(audit.max_drawup_J > audit.tolerance_J)
             | int(audit.deficit_J > 0.0) << 1
             | int(audit.tank_min_J < 0.0) << 2
+            | int(audit.port_active) << 3
         )
         frame = self._encoder.encode(
             self._sequence,
@@ -358,8 +362,11 @@ class ControllerNode:
                     sample.residual_J,
                     audit.tolerance_J,
                     sample.drawup_J,
+                    port_in,
+                    port_out,
                 ),
             ),
+            min(interventions, _UINT32_MAX),
         )
         self._ports.state.put(frame)
         if self._sequence % self._decimation == 0:
@@ -676,6 +683,7 @@ class ControllerNode:
 
 
 _NO_WRENCH = np.zeros(6)
+_UINT32_MAX = 2**32 - 1
 
 
 def _log_failure(what: str) -> None:

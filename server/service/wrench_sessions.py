@@ -12,6 +12,16 @@ Owned by the control loop; Zenoh callbacks only queue raw messages for it. Per s
 - the energy budget is a hard bound, like a port tank: each tick the session's wrench is
   scaled so that the work it is predicted to do over the tick fits in what is left of the
   budget, and once the budget is spent it is zero at once;
+- passivity over a delayed network (`SessionLimits.passivity`): a two-port client (a virtual
+  spring from a hand, a teleoperation master) reports in each message the energy its own side
+  has put in so far, E_in. The session's passivity observer keeps the net work its wrench has
+  done on the robot, E_out (what the robot gave back counted negative), and its margin
+  E_in − E_out. With `enforce`, the passivity controller scales the wrench each tick so that
+  the work predicted over the tick fits in the margin, the same way as for the budget: the
+  port delivers no more than the client put in, whatever the delay. E_in is the newest
+  accepted message's, so a late or lost message leaves an older, smaller E_in: the controller
+  is only more cautious. With `observe`, nothing is changed and the audit fails once the
+  margin goes below its tolerance (the undefended case, to show and to diagnose it);
 - the session closes itself after its TTL.
 
 At most `MAX_OPEN_SESSIONS` are open per robot, and a tick looks at most at
@@ -94,6 +104,22 @@ class WrenchSession:
     last_share: float = 1.0
     """The share of its wrench the budget let through this tick: below 1, the tick spends the
     budget's last, and the session is exhausted after it."""
+    energy_in_J: float = 0.0
+    """E_in: the energy the client reports its side has put in so far (two-port) [J]."""
+    delivered_J: float = 0.0
+    """E_out: net work of the session's wrench on the robot [J]."""
+    interventions: int = 0
+    """Ticks in which the passivity controller scaled the wrench down."""
+
+    @property
+    def two_port(self) -> bool:
+        """Whether the session's client reports its input energy (passivity observe/enforce)."""
+        return self.limits.passivity != "off"
+
+    @property
+    def margin_J(self) -> float:
+        """E_in − E_out: what the session may still deliver (below 0: energy was made) [J]."""
+        return self.energy_in_J - self.delivered_J
 
     @property
     def public_name(self) -> str:
@@ -131,6 +157,10 @@ class WrenchSession:
             torque_Nm=[float(v) for v in wrench[3:]],
             state=state,
             expires_in_s=max(0.0, self.opened_s + self.limits.ttl_s - now_s),
+            energy_in_J=self.energy_in_J,
+            delivered_J=self.delivered_J,
+            passivity_margin_J=self.margin_J,
+            passivity_interventions=self.interventions,
         )
 
 
@@ -159,6 +189,10 @@ class SessionTable:
         self._sessions: dict[str, WrenchSession] = {}
         self._applied: dict[str, FloatArray] = {}
         self.rejected_total = 0
+        self.worst_margin_J = 0.0
+        """The lowest passivity margin any two-port session has had [J] (0 if none went
+        below): what the audit checks."""
+        self._closed_port_totals = (0.0, 0.0, 0)
 
     def __len__(self) -> int:
         return len(self._sessions)
@@ -203,9 +237,7 @@ class SessionTable:
 
     def close(self, session_id: str, key: str) -> None:
         """Close an owned session (SessionRefusedError if not); its wrench stops at once."""
-        self.owned(session_id, key)
-        del self._sessions[session_id]
-        self._applied.pop(session_id, None)
+        self._forget(self.owned(session_id, key))
 
     def receive(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
         """Take one wrench message; the reason if it was rejected, else None."""
@@ -214,7 +246,7 @@ class SessionTable:
             self.rejected_total += 1
             return WireError("no open session with that id", "unknown_session")
         try:
-            sequence, values = decode_wrench(payload, session.signer)
+            sequence, values, energy_in = decode_wrench(payload, session.signer)
         except WireError as err:
             return self._reject(session, err)
         if session.exhausted_s is not None:
@@ -245,6 +277,26 @@ class SessionTable:
                     "over_limit",
                 ),
             )
+        if session.two_port:
+            if energy_in is None:
+                return self._reject(
+                    session,
+                    WireError(
+                        f"the session was opened with passivity {session.limits.passivity!r}: "
+                        "its messages must report the energy in",
+                        "energy_missing",
+                    ),
+                )
+            if energy_in < session.energy_in_J:
+                return self._reject(
+                    session,
+                    WireError(
+                        f"energy in {energy_in:.6g} J below the {session.energy_in_J:.6g} J "
+                        "reported before: it may only grow",
+                        "energy_decreased",
+                    ),
+                )
+            session.energy_in_J = energy_in
         session.wrench = np.array(values)
         session.last_sequence = sequence
         session.last_message_s = now_s
@@ -272,9 +324,31 @@ class SessionTable:
         """Close the sessions whose TTL has passed; their labels."""
         expired = [s for s in self._sessions.values() if now_s >= s.opened_s + s.limits.ttl_s]
         for session in expired:
-            del self._sessions[session.session_id]
-            self._applied.pop(session.session_id, None)
+            self._forget(session)
         return [s.public_name for s in expired]
+
+    def _forget(self, session: WrenchSession) -> None:
+        """Close `session`, keeping its two-port totals in `port_totals`."""
+        del self._sessions[session.session_id]
+        self._applied.pop(session.session_id, None)
+        if session.two_port:
+            energy_in, delivered, interventions = self._closed_port_totals
+            self._closed_port_totals = (
+                energy_in + session.energy_in_J,
+                delivered + session.delivered_J,
+                interventions + session.interventions,
+            )
+
+    def port_totals(self) -> tuple[float, float, int]:
+        """(E_in [J], E_out [J], interventions) summed over every two-port session so far,
+        closed ones included."""
+        energy_in, delivered, interventions = self._closed_port_totals
+        for session in self._sessions.values():
+            if session.two_port:
+                energy_in += session.energy_in_J
+                delivered += session.delivered_J
+                interventions += session.interventions
+        return energy_in, delivered, interventions
 
     def applied_total(self) -> FloatArray:
         """The sum of the wrenches applied over the last tick (world axes) [N, N m]."""
@@ -299,10 +373,15 @@ class SessionTable:
             applied = []
             for session, wrench in candidates:
                 own = motion.response @ wrench
-                share = budget_scale(
-                    float(wrench @ own), float(wrench @ (everything - own)), session.remaining_J
-                )
+                own_work = float(wrench @ own)
+                other_work = float(wrench @ (everything - own))
+                share = budget_scale(own_work, other_work, session.remaining_J)
                 session.last_share = share
+                if session.limits.passivity == "enforce":
+                    passive_share = budget_scale(own_work, other_work, session.margin_J)
+                    if passive_share < share:
+                        share = passive_share
+                        session.interventions += 1
                 applied.append((session, share * wrench if share < 1.0 else wrench))
         self._applied = {s.session_id: w for s, w in applied}
         return applied
@@ -319,6 +398,9 @@ class SessionTable:
             work = float(wrench @ twist_displacement)
             if work > 0.0:
                 session.work_J += work
+            session.delivered_J += work
+            if session.two_port and session.margin_J < self.worst_margin_J:
+                self.worst_margin_J = session.margin_J
             spent = session.last_share < 1.0 or session.remaining_J < EXHAUSTED_J
             if session.exhausted_s is None and spent:
                 session.exhausted_s = now_s

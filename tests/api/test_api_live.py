@@ -117,10 +117,14 @@ def test_the_stream_refuses_an_invalid_robot_id(client: TestClient) -> None:
     assert closed.value.code == 1008
 
 
-def _open_session(client: TestClient, max_force_N: float = 30.0) -> tuple[str, dict[str, str]]:
+def _open_session(
+    client: TestClient, max_force_N: float = 30.0, passivity: str = "off"
+) -> tuple[str, dict[str, str]]:
     """A new session's id, and the headers that push through it (the token and its key)."""
     response = client.post(
-        "/v1/robots/arm1/perturbations", json={"limits": {"max_force_N": max_force_N}}, headers=AUTH
+        "/v1/robots/arm1/perturbations",
+        json={"limits": {"max_force_N": max_force_N, "passivity": passivity}},
+        headers=AUTH,
     )
     assert response.status_code == 201, response.text
     opened = response.json()
@@ -173,6 +177,21 @@ def test_invalid_pulses_are_refused_and_send_nothing(
     assert response.status_code == code, response.text
     if detail is not None:
         assert detail in response.json()["detail"]
+    assert fake_gateway.wrenches == []
+
+
+def test_a_pulse_on_a_two_port_session_is_refused_saying_why(
+    client: TestClient, fake_gateway: FakeGateway
+) -> None:
+    """A pulse reports no input energy, so the controller would reject every message of it."""
+    session, headers = _open_session(client, passivity="enforce")
+    response = client.post(
+        f"/v1/robots/arm1/perturbations/{session}/pulses",
+        json={"force_N": [0.0, 1.0, 0.0], "duration_s": 1.0},
+        headers=headers,
+    )
+    assert response.status_code == 409
+    assert "opened with passivity 'enforce'" in response.json()["detail"]
     assert fake_gateway.wrenches == []
 
 

@@ -117,13 +117,14 @@ def test_a_perturbation_session_opens_and_closes(
     assert response.status_code == 201, response.text
     opened = response.json()
     session, key = opened["session"], opened["key"]
-    assert opened["limits"] == limits and opened["expires_in_s"] == pytest.approx(60.0, abs=0.01)
+    assert opened["limits"] == limits | {"passivity": "off"}
+    assert opened["expires_in_s"] == pytest.approx(60.0, abs=0.01)
     assert opened["wrench_key"] == keys.wrench("arm1", session) and opened["label"] == "me"
     # The API asks the controller to make the session: the id and key are the controller's.
     assert fake_gateway.calls[-1] == (
         "arm1",
         "session",
-        {"action": "open", "limits": limits, "label": "me"},
+        {"action": "open", "limits": limits | {"passivity": "off"}, "label": "me"},
     )
     # Nobody else sees the id or the key: not in the status, which needs no token.
     status = client.get("/v1/robots/arm1/status").json()
@@ -149,6 +150,7 @@ def test_a_session_without_a_body_gets_the_default_limits(client: TestClient) ->
         "max_torque_Nm": 5.0,
         "energy_budget_J": 20.0,
         "ttl_s": 600.0,
+        "passivity": "off",
     }
 
 

@@ -40,7 +40,7 @@ def _frame(sequence: int) -> bytes:
         np.zeros(3),
         np.array([0.5, 0.0, 0.4]),
         (0.0,),
-        np.zeros(9),
+        np.zeros(11),
     )
     return StateEncoder(7).encode(sequence, sequence * 1e-3, 0, 0, 0, 0, blocks)
 
@@ -106,7 +106,7 @@ def test_a_frame_of_another_wire_version_is_not_kept_and_says_why(
     robots.put(keys.state_decimated("old"), old)
     _wait_for(lambda: fleet.wire_error("old"), "the version error")
     assert fleet.latest("old") is None
-    assert "wire version 2; this reader reads version 3" in (fleet.wire_error("old") or "")
+    assert "wire version 2; this reader reads version 4" in (fleet.wire_error("old") or "")
 
 
 def test_events_are_kept_per_robot_numbered_across_robots(

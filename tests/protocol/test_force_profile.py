@@ -13,6 +13,7 @@ import pytest
 from pds.protocol.force_profile import (
     RANDOM_COMPONENTS,
     ForceProfile,
+    TwoPortSpring,
     _splitmix64,
     random_components,
 )
@@ -357,3 +358,51 @@ def test_example_files_build_and_behave() -> None:
     push = ForceProfile.load(EXAMPLES / "push_then_release.yaml")
     np.testing.assert_array_equal(_force(push, 1.0), [0, 15, 0])
     np.testing.assert_array_equal(_force(push, 2.5), [0, 0, 0])
+
+
+def _hand_spring(**overrides: Any) -> dict[str, Any]:
+    spring = {
+        "type": "hand_spring",
+        "start_s": 0.0,
+        "end_s": 2.0,
+        "stiffness": 400.0,
+        "damping": 0.0,
+        "hand_start": [0.1, 0.0, 0.0],
+        "hand_velocity": [0.0, 0.2, 0.0],
+        "max_force": 30.0,
+    }
+    return spring | overrides
+
+
+def test_a_two_port_spring_reports_the_storage_at_the_grab_then_the_hands_work() -> None:
+    spring = TwoPortSpring(_profile(_hand_spring()))
+    # Taken hold of 0.1 m away: 40 N unclipped, so ½ F_max²/K + F_max (e − F_max/K) clipped.
+    spring.update(0.0, np.zeros(3), np.zeros(3))
+    knee = 30.0 / 400.0
+    assert spring.energy_in_J == pytest.approx(0.5 * 30.0 * knee + 30.0 * (0.1 - knee))
+    before = spring.energy_in_J
+    # The hand moves along y, perpendicular to the 30 N along x: no work.
+    spring.update(0.1, np.zeros(3), np.zeros(3))
+    assert spring.energy_in_J == pytest.approx(before)
+
+
+def test_undelayed_the_spring_delivers_no_more_than_the_hand_put_in() -> None:
+    """A 2 kg point mass on the spring, stepped at 1 kHz with the force of the current state:
+    Σ F·Δx up to each step ≤ E_in as reported at the step (which books the hand's work over the
+    period just ended)."""
+    spring = TwoPortSpring(_profile(_hand_spring(damping=5.0, hand_start=[0.0, 0.0, 0.0])))
+    x, v, delivered, dt = np.zeros(3), np.zeros(3), 0.0, 1e-3
+    for k in range(1500):
+        force = spring.update(k * dt, x, v)[:3]
+        assert delivered <= spring.energy_in_J + 1e-12
+        v_next = v + dt * force / 2.0
+        step = 0.5 * dt * (v + v_next)
+        delivered += float(force @ step)
+        x, v = x + step, v_next
+    assert spring.energy_in_J > 0.05
+
+
+def test_a_force_source_is_not_a_two_port() -> None:
+    push = {"type": "step", "start_s": 0.0, "end_s": 1.0, "force": [0.0, 5.0, 0.0]}
+    with pytest.raises(ValueError, match="exactly one hand_spring profile, got \\['step'\\]"):
+        TwoPortSpring(_profile(push))

@@ -39,12 +39,14 @@ def _blocks(dof: int = 7) -> tuple[np.ndarray, ...]:
         np.array([-0.15, 0.3, 0.15]),
         np.array([0.5, 0.1, 0.5]),
         (0.15,),
-        np.arange(9.0),
+        np.arange(11.0),
     )
 
 
 def _frame(dof: int = 7, audit_failures: int = 0) -> bytes:
-    return StateEncoder(dof).encode(42, 0.042, 1, 3, 5, audit_failures, _blocks(dof))
+    return StateEncoder(dof).encode(
+        42, 0.042, 1, 3, 5, audit_failures, _blocks(dof), port_interventions=9
+    )
 
 
 def test_state_frame_round_trips() -> None:
@@ -61,13 +63,15 @@ def test_state_frame_round_trips() -> None:
     assert frame.attractor.tolist() == [0.5, 0.1, 0.5]
     assert frame.distance_to_attractor_m == 0.15
     assert frame.task_revision == 5
+    assert frame.port_interventions == 9
+    assert (frame.energy["port_in"], frame.energy["port_out"]) == (9.0, 10.0)
     assert frame.passive and frame.failed_checks == ()
     assert frame.velocity_error_m_s == pytest.approx(np.linalg.norm([0.25, -0.1, 0.15]))
-    assert len(_frame()) == state_size(7) == 488
+    assert len(_frame()) == state_size(7) == 504
 
 
 def test_the_audit_failures_name_the_failed_checks() -> None:
-    assert AUDIT_CHECKS == ("drawup", "tank_deficit", "tank_below_empty")
+    assert AUDIT_CHECKS == ("drawup", "tank_deficit", "tank_below_empty", "port_active")
     frame = decode_state(_frame(audit_failures=0b101))
     assert not frame.passive
     assert frame.failed_checks == ("drawup", "tank_below_empty")
@@ -80,7 +84,7 @@ def test_the_audit_failures_name_the_failed_checks() -> None:
 def test_a_frame_as_a_dict_is_json_with_units_in_the_energy_names() -> None:
     as_dict = decode_state(_frame(audit_failures=1)).as_dict()
     assert json.loads(json.dumps(as_dict)) == as_dict
-    assert as_dict["energy"]["drawup_J"] == 8.0 and len(as_dict["energy"]) == 9
+    assert as_dict["energy"]["drawup_J"] == 8.0 and len(as_dict["energy"]) == 11
     assert as_dict["passive"] is False and as_dict["failed_checks"] == ["drawup"]
     assert as_dict["task_revision"] == 5 and as_dict["distance_to_attractor_m"] == 0.15
     assert as_dict["attractor"] == [0.5, 0.1, 0.5]
@@ -89,12 +93,13 @@ def test_a_frame_as_a_dict_is_json_with_units_in_the_energy_names() -> None:
 def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
     """The documented layout, read with nothing but the standard library and numpy."""
     buffer = _frame(audit_failures=2)
-    magic, version, dof, mode, failures, rejected, sequence, time_s, revision = struct.unpack_from(
-        "<4sHHBB2xIQdI4x", buffer
+    magic, version, dof, mode, failures, rejected, sequence, time_s, revision, interventions = (
+        struct.unpack_from("<4sHHBB2xIQdII", buffer)
     )
+    assert interventions == 9
     assert (magic, version, dof, mode, failures, rejected, sequence) == (
         b"PDSS",
-        3,
+        4,
         7,
         1,
         2,
@@ -103,24 +108,28 @@ def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
     )
     assert time_s == 0.042 and revision == 5
     values = np.frombuffer(buffer, dtype="<f8", offset=40)
-    assert values.size == 3 * 7 + 35 and STATE_HEADER.itemsize == 40
-    assert values[-9:].tolist() == list(range(9))
-    assert values[-16:-9].tolist() == [-0.15, 0.3, 0.15, 0.5, 0.1, 0.5, 0.15]
+    assert values.size == 3 * 7 + 37 and STATE_HEADER.itemsize == 40
+    assert values[-11:].tolist() == list(range(11))
+    assert values[-18:-11].tolist() == [-0.15, 0.3, 0.15, 0.5, 0.1, 0.5, 0.15]
 
 
 def _older_frame(version: int, dof: int = 7) -> bytes:
-    """A frame of wire version 1 (416 bytes for n = 7) or 2 (424 bytes), as their writers
-    made them: a 32-byte header, then 3n + 27 or 3n + 28 float64 values."""
+    """A frame of wire version 1 (416 bytes for n = 7), 2 (424 bytes) or 3 (488 bytes), as
+    their writers made them: a 32-byte header, then 3n + 27 or 3n + 28 float64 values (1, 2);
+    a 40-byte header, then 3n + 35 (3)."""
+    if version == 3:
+        header = struct.pack("<4sHHBB2xIQdI4x", b"PDSS", 3, dof, 0, 0, 0, 7, 0.007, 0)
+        return header + bytes(8 * (3 * dof + 35))
     values = 3 * dof + (27 if version == 1 else 28)
     header = struct.pack("<4sHHB3xIQd", b"PDSS", version, dof, 0, 0, 7, 0.007)
     return header + bytes(8 * values)
 
 
-@pytest.mark.parametrize(("version", "size"), [(1, 416), (2, 424)])
+@pytest.mark.parametrize(("version", "size"), [(1, 416), (2, 424), (3, 488)])
 def test_an_older_frame_is_refused_naming_its_version_and_ours(version: int, size: int) -> None:
     buffer = _older_frame(version)
     assert len(buffer) == size
-    with pytest.raises(WireError, match=f"wire version {version}; this reader reads version 3"):
+    with pytest.raises(WireError, match=f"wire version {version}; this reader reads version 4"):
         decode_state(buffer)
     try:
         decode_state(buffer)
@@ -130,14 +139,14 @@ def test_an_older_frame_is_refused_naming_its_version_and_ours(version: int, siz
 
 def test_a_newer_frame_is_refused_naming_its_version_and_ours() -> None:
     buffer = bytearray(_frame())
-    struct.pack_into("<H", buffer, 4, 4)
-    with pytest.raises(WireError, match="wire version 4; this reader reads version 3"):
+    struct.pack_into("<H", buffer, 4, 5)
+    with pytest.raises(WireError, match="wire version 5; this reader reads version 4"):
         decode_state(bytes(buffer))
 
 
 @pytest.mark.parametrize(
     "buffer",
-    [b"", b"PDSS", b"PDSS\x03\x00", b"XXXX" + _frame()[4:], _frame()[:-8], _frame() + b"\0" * 8],
+    [b"", b"PDSS", b"PDSS\x04\x00", b"XXXX" + _frame()[4:], _frame()[:-8], _frame() + b"\0" * 8],
 )
 def test_bad_state_frames_are_refused(buffer: bytes) -> None:
     with pytest.raises(WireError, match="state frame"):
@@ -152,7 +161,7 @@ def test_bad_state_frames_are_refused(buffer: bytes) -> None:
         st.tuples(st.integers(0, 487), st.binary(min_size=1, max_size=16)).map(
             lambda cut: _frame()[: cut[0]] + cut[1] + _frame()[cut[0] + len(cut[1]) :]
         ),
-        st.integers(0, 488).map(lambda end: _frame()[:end]),
+        st.integers(0, 504).map(lambda end: _frame()[:end]),
     )
 )
 def test_decoding_arbitrary_bytes_raises_nothing_but_wire_error(buffer: bytes) -> None:
@@ -168,18 +177,24 @@ SIGNER = WrenchSigner("k" * 43, "arm1", "0123456789abcdef")
 
 def test_wrench_message_round_trips_and_refuses_bad_input() -> None:
     message = encode_wrench(7, 1.5, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5), SIGNER)
-    assert len(message) == WRENCH_SIZE == 88
-    assert decode_wrench(message, SIGNER) == (7, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5))
+    assert len(message) == WRENCH_SIZE == 96
+    assert decode_wrench(message, SIGNER) == (7, (1.0, -2.0, 3.0, 0.0, 0.0, 0.5), None)
+    reporting = encode_wrench(8, 1.5, (1.0,) * 6, SIGNER, energy_in_J=2.5)
+    assert decode_wrench(reporting, SIGNER) == (8, (1.0,) * 6, 2.5)
 
     def resigned(body: bytes) -> bytes:
         return body + SIGNER.tag(body)
 
     for bad, reason in [
         (message[:-1], "bytes"),
-        (resigned(b"PDSX" + message[4:72]), "magic"),
-        (resigned(message[:4] + b"\x01\x00" + message[6:72]), "version"),
+        (resigned(b"PDSX" + message[4:80]), "magic"),
+        (resigned(message[:4] + b"\x02\x00" + message[6:80]), "version"),
+        (resigned(message[:6] + b"\x02\x00" + message[8:80]), "unknown flags"),
         (encode_wrench(1, 0.0, (float("inf"), 0, 0, 0, 0, 0), SIGNER), "non-finite"),
-        (message[:72] + bytes(16), "tag does not match"),
+        (encode_wrench(1, 0.0, (0.0,) * 6, SIGNER, energy_in_J=float("nan")), "non-finite"),
+        (encode_wrench(1, 0.0, (0.0,) * 6, SIGNER, energy_in_J=-1.0), "energy in -1 J"),
+        (resigned(message[:72] + struct.pack("<d", 3.0)), "without the flag"),
+        (message[:80] + bytes(16), "tag does not match"),
         # A tampered sequence:
         (message[:8] + struct.pack("<Q", 8) + message[16:], "tag does not match"),
     ]:
@@ -207,9 +222,9 @@ def test_the_wrench_tag_is_hmac_sha256_as_documented() -> None:
     import hmac
 
     message = encode_wrench(3, 2.0, (1.0, 0.0, 0.0, 0.0, 0.0, 0.0), SIGNER)
-    context = b"pds-wrench-v2\x00arm1\x000123456789abcdef\x00"
-    expected = hmac.new(b"k" * 43, context + message[:72], hashlib.sha256).digest()[:16]
-    assert message[72:] == expected
+    context = b"pds-wrench-v3\x00arm1\x000123456789abcdef\x00"
+    expected = hmac.new(b"k" * 43, context + message[:80], hashlib.sha256).digest()[:16]
+    assert message[80:] == expected
 
 
 def test_key_expressions_validate_ids() -> None:

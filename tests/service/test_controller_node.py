@@ -15,7 +15,7 @@ import pytest
 from pds.clients.launcher import ChildProcess, launch
 from pds.protocol import keys
 from pds.protocol.commands import SessionGrant
-from pds.protocol.state_wire import WrenchSigner, encode_wrench
+from pds.protocol.state_wire import WRENCH_SIZE, WrenchSigner, encode_wrench
 from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
 from tests.conftest import (
     REPO_ROOT,
@@ -168,7 +168,7 @@ def test_malformed_wrench_messages_are_counted_and_change_nothing(peer: Peer) ->
     ]
     for payload in bad:
         publisher.put(payload)
-    publisher.put(b"\x00" * 88)  # right size, wrong tag
+    publisher.put(b"\x00" * WRENCH_SIZE)  # right size, wrong tag
     peer.session.put(keys.wrench(ROBOT, "0123456789abcdef"), good)  # no such session
     peer.wait_frames(100)
     status = peer.query("status").status

@@ -145,3 +145,79 @@ def test_sessions_expire_after_their_ttl() -> None:
     assert _applied_y(table, 0.99) == 5.0
     assert table.expire(1.0) == ["(unlabelled)"]
     assert table.wrenches(1.0, None) == [] and len(table) == 0
+
+
+def _two_port_push(grant: SessionGrant, sequence: int, fy: float, energy_in: float | None) -> bytes:
+    signer = WrenchSigner(grant.key, ROBOT, grant.session)
+    return encode_wrench(sequence, 0.0, (0.0, fy, 0.0, 0.0, 0.0, 0.0), signer, energy_in)
+
+
+def _push_point_mass(table: SessionTable, grant: SessionGrant, reported_J: float) -> list[float]:
+    """200 N pushes on a 5 kg point mass for 0.2 s, the client reporting `reported_J` in."""
+    period, mass = 1e-3, 5.0
+    response = _motion(period, mass).response
+    velocity = np.zeros(6)
+    forces = []
+    for tick in range(200):
+        now = tick * period
+        table.receive(grant.session, _two_port_push(grant, tick + 1, 200.0, reported_J), now)
+        applied = table.wrenches(now, PortMotion(velocity * period, response))
+        wrench = applied[0][1]
+        displacement = velocity * period + response @ wrench
+        velocity = velocity + period * wrench / mass
+        table.account(applied, displacement, now + period)
+        forces.append(float(wrench[1]))
+    return forces
+
+
+def test_an_enforcing_session_delivers_no_more_than_its_client_put_in() -> None:
+    """The passivity controller scales the wrench to the observer's margin E_in − E_out: the
+    session is not spent (unlike a budget), it only waits for more reported input."""
+    table = SessionTable(ROBOT)
+    grant = table.open(
+        SessionLimits(max_force_N=200.0, energy_budget_J=100.0, passivity="enforce"), "", 0.0
+    )
+    forces = _push_point_mass(table, grant, reported_J=0.5)
+    (status,) = table.statuses(0.2)
+    assert status.delivered_J == pytest.approx(0.5, abs=1e-9)
+    assert status.passivity_margin_J >= -1e-12 and table.worst_margin_J >= -1e-12
+    assert status.state != "exhausted" and status.passivity_interventions > 0
+    assert forces[0] == 200.0 and forces[-1] == 0.0
+    # More reported input lets the port deliver again.
+    table.receive(grant.session, _two_port_push(grant, 1000, 200.0, 2.0), 0.2)
+    assert table.wrenches(0.2, None)[0][1][1] == 200.0
+
+
+def test_an_observing_session_changes_nothing_and_records_the_energy_made() -> None:
+    table = SessionTable(ROBOT)
+    grant = table.open(
+        SessionLimits(max_force_N=200.0, energy_budget_J=1000.0, passivity="observe"), "", 0.0
+    )
+    forces = _push_point_mass(table, grant, reported_J=0.5)
+    (status,) = table.statuses(0.2)
+    assert all(f == 200.0 for f in forces)
+    assert status.delivered_J > 10.0 and status.passivity_interventions == 0
+    assert table.worst_margin_J == pytest.approx(0.5 - status.delivered_J)
+    assert table.port_totals() == (0.5, status.delivered_J, 0)
+    table.close(grant.session, grant.key)
+    assert table.port_totals() == (0.5, status.delivered_J, 0)  # closed sessions still count
+
+
+def test_a_two_port_session_refuses_messages_without_energy_or_with_less() -> None:
+    table = SessionTable(ROBOT)
+    grant = table.open(SessionLimits(passivity="enforce"), "", 0.0)
+    assert table.receive(grant.session, _two_port_push(grant, 1, 5.0, 1.0), 0.0) is None
+    missing = table.receive(grant.session, _two_port_push(grant, 2, 5.0, None), 0.0)
+    decreased = table.receive(grant.session, _two_port_push(grant, 3, 9.0, 0.5), 0.0)
+    assert missing is not None and missing.reason == "energy_missing"
+    assert decreased is not None and decreased.reason == "energy_decreased"
+    assert "may only grow" in str(decreased)
+    (status,) = table.statuses(0.0)
+    assert (status.rejected, status.energy_in_J, status.force_N[1]) == (2, 1.0, 5.0)
+
+
+def test_a_force_source_session_ignores_a_reported_energy() -> None:
+    table = SessionTable(ROBOT)
+    grant = _open(table)
+    assert table.receive(grant.session, _two_port_push(grant, 1, 5.0, 3.0), 0.0) is None
+    assert table.statuses(0.0)[0].energy_in_J == 0.0

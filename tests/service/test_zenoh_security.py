@@ -102,14 +102,14 @@ def _attack(endpoint: str, credentials_file: Path | None, password: str | None =
         # Push with whatever came back, and with a made-up session; version 1 and 2 layouts.
         key = json.loads(opened[0])["grant"]["wrench_key"] if opened else "pds/{ROBOT}/wrench/x"
         for sequence in range(1, 400):
-            body = struct.pack("<4sH2xQd6d", b"PDSW", 2, sequence, 0.0,
-                               0.0, 200.0, 0.0, 0.0, 0.0, 0.0)
+            body = struct.pack("<4sHHQd6dd", b"PDSW", 3, 0, sequence, 0.0,
+                               0.0, 200.0, 0.0, 0.0, 0.0, 0.0, 0.0)
             session.put(key, body + bytes(16))
-            session.put(key, body[:72])
+            session.put(key, body[:80])
             time.sleep(0.002)
         # A state frame that looks right, under the robot's keys; a fault event; a robot.
-        frame = bytearray(488)
-        struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 3, 7, 2, 0, 0, {FAKE_SEQUENCE},
+        frame = bytearray(504)
+        struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 4, 7, 2, 0, 0, {FAKE_SEQUENCE},
                          1.0, 0)
         token = session.liveliness().declare_token("pds/fake/alive")
         for _ in range(100):

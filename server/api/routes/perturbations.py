@@ -170,6 +170,13 @@ async def push(
             f"session {session!r} has spent its energy budget "
             f"({found.limits.energy_budget_J:g} J); open a new one",
         )
+    if found.limits.passivity != "off":
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"session {session!r} was opened with passivity {found.limits.passivity!r}: its "
+            "wrench messages must report the energy its client put in, which a pulse cannot; "
+            "push through a session with passivity 'off'",
+        )
     for name, values, limit, unit in (
         ("force_N", body.force_N, found.limits.max_force_N, "N"),
         ("torque_Nm", body.torque_Nm, found.limits.max_torque_Nm, "N m"),
