@@ -148,10 +148,14 @@ class LinkImpairment:
         return arrival
 
     def report(self) -> ImpairmentReport:
+        p50: float | None
+        p95: float | None
+        p99: float | None
+        peak: float | None
         if self._delays_s:
             delays_ms = 1e3 * np.fromiter(self._delays_s, float, len(self._delays_s))
             p50, p95, p99 = (float(v) for v in np.percentile(delays_ms, (50, 95, 99)))
-            peak: float | None = float(delays_ms.max())
+            peak = float(delays_ms.max())
         else:
             p50 = p95 = p99 = peak = None
         return ImpairmentReport(
