@@ -19,7 +19,15 @@ from pds.clients.haptic_master import (
     Step,
     Target,
 )
-from pds.protocol.wave_channel import Direction, WavePacketEncoder, WaveSettings, decode_wave_packet
+from pds.protocol.link_impairment import DelayLine, ImpairmentSpec
+from pds.protocol.wave_channel import (
+    Direction,
+    WavePacketEncoder,
+    WaveSettings,
+    WaveSlave,
+    channel_energy,
+    decode_wave_packet,
+)
 
 PERIOD = 1e-3
 
@@ -111,3 +119,32 @@ def test_a_master_whose_channel_differs_from_its_device_is_refused() -> None:
     hand = OperatorHand(40.0, 8.0, Step(0.0))
     with pytest.raises(ValueError, match=r"the wave end has 1 axes at 0\.001 s, the device 3"):
         SimulatedMaster(device, hand, WaveSettings(10.0, 1.0, 20.0, PERIOD, axes=1))
+
+
+def test_a_3dof_master_and_slave_coordinate_over_a_delayed_lossy_channel() -> None:
+    """The API `pds teleop` will use, end to end in 3-DoF: a master on a 3-D step, a point-mass
+    slave starting 0.3 away on every axis, 150 ms ± 30 each way and 10 % loss."""
+    settings_ = WaveSettings(impedance=10.0, lam=1.0, gain=20.0, period_s=PERIOD, axes=3)
+    goal = (0.2, -0.1, 0.3)
+    hand = OperatorHand(40.0, 8.0, Step(0.5, (0.0, 0.0, 0.0), goal))
+    master = SimulatedMaster(
+        HapticDevice(mass=1.0, damping=0.0, period_s=PERIOD, position=np.zeros(3)), hand, settings_
+    )
+    slave_end = WaveSlave(settings_)
+    slave = HapticDevice(mass=2.0, damping=0.0, period_s=PERIOD, position=np.full(3, 0.3))
+    spec = ImpairmentSpec(delay_s=0.15, jitter_s=0.03, loss=0.1)
+    forward: DelayLine[bytes] = DelayLine(spec, 7)
+    backward: DelayLine[bytes] = DelayLine(spec, 8)
+    for k in range(10_000):
+        t = k * PERIOD
+        for packet in backward.receive(t):
+            master.receive(packet)
+        forward.send(t, master.step(t).wave.packet)
+        for packet in forward.receive(t):
+            slave_end.receive(packet)
+        tick = slave_end.step(t, slave.position, slave.velocity)
+        backward.send(t, tick.packet)
+        slave.step(-slave.mass * settings_.lam * slave.velocity + tick.command)
+        assert channel_energy(master.wave, slave_end) >= 0.0
+    np.testing.assert_allclose(master.device.position, goal, atol=1e-3)
+    np.testing.assert_allclose(slave.position, goal, atol=1e-3)
