@@ -528,6 +528,23 @@ def _experiment(args: argparse.Namespace) -> int:
     return 0
 
 
+def _teleop_seed(args: argparse.Namespace) -> int:
+    if not 5.0 <= args.seconds <= 120.0:
+        return _fail("expected --seconds from 5 to 120")
+    from pds.server.experiments.teleop_seed_report import run_experiment as run_teleop
+
+    results = run_teleop(
+        Path(args.out),
+        seconds=args.seconds,
+        progress=lambda line: print(f"pds experiment: {line}", file=sys.stderr, flush=True),
+    )
+    print(json.dumps(results["findings"], indent=2))
+    print(f"pds experiment: wrote {args.out}/README.md, results.json and the figures")
+    checks = ("traditional_keeps_the_offset", "csl_converges")
+    passive = results["findings"]["channel_energy_never_negative_with_the_bound"]
+    return 0 if passive and all(results["findings"][c] for c in checks) else EXIT_RUN_FAILED
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of `pds` and its verbs."""
     parser = argparse.ArgumentParser(
@@ -756,6 +773,16 @@ def build_parser() -> argparse.ArgumentParser:
     plate.add_argument("--seconds", type=float, default=10.0, help="length of each run [s]")
     plate.add_argument("--locations", type=int, default=3, help="how many locations (1-3)")
     plate.set_defaults(handler=_experiment)
+    teleop_seed = experiments.add_parser(
+        "teleop-seed",
+        help="the seed talk's delayed teleoperation: traditional vs Chopra-Spong-Lozano wave "
+        "channel, then jitter, loss, congestion and force reflection",
+    )
+    teleop_seed.add_argument("--out", default="docs/teleop", help="folder of the outputs")
+    teleop_seed.add_argument(
+        "--seconds", type=float, default=15.0, help="length of each sweep run [s] (15)"
+    )
+    teleop_seed.set_defaults(handler=_teleop_seed)
 
     soak = verbs.add_parser(
         "soak",

@@ -27,6 +27,8 @@ ALLOWED: dict[str, tuple[set[str], set[str]]] = {
         {"pds.protocol", "pds.server.control", "pds.server.runtime", "pds.sim_backend"},
         {"numpy", "mujoco", "pyarrow", "matplotlib", "ray", "yaml", "pydantic"},
     ),
+    # Experiments may use the light client library: the simulated haptic master of
+    # `pds teleop` (clients/haptic_master.py) is the one the teleoperation experiment runs.
     "pds.server.experiments": (
         {
             "pds.protocol",
@@ -34,6 +36,7 @@ ALLOWED: dict[str, tuple[set[str], set[str]]] = {
             "pds.server.runtime",
             "pds.server.experiments",
             "pds.sim_backend",
+            "pds.clients",
         },
         {"numpy", "mujoco", "matplotlib"},
     ),
@@ -146,3 +149,5 @@ def test_a_broken_rule_is_caught() -> None:
     assert violations("pds.clients.robot_link", [(1, "pds.sim_backend.perturbations")])
     assert not violations("pds.clients.cli", [(1, "pds.server.runtime.lockstep")])
     assert not violations("pds.server.service.ports", [(1, "zenoh"), (2, "pds.protocol.keys")])
+    assert not violations("pds.server.experiments.teleop_seed", [(1, "pds.clients.haptic_master")])
+    assert violations("pds.server.experiments.teleop_seed", [(1, "pds.server.service.ports")])
