@@ -62,6 +62,30 @@ class _Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
+_Positive = Annotated[float, Field(strict=True, gt=0.0, le=1e4, allow_inf_nan=False)]
+
+
+class TeleopSettings(_Message):
+    """A teleoperation session's wave channel (docs/teleop/README.md): the robot's end
+    effector is the slave of a remote master, coupled through the scattering transform with
+    the Chopra–Spong–Lozano coordination (transmit r = ẋ + λ(x − x₀), x₀ the end effector's
+    position on the session's first tick). b and λ must be the master's too."""
+
+    impedance_N_s_m: _Positive = Field(50.0, description="Wave impedance b [N s/m]")
+    lam_per_s: Annotated[float, Field(strict=True, ge=0.0, le=100.0, allow_inf_nan=False)] = Field(
+        2.0, description="λ [1/s]; 0 is the traditional velocity-wave architecture"
+    )
+    gain_N_s_m: _Positive = Field(100.0, description="The slave's coordinating gain K_s [N s/m]")
+    axes: Literal[1, 3] = Field(
+        3, description="3: x, y, z of the end effector; 1: x only (the others free)"
+    )
+    gap: Literal["hold", "zero"] = Field(
+        "hold",
+        description="In a tick without a fresh master packet: hold the last wave (within the "
+        "energy the master reported sent) or use zero",
+    )
+
+
 class SessionLimits(_Message):
     """Limits of one perturbation session (a remote "virtual human")."""
 
@@ -90,6 +114,12 @@ class SessionLimits(_Message):
         "make more cautious); 'observe' only watches, and the audit fails if the session "
         "delivers more; 'off' (a force source, e.g. a push) is bounded by energy_budget_J "
         "alone. The energy budget holds in every mode",
+    )
+    teleop: TeleopSettings | None = Field(
+        None,
+        description="Make this a teleoperation session: its force comes from the wave channel "
+        "(master packets on pds/<robot>/teleop/<session>/master, the robot's on …/slave), "
+        "clipped to max_force_N; the watchdog, budget and TTL hold as for wrenches",
     )
 
 
@@ -156,6 +186,23 @@ SWITCH_WAIT_S = 5.0
 """How long a task switch or gain change may wait for the tank to afford it [s]."""
 
 
+class TeleopStatus(_Message):
+    """A teleoperation session's channel as the robot's end sees it."""
+
+    origin_m: list[float] | None = Field(
+        description="x₀, the end effector's position on the session's first tick (the slave's "
+        "q = x − x₀), world [m]; None before it"
+    )
+    stored_energy_J: float = Field(
+        description="The channel's stored energy as this end can compute it (≥ 0: passive) [J]"
+    )
+    received: int = Field(description="Master packets taken")
+    stale: int = Field(description="Of those, older than the newest (energy report only)")
+    gaps: int = Field(description="Ticks without a fresh master packet")
+    clipped: int = Field(description="Ticks in which the energy bound scaled the wave down")
+    clipped_energy_J: float = Field(description="Energy the bound withheld [J]")
+
+
 class SessionStatus(_Message):
     """One session as anyone may see it: no id, no key."""
 
@@ -185,6 +232,7 @@ class SessionStatus(_Message):
     passivity_interventions: int = Field(
         0, description="Ticks in which the passivity controller reduced the session's wrench"
     )
+    teleop: TeleopStatus | None = Field(None, description="A teleoperation session's channel")
 
 
 class SessionGrant(_Message):
@@ -193,6 +241,12 @@ class SessionGrant(_Message):
     session: SessionId
     key: SessionKey
     wrench_key: str = Field(description="Zenoh key to put the session's wrench messages on")
+    teleop_master_key: str | None = Field(
+        None, description="A teleoperation session: the key to put signed master packets on"
+    )
+    teleop_slave_key: str | None = Field(
+        None, description="A teleoperation session: the key the robot's packets come on"
+    )
     label: str
     limits: SessionLimits
     expires_in_s: float

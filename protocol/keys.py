@@ -6,6 +6,8 @@ pds/<robot>/state/viz           the same frames decimated for visualisers
 pds/<robot>/events              events (task switch, limit hit, fault), JSON
 pds/<robot>/control/<verb>      queryables: status, hold, resume, task, session
 pds/<robot>/wrench/<session>    virtual human forces of one perturbation session (binary)
+pds/<robot>/teleop/<session>/master   a teleoperation session's master packets (binary)
+pds/<robot>/teleop/<session>/slave    the robot's packets back to that master (binary)
 """
 
 from __future__ import annotations
@@ -56,16 +58,42 @@ def control(robot: str, verb: str) -> str:
     return f"{PREFIX}/{check_robot_id(robot)}/control/{verb}"
 
 
-def wrench(robot: str, session: str) -> str:
+def _check_session_id(session: str) -> str:
     if not SESSION_ID_PATTERN.fullmatch(session):
         raise ValueError(
             f"session id: expected 1-64 characters from A-Z a-z 0-9 _ -, got {session!r}"
         )
-    return f"{PREFIX}/{check_robot_id(robot)}/wrench/{session}"
+    return session
+
+
+def wrench(robot: str, session: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/wrench/{_check_session_id(session)}"
 
 
 def wrench_all(robot: str) -> str:
     return f"{PREFIX}/{check_robot_id(robot)}/wrench/*"
+
+
+def teleop_master(robot: str, session: str) -> str:
+    """Where a teleoperation session's master puts its wave packets."""
+    return f"{PREFIX}/{check_robot_id(robot)}/teleop/{_check_session_id(session)}/master"
+
+
+def teleop_slave(robot: str, session: str) -> str:
+    """Where the robot puts its wave packets back to the session's master."""
+    return f"{PREFIX}/{check_robot_id(robot)}/teleop/{_check_session_id(session)}/slave"
+
+
+def teleop_master_all(robot: str) -> str:
+    return f"{PREFIX}/{check_robot_id(robot)}/teleop/*/master"
+
+
+def teleop_session_of(key: str) -> str | None:
+    """The session id in a `pds/<robot>/teleop/<session>/master` key, or None."""
+    parts = key.split("/")
+    if len(parts) != 5 or parts[2] != "teleop" or parts[4] != "master":
+        return None
+    return parts[3] if SESSION_ID_PATTERN.fullmatch(parts[3]) else None
 
 
 def robot_of(key: str) -> str | None:

@@ -314,18 +314,29 @@ def decode_state(buffer: bytes) -> StateFrame:
     )
 
 
+WRENCH_CONTEXT = b"pds-wrench-v3"
+TELEOP_MASTER_CONTEXT = b"pds-teleop-master-v1"
+"""What a teleoperation master's wave packets are signed for (`WrenchSigner(..., context=)`);
+the robot's are signed for `TELEOP_SLAVE_CONTEXT`, so that neither can be played back as the
+other."""
+TELEOP_SLAVE_CONTEXT = b"pds-teleop-slave-v1"
+
+
 class WrenchSigner:
-    """Makes and checks the tags of one session's wrench messages.
+    """Makes and checks the tags of one session's messages: its wrench messages, or, with
+    another `context`, its teleoperation packets (tag = the first 16 bytes of
+    HMAC-SHA256(key, context 0x00 robot 0x00 session 0x00 body), appended to the body).
 
     Args:
         key: The session key (from its `SessionGrant`).
         robot: The robot id.
         session: The session id.
+        context: What the messages are (`WRENCH_CONTEXT`, `TELEOP_MASTER_CONTEXT`, ...).
     """
 
-    def __init__(self, key: str, robot: str, session: str) -> None:
+    def __init__(self, key: str, robot: str, session: str, context: bytes = WRENCH_CONTEXT) -> None:
         self._key = key.encode("ascii")
-        self._context = b"pds-wrench-v3\x00" + robot.encode() + b"\x00" + session.encode() + b"\x00"
+        self._context = context + b"\x00" + robot.encode() + b"\x00" + session.encode() + b"\x00"
 
     def tag(self, body: bytes) -> bytes:
         return hmac.digest(self._key, self._context + body, "sha256")[:WRENCH_TAG_SIZE]
@@ -333,6 +344,18 @@ class WrenchSigner:
     def matches(self, body: bytes, tag: bytes) -> bool:
         """Whether `tag` is the tag of `body` (in constant time)."""
         return hmac.compare_digest(self.tag(body), tag)
+
+    def sign(self, body: bytes) -> bytes:
+        """`body` with its tag appended."""
+        return body + self.tag(body)
+
+    def open(self, message: bytes) -> bytes | None:
+        """The body of a signed message, or None if its tag does not match (or it is too
+        short to carry one)."""
+        if len(message) <= WRENCH_TAG_SIZE:
+            return None
+        body, tag = message[:-WRENCH_TAG_SIZE], message[-WRENCH_TAG_SIZE:]
+        return body if self.matches(body, tag) else None
 
 
 def encode_wrench(

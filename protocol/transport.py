@@ -13,7 +13,8 @@ not relay for each other.
 - **Access control.** A controller also applies `access_control_config()`: everything is
   denied unless the peer's user may do it. Only `controller` may publish state, events and
   liveliness on a robot's keys and answer its queries; only `operator` (the API) and
-  `perturber` may put forces and open sessions; `observer` only reads. As no process links to
+  `perturber` may put forces, drive a teleoperation session and open sessions; `observer`
+  only reads. As no process links to
   anything but the controllers it is given, what the API and the visualiser receive comes
   from them.
 - **Trusted bench.** `credentials=None` joins without either, and a controller started so
@@ -149,21 +150,23 @@ def access_control_config() -> dict[str, Any]:
     state, events, alive = [f"{robot}/state/**"], [f"{robot}/events"], [f"{robot}/alive"]
     queries = [f"{robot}/control/*", f"{robot}/active_task"]
     wrench = [f"{robot}/wrench/*"]
+    master, slave = [f"{robot}/teleop/*/master"], [f"{robot}/teleop/*/slave"]
     read = {"declare_subscriber": state + events, "liveliness": alive}
+    drive = {"liveliness": alive, "declare_subscriber": state + events + slave}
     grants: dict[str, dict[str, list[str]]] = {
         "controller": {
-            "put": state + events,
+            "put": state + events + slave,
             "liveliness_token": alive,
             "declare_queryable": queries,
             "reply": queries,
-            "declare_subscriber": wrench,
+            "declare_subscriber": wrench + master,
         },
-        "operator": {**read, "query": queries, "put": wrench},
+        "operator": {**drive, "query": queries, "put": wrench + master},
         "observer": {**read, "query": [f"{robot}/control/status", f"{robot}/active_task"]},
         "perturber": {
-            **read,
+            **drive,
             "query": [f"{robot}/control/session", f"{robot}/control/status"],
-            "put": wrench,
+            "put": wrench + master,
         },
     }
     rules: list[dict[str, Any]] = [

@@ -77,12 +77,13 @@ def zenoh_args(credentials: Credentials | None, role: str) -> list[str]:
 
 @contextlib.contextmanager
 def running_controller(
-    robot: str, task: Path, credentials: Credentials | None, *extra: str
+    robot: str, task: Path | None, credentials: Credentials | None, *extra: str
 ) -> Iterator[tuple[str, ChildProcess]]:
     """A `pds controller` process listening on a free loopback port, until the block ends:
     (its Zenoh endpoint, the process). With `credentials`, it authenticates its peers and
-    applies the access-control rules; None runs it on a "trusted bench", without either.
-    Its stderr (where it logs rejects) is read with its stdout."""
+    applies the access-control rules; None runs it on a "trusted bench", without either. With
+    no `task`, it holds its home pose. Its stderr (where it logs rejects) is read with its
+    stdout."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     process = launch(
         "pds controller",
@@ -90,8 +91,7 @@ def running_controller(
             "controller",
             "--robot",
             robot,
-            "--task",
-            str(task),
+            *(() if task is None else ("--task", str(task))),
             "--listen",
             endpoint,
             *zenoh_args(credentials, "controller"),

@@ -75,6 +75,7 @@ from pds.server.service.ports import ControllerPorts
 from pds.server.service.status import SNAPSHOT_TICKS, Event, Outbox, Reply, StatusSnapshot
 from pds.server.service.wrench_sessions import (
     MAX_WRENCH_MESSAGES_PER_TICK,
+    TELEOP_MESSAGE_SIZES,
     SessionForcePort,
     SessionRefusedError,
     SessionTable,
@@ -205,7 +206,7 @@ class ControllerNode:
         self._paced = paced
         self._decimation = decimation
         self._period = backend.period_s
-        self._sessions = SessionTable(robot_id)
+        self._sessions = SessionTable(robot_id, self._period)
         self._port = SessionForcePort(self._sessions, self._period, self._event)
         self.loop = ControlLoop(
             robot, task, self._period, virtual_port=self._port, start_held=start_held
@@ -282,6 +283,8 @@ class ControllerNode:
                     self._enter_fault(str(err))
                     break
                 self._publish(record)
+                for key, packet in self._sessions.take_outgoing():
+                    self._ports.put_teleop(key, packet)
                 if answered or self._sequence % SNAPSHOT_TICKS == 0:
                     self._ports.snapshot = self._snapshot()
                 self._sequence += 1
@@ -448,8 +451,12 @@ class ControllerNode:
         return answered
 
     def _take_wrench(self, key: str, payload: bytes | None, size: int, now_s: float) -> None:
-        """Take one wrench message. Rejects are logged with the key, but published without it:
-        a session's id is for its owner."""
+        """Take one wrench message or teleoperation packet. Rejects are logged with the key,
+        but published without it: a session's id is for its owner."""
+        teleop_session = keys.teleop_session_of(key)
+        if teleop_session is not None:
+            self._take_teleop(key, teleop_session, payload, size, now_s)
+            return
         session = keys.session_of(key)
         if session is None or payload is None:
             if session is None:
@@ -464,6 +471,21 @@ class ControllerNode:
         if rejected is not None:
             name = self._sessions.public_name(session)
             public = f"a message for {name}: {rejected}" if name else rejected.reason
+            self._reject(rejected.reason, f"{key}: {rejected}", kind="wrench", public=public)
+
+    def _take_teleop(
+        self, key: str, session: str, payload: bytes | None, size: int, now_s: float
+    ) -> None:
+        if payload is None:
+            self._sessions.count_unread(session)
+            sizes = ", ".join(map(str, sorted(TELEOP_MESSAGE_SIZES)))
+            detail = f"{size} bytes, expected one of {sizes}"
+            self._reject("malformed", f"{key}: {detail}", kind="wrench", public=detail)
+            return
+        rejected = self._sessions.receive_teleop(session, payload, now_s)
+        if rejected is not None:
+            name = self._sessions.public_name(session)
+            public = f"a packet for {name}: {rejected}" if name else rejected.reason
             self._reject(rejected.reason, f"{key}: {rejected}", kind="wrench", public=public)
 
     def _handle(self, verb: str, query: zenoh.Query, now_s: float) -> _Answer | None:

@@ -16,6 +16,7 @@ import zenoh
 from pds.protocol import keys
 from pds.protocol.state_wire import WRENCH_SIZE
 from pds.server.service.status import StatusSnapshot, send_reply, status_reply
+from pds.server.service.wrench_sessions import TELEOP_MESSAGE_SIZES
 
 CONTROL_INBOX = 256
 """Control requests waiting for the loop; more are dropped (the querier gets no reply)."""
@@ -59,7 +60,11 @@ class ControllerPorts:
         self.events = session.declare_publisher(
             keys.events(robot_id), priority=zenoh.Priority.INTERACTIVE_HIGH
         )
+        self._session = session
         self._wrench_sub = session.declare_subscriber(keys.wrench_all(robot_id), self._on_wrench)
+        self._teleop_sub = session.declare_subscriber(
+            keys.teleop_master_all(robot_id), self._on_teleop
+        )
         self._queryables = [
             session.declare_queryable(keys.control(robot_id, verb), self._handler(verb))
             for verb in keys.CONTROL_VERBS
@@ -81,6 +86,7 @@ class ControllerPorts:
         for queryable in self._queryables:
             queryable.undeclare()
         self._wrench_sub.undeclare()
+        self._teleop_sub.undeclare()
         for publisher in (self.state, self.state_decimated, self.events):
             publisher.undeclare()
 
@@ -96,6 +102,32 @@ class ControllerPorts:
         # A message of the wrong size is rejected for its size: not worth copying.
         self.wrench_inbox.append(
             (str(sample.key_expr), payload.to_bytes() if size == WRENCH_SIZE else None, size)
+        )
+
+    def _on_teleop(self, sample: zenoh.Sample) -> None:
+        payload = sample.payload
+        size = len(payload)
+        with self._lock:
+            if len(self.wrench_inbox) >= WRENCH_INBOX:
+                self._dropped["wrench"] += 1
+                return
+        self.wrench_inbox.append(
+            (
+                str(sample.key_expr),
+                payload.to_bytes() if size in TELEOP_MESSAGE_SIZES else None,
+                size,
+            )
+        )
+
+    def put_teleop(self, key: str, packet: bytes) -> None:
+        """Send a teleoperation session's packet back to its master (from the tick: a
+        non-blocking put, dropped if the link is congested)."""
+        self._session.put(
+            key,
+            packet,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
         )
 
     def _on_active_task(self, query: zenoh.Query) -> None:

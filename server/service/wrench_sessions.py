@@ -22,7 +22,15 @@ Owned by the control loop; Zenoh callbacks only queue raw messages for it. Per s
   accepted message's, so a late or lost message leaves an older, smaller E_in: the controller
   is only more cautious. With `observe`, nothing is changed and the audit fails once the
   margin goes below its tolerance (the undefended case, to show and to diagnose it);
-- the session closes itself after its TTL.
+- the session closes itself after its TTL;
+- a teleoperation session (`SessionLimits.teleop`) takes no wrench messages: its force is the
+  slave end of a wave channel (`pds.protocol.wave_channel.WaveSlave`, the Chopra–Spong–Lozano
+  coupling with per-direction wave-energy bounding), fed by its master's signed packets and
+  stepped once per tick with the end effector's position relative to where it was on the
+  session's first tick; the force is F_sd − λΛẋ (the CSL slave law on the end effector, Λ its
+  translational inertia), clipped to the force limit, and the robot's packet back is sent after
+  the tick. The watchdog, the budget and the TTL hold as for wrenches: a silent master's force
+  ramps to zero.
 
 At most `MAX_OPEN_SESSIONS` are open per robot, and a tick looks at most at
 `MAX_WRENCH_MESSAGES_PER_TICK` messages, so a tick's cost is bounded whatever the clients do.
@@ -40,8 +48,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pds.protocol import keys
-from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus
-from pds.protocol.state_wire import WireError, WrenchSigner, decode_wrench
+from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus, TeleopStatus
+from pds.protocol.state_wire import (
+    TELEOP_MASTER_CONTEXT,
+    TELEOP_SLAVE_CONTEXT,
+    WRENCH_TAG_SIZE,
+    WireError,
+    WrenchSigner,
+    decode_wrench,
+)
+from pds.protocol.wave_channel import (
+    MAX_AXES,
+    GapPolicy,
+    WaveSettings,
+    WaveSlave,
+    wave_packet_size,
+)
 from pds.server.control.robot_model import RobotKinematics
 
 FloatArray = NDArray[np.float64]
@@ -57,6 +79,10 @@ MAX_WRENCH_MESSAGES_PER_TICK = 32
 rest wait for the next tick."""
 EXHAUSTED_J = 1e-9
 """A budget with less than this left is spent [J]."""
+TELEOP_MESSAGE_SIZES = frozenset(
+    wave_packet_size(axes) + WRENCH_TAG_SIZE for axes in range(1, MAX_AXES + 1)
+)
+"""Sizes of a signed master packet: anything else is rejected unread."""
 
 
 class SessionRefusedError(ValueError):
@@ -82,6 +108,83 @@ class PortMotion(NamedTuple):
 
     free_displacement: FloatArray
     response: FloatArray
+
+
+class TeleopSlave:
+    """The robot's end of a teleoperation session: the wave channel's slave, its signers, and
+    the packet to send back after the tick.
+
+    Args:
+        limits: The session's limits (with `teleop` set).
+        period_s: The control period [s].
+        key: The session key; robot, session: the ids (for the signatures).
+    """
+
+    def __init__(
+        self, limits: SessionLimits, period_s: float, key: str, robot: str, session: str
+    ) -> None:
+        settings = limits.teleop
+        assert settings is not None
+        self.wave = WaveSlave(
+            WaveSettings(
+                impedance=settings.impedance_N_s_m,
+                lam=settings.lam_per_s,
+                gain=settings.gain_N_s_m,
+                period_s=period_s,
+                axes=settings.axes,
+                gap=GapPolicy(settings.gap),
+            )
+        )
+        self.axes = settings.axes
+        self.lam = settings.lam_per_s
+        self.max_force_N = limits.max_force_N
+        self.master_signer = WrenchSigner(key, robot, session, TELEOP_MASTER_CONTEXT)
+        self.slave_signer = WrenchSigner(key, robot, session, TELEOP_SLAVE_CONTEXT)
+        self.reply_key = keys.teleop_slave(robot, session)
+        self.origin: FloatArray | None = None
+        self.outgoing: bytes | None = None
+
+    def receive(self, message: bytes) -> None:
+        """Take one signed master packet; WireError (reason for counters) if it is not one."""
+        body = self.master_signer.open(message)
+        if body is None:
+            raise WireError("teleop packet: the tag does not match the session key", "bad_tag")
+        self.wave.receive(body)
+
+    def step(
+        self, now_s: float, position: FloatArray, velocity: FloatArray, inertia: FloatArray
+    ) -> FloatArray:
+        """The session's wrench for the coming tick [N, N m], world axes, from the end
+        effector's `position` [m], `velocity` [m/s] and translational inertia Λ (3, 3) [kg];
+        the packet to send back is left in `outgoing`."""
+        if self.origin is None:
+            self.origin = position.copy()
+        axes = self.axes
+        relative = (position - self.origin)[:axes]
+        tick = self.wave.step(now_s, relative, velocity[:axes])
+        force = np.zeros(3)
+        force[:axes] = tick.command
+        # The CSL slave law τ_s = −Λ λ ẋ + F_sd makes the arm passive in (F_sd, r).
+        damping = inertia @ velocity
+        force[:axes] -= self.lam * damping[:axes]
+        norm = math.hypot(*force)
+        if norm > self.max_force_N:
+            force *= self.max_force_N / norm
+        self.outgoing = self.slave_signer.sign(tick.packet)
+        return np.concatenate((force, np.zeros(3)))
+
+    def status(self) -> TeleopStatus:
+        wave = self.wave
+        report = wave.report()
+        return TeleopStatus(
+            origin_m=None if self.origin is None else [float(v) for v in self.origin],
+            stored_energy_J=wave.stored_energy_view_J,
+            received=report.received,
+            stale=report.stale,
+            gaps=report.gaps,
+            clipped=report.clipped,
+            clipped_energy_J=report.clipped_energy_J,
+        )
 
 
 @dataclass
@@ -110,6 +213,8 @@ class WrenchSession:
     """E_out: net work of the session's wrench on the robot [J]."""
     interventions: int = 0
     """Ticks in which the passivity controller scaled the wrench down."""
+    teleop: TeleopSlave | None = None
+    """A teleoperation session's slave end."""
 
     @property
     def two_port(self) -> bool:
@@ -140,6 +245,7 @@ class WrenchSession:
         return max(0.0, 1.0 - (now_s - start) / RAMP_S)
 
     def status(self, now_s: float, applied: FloatArray | None = None) -> SessionStatus:
+        teleop = self.teleop
         wrench = self.scale(now_s) * self.wrench if applied is None else applied
         state = (
             "exhausted"
@@ -161,6 +267,7 @@ class WrenchSession:
             delivered_J=self.delivered_J,
             passivity_margin_J=self.margin_J,
             passivity_interventions=self.interventions,
+            teleop=None if teleop is None else teleop.status(),
         )
 
 
@@ -184,8 +291,9 @@ def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> 
 class SessionTable:
     """All open sessions of one robot."""
 
-    def __init__(self, robot: str) -> None:
+    def __init__(self, robot: str, period_s: float = 1e-3) -> None:
         self._robot = robot
+        self._period_s = period_s
         self._sessions: dict[str, WrenchSession] = {}
         self._applied: dict[str, FloatArray] = {}
         self.rejected_total = 0
@@ -209,19 +317,28 @@ class SessionTable:
         while session_id in self._sessions:  # 64 random bits: practically never
             session_id = secrets.token_hex(8)
         key = secrets.token_urlsafe(32)
+        robot = self._robot
+        teleop = (
+            None
+            if limits.teleop is None
+            else TeleopSlave(limits, self._period_s, key, robot, session_id)
+        )
         self._sessions[session_id] = WrenchSession(
             session_id,
             key,
             label,
             limits,
-            WrenchSigner(key, self._robot, session_id),
+            WrenchSigner(key, robot, session_id),
             opened_s=now_s,
             last_message_s=now_s,
+            teleop=teleop,
         )
         return SessionGrant(
             session=session_id,
             key=key,
-            wrench_key=keys.wrench(self._robot, session_id),
+            wrench_key=keys.wrench(robot, session_id),
+            teleop_master_key=None if teleop is None else keys.teleop_master(robot, session_id),
+            teleop_slave_key=None if teleop is None else teleop.reply_key,
             label=label,
             limits=limits,
             expires_in_s=limits.ttl_s,
@@ -245,6 +362,15 @@ class SessionTable:
         if session is None:
             self.rejected_total += 1
             return WireError("no open session with that id", "unknown_session")
+        if session.teleop is not None:
+            return self._reject(
+                session,
+                WireError(
+                    "a teleoperation session takes master packets on its teleop key, not "
+                    "wrench messages",
+                    "not_teleop",
+                ),
+            )
         try:
             sequence, values, energy_in = decode_wrench(payload, session.signer)
         except WireError as err:
@@ -302,6 +428,51 @@ class SessionTable:
         session.last_message_s = now_s
         session.messages += 1
         return None
+
+    def receive_teleop(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
+        """Take one signed master packet of a teleoperation session; the reason if it was
+        rejected (nothing changed then), else None."""
+        session = self._sessions.get(session_id)
+        if session is None:
+            self.rejected_total += 1
+            return WireError("no open session with that id", "unknown_session")
+        teleop = session.teleop
+        if teleop is None:
+            return self._reject(
+                session, WireError("not a teleoperation session: send wrenches", "not_teleop")
+            )
+        if session.exhausted_s is not None:
+            return self._reject(session, WireError("energy budget spent", "budget_spent"))
+        try:
+            teleop.receive(payload)
+        except WireError as err:  # WavePacketError included: malformed, or b, λ, axes differ
+            return self._reject(session, err)
+        session.last_message_s = now_s
+        session.messages += 1
+        return None
+
+    @property
+    def teleoperated(self) -> bool:
+        """Whether a teleoperation session is open."""
+        return any(s.teleop is not None for s in self._sessions.values())
+
+    def step_teleop(
+        self, now_s: float, position: FloatArray, velocity: FloatArray, inertia: FloatArray
+    ) -> None:
+        """Step every teleoperation session's slave end: its wrench for the coming tick."""
+        for session in self._sessions.values():
+            if session.teleop is not None:
+                session.wrench = session.teleop.step(now_s, position, velocity, inertia)
+
+    def take_outgoing(self) -> list[tuple[str, bytes]]:
+        """(key, packet) of every teleoperation session's packet back from the last tick."""
+        outgoing = []
+        for session in self._sessions.values():
+            teleop = session.teleop
+            if teleop is not None and teleop.outgoing is not None:
+                outgoing.append((teleop.reply_key, teleop.outgoing))
+                teleop.outgoing = None
+        return outgoing
 
     def public_name(self, session_id: str) -> str | None:
         """How events may name an open session (its label), None if it is not open."""
@@ -452,6 +623,12 @@ class SessionForcePort:
             self._applied = []
             return None
         motion = None if previous is None else self._motion(kin, dq, previous[1])
+        if sessions.teleoperated:
+            jacobian = kin.jacobian[:3]
+            inertia = np.asarray(
+                np.linalg.inv(jacobian @ kin.mass_matrix_inverse @ jacobian.T), dtype=np.float64
+            )
+            sessions.step_teleop(now_s, kin.position, kin.linear_velocity, inertia)
         self._applied = sessions.wrenches(now_s, motion)
         wrench = np.zeros(6)
         for _session, session_wrench in self._applied:

@@ -6,8 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pds.protocol.commands import SessionGrant, SessionLimits
-from pds.protocol.state_wire import WrenchSigner, encode_wrench
+from pds.protocol.commands import SessionGrant, SessionLimits, TeleopSettings
+from pds.protocol.state_wire import (
+    TELEOP_MASTER_CONTEXT,
+    TELEOP_SLAVE_CONTEXT,
+    WrenchSigner,
+    encode_wrench,
+)
+from pds.protocol.wave_channel import WaveMaster, WaveSettings
 from pds.server.service.wrench_sessions import (
     MAX_OPEN_SESSIONS,
     RAMP_S,
@@ -221,3 +227,48 @@ def test_a_force_source_session_ignores_a_reported_energy() -> None:
     grant = _open(table)
     assert table.receive(grant.session, _two_port_push(grant, 1, 5.0, 3.0), 0.0) is None
     assert table.statuses(0.0)[0].energy_in_J == 0.0
+
+
+def _teleop_table() -> tuple[SessionTable, SessionGrant]:
+    table = SessionTable(ROBOT)
+    limits = SessionLimits(teleop=TeleopSettings(impedance_N_s_m=50.0, lam_per_s=2.0))
+    return table, table.open(limits, "teleop", 0.0)
+
+
+def _master_packet(grant: SessionGrant, impedance: float = 50.0, context: bytes = b"") -> bytes:
+    wave = WaveMaster(WaveSettings(impedance=impedance, lam=2.0, gain=100.0, period_s=2e-3, axes=3))
+    packet = wave.step(0.0, np.array([0.0, 0.01, 0.0]), np.zeros(3)).packet
+    signer = WrenchSigner(grant.key, ROBOT, grant.session, context or TELEOP_MASTER_CONTEXT)
+    return signer.sign(packet)
+
+
+def test_a_teleoperation_session_takes_signed_master_packets_and_drives_the_slave() -> None:
+    table, grant = _teleop_table()
+    assert grant.teleop_master_key == f"pds/{ROBOT}/teleop/{grant.session}/master"
+    assert table.receive_teleop(grant.session, _master_packet(grant), 0.0) is None
+    table.step_teleop(0.0, np.array([0.5, 0.0, 0.4]), np.zeros(3), np.eye(3) * 4.0)
+    ((key, packet),) = table.take_outgoing()
+    assert key == grant.teleop_slave_key and table.take_outgoing() == []
+    slave = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_SLAVE_CONTEXT)
+    assert slave.open(packet) is not None
+    (status,) = table.statuses(0.0)
+    assert status.teleop is not None and status.teleop.origin_m == [0.5, 0.0, 0.4]
+    assert status.teleop.received == 1 and status.teleop.stored_energy_J >= 0.0
+
+
+def test_a_teleoperation_session_refuses_what_is_not_its_masters() -> None:
+    table, grant = _teleop_table()
+    for payload, reason in [
+        (_master_packet(grant, context=TELEOP_SLAVE_CONTEXT), "bad_tag"),  # played back
+        (_master_packet(grant)[:-1] + b"\x00", "bad_tag"),
+        (_master_packet(grant, impedance=10.0), "mismatch"),  # another b than the session's
+        (_push(grant, 1, 5.0), "not_teleop"),  # a wrench message on the wrench key
+    ]:
+        receive = table.receive if reason == "not_teleop" else table.receive_teleop
+        rejected = receive(grant.session, payload, 0.0)
+        assert rejected is not None and rejected.reason == reason, (reason, rejected)
+    (status,) = table.statuses(0.0)
+    assert status.rejected == 4 and status.teleop is not None and status.teleop.received == 0
+    plain = _open(table)
+    refused = table.receive_teleop(plain.session, _master_packet(grant), 0.0)
+    assert refused is not None and refused.reason == "not_teleop"
