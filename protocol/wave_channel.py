@@ -52,6 +52,11 @@ Zero substitution needs no bound (each packet is used at most once) but attenuat
 by the fraction of periods without a fresh packet, which with CSL's r = q̇ + λq is a position
 and force error; docs/teleop/README.md compares the two by measurement.
 
+Positions q are measured from a reference both ends agree on (on an arm, the end effector's
+position when the session opened, say): with λ > 0 the channel couples positions, and a zero
+wave pulls an end towards q = 0. `WaveEnd.silent_periods` is there for the watchdog that holds
+the slave when its master falls silent.
+
 Each end exposes what it can compute of (1): its own sent and used totals and the peer's
 reported ones (`stored_energy_view_J`, ≥ 0 at both ends by construction); `channel_energy`
 gives the true (1) for a simulation that holds both ends.
@@ -82,6 +87,7 @@ from __future__ import annotations
 
 import math
 import struct
+from abc import ABC
 from dataclasses import dataclass
 from enum import IntEnum, StrEnum
 from typing import NamedTuple
@@ -188,8 +194,7 @@ class WavePacketError(WireError):
     """
 
 
-@dataclass(frozen=True)
-class WavePacket:
+class WavePacket(NamedTuple):
     """One decoded wave packet (see the module docstring for the layout and units)."""
 
     sequence: int
@@ -405,8 +410,8 @@ class WaveEndReport:
     clipped_energy_J: float
 
 
-class WaveEnd:
-    """One end of the wave channel; `WaveMaster` and `WaveSlave` give the coupling.
+class WaveEnd(ABC):
+    """One end of the wave channel; use `WaveMaster` or `WaveSlave`, which set its signs.
 
     Each period: `receive` every packet that arrived (any number, any order), then one `step`,
     then send `WaveTick.packet`. Nothing here blocks, allocates more than a few (n,) arrays, or
@@ -415,14 +420,23 @@ class WaveEnd:
 
     _sends: Direction
     _receives: Direction
+    _rate_sign: float
+    """+1 master (F_md = K_m(r_m − r_md)), −1 slave (F_sd = K_s(r_sd − r_s))."""
+    _command_sign: float
+    """τ̄ = −F_md (master), F_sd (slave)."""
 
     def __init__(self, settings: WaveSettings) -> None:
         self.settings = settings
         n = settings.axes
         self._encoder = WavePacketEncoder(n, self._sends, settings.impedance, settings.lam)
         self._half_period = 0.5 * settings.period_s
+        b, gain = settings.impedance, settings.gain
+        self._wave_gain = gain * math.sqrt(2.0 * b) / (b + gain)
+        self._rate_gain = self._rate_sign * gain * b / (b + gain)
+        self._out_gain = 2.0 / math.sqrt(2.0 * b)
         self._latest = np.zeros(n)
         self._fresh = False
+        self._silent_periods = 0
         self._newest_sequence = -1
         self._sequence = 0
         self.sent_energy_J = 0.0
@@ -485,8 +499,10 @@ class WaveEnd:
         if self._fresh:
             wave_in = self._latest.copy()
             self._fresh = False
+            self._silent_periods = 0
         else:
             self._gaps += 1
+            self._silent_periods += 1
             wave_in = self._latest.copy() if settings.gap is GapPolicy.HOLD else np.zeros_like(rate)
         cost = self._half_period * float(wave_in @ wave_in)
         if settings.bound_energy:
@@ -505,19 +521,16 @@ class WaveEnd:
                 self.used_energy_J = min(self.used_energy_J + cost, budget)
         else:
             self.used_energy_J += cost
-        force, wave_out = self._couple(rate, wave_in)
+        # F = K(√(2b) w ± b r)/(b + K), w_out = √(2/b) F − w (`slave_coupling`, `master_coupling`)
+        force = self._wave_gain * wave_in + self._rate_gain * rate
+        wave_out = self._out_gain * force - wave_in
         self.sent_energy_J += self._half_period * float(wave_out @ wave_out)
         packet = self._encoder.encode(
             self._sequence, time_s, wave_out, self.sent_energy_J, self.used_energy_J
         )
         self._sequence += 1
-        return WaveTick(self._command(force), force, rate, wave_in, wave_out, packet)
-
-    def _couple(self, rate: FloatArray, wave_in: FloatArray) -> tuple[FloatArray, FloatArray]:
-        raise NotImplementedError
-
-    def _command(self, force: FloatArray) -> FloatArray:
-        raise NotImplementedError
+        command = -force if self._command_sign < 0 else force
+        return WaveTick(command, force, rate, wave_in, wave_out, packet)
 
     @property
     def stored_energy_view_J(self) -> float:
@@ -527,6 +540,14 @@ class WaveEnd:
         return (self.peer_sent_energy_J - self.used_energy_J) + (
             self.sent_energy_J - self.peer_used_energy_J
         )
+
+    @property
+    def silent_periods(self) -> int:
+        """Periods since the last fresh packet (since the start if none came): for a watchdog.
+        A silent peer's wave runs out with its reported energy and then is zero, and with
+        λ > 0 a zero wave means r_d = 0, which pulls this end towards q = 0; so a slave must
+        hold safely when its master has been silent too long, not keep coupling."""
+        return self._silent_periods
 
     @property
     def available_energy_J(self) -> float:
@@ -548,12 +569,8 @@ class WaveMaster(WaveEnd):
 
     _sends = Direction.MASTER_TO_SLAVE
     _receives = Direction.SLAVE_TO_MASTER
-
-    def _couple(self, rate: FloatArray, wave_in: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return master_coupling(rate, wave_in, self.settings.impedance, self.settings.gain)
-
-    def _command(self, force: FloatArray) -> FloatArray:
-        return -force
+    _rate_sign = 1.0
+    _command_sign = -1.0
 
 
 class WaveSlave(WaveEnd):
@@ -561,12 +578,8 @@ class WaveSlave(WaveEnd):
 
     _sends = Direction.SLAVE_TO_MASTER
     _receives = Direction.MASTER_TO_SLAVE
-
-    def _couple(self, rate: FloatArray, wave_in: FloatArray) -> tuple[FloatArray, FloatArray]:
-        return slave_coupling(rate, wave_in, self.settings.impedance, self.settings.gain)
-
-    def _command(self, force: FloatArray) -> FloatArray:
-        return force
+    _rate_sign = -1.0
+    _command_sign = 1.0
 
 
 def channel_energy(master: WaveEnd, slave: WaveEnd) -> float:

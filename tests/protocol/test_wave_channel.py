@@ -86,6 +86,25 @@ def test_each_side_solves_its_csl_coordinating_force(
     np.testing.assert_allclose(F_md, gain * (r - r_md), atol=tolerance)
 
 
+@given(st.lists(finite, min_size=3, max_size=3), st.lists(finite, min_size=3, max_size=3))
+def test_each_end_couples_as_the_pure_functions(position: list[float], wave: list[float]) -> None:
+    encoder = {
+        WaveSlave: WavePacketEncoder(3, Direction.MASTER_TO_SLAVE, 10.0, 1.0),
+        WaveMaster: WavePacketEncoder(3, Direction.SLAVE_TO_MASTER, 10.0, 1.0),
+    }
+    for end_type, coupling, sign in (
+        (WaveSlave, slave_coupling, 1.0),
+        (WaveMaster, master_coupling, -1.0),
+    ):
+        end = end_type(_settings(axes=3, bound_energy=False))
+        end.receive(encoder[end_type].encode(0, 0.0, np.array(wave), 0.0, 0.0))
+        tick = end.step(0.0, np.array(position), np.ones(3))
+        force, wave_out = coupling(np.ones(3) + np.array(position), np.array(wave), 10.0, 20.0)
+        np.testing.assert_allclose(tick.channel_force, force, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(tick.wave_out, wave_out, rtol=1e-12, atol=1e-9)
+        np.testing.assert_array_equal(tick.command, sign * tick.channel_force)
+
+
 def test_settings_out_of_range_say_what_is_accepted() -> None:
     with pytest.raises(WaveSettingsError, match=r"impedance: expected a finite b > 0"):
         _settings(impedance=0.0)
@@ -228,6 +247,20 @@ def test_a_stale_packet_gives_its_energy_report_but_not_its_wave() -> None:
     assert (slave.peer_sent_energy_J, slave.peer_used_energy_J) == (3.0, 0.5)
     tick = slave.step(0.006, np.zeros(1), np.zeros(1))
     assert tick.wave_in.tolist() == [2.0] and slave.report().stale == 1
+
+
+def test_silent_periods_count_the_periods_since_a_fresh_packet() -> None:
+    slave = WaveSlave(_settings())
+    encoder = WavePacketEncoder(1, Direction.MASTER_TO_SLAVE, 10.0, 1.0)
+    for k in range(3):
+        slave.step(k * PERIOD, np.zeros(1), np.zeros(1))
+    assert slave.silent_periods == 3
+    slave.receive(encoder.encode(0, 0.0, np.array([1.0]), 1.0, 0.0))
+    slave.step(0.003, np.zeros(1), np.zeros(1))
+    assert slave.silent_periods == 0
+    slave.receive(encoder.encode(0, 0.0, np.array([1.0]), 1.0, 0.0))  # a duplicate: stale
+    slave.step(0.004, np.zeros(1), np.zeros(1))
+    assert slave.silent_periods == 1 and slave.report().gaps == 4
 
 
 def test_the_bound_scales_a_wave_down_to_the_energy_reported_sent() -> None:
