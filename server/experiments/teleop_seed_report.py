@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from pds.protocol.wave_channel import GapPolicy
+from pds.protocol.wave_channel import GapPolicy, WaveMaster, WaveSettings, WaveSlave
 from pds.server.experiments import teleop_seed as setup
 
 COMMAND = "pds experiment teleop-seed --out docs/teleop"
@@ -61,6 +61,7 @@ def run_experiment(
         "lambda_csl": setup.CSL_LAMBDA,
         "jitter_share": setup.JITTER_SHARE,
         "runtime_s": round(time.monotonic() - started, 1),
+        "slave_period_us": {str(n): period_cost(n) for n in (1, 3)},
         "runs": table,
         "findings": findings(table),
     }
@@ -73,6 +74,24 @@ def run_experiment(
     summary_figure(table, out / "against-delay-and-loss.png")
     write_readme(results, out / "README.md")
     return results
+
+
+def period_cost(axes: int, periods: int = 20_000) -> dict[str, float]:
+    """What the slave's side costs per period: `receive` of one packet and `step`, p50, p95
+    and p99 [µs] over `periods` on this machine."""
+    settings = WaveSettings(10.0, setup.CSL_LAMBDA, 20.0, setup.PERIOD_S, axes=axes)
+    master, slave = WaveMaster(settings), WaveSlave(settings)
+    position, velocity = np.full(axes, 0.5), np.full(axes, 0.1)
+    packets = [master.step(k * setup.PERIOD_S, position, velocity).packet for k in range(periods)]
+    costs = np.empty(periods)
+    clock = time.perf_counter_ns
+    for k, packet in enumerate(packets):
+        started = clock()
+        slave.receive(packet)
+        slave.step(k * setup.PERIOD_S, position, velocity)
+        costs[k] = clock() - started
+    p50, p95, p99 = np.percentile(costs / 1e3, (50, 95, 99))
+    return {"p50": round(float(p50), 1), "p95": round(float(p95), 1), "p99": round(float(p99), 1)}
 
 
 def _row(record: setup.Run) -> dict[str, Any]:
@@ -331,6 +350,8 @@ def _quoted(results: dict[str, Any]) -> dict[str, str]:
         "bounded_withheld": _g(bounded["clipped_energy_J"]),
         "ratio_low": _near_one(low),
         "ratio_high": _near_one(high),
+        "cost_1": "{p50} / {p99}".format(**results["slave_period_us"]["1"]),
+        "cost_3": "{p50} / {p99}".format(**results["slave_period_us"]["3"]),
         "contact_force": _g(runs["force"][0]["environment_force_N"]),
         "contact_offset": _g(runs["force"][0]["final_offset"]),
     }
@@ -386,8 +407,9 @@ of the other direction), and each receiver:
 
 Reports lag what was sent, and a lost or late packet only delays a report (its energy is
 credited by the next one), so each bracket stays ≥ 0, in discrete time and exactly (no delay
-estimate, no clock synchronisation, a few flops per period: receive and step take about 12 µs
-per period on this machine, n = 1 or 3). Each end can compute the stored energy from its own
+estimate, no clock synchronisation, a few flops per period: the slave's receive and step take
+{cost_1} µs per period for n = 1 and {cost_3} µs for n = 3, p50 / p99, on the machine of the
+last run, measured by the command). Each end can compute the stored energy from its own
 totals and the peer's reported ones (`stored_energy_view_J`); both views are ≥ 0 too.
 
 Why this one and not the others of the references: √(1 − Ṫ) scaling needs the rate of change
