@@ -41,12 +41,15 @@ uses carry more energy than the peer has reported sent:
     ½ Σ w_used² Δt ≤ max reported E_sent        (the wave is scaled down to meet it)
 
 Reports lag what was really sent, and a lost or late packet only delays a report, so each
-bracket of (1) stays ≥ 0 whatever the network does: the channel is passive. Why this method:
-it needs no clock synchronisation and no estimate of the delay or its rate (√(1 − Ṫ) scaling
-needs Ṫ; a passivity observer needs both ends' signals at one place); it is exact in discrete
-time, costs a few flops per period, and lets the receiver hold the last wave on a gap, which
-keeps the received wave whole under loss (the energy of a lost packet is credited by the next
-report, and the hold spends it). Holding without the bound is not passive (a delay that grows
+bracket of (1) stays ≥ 0 whatever the network does: the channel is passive. It is a two-port
+time-domain passivity observer run per direction in the wave domain, whose controller scales
+the received wave before its energy is used. Why this method: it needs no clock
+synchronisation and no estimate of the delay or its rate (√(1 − Ṫ) scaling needs Ṫ, which
+jitter and reordering make meaningless; wave integrals need more receiver state and a
+reconstruction filter to tune); it is exact in discrete time, costs a few flops per
+period, and lets the receiver hold the last wave on a gap, which keeps the received wave whole
+under loss (the energy of a lost packet is credited by the next report, and the hold spends
+it). Holding without the bound is not passive (a delay that grows
 makes the receiver use more than was sent): `bound_energy=False` is that negative control.
 Zero substitution needs no bound (each packet is used at most once) but attenuates the waves
 by the fraction of periods without a fresh packet, which with CSL's r = q̇ + λq is a position

@@ -413,9 +413,13 @@ last run, measured by the command). Each end can compute the stored energy from 
 totals and the peer's reported ones (`stored_energy_view_J`); both views are ≥ 0 too.
 
 Why this one and not the others of the references: √(1 − Ṫ) scaling needs the rate of change
-of the delay, which jitter and reordering make meaningless packet to packet; wave integrals
-need the same; a time-domain passivity observer needs both ends' signals at one place or a
-second channel of energy reports anyway. Zero substitution (use each packet at most once, zero
+of the delay, which jitter and reordering make meaningless packet to packet. Wave integrals
+(Niemeyer & Slotine) reach the same guarantee with more state at the receiver (the integral
+and a reconstruction filter to tune). A two-port time-domain passivity observer and controller
+(Hannaford & Ryu) needs each side's energy at the other anyway: this method is that observer,
+run per direction in the wave domain, with the scaling of the received wave as its
+controller, and it acts before the energy is used instead of damping after it was observed
+to be negative. Zero substitution (use each packet at most once, zero
 otherwise) is passive without any bound, and was measured here against hold (below): with
 CSL's r = q̇ + λq, the wave is far from zero at rest, and zeros in most periods (reordering
 leaves {gap_share_500} % of the periods at 500 ms ± 100 ms without a fresh packet) are a
