@@ -130,3 +130,14 @@ def test_the_committed_results_hold() -> None:
     assert 0.98 < low <= high < 1.02
     assert max(r["delay_ms"] for r in results["runs"]["sweep_hold"]) == 500
     assert max(r["loss"] for r in results["runs"]["sweep_hold"]) == 0.2
+
+
+def test_a_run_is_deterministic_for_its_seed() -> None:
+    network = setup.Network(delay_s=0.2, jitter_s=0.04, loss=0.2)
+    first, again, other = (
+        setup.run(setup.Scenario("d", setup.CSL_LAMBDA, network, 3.0, seed=seed))
+        for seed in (1, 1, 2)
+    )
+    np.testing.assert_array_equal(first.slave, again.slave)
+    np.testing.assert_array_equal(first.energy, again.energy)
+    assert not np.array_equal(first.slave, other.slave)
