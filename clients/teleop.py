@@ -33,9 +33,15 @@ from numpy.typing import NDArray
 from pds.clients.fleet import Fleet
 from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Trajectory
 from pds.clients.robot_link import RobotLink
-from pds.protocol.commands import SessionLimits, TeleopSettings
+from pds.protocol.commands import SessionGrant, SessionLimits, TeleopSettings
 from pds.protocol.state_wire import TELEOP_MASTER_CONTEXT, TELEOP_SLAVE_CONTEXT, WrenchSigner
-from pds.protocol.wave_channel import GapPolicy, WavePacketError, WaveSettings
+from pds.protocol.wave_channel import (
+    GapPolicy,
+    WaveMaster,
+    WavePacketError,
+    WaveSettings,
+    WaveTick,
+)
 
 FloatArray = NDArray[np.float64]
 
@@ -43,6 +49,103 @@ MASTER_PERIOD_S = 0.002
 """The master's period [s]: 500 Hz, what a Python loop keeps on a shared machine."""
 INBOX = 1024
 """Robot packets kept between two master periods; more are dropped (and counted)."""
+
+
+HANDLE_SMOOTHING_S = 0.03
+"""Time constant of the low-pass between a dragged handle and the master's q [s]: a page sends
+the handle's position 30–60 times a second, the master runs at 200–500 Hz."""
+
+
+class HandleMaster:
+    """A master whose q is a handle a person moves (the dashboard's drag pad): a position
+    source, with no device dynamics. Its q follows the handle through a first-order low-pass,
+    q̇ is q's change over the period, and the wave end couples them to the slave; the force
+    reflected (F_md) is only shown, as nothing here can push the person's hand.
+
+    Args:
+        settings: The wave end's settings (b, λ, K_m, period, axes).
+    """
+
+    def __init__(self, settings: WaveSettings) -> None:
+        self.wave = WaveMaster(settings)
+        self.position = np.zeros(settings.axes)
+        self.velocity = np.zeros(settings.axes)
+        self._handle = np.zeros(settings.axes)
+        self._blend = 1.0 - math.exp(-settings.period_s / HANDLE_SMOOTHING_S)
+
+    def move(self, handle_m: FloatArray) -> None:
+        """Where the handle is now [m], shape (axes,), relative to where it started."""
+        self._handle[:] = handle_m
+
+    def receive(self, packet: bytes) -> None:
+        """A packet from the slave (WavePacketError if it is not a valid one for this end)."""
+        self.wave.receive(packet)
+
+    def step(self, time_s: float) -> WaveTick:
+        """One period: q moves towards the handle, then the wave end; send `.packet`."""
+        previous = self.position.copy()
+        self.position += self._blend * (self._handle - self.position)
+        self.velocity = (self.position - previous) / self.wave.settings.period_s
+        return self.wave.step(time_s, self.position, self.velocity)
+
+
+class TeleopChannel:
+    """The master's side of a teleoperation session on Zenoh: its signed packets out on the
+    session's master key, the robot's in from its slave key (checked against the session key;
+    Zenoh's thread only queues them).
+
+    Args:
+        session: An open Zenoh session.
+        robot: The robot id.
+        grant: The teleoperation session's grant.
+    """
+
+    def __init__(self, session: zenoh.Session, robot: str, grant: SessionGrant) -> None:
+        if grant.teleop_master_key is None or grant.teleop_slave_key is None:
+            raise ValueError(f"session {grant.session!r} is not a teleoperation session")
+        self._master = WrenchSigner(grant.key, robot, grant.session, TELEOP_MASTER_CONTEXT)
+        self._slave = WrenchSigner(grant.key, robot, grant.session, TELEOP_SLAVE_CONTEXT)
+        self._inbox: deque[bytes] = deque()
+        self._lock = threading.Lock()
+        self.dropped = 0
+        """Robot packets dropped because `INBOX` were waiting."""
+        self.rejected = 0
+        """Robot packets whose tag did not match."""
+        self._publisher = session.declare_publisher(
+            grant.teleop_master_key,
+            congestion_control=zenoh.CongestionControl.DROP,
+            priority=zenoh.Priority.REAL_TIME,
+            express=True,
+        )
+        self._subscriber = session.declare_subscriber(grant.teleop_slave_key, self._on_packet)
+
+    def _on_packet(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            if len(self._inbox) >= INBOX:
+                self.dropped += 1
+                return
+        self._inbox.append(sample.payload.to_bytes())
+
+    def send(self, packet: bytes) -> None:
+        """Put one master packet, signed."""
+        self._publisher.put(self._master.sign(packet))
+
+    def take(self) -> list[bytes]:
+        """The robot's packets that arrived since the last call, their tags checked and
+        removed (the others counted in `rejected`)."""
+        bodies = []
+        inbox = self._inbox
+        while inbox:
+            body = self._slave.open(inbox.popleft())
+            if body is None:
+                self.rejected += 1
+            else:
+                bodies.append(body)
+        return bodies
+
+    def close(self) -> None:
+        self._subscriber.undeclare()
+        self._publisher.undeclare()
 
 
 @dataclass(frozen=True)
@@ -148,39 +251,15 @@ def run_teleop(
             gap=GapPolicy(settings.gap),
         ),
     )
-    inbox: deque[bytes] = deque()
-    dropped = [0]
-    lock = threading.Lock()
-
-    def on_packet(sample: zenoh.Sample) -> None:
-        with lock:
-            if len(inbox) >= INBOX:
-                dropped[0] += 1
-                return
-        inbox.append(sample.payload.to_bytes())
-
     with (
         Fleet(link.session, full_rate=True) as fleet,
         link.open_perturbation(limits, label="teleop") as session,
     ):
-        grant = session.grant
-        assert grant.teleop_master_key is not None and grant.teleop_slave_key is not None
-        master_signer = WrenchSigner(grant.key, link.robot, grant.session, TELEOP_MASTER_CONTEXT)
-        slave_signer = WrenchSigner(grant.key, link.robot, grant.session, TELEOP_SLAVE_CONTEXT)
-        publisher = link.session.declare_publisher(
-            grant.teleop_master_key,
-            congestion_control=zenoh.CongestionControl.DROP,
-            priority=zenoh.Priority.REAL_TIME,
-            express=True,
-        )
-        subscriber = link.session.declare_subscriber(grant.teleop_slave_key, on_packet)
+        channel = TeleopChannel(link.session, link.robot, session.grant)
         try:
             report = _run(
                 master,
-                inbox,
-                master_signer,
-                slave_signer,
-                publisher,
+                channel,
                 fleet,
                 session,
                 link.robot,
@@ -192,18 +271,14 @@ def run_teleop(
             final = session.status().teleop
             report.slave_channel = None if final is None else final.model_dump()
         finally:
-            subscriber.undeclare()
-            publisher.undeclare()
-    report.dropped = dropped[0]
+            channel.close()
+    report.dropped = channel.dropped
     return report
 
 
 def _run(
     master: SimulatedMaster,
-    inbox: deque[bytes],
-    master_signer: WrenchSigner,
-    slave_signer: WrenchSigner,
-    publisher: Any,
+    channel: TeleopChannel,
     fleet: Fleet,
     session: Any,
     robot: str,
@@ -224,18 +299,14 @@ def _run(
     next_origin_check = start
     for k in range(periods):
         now = k * period_s
-        while inbox:
-            body = slave_signer.open(inbox.popleft())
-            if body is None:
-                rejected += 1
-                continue
+        for body in channel.take():
             try:
                 master.receive(body)
                 received += 1
             except WavePacketError:
                 rejected += 1
         tick = master.step(now)
-        publisher.put(master_signer.sign(tick.wave.packet))
+        channel.send(tick.wave.packet)
         reflected = tick.wave.channel_force
         energy = master.wave.stored_energy_view_J
         min_energy = min(min_energy, energy)
@@ -273,7 +344,7 @@ def _run(
         periods=periods,
         late_periods=late,
         received=received,
-        rejected=rejected,
+        rejected=rejected + channel.rejected,
         dropped=0,
         min_stored_energy_J=min_energy if math.isfinite(min_energy) else 0.0,
         final_master_m=final_master,

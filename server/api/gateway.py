@@ -17,9 +17,10 @@ import anyio
 import anyio.to_thread
 
 from pds.clients.fleet import EVENTS_KEPT, Fleet, ReceivedFrame, RobotUnreachableError
+from pds.clients.teleop import TeleopChannel
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
-from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply
+from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply, SessionGrant
 from pds.protocol.state_wire import WrenchSigner, encode_wrench
 from pds.protocol.transport import ZenohCredentials
 
@@ -49,6 +50,8 @@ class Gateway(Protocol):
     def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]: ...
 
     def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None: ...
+
+    def teleop_channel(self, robot: str, grant: SessionGrant) -> TeleopChannel: ...
 
 
 class ZenohGateway:
@@ -123,6 +126,11 @@ class ZenohGateway:
             time.time_ns() // 1000, time.time(), wrench, WrenchSigner(key, robot, session)
         )
         self._connected().session.put(keys.wrench(robot, session), message)
+
+    def teleop_channel(self, robot: str, grant: SessionGrant) -> TeleopChannel:
+        """The master's side of a teleoperation session on the API's Zenoh session (the
+        browser master); close it when done."""
+        return TeleopChannel(self._connected().session, robot, grant)
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return None if self._fleet is None else self._fleet.latest(robot)

@@ -314,3 +314,48 @@ def test_gain_controls_send_a_schedule_and_hold_resume_work(
         timeout=15_000,
     )
     assert _get(f"{deployment.base}/v1/robots/{ROBOT}/status")["mode"] == "running"
+
+
+def test_the_browser_master_drags_the_end_effector_through_the_wave_channel(
+    page: Any, deployment: Deployment
+) -> None:
+    """A scripted drag on the teleoperation pad: the robot follows through the passive wave
+    channel (the API runs the master's end), and the page shows the reflected force, the
+    channel's energy and the coordination error."""
+    page.evaluate(f"window.pdsDashboard.token = {json.dumps(TOKEN)}")
+    before = np.asarray(_get(f"{deployment.base}/v1/robots/{ROBOT}/state")["ee_position"])
+    page.click("#teleop-start")
+    page.wait_for_function("window.pdsTeleop.started", timeout=10_000)
+    page.wait_for_function("window.pdsTeleop.last && window.pdsTeleop.last.slave_m", timeout=10_000)
+    pad = page.locator("#teleop-pad").bounding_box()
+    center_x, center_y = pad["x"] + pad["width"] / 2, pad["y"] + pad["height"] / 2
+    page.mouse.move(center_x, center_y)
+    page.mouse.down()
+    # Across the pad, in steps, to +6 cm in y (the pad spans ±10 cm over its width).
+    for step in range(1, 21):
+        page.mouse.move(center_x + step * 0.3 * pad["width"] / 20, center_y)
+        page.wait_for_timeout(30)
+    page.mouse.up()
+    handle_y = page.evaluate("window.pdsTeleop.handle[1]")
+    assert abs(handle_y - 0.06) < 0.002
+    page.wait_for_function("window.pdsTeleop.last.slave_m[1] > 0.01", timeout=10_000)
+    page.wait_for_timeout(1500)
+    last = page.evaluate("window.pdsTeleop.last")
+    assert last["stored_energy_J"] >= 0.0
+    assert last["reflected_N"][1] > 0.1, last  # the master feels the robot resist
+    assert last["error_m"] is not None and last["error_m"] < 0.06
+    assert "N" in page.text_content("#teleop-force") and "mm" in page.text_content("#teleop-error")
+    assert page.evaluate("window.pdsTeleop.errors") == []
+    # Checked through the REST API: the arm moved along +y, and the session is the API's.
+    after = np.asarray(_get(f"{deployment.base}/v1/robots/{ROBOT}/state")["ee_position"])
+    assert after[1] - before[1] > 0.01, (before, after)
+    labels = [s["label"] for s in _get(f"{deployment.base}/v1/robots/{ROBOT}/status")["sessions"]]
+    assert "browser master" in labels
+    page.click("#teleop-stop")
+    deadline = time.monotonic() + 5
+    while "browser master" in [
+        s["label"] for s in _get(f"{deployment.base}/v1/robots/{ROBOT}/status")["sessions"]
+    ]:
+        assert time.monotonic() < deadline, "stopping did not close the session"
+        time.sleep(0.1)
+    assert _get(f"{deployment.base}/v1/robots/{ROBOT}/energy")["passive"]

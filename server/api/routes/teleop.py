@@ -1,0 +1,303 @@
+"""Teleoperation from a browser: the dashboard's drag pad is the master.
+
+A person without a haptic device drags a handle in the page; its position (relative to where
+the drag began) comes over this WebSocket 30–60 times a second. The API runs the master end of
+the wave channel for it (`HandleMaster`: the handle as a position source, the CSL master law,
+the wave end) at `MASTER_HZ`, and talks to the robot's controller through a teleoperation
+session, exactly as `pds teleop` does: signed wave packets on Zenoh, through whatever network
+is between (a `pds relay` sets its delay). The page gets back, `UPDATE_HZ` times a second, the
+master's q, the end effector's q (x − x₀), the force reflected to the master, the channel's
+stored energy as the master's end computes it and the coordination error.
+
+Messages from the page (JSON text, at most `MAX_MESSAGE_BYTES`):
+
+    {"type": "start", "token": "<API token>", "teleop": {TeleopSettings…}}   first, once
+    {"type": "handle", "position_m": [x, y, z]}                               as it moves
+    {"type": "stop"}
+
+Messages to the page: {"type": "started", …}, {"type": "teleop", …}, {"type": "error",
+"detail": …}. A bad message gets an error and changes nothing; a bad or missing token, or a
+start the controller refuses, closes the socket (code 1008) after its error. When the socket
+closes the API closes the session, and if the page just vanishes the controller's watchdog
+ramps the force to zero anyway.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import time
+from typing import Annotated, Any, Literal
+
+import anyio
+import numpy as np
+from fastapi import APIRouter, HTTPException, WebSocket, WebSocketDisconnect
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from pds.clients.fleet import LinkError
+from pds.clients.teleop import HandleMaster, TeleopChannel
+from pds.protocol import keys
+from pds.protocol.commands import (
+    CloseSession,
+    InspectSession,
+    OpenSession,
+    SessionGrant,
+    SessionLimits,
+    TeleopSettings,
+)
+from pds.protocol.errors import format_validation_error
+from pds.protocol.wave_channel import GapPolicy, WavePacketError, WaveSettings
+from pds.server.api.deps import AllowedOrigin, GatewayDep, SettingsDep, check_token
+from pds.server.api.gateway import Gateway
+
+router = APIRouter(prefix="/v1/robots", tags=["teleop"])
+
+MASTER_HZ = 200.0
+"""The browser master's rate: the wave channel's master end, stepped by the API."""
+UPDATE_HZ = 20.0
+"""Messages per second to the page."""
+MAX_MESSAGE_BYTES = 4096
+MAX_HANDLE_M = 0.3
+"""The furthest the handle may take the master from its start, per axis [m]."""
+START_TIMEOUT_S = 10.0
+ORIGIN_POLL_S = 0.1
+"""Until the controller reports x₀ (on the session's first tick), ask this often [s]."""
+LIMITS = SessionLimits(max_force_N=40.0, energy_budget_J=200.0, ttl_s=3600.0)
+"""The browser master's session: a 40 N force limit, 200 J of positive work, an hour."""
+
+_Coordinate = Annotated[
+    float, Field(strict=False, ge=-MAX_HANDLE_M, le=MAX_HANDLE_M, allow_inf_nan=False)
+]
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class TeleopStart(_Message):
+    type: Literal["start"]
+    token: str = Field(max_length=256)
+    teleop: TeleopSettings = Field(default_factory=TeleopSettings)
+
+
+class HandleMove(_Message):
+    type: Literal["handle"]
+    position_m: list[_Coordinate] = Field(min_length=1, max_length=3)
+
+
+class TeleopStop(_Message):
+    type: Literal["stop"]
+
+
+class _RefusedError(Exception):
+    """A message refused; `str` says why."""
+
+
+def _parse(text: str | None) -> dict[str, Any]:
+    if text is None or len(text) > MAX_MESSAGE_BYTES:
+        raise _RefusedError(f"expected a JSON text message of at most {MAX_MESSAGE_BYTES} bytes")
+    try:
+        message = json.loads(text)
+    except ValueError as err:
+        raise _RefusedError(f"not JSON ({err})") from None
+    if not isinstance(message, dict) or message.get("type") not in ("start", "handle", "stop"):
+        raise _RefusedError('expected an object whose "type" is "start", "handle" or "stop"')
+    return message
+
+
+@router.websocket("/{robot}/teleop", dependencies=[AllowedOrigin])
+async def teleoperate(
+    websocket: WebSocket, robot: str, gateway: GatewayDep, settings: SettingsDep
+) -> None:
+    """The browser master (module docstring)."""
+    if not keys.ROBOT_ID_PATTERN.fullmatch(robot):
+        await websocket.close(code=1008, reason="robot id: 1-64 characters from A-Z a-z 0-9 _ -")
+        return
+    await websocket.accept()
+    try:
+        with anyio.fail_after(START_TIMEOUT_S):
+            start = TeleopStart.model_validate(_parse(await websocket.receive_text()))
+        check_token(settings, start.token)
+        grant = await _open(gateway, robot, start.teleop)
+    except TimeoutError:
+        await _close_with(websocket, f"no start message within {START_TIMEOUT_S:g} s")
+        return
+    except (_RefusedError, ValidationError, HTTPException, LinkError) as err:
+        await _close_with(websocket, _describe(err))
+        return
+    except WebSocketDisconnect:
+        return
+    try:
+        await _drive(websocket, gateway, robot, grant, start.teleop)
+    finally:
+        # If the controller is gone already, its watchdog and the TTL end the session.
+        with anyio.CancelScope(shield=True), contextlib.suppress(LinkError):
+            await gateway.query(
+                robot,
+                "session",
+                CloseSession(session=grant.session, key=grant.key).model_dump(mode="json"),
+            )
+
+
+async def _open(gateway: Gateway, robot: str, teleop: TeleopSettings) -> SessionGrant:
+    limits = LIMITS.model_copy(update={"teleop": teleop})
+    request = OpenSession(limits=limits, label="browser master")
+    reply = await gateway.query(robot, "session", request.model_dump(mode="json"))
+    if reply.grant is None:
+        raise _RefusedError(f"controller {robot!r} accepted the session but sent no grant")
+    return reply.grant
+
+
+def _describe(err: Exception) -> str:
+    if isinstance(err, ValidationError):
+        return format_validation_error(err)
+    if isinstance(err, HTTPException):
+        return str(err.detail)
+    return str(err)
+
+
+async def _close_with(websocket: WebSocket, detail: str) -> None:
+    try:
+        await websocket.send_json({"type": "error", "detail": detail})
+        await websocket.close(code=1008, reason=detail[:120])
+    except (WebSocketDisconnect, RuntimeError):
+        pass
+
+
+async def _drive(
+    websocket: WebSocket, gateway: Gateway, robot: str, grant: SessionGrant, teleop: TeleopSettings
+) -> None:
+    period = 1.0 / MASTER_HZ
+    axes = teleop.axes
+    master = HandleMaster(
+        WaveSettings(
+            impedance=teleop.impedance_N_s_m,
+            lam=teleop.lam_per_s,
+            gain=teleop.gain_N_s_m,
+            period_s=period,
+            axes=axes,
+            gap=GapPolicy(teleop.gap),
+        )
+    )
+    channel = gateway.teleop_channel(robot, grant)
+    await websocket.send_json(
+        {
+            "type": "started",
+            "robot": robot,
+            "master_hz": MASTER_HZ,
+            "teleop": teleop.model_dump(),
+            "limits": LIMITS.model_copy(update={"teleop": teleop}).model_dump(),
+        }
+    )
+    done = anyio.Event()
+
+    async def read_handle() -> None:
+        try:
+            while True:
+                text = await websocket.receive_text()
+                try:
+                    message = _parse(text)
+                    if message["type"] == "stop":
+                        TeleopStop.model_validate(message)
+                        break
+                    if message["type"] == "start":
+                        raise _RefusedError("already started")
+                    move = HandleMove.model_validate(message)
+                    if len(move.position_m) != axes:
+                        count = len(move.position_m)
+                        raise _RefusedError(f"position_m: expected {axes} values, got {count}")
+                    master.move(np.asarray(move.position_m))
+                except (_RefusedError, ValidationError) as err:
+                    await websocket.send_json({"type": "error", "detail": _describe(err)})
+        except WebSocketDisconnect:
+            pass
+        finally:
+            done.set()
+
+    try:
+        async with anyio.create_task_group() as group:
+            group.start_soon(read_handle)
+            await _master_loop(websocket, gateway, robot, grant, master, channel, period, done)
+            group.cancel_scope.cancel()
+    except WebSocketDisconnect:
+        pass
+    finally:
+        channel.close()
+
+
+async def _master_loop(
+    websocket: WebSocket,
+    gateway: Gateway,
+    robot: str,
+    grant: SessionGrant,
+    master: HandleMaster,
+    channel: TeleopChannel,
+    period: float,
+    done: anyio.Event,
+) -> None:
+    axes = master.position.shape[0]
+    origin: np.ndarray | None = None
+    next_origin_poll = 0.0
+    every = max(1, round(MASTER_HZ / UPDATE_HZ))
+    received = rejected = 0
+    start = time.monotonic()
+    k = 0
+    while not done.is_set():
+        now = k * period
+        for body in channel.take():
+            try:
+                master.receive(body)
+                received += 1
+            except WavePacketError:
+                rejected += 1
+        tick = master.step(now)
+        channel.send(tick.packet)
+        if origin is None and time.monotonic() >= next_origin_poll:
+            next_origin_poll = time.monotonic() + ORIGIN_POLL_S
+            origin = await _origin(gateway, robot, grant)
+        if k % every == 0:
+            latest = gateway.latest_frame(robot)
+            slave = None
+            if origin is not None and latest is not None:
+                slave = (latest.frame.ee_position - origin)[:axes]
+            error = None if slave is None else float(np.linalg.norm(master.position - slave))
+            report = master.wave.report()
+            await websocket.send_json(
+                {
+                    "type": "teleop",
+                    "time_s": round(now, 3),
+                    "master_m": master.position.tolist(),
+                    "slave_m": None if slave is None else slave.tolist(),
+                    "reflected_N": tick.channel_force.tolist(),
+                    "stored_energy_J": master.wave.stored_energy_view_J,
+                    "error_m": error,
+                    "received": received,
+                    "rejected": rejected + channel.rejected,
+                    "gaps": report.gaps,
+                    "clipped": report.clipped,
+                }
+            )
+        k += 1
+        pause = start + k * period - time.monotonic()
+        if pause > 0:
+            with anyio.move_on_after(pause):
+                await done.wait()
+        else:
+            await anyio.sleep(0)  # let the reader run
+
+
+async def _origin(gateway: Gateway, robot: str, grant: SessionGrant) -> np.ndarray | None:
+    """x₀ of the session, once the controller has set it."""
+    try:
+        reply = await gateway.query(
+            robot,
+            "session",
+            InspectSession(session=grant.session, key=grant.key).model_dump(mode="json"),
+        )
+    except LinkError:
+        return None
+    teleop = None if reply.session is None else reply.session.teleop
+    if teleop is None or teleop.origin_m is None:
+        return None
+    origin = np.asarray(teleop.origin_m, dtype=float)
+    return origin if np.isfinite(origin).all() else None
