@@ -498,6 +498,12 @@ _BENCHMARKS = {
         "paced loop alone, with viz and API, and with a browser on the dashboard",
         "controller time per scenario [s]",
     ),
+    "teleop": (
+        "pds.clients.bench.teleop",
+        "run_teleop_benchmark",
+        "the arm's end effector teleoperated over a delayed, lossy network (lockstep)",
+        "simulated time per run [s]",
+    ),
     "port": (
         "pds.clients.bench.port",
         "run_port_benchmark",

@@ -152,11 +152,11 @@ class TeleopSlave:
         self.wave.receive(body)
 
     def step(
-        self, now_s: float, position: FloatArray, velocity: FloatArray, inertia: FloatArray
+        self, now_s: float, position: FloatArray, velocity: FloatArray, momentum: FloatArray
     ) -> FloatArray:
         """The session's wrench for the coming tick [N, N m], world axes, from the end
-        effector's `position` [m], `velocity` [m/s] and translational inertia Λ (3, 3) [kg];
-        the packet to send back is left in `outgoing`."""
+        effector's `position` [m], `velocity` ẋ [m/s] and Λẋ [kg m/s] (Λ its translational
+        inertia); the packet to send back is left in `outgoing`."""
         if self.origin is None:
             self.origin = position.copy()
         axes = self.axes
@@ -165,8 +165,7 @@ class TeleopSlave:
         force = np.zeros(3)
         force[:axes] = tick.command
         # The CSL slave law τ_s = −Λ λ ẋ + F_sd makes the arm passive in (F_sd, r).
-        damping = inertia @ velocity
-        force[:axes] -= self.lam * damping[:axes]
+        force[:axes] -= self.lam * momentum[:axes]
         norm = math.hypot(*force)
         if norm > self.max_force_N:
             force *= self.max_force_N / norm
@@ -269,6 +268,22 @@ class WrenchSession:
             passivity_interventions=self.interventions,
             teleop=None if teleop is None else teleop.status(),
         )
+
+
+def solve3(matrix: FloatArray, vector: FloatArray) -> FloatArray:
+    """x with `matrix` x = `vector`, for a 3×3 symmetric positive definite matrix, by Cramer's
+    rule on floats (a tenth of `np.linalg.solve`'s cost at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
+    x, y, z = vector.tolist()
+    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+    determinant = a * co_a + b * co_b + c * co_c
+    return np.array(
+        (
+            (x * co_a + y * (c * h - b * i) + z * (b * f - c * e)) / determinant,
+            (x * co_b + y * (a * i - c * g) + z * (c * d - a * f)) / determinant,
+            (x * co_c + y * (b * g - a * h) + z * (a * e - b * d)) / determinant,
+        )
+    )
 
 
 def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> float:
@@ -451,18 +466,23 @@ class SessionTable:
         session.messages += 1
         return None
 
+    def teleop_end(self, session_id: str) -> TeleopSlave | None:
+        """The slave end of an open teleoperation session (for simulations and benchmarks)."""
+        session = self._sessions.get(session_id)
+        return None if session is None else session.teleop
+
     @property
     def teleoperated(self) -> bool:
         """Whether a teleoperation session is open."""
         return any(s.teleop is not None for s in self._sessions.values())
 
     def step_teleop(
-        self, now_s: float, position: FloatArray, velocity: FloatArray, inertia: FloatArray
+        self, now_s: float, position: FloatArray, velocity: FloatArray, momentum: FloatArray
     ) -> None:
         """Step every teleoperation session's slave end: its wrench for the coming tick."""
         for session in self._sessions.values():
             if session.teleop is not None:
-                session.wrench = session.teleop.step(now_s, position, velocity, inertia)
+                session.wrench = session.teleop.step(now_s, position, velocity, momentum)
 
     def take_outgoing(self) -> list[tuple[str, bytes]]:
         """(key, packet) of every teleoperation session's packet back from the last tick."""
@@ -624,11 +644,13 @@ class SessionForcePort:
             return None
         motion = None if previous is None else self._motion(kin, dq, previous[1])
         if sessions.teleoperated:
-            jacobian = kin.jacobian[:3]
-            inertia = np.asarray(
-                np.linalg.inv(jacobian @ kin.mass_matrix_inverse @ jacobian.T), dtype=np.float64
-            )
-            sessions.step_teleop(now_s, kin.position, kin.linear_velocity, inertia)
+            if motion is None:
+                jacobian = kin.jacobian[:3]
+                mobility = jacobian @ kin.mass_matrix_inverse @ jacobian.T
+            else:
+                mobility = motion.response[:3, :3] / (0.5 * self._period_s**2)
+            momentum = solve3(mobility, kin.linear_velocity)
+            sessions.step_teleop(now_s, kin.position, kin.linear_velocity, momentum)
         self._applied = sessions.wrenches(now_s, motion)
         wrench = np.zeros(6)
         for _session, session_wrench in self._applied:

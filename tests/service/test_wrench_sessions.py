@@ -21,6 +21,7 @@ from pds.server.service.wrench_sessions import (
     PortMotion,
     SessionRefusedError,
     SessionTable,
+    solve3,
 )
 
 ROBOT = "arm1"
@@ -246,7 +247,7 @@ def test_a_teleoperation_session_takes_signed_master_packets_and_drives_the_slav
     table, grant = _teleop_table()
     assert grant.teleop_master_key == f"pds/{ROBOT}/teleop/{grant.session}/master"
     assert table.receive_teleop(grant.session, _master_packet(grant), 0.0) is None
-    table.step_teleop(0.0, np.array([0.5, 0.0, 0.4]), np.zeros(3), np.eye(3) * 4.0)
+    table.step_teleop(0.0, np.array([0.5, 0.0, 0.4]), np.zeros(3), np.zeros(3))
     ((key, packet),) = table.take_outgoing()
     assert key == grant.teleop_slave_key and table.take_outgoing() == []
     slave = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_SLAVE_CONTEXT)
@@ -272,3 +273,12 @@ def test_a_teleoperation_session_refuses_what_is_not_its_masters() -> None:
     plain = _open(table)
     refused = table.receive_teleop(plain.session, _master_packet(grant), 0.0)
     assert refused is not None and refused.reason == "not_teleop"
+
+
+def test_solve3_solves_a_symmetric_positive_definite_system() -> None:
+    rng = np.random.default_rng(4)
+    for _ in range(20):
+        root = rng.normal(size=(3, 3))
+        matrix = root @ root.T + 0.1 * np.eye(3)
+        vector = rng.normal(size=3)
+        assert np.allclose(solve3(matrix, vector), np.linalg.solve(matrix, vector), atol=1e-10)

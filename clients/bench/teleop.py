@@ -1,0 +1,251 @@
+"""`pds bench teleop`: teleoperating the 7-DoF arm's end effector (3-DoF) over a delayed, lossy
+network, in lockstep, and the cost of the slave's end in the tick.
+
+The master is `SimulatedMaster` (a 1 kg device, an operator's PD hand stepping 5 cm along y at
+0.5 s, the device starting 3 cm above the robot: an initial offset), stepped every 2 ms. The
+robot side is the node's own code: a teleoperation session in its `SessionTable`, the
+`SessionForcePort` as the `ControlLoop`'s virtual port, MuJoCo, 1 ms a tick; the robot holds
+its home pose (its DS is a spring the slave pulls against, which the master feels). Packets,
+signed as on Zenoh, go through two seeded `DelayLine`s (delay, jitter, loss, reordering).
+
+Figures per run: the channel's stored energy (its true value from both ends' totals, and each
+end's own view: all must stay ≥ 0), the robot's audit verdict, the final coordination error
+‖q_m − q_s‖ and how far the end effector went of the 5 cm, the force reflected to the master
+against the force the robot's end effector meets at the end, the bound's work (periods it
+scaled a wave down), and the teleoperation session's port call per tick.
+"""
+
+from __future__ import annotations
+
+import datetime
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pds.clients.bench.tick import describe_machine
+from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Step
+from pds.protocol.commands import SessionLimits, TeleopSettings
+from pds.protocol.link_impairment import DelayLine, ImpairmentSpec
+from pds.protocol.state_wire import TELEOP_MASTER_CONTEXT, TELEOP_SLAVE_CONTEXT, WrenchSigner
+from pds.protocol.wave_channel import GapPolicy, WaveSettings, channel_energy
+from pds.server.control.control_loop import ControlLoop
+from pds.server.control.robot_model import RobotModel
+from pds.server.control.start_pose import home_task, start_configuration
+from pds.server.service.wrench_sessions import SessionForcePort, SessionTable
+from pds.sim_backend.mujoco_backend import MujocoBackend
+
+ROBOT = "bench"
+MASTER_PERIOD_S = 0.002
+STEP_AT_S = 0.5
+STEP_M = (0.0, 0.05, 0.0)
+MASTER_START_M = (0.0, 0.0, 0.03)
+
+
+@dataclass(frozen=True)
+class TeleopScenario:
+    """One run.
+
+    Attributes:
+        delay_s, jitter_s, loss: The network, each way.
+        seconds: Simulated time [s].
+        seed: Seed of both directions.
+        lam_per_s: λ (0: the traditional velocity waves).
+        gap: What each end uses in a period without a fresh packet.
+    """
+
+    delay_s: float = 0.1
+    jitter_s: float = 0.0
+    loss: float = 0.0
+    seconds: float = 8.0
+    seed: int = 0
+    lam_per_s: float = 2.0
+    gap: str = "hold"
+
+
+@dataclass
+class TeleopRun:
+    scenario: TeleopScenario
+    min_channel_energy_J: float
+    min_master_view_J: float
+    min_slave_view_J: float
+    passive: bool
+    verdict_reasons: tuple[str, ...]
+    final_error_m: float
+    rms_error_m: float
+    """‖q_m − q_s‖ over the run from the step on (its RMS)."""
+    followed_share: float
+    """How far the end effector went along the step, as a share of it."""
+    reflected_N: list[float]
+    robot_force_N: list[float]
+    master_clipped: int
+    slave_clipped: int
+    port_call_p50_us: float
+    error_m: list[float] = field(repr=False, default_factory=list)
+
+
+def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) -> TeleopRun:
+    """One scenario in lockstep (module docstring)."""
+    robot = robot or RobotModel()
+    backend = MujocoBackend()
+    period = backend.period_s
+    task = home_task(robot)
+    backend.reset(start_configuration(robot, task.start))
+    settings = TeleopSettings.model_validate({"lam_per_s": scenario.lam_per_s, "gap": scenario.gap})
+    sessions = SessionTable(ROBOT, period)
+    limits = SessionLimits(max_force_N=60.0, energy_budget_J=1000.0, teleop=settings)
+    grant = sessions.open(limits, "bench-master", 0.0)
+    port = SessionForcePort(sessions, period, lambda _kind, _detail: None)
+    port_ns: list[int] = []
+
+    def timed_port(kin: Any, q: Any, dq: Any, now_s: float) -> Any:
+        start = time.perf_counter_ns()
+        wrench = port(kin, q, dq, now_s)
+        port_ns.append(time.perf_counter_ns() - start)
+        return wrench
+
+    loop = ControlLoop(robot, task, period, virtual_port=timed_port, contain_faults=False)
+    master = SimulatedMaster(
+        HapticDevice(1.0, 2.0, MASTER_PERIOD_S, np.asarray(MASTER_START_M)),
+        OperatorHand(200.0, 20.0, Step(STEP_AT_S, (0.0, 0.0, 0.0), STEP_M)),
+        WaveSettings(
+            impedance=settings.impedance_N_s_m,
+            lam=settings.lam_per_s,
+            gain=settings.gain_N_s_m,
+            period_s=MASTER_PERIOD_S,
+            axes=3,
+            gap=GapPolicy(settings.gap),
+        ),
+    )
+    master_signer = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_MASTER_CONTEXT)
+    slave_signer = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_SLAVE_CONTEXT)
+    network = ImpairmentSpec(scenario.delay_s, scenario.jitter_s, scenario.loss)
+    to_robot: DelayLine[bytes] = DelayLine(network, scenario.seed)
+    to_master: DelayLine[bytes] = DelayLine(network, scenario.seed + 1)
+    every = round(MASTER_PERIOD_S / period)
+    slave_end = sessions.teleop_end(grant.session)
+    assert slave_end is not None
+    energies: list[float] = []
+    master_views: list[float] = []
+    slave_views: list[float] = []
+    errors: list[float] = []
+    reflected = np.zeros(3)
+    force = np.zeros(6)
+    for k in range(round(scenario.seconds / period)):
+        now = k * period
+        if k % every == 0:
+            for message in to_master.receive(now):
+                body = slave_signer.open(message)
+                if body is not None:
+                    master.receive(body)
+            tick = master.step(now)
+            reflected = tick.wave.channel_force
+            to_robot.send(now, master_signer.sign(tick.wave.packet))
+            master_views.append(master.wave.stored_energy_view_J)
+        for message in to_robot.receive(now):
+            sessions.receive_teleop(grant.session, message, now)
+        state = backend.read_state()
+        record = loop.step(state, now)
+        port.applied_scale = record.virtual_scale
+        backend.write_torques(record.torque)
+        backend.step()
+        for _key, packet in sessions.take_outgoing():
+            to_master.send(now, packet)
+        force = record.virtual_wrench if record.virtual_wrench is not None else np.zeros(6)
+        energies.append(channel_energy(master.wave, slave_end.wave))
+        slave_views.append(slave_end.wave.stored_energy_view_J)
+        if slave_end.origin is not None:
+            slave = record.kin.position - slave_end.origin
+            errors.append(float(math.dist(master.device.position, slave)))
+    verdict = loop.audit.verdict
+    origin = slave_end.origin
+    assert origin is not None
+    final = record.kin.position - origin
+    return TeleopRun(
+        scenario=scenario,
+        min_channel_energy_J=min(energies),
+        min_master_view_J=min(master_views),
+        min_slave_view_J=min(slave_views),
+        passive=verdict.passive,
+        verdict_reasons=verdict.reasons,
+        final_error_m=errors[-1],
+        rms_error_m=float(np.sqrt(np.mean(np.square(errors[round(STEP_AT_S / period) :])))),
+        followed_share=float(final[1] / STEP_M[1]),
+        reflected_N=reflected.tolist(),
+        robot_force_N=force[:3].tolist(),
+        master_clipped=master.wave.report().clipped,
+        slave_clipped=slave_end.wave.report().clipped,
+        port_call_p50_us=float(np.percentile(port_ns, 50)) / 1e3,
+        error_m=errors,
+    )
+
+
+DELAYS_S = (0.0, 0.05, 0.2, 0.5)
+LOSSES = (0.0, 0.2)
+
+
+def run_teleop_benchmark(seconds: float = 8.0, record: Path | None = None) -> dict[str, Any]:
+    """Every delay × loss (jitter 20 % of the delay), and the traditional architecture at
+    200 ms; the figures, appended to `record` as a table."""
+    robot = RobotModel()
+    scenarios = [
+        TeleopScenario(delay_s=d, jitter_s=0.2 * d, loss=loss, seconds=seconds)
+        for d in DELAYS_S
+        for loss in LOSSES
+    ]
+    scenarios.append(TeleopScenario(delay_s=0.2, jitter_s=0.04, seconds=seconds, lam_per_s=0.0))
+    rows = []
+    for scenario in scenarios:
+        run = run_teleop_arm(scenario, robot)
+        rows.append(
+            {
+                "lam": scenario.lam_per_s,
+                "delay_ms": round(1e3 * scenario.delay_s),
+                "loss": scenario.loss,
+                "min_channel_energy_J": round(run.min_channel_energy_J, 6),
+                "min_views_J": round(min(run.min_master_view_J, run.min_slave_view_J), 6),
+                "audit": "passive" if run.passive else "FAILS",
+                "followed_of_step": round(run.followed_share, 3),
+                "rms_error_mm": round(1e3 * run.rms_error_m, 1),
+                "final_error_mm": round(1e3 * run.final_error_m, 1),
+                "reflected_y_N": round(run.reflected_N[1], 2),
+                "robot_force_y_N": round(run.robot_force_N[1], 2),
+                "clipped_periods": run.master_clipped + run.slave_clipped,
+                "port_call_p50_us": round(run.port_call_p50_us, 1),
+            }
+        )
+    report = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "seconds": seconds,
+        "rows": rows,
+        "machine": describe_machine(),
+    }
+    if record is not None:
+        _append_record(record, report)
+    return report
+
+
+def _append_record(path: Path, report: dict[str, Any]) -> None:
+    rows = report["rows"]
+    columns = list(rows[0])
+    table = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
+    table += "".join("| " + " | ".join(str(row[c]) for c in columns) + " |\n" for row in rows)
+    machine = report["machine"]
+    section = (
+        f"\n## `pds bench teleop`, {report['date']}\n\n"
+        f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}.\n\n"
+        "The 7-DoF arm's end effector teleoperated by a simulated 3-DoF master "
+        f"(`clients/bench/teleop.py`), {report['seconds']:g} s per run in lockstep: a 5 cm step "
+        "along y at 0.5 s, the master starting 3 cm above the robot; the delay each way with "
+        "20 % jitter and the loss each way. min_channel_energy: the channel's stored energy "
+        "from both ends' totals; min_views: the lowest of each end's own view of it; "
+        "rms_error: ‖q_m − q_s‖ from the step on; followed_of_step: the end effector's final y over the 5 cm (the robot's home spring "
+        "holds it back, and the master feels that: reflected_y against robot_force_y, the "
+        "force the channel puts on the robot); port_call: the teleoperation session's share of "
+        "the tick.\n\n" + table
+    )
+    with path.open("a") as stream:
+        stream.write(section)
