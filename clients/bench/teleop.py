@@ -242,7 +242,8 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         "along y at 0.5 s, the master starting 3 cm above the robot; the delay each way with "
         "20 % jitter and the loss each way. min_channel_energy: the channel's stored energy "
         "from both ends' totals; min_views: the lowest of each end's own view of it; "
-        "rms_error: ‖q_m − q_s‖ from the step on; followed_of_step: the end effector's final y over the 5 cm (the robot's home spring "
+        "rms_error: ‖q_m − q_s‖ from the step on; followed_of_step: the end effector's "
+        "final y over the 5 cm (the robot's home spring "
         "holds it back, and the master feels that: reflected_y against robot_force_y, the "
         "force the channel puts on the robot); port_call: the teleoperation session's share of "
         "the tick.\n\n" + table
