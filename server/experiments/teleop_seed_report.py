@@ -486,11 +486,14 @@ and the lowest of each end's view over the run.
 {findings}
 ```
 
+## On the arm, over Zenoh, and from the browser
+
+The same channel teleoperates the 7-DoF arm's end effector (3-DoF): the slave end in the
+controller's 1 kHz tick, the master as `pds teleop` or the dashboard's drag pad, through any
+network (`pds relay`). See [arm.md](arm.md).
+
 ## What is not here yet
 
-- The slave side in the 1 kHz controller (the arm's end effector in 3-DoF Cartesian, with
-  M_s the task-space inertia) and the master as a `pds teleop` process over Zenoh, through
-  `pds relay`; both use `WaveSlave` / `WaveMaster` and the packet unchanged.
 - The adaptive part of CSL (θ̂̇ = ΓYᵀr, unknown gravity and inertia): the point masses here are
   known exactly.
 """
