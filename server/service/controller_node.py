@@ -285,6 +285,10 @@ class ControllerNode:
                 self._publish(record)
                 for key, packet in self._sessions.take_outgoing():
                     self._ports.put_teleop(key, packet)
+                if self._sequence % SNAPSHOT_TICKS == 0:
+                    tolerance = self.loop.audit.tolerance_J
+                    for kind, detail in self._sessions.passivity_events(now, tolerance):
+                        self._event(kind, detail)
                 if answered or self._sequence % SNAPSHOT_TICKS == 0:
                     self._ports.snapshot = self._snapshot()
                 self._sequence += 1

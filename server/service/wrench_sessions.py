@@ -79,6 +79,8 @@ MAX_WRENCH_MESSAGES_PER_TICK = 32
 rest wait for the next tick."""
 EXHAUSTED_J = 1e-9
 """A budget with less than this left is spent [J]."""
+PASSIVITY_EVENT_S = 1.0
+"""A two-port session's `passivity_limited` event comes at most this often [s]."""
 TELEOP_MESSAGE_SIZES = frozenset(
     wave_packet_size(axes) + WRENCH_TAG_SIZE for axes in range(1, MAX_AXES + 1)
 )
@@ -214,6 +216,9 @@ class WrenchSession:
     """Ticks in which the passivity controller scaled the wrench down."""
     teleop: TeleopSlave | None = None
     """A teleoperation session's slave end."""
+    reported_interventions: int = 0
+    reported_at_s: float = -math.inf
+    reported_active: bool = False
 
     @property
     def two_port(self) -> bool:
@@ -600,6 +605,41 @@ class SessionTable:
 
     def statuses(self, now_s: float) -> list[SessionStatus]:
         return [s.status(now_s, self._applied.get(s.session_id)) for s in self._sessions.values()]
+
+    def passivity_events(self, now_s: float, tolerance_J: float) -> list[tuple[str, str]]:
+        """Events (kind, detail) of the two-port sessions since the last call: the passivity
+        controller acting (at most once per `PASSIVITY_EVENT_S` per session), and a session
+        that only observes going active (once)."""
+        events = []
+        for session in self._sessions.values():
+            if not session.two_port:
+                continue
+            name = session.public_name
+            margin = session.margin_J
+            if (
+                session.interventions > session.reported_interventions
+                and now_s - session.reported_at_s >= PASSIVITY_EVENT_S
+            ):
+                session.reported_interventions = session.interventions
+                session.reported_at_s = now_s
+                events.append(
+                    (
+                        "passivity_limited",
+                        f"session {name}: the passivity controller reduced its wrench on "
+                        f"{session.interventions} ticks so far ({session.delivered_J:.3f} J "
+                        f"delivered of {session.energy_in_J:.3f} J put in)",
+                    )
+                )
+            if not session.reported_active and margin < -tolerance_J:
+                session.reported_active = True
+                events.append(
+                    (
+                        "port_active",
+                        f"session {name}: delivered {-margin:.3g} J more than its client put "
+                        "in: the network made energy (the audit fails)",
+                    )
+                )
+        return events
 
 
 class SessionForcePort:

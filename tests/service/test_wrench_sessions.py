@@ -190,6 +190,9 @@ def test_an_enforcing_session_delivers_no_more_than_its_client_put_in() -> None:
     assert status.passivity_margin_J >= -1e-12 and table.worst_margin_J >= -1e-12
     assert status.state != "exhausted" and status.passivity_interventions > 0
     assert forces[0] == 200.0 and forces[-1] == 0.0
+    ((kind, detail),) = table.passivity_events(0.2, tolerance_J=0.01)
+    assert kind == "passivity_limited" and "0.500 J delivered of 0.500 J put in" in detail
+    assert table.passivity_events(0.3, tolerance_J=0.01) == []  # nothing new, nor a second yet
     # More reported input lets the port deliver again.
     table.receive(grant.session, _two_port_push(grant, 1000, 200.0, 2.0), 0.2)
     assert table.wrenches(0.2, None)[0][1][1] == 200.0
@@ -205,6 +208,9 @@ def test_an_observing_session_changes_nothing_and_records_the_energy_made() -> N
     assert all(f == 200.0 for f in forces)
     assert status.delivered_J > 10.0 and status.passivity_interventions == 0
     assert table.worst_margin_J == pytest.approx(0.5 - status.delivered_J)
+    ((kind, detail),) = table.passivity_events(0.2, tolerance_J=0.01)
+    assert kind == "port_active" and "the network made energy" in detail
+    assert table.passivity_events(5.0, tolerance_J=0.01) == []  # once
     assert table.port_totals() == (0.5, status.delivered_J, 0)
     table.close(grant.session, grant.key)
     assert table.port_totals() == (0.5, status.delivered_J, 0)  # closed sessions still count
