@@ -148,12 +148,14 @@ class LinkImpairment:
         return arrival
 
     def report(self) -> ImpairmentReport:
+        p50: float | None = None
+        p95: float | None = None
+        p99: float | None = None
+        peak: float | None = None
         if self._delays_s:
             delays_ms = 1e3 * np.fromiter(self._delays_s, float, len(self._delays_s))
             p50, p95, p99 = (float(v) for v in np.percentile(delays_ms, (50, 95, 99)))
-            peak: float | None = float(delays_ms.max())
-        else:
-            p50 = p95 = p99 = peak = None
+            peak = float(delays_ms.max())
         return ImpairmentReport(
             sent=self._sent,
             delivered=self._delivered,
