@@ -397,6 +397,86 @@ def _gains(args: argparse.Namespace) -> int:
     return 0
 
 
+def _relay(args: argparse.Namespace) -> int:
+    import logging
+    import logging.handlers
+    import queue
+
+    from pds.protocol.link_impairment import ImpairmentSpec
+    from pds.protocol.transport import CredentialsError, ZenohCredentials
+
+    try:
+        credentials = _zenoh_credentials(args)
+    except CredentialsError as err:
+        return _fail(str(err))
+    dictionary = Path(args.dictionary) if args.dictionary else None
+    if dictionary is None and credentials is not None:
+        dictionary = credentials.dictionary_file
+    if dictionary is None and credentials is not None:
+        return _fail(
+            "--dictionary: a relay with credentials needs the deployment's dictionary "
+            "(e.g. .pds/zenoh/dictionary.txt) to authenticate its clients; --no-zenoh-auth runs "
+            "both sides on a trusted bench"
+        )
+    if dictionary is not None and not dictionary.is_file():
+        return _fail(f"--dictionary: {dictionary} does not exist")
+    try:
+        spec = ImpairmentSpec(
+            args.delay_ms / 1e3, args.jitter_ms / 1e3, args.loss, not args.no_reorder
+        ).checked()
+    except ValueError as err:
+        return _fail(str(err))
+    if not args.report_every >= 0:
+        return _fail(f"--report-every: expected seconds ≥ 0, got {args.report_every:g}")
+
+    import zenoh
+
+    from pds.clients.relay import run_relay
+    from pds.clients.zenoh_session import open_session, zenoh_config
+    from pds.protocol.transport import relay_session_config
+
+    logs: queue.SimpleQueue[logging.LogRecord] = queue.SimpleQueue()
+    printer = logging.StreamHandler(sys.stderr)
+    printer.setFormatter(logging.Formatter("pds %(message)s"))
+    listener = logging.handlers.QueueListener(logs, printer)
+    logger = logging.getLogger("pds.relay")
+    logger.addHandler(logging.handlers.QueueHandler(logs))  # Zenoh's threads never write
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    listener.start()
+
+    def say(line: str) -> None:
+        print(f"pds relay: {line}", file=sys.stderr, flush=True)
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    # Upstream the relay is a client like any other: it never checks peers itself there.
+    own = None if credentials is None else ZenohCredentials(credentials.user, credentials.password)
+    upstream = open_session([], args.connect, own)
+    try:
+        downstream = zenoh.open(zenoh_config(relay_session_config(args.listen, dictionary)))
+    except zenoh.ZError as err:
+        upstream.close()
+        listener.stop()
+        return _fail(f"--listen: cannot listen on {', '.join(args.listen)} ({err})")
+    checked = "authenticated, access-controlled" if dictionary else "open (trusted bench)"
+    where = (
+        f"clients connect to {', '.join(args.listen)} ({checked}); controllers at "
+        f"{', '.join(args.connect)}"
+    )
+    try:
+        final = run_relay(
+            upstream, downstream, spec, args.seed, stop, say, args.report_every, where
+        )
+    finally:
+        downstream.close()
+        upstream.close()
+        listener.stop()
+    print(final.model_dump_json(indent=2))
+    return 0
+
+
 _BENCHMARKS = {
     # kind: (module, runner, help, what --seconds means)
     "tick": (
@@ -710,6 +790,49 @@ def build_parser() -> argparse.ArgumentParser:
         help="no Zenoh authentication or access control: a trusted bench only",
     )
     up.set_defaults(handler=_up)
+
+    relay = verbs.add_parser(
+        "relay",
+        parents=[zenoh_options],
+        help="sit between controllers and their clients and delay, jitter, drop and reorder "
+        "the traffic, seeded (docs/network.md)",
+    )
+    relay.add_argument(
+        "--connect",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="a controller's Zenoh endpoint (repeatable)",
+    )
+    relay.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="endpoint the clients connect to instead of the controller's (repeatable)",
+    )
+    relay.add_argument(
+        "--dictionary",
+        metavar="FILE",
+        help="the deployment's dictionary.txt: clients are authenticated against it and held to "
+        "the controller's access rules (default: the credentials file's dictionary_file)",
+    )
+    relay.add_argument("--delay-ms", type=float, default=0.0, help="mean one-way delay [ms] (0)")
+    relay.add_argument("--jitter-ms", type=float, default=0.0, help="delay std. dev. [ms] (0)")
+    relay.add_argument("--loss", type=float, default=0.0, help="drop probability, 0-1 (0)")
+    relay.add_argument(
+        "--no-reorder", action="store_true", help="never let a message overtake an earlier one"
+    )
+    relay.add_argument(
+        "--seed", type=int, default=0, help="seed (downstream SEED, upstream SEED+1; default 0)"
+    )
+    relay.add_argument(
+        "--report-every",
+        type=float,
+        default=10.0,
+        help="seconds between reports (0: only at the end; default 10)",
+    )
+    relay.set_defaults(handler=_relay)
 
     credentials = verbs.add_parser(
         "credentials",

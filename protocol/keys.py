@@ -89,3 +89,39 @@ def session_of(key: str) -> str | None:
     ):
         return parts[3]
     return None
+
+
+# -- pds relay ------------------------------------------------------------------------------
+# The relay's own keys sit under a verbatim chunk: Zenoh matches `@relay` only by itself, never
+# by `*` or `**`, so no robot id can collide with it and no `pds/*/...` subscription of a
+# fleet client sees it (a robot id has no `@`).
+RELAY_PREFIX = f"{PREFIX}/@relay"
+RELAY_STATUS = f"{RELAY_PREFIX}/status"
+"""Query: the relay's status (JSON `RelayReply` with a `RelayStatus`); empty body or `{}`."""
+RELAY_CONFIG = f"{RELAY_PREFIX}/config"
+"""Query: change the relay's impairment (JSON `NetworkUpdate`) → `RelayReply`."""
+
+RELAY_DOWNSTREAM_PUTS = (
+    f"{PREFIX}/*/state",
+    f"{PREFIX}/*/state/viz",
+    f"{PREFIX}/*/events",
+    f"{PREFIX}/*/teleop/**",
+)
+"""What `pds relay` takes from the controllers and puts to its clients."""
+RELAY_UPSTREAM_PUTS = (f"{PREFIX}/*/wrench/*", f"{PREFIX}/*/teleop/**")
+"""What `pds relay` takes from its clients and puts to the controllers."""
+RELAY_QUERIES = (f"{PREFIX}/*/control/*", f"{PREFIX}/*/active_task")
+"""Queries `pds relay` takes from its clients and asks the controllers; replies go back."""
+RELAY_LIVELINESS = ALL_ALIVE
+"""Liveliness tokens `pds relay` mirrors from the controllers to its clients."""
+
+
+def relayed_query(key: str) -> bool:
+    """Whether `key` is a query the relay forwards: a known control verb or `active_task` of a
+    valid robot id (anything else that matches the relay's queryables is refused)."""
+    parts = key.split("/")
+    if robot_of(key) is None:
+        return False
+    if len(parts) == 4 and parts[2] == "control":
+        return parts[3] in CONTROL_VERBS
+    return len(parts) == 3 and parts[2] == "active_task"

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from pds.protocol.keys import PREFIX
+from pds.protocol.keys import PREFIX, RELAY_CONFIG, RELAY_PREFIX, RELAY_STATUS
 
 ROLES = ("controller", "operator", "observer", "perturber")
 """Zenoh users of a deployment: the controllers; the API (and trusted operator tools); the
@@ -250,4 +250,55 @@ def session_config(
             auth["dictionary_file"] = str(credentials.dictionary_file)
             config["access_control"] = access_control_config()
         config["transport/auth/usrpwd"] = auth
+    return config
+
+
+def relay_access_control_config() -> dict[str, Any]:
+    """The access-control rules `pds relay` applies to its clients: the controller's
+    (`access_control_config`), so that through the relay a role may do exactly what it may do
+    at a controller, plus the relay's own keys: every role may ask its status, only `operator`
+    may change its impairment (`keys.RELAY_CONFIG`).
+
+    The relay's keys sit under a verbatim chunk (`pds/@relay`), which the controller's `pds/**`
+    does not match, so they need rules of their own, egress included.
+    """
+    config = access_control_config()
+    config["rules"] += [
+        {
+            "id": "relay-egress",
+            "permission": "allow",
+            "flows": ["egress"],
+            "messages": _ALL_MESSAGES,
+            "key_exprs": [f"{RELAY_PREFIX}/**"],
+        },
+        {
+            "id": "relay-status",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["query"],
+            "key_exprs": [RELAY_STATUS],
+        },
+        {
+            "id": "relay-config",
+            "permission": "allow",
+            "flows": ["ingress"],
+            "messages": ["query"],
+            "key_exprs": [RELAY_CONFIG],
+        },
+    ]
+    for policy in config["policies"]:
+        policy["rules"] += ["relay-egress", "relay-status"]
+        if policy["subjects"] == ["operator"]:
+            policy["rules"].append("relay-config")
+    return config
+
+
+def relay_session_config(listen: list[str], dictionary_file: Path | None) -> dict[str, Any]:
+    """The Zenoh configuration of `pds relay`'s downstream side: a peer listening on `listen`
+    for clients, which with `dictionary_file` refuses every peer not in it and applies
+    `relay_access_control_config()`; without it (a trusted bench), accepts anyone."""
+    config = session_config(listen, [], None)
+    if dictionary_file is not None:
+        config["transport/auth/usrpwd"] = {"dictionary_file": str(dictionary_file)}
+        config["access_control"] = relay_access_control_config()
     return config

@@ -141,3 +141,33 @@ def running_api(
         yield base, process
     finally:
         process.stop()
+
+
+@contextlib.contextmanager
+def running_relay(
+    connect: str, credentials: Credentials | None, *extra: str
+) -> Iterator[tuple[str, ChildProcess]]:
+    """A `pds relay` process between the controller at `connect` and a free loopback port, until
+    the block ends: (the endpoint its clients connect to, the process). With `credentials`, it
+    joins the controller as the operator and holds its clients to the deployment's dictionary
+    and access rules; None: a trusted bench. `extra`: its impairment flags (`--delay-ms 50`)."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    auth = (
+        ["--no-zenoh-auth"]
+        if credentials is None
+        else [
+            "--zenoh-credentials",
+            str(credentials["operator"]),
+            "--dictionary",
+            str(credentials["operator"].parent / "dictionary.txt"),
+        ]
+    )
+    process = launch(
+        "pds relay",
+        pds_command("relay", "--connect", connect, "--listen", endpoint, *auth, *extra),
+    )
+    try:
+        process.wait_for_line("pds relay: running")
+        yield endpoint, process
+    finally:
+        process.stop()
