@@ -497,6 +497,12 @@ _BENCHMARKS = {
         "paced loop alone, with viz and API, and with a browser on the dashboard",
         "controller time per scenario [s]",
     ),
+    "relay": (
+        "pds.clients.bench.relay",
+        "run_relay_benchmark",
+        "what pds relay adds to latency at zero impairment, down, up and query round trip",
+        "length of the streams [s]",
+    ),
 }
 
 
