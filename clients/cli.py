@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
     from pds.clients.rest import ApiClient
+    from pds.protocol.link_impairment import ImpairmentSpec
     from pds.protocol.task import TaskSpec
     from pds.protocol.transport import ZenohCredentials
 
@@ -327,6 +328,10 @@ def _up(args: argparse.Namespace) -> int:
 
     if not 1 <= args.realtime_priority <= 99:
         return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
+    try:
+        network = _up_network(args)
+    except ValueError as err:
+        return _fail(str(err).replace("loss:", "--network-loss:"))
 
     return run_up(
         Deployment(
@@ -341,8 +346,26 @@ def _up(args: argparse.Namespace) -> int:
             realtime_priority=None if args.no_realtime else args.realtime_priority,
             zenoh_auth=not args.no_zenoh_auth,
             also_connect=tuple(args.connect),
+            network=network,
+            relay_port=args.relay_port,
         )
     )
+
+
+def _up_network(args: argparse.Namespace) -> ImpairmentSpec | None:
+    """The relay's first impairment for `pds up`, or None without a relay; ValueError."""
+    from pds.protocol.link_impairment import ImpairmentSpec
+
+    given = (args.network_delay_ms, args.network_jitter_ms, args.network_loss)
+    if not args.relay and all(value is None for value in given):
+        return None
+    delay, jitter, loss = (0.0 if value is None else value for value in given)
+    spec = ImpairmentSpec(delay / 1e3, jitter / 1e3, loss)
+    try:
+        return spec.checked()
+    except ValueError as err:
+        message = str(err).replace("delay_s", "--network-delay-ms (in s)")
+        raise ValueError(message.replace("jitter_s", "--network-jitter-ms (in s)")) from None
 
 
 def _api_client(args: argparse.Namespace) -> ApiClient:
@@ -467,7 +490,14 @@ def _relay(args: argparse.Namespace) -> int:
     )
     try:
         final = run_relay(
-            upstream, downstream, spec, args.seed, stop, say, args.report_every, where
+            upstream,
+            downstream,
+            spec,
+            args.seed,
+            stop,
+            say,
+            args.report_every,
+            ready=lambda: print(f"pds relay: running: {where}", flush=True),
         )
     finally:
         downstream.close()
@@ -794,6 +824,22 @@ def build_parser() -> argparse.ArgumentParser:
         "--no-zenoh-auth",
         action="store_true",
         help="no Zenoh authentication or access control: a trusted bench only",
+    )
+    up.add_argument(
+        "--relay",
+        action="store_true",
+        help="put a pds relay between the controller and its clients (the API, the visualiser), "
+        "its impairment set from the dashboard (docs/network.md)",
+    )
+    up.add_argument("--relay-port", type=int, default=7448, help="the relay's Zenoh port (7448)")
+    up.add_argument(
+        "--network-delay-ms", type=float, help="start the relay with this one-way delay [ms]"
+    )
+    up.add_argument(
+        "--network-jitter-ms", type=float, help="start the relay with this delay jitter [ms]"
+    )
+    up.add_argument(
+        "--network-loss", type=float, help="start the relay with this loss probability (0-1)"
     )
     up.set_defaults(handler=_up)
 

@@ -139,8 +139,8 @@ class RelayDirection:
         the arrival time the link gives it. The arrival [s, monotonic], or None if the link
         dropped it or too much is in flight. Never blocks for long: callable from Zenoh's
         callbacks."""
-        now = time.monotonic()
         with self._ready:
+            now = time.monotonic()  # under the lock: Zenoh's threads offer in this order
             if self._messages >= MAX_IN_FLIGHT or self._bytes + size > MAX_BYTES_IN_FLIGHT:
                 self._overflow += 1
                 return None
@@ -567,13 +567,14 @@ def run_relay(
     stop: threading.Event,
     say: Callable[[str], None],
     report_every_s: float = 10.0,
-    where: str = "",
+    ready: Callable[[], None] | None = None,
 ) -> RelayStatus:
-    """Relay until `stop` is set, saying "running" and `where` once ready, the report every
+    """Relay until `stop` is set: `ready()` once it relays, the report said every
     `report_every_s` [s] (0: never) and at the end; the final status."""
     relay = Relay(upstream, downstream, spec, seed)
     try:
-        say(f"running{': ' if where else ''}{where}")
+        if ready is not None:
+            ready()
         next_report = time.monotonic() + report_every_s
         while not stop.wait(
             0.1 if report_every_s <= 0 else max(0.0, next_report - time.monotonic())

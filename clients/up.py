@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from pds.clients.launcher import ChildProcess, LaunchError, launch, pds_command, stop_all
+from pds.protocol.link_impairment import ImpairmentSpec
 from pds.protocol.transport import credentials_in, write_credentials
 
 DEFAULT_REALTIME_PRIORITY = 80
@@ -89,6 +90,11 @@ class Deployment:
     """Zenoh authentication and access control; False: a trusted bench (with a warning)."""
     also_connect: tuple[str, ...] = ()
     """Other controllers' endpoints the API and the visualiser connect to (more robots)."""
+    network: ImpairmentSpec | None = None
+    """With a spec, a `pds relay` between the controllers and the API and visualiser, starting
+    with this impairment (both directions; the dashboard changes it); None: no relay."""
+    relay_port: int = 7448
+    """The relay's Zenoh port, where the API, the visualiser and other clients connect."""
 
 
 def _zenoh_flags(deployment: Deployment) -> tuple[dict[str, list[str]], str]:
@@ -109,7 +115,9 @@ def run_up(deployment: Deployment) -> int:
     """Start the deployment and supervise it until it is stopped; the exit code."""
     robot = deployment.robot
     endpoint = f"tcp/127.0.0.1:{deployment.zenoh_port}"
-    connect = [endpoint, *deployment.also_connect]
+    controllers = [endpoint, *deployment.also_connect]
+    relay = _relay_part(deployment, controllers)
+    connect = controllers if relay is None else [f"tcp/127.0.0.1:{deployment.relay_port}"]
     env = dict(os.environ)
     token = env.get("PDS_API_TOKEN") or secrets.token_urlsafe(32)
     env["PDS_API_TOKEN"] = token
@@ -131,6 +139,8 @@ def run_up(deployment: Deployment) -> int:
     api_args += [arg for e in connect for arg in ("--connect", e)] + zenoh["operator"]
     viz_url = None
     parts = [_Part("controller", controller_args, "running", restart_args=["--start-held"])]
+    if relay is not None:
+        parts.append(relay)
     if deployment.viz_port is not None:
         viz_url = f"http://127.0.0.1:{deployment.viz_port}/static/"
         api_args += ["--meshcat-url", viz_url]
@@ -159,6 +169,7 @@ def run_up(deployment: Deployment) -> int:
             f"pds up: API        {base}\n"
             f"pds up: API docs   {base}/docs\n"
             f"pds up: API token  {token}\n"
+            f"{_relay_line(deployment, connect[0]) if relay is not None else ''}"
             "pds up: Ctrl-C stops everything",
             flush=True,
         )
@@ -201,3 +212,32 @@ def _supervise(part: _Part, env: dict[str, str]) -> None:
     threading.Thread(
         target=_say_when_back, args=(part.name, process, part.ready_marker), daemon=True
     ).start()
+
+
+def _relay_part(deployment: Deployment, controllers: list[str]) -> _Part | None:
+    """The `pds relay` part between `controllers` and the other parts, if the deployment has
+    one: the operator's credentials upstream, the dictionary for its clients."""
+    spec = deployment.network
+    if spec is None:
+        return None
+    args = ["relay", "--listen", f"tcp/127.0.0.1:{deployment.relay_port}", "--report-every", "60"]
+    args += [arg for e in controllers for arg in ("--connect", e)]
+    args += ["--delay-ms", f"{1e3 * spec.delay_s:g}", "--jitter-ms", f"{1e3 * spec.jitter_s:g}"]
+    args += ["--loss", f"{spec.loss:g}", *([] if spec.reorder else ["--no-reorder"])]
+    if deployment.zenoh_auth:
+        folder = deployment.state_dir / "zenoh"
+        args += ["--zenoh-credentials", str(folder / "operator.json")]
+        args += ["--dictionary", str(folder / "dictionary.txt")]
+    else:
+        args.append("--no-zenoh-auth")
+    return _Part("relay", args, "pds relay: running")
+
+
+def _relay_line(deployment: Deployment, endpoint: str) -> str:
+    spec = deployment.network
+    assert spec is not None
+    return (
+        f"pds up: relay      {endpoint}: delay {1e3 * spec.delay_s:g} ms, jitter "
+        f"{1e3 * spec.jitter_s:g} ms, loss {spec.loss:g} each way (the API and the visualiser "
+        "connect through it; so may other clients; the dashboard's Network panel changes it)\n"
+    )

@@ -17,9 +17,11 @@ import anyio
 import anyio.to_thread
 
 from pds.clients.fleet import EVENTS_KEPT, Fleet, ReceivedFrame, RobotUnreachableError
+from pds.clients.relay import RelayUnreachableError, ask_relay
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply
+from pds.protocol.relay_wire import NetworkUpdate, RelayReply
 from pds.protocol.state_wire import WrenchSigner, encode_wrench
 from pds.protocol.transport import ZenohCredentials
 
@@ -49,6 +51,11 @@ class Gateway(Protocol):
     def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]: ...
 
     def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None: ...
+
+    async def relay(self, update: NetworkUpdate | None = None) -> RelayReply:
+        """The relay's status (`update` None) or its answer to `update`;
+        `RelayUnreachableError` when no relay answers."""
+        ...
 
 
 class ZenohGateway:
@@ -123,6 +130,13 @@ class ZenohGateway:
             time.time_ns() // 1000, time.time(), wrench, WrenchSigner(key, robot, session)
         )
         self._connected().session.put(keys.wrench(robot, session), message)
+
+    async def relay(self, update: NetworkUpdate | None = None) -> RelayReply:
+        """Ask the `pds relay` the API is connected through (docs/network.md)."""
+        if self._fleet is None:
+            raise RelayUnreachableError("the API is not connected to Zenoh")
+        session = self._fleet.session
+        return await anyio.to_thread.run_sync(ask_relay, session, update, limiter=self._limiter)
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return None if self._fleet is None else self._fleet.latest(robot)

@@ -16,7 +16,7 @@ from pds.server.api.deps import Services
 from pds.server.api.gateway import ZenohGateway
 from pds.server.api.metrics import ApiMetrics, MetricsMiddleware
 from pds.server.api.pulses import PulsePlayer
-from pds.server.api.routes import health, live, perturbations, robots, tasks
+from pds.server.api.routes import health, live, network, perturbations, robots, tasks
 from pds.server.api.settings import Settings
 from pds.server.api.store import TaskStore
 from pds.server.api.task_checks import TaskChecker
@@ -64,7 +64,7 @@ def create_app(settings: Settings) -> FastAPI:
     # The last added runs first: metrics count the guard's refusals too.
     app.add_middleware(BodyGuard, settings=settings)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
-    for module in (health, tasks, robots, live, perturbations):
+    for module in (health, tasks, robots, live, perturbations, network):
         app.include_router(module.router)
     app.mount("/ui", StaticFiles(directory=DASHBOARD_DIR, html=True), name="dashboard")
 

@@ -9,6 +9,7 @@ import numpy as np
 from pydantic import TypeAdapter
 
 from pds.clients.fleet import ControllerRefusedError, ReceivedFrame, RobotUnreachableError
+from pds.clients.relay import RelayUnreachableError
 from pds.protocol.commands import (
     ActiveTask,
     CloseSession,
@@ -18,6 +19,16 @@ from pds.protocol.commands import (
     OpenSession,
     SessionRequest,
     SessionStatus,
+)
+from pds.protocol.link_impairment import ImpairmentSpec, LinkImpairment
+from pds.protocol.relay_wire import (
+    DIRECTIONS,
+    DirectionStatus,
+    LinkReport,
+    LinkSpec,
+    NetworkUpdate,
+    RelayReply,
+    RelayStatus,
 )
 from pds.protocol.state_wire import ENERGY_FIELDS, StateFrame
 from pds.protocol.task import TaskSpec, parse_task
@@ -100,6 +111,8 @@ class FakeGateway:
         self.wrenches: list[tuple[str, str, str, tuple[float, ...]]] = []
         self.task_queries = 0
         self.wire_errors: dict[str, str] = {}
+        self.network = {name: ImpairmentSpec() for name in DIRECTIONS}
+        self.no_relay = False
 
     async def query(
         self, robot: str, verb: str, body: dict[str, Any] | None = None
@@ -150,6 +163,38 @@ class FakeGateway:
 
     def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None:
         self.wrenches.append((robot, session, key, wrench))
+
+    async def relay(self, update: NetworkUpdate | None = None) -> RelayReply:
+        """A willing relay (`no_relay`: none answers), with the relay's own validation."""
+        if self.no_relay:
+            raise RelayUnreachableError("no relay answered on pds/@relay/status within 2 s")
+        if update is not None:
+            for name in update.directions():
+                self.network[name] = update.applied_to(self.network[name])
+        return RelayReply(ok=True, status=relay_status(self.network))
+
+
+def relay_status(specs: dict[str, ImpairmentSpec]) -> RelayStatus:
+    def direction(spec: ImpairmentSpec) -> DirectionStatus:
+        report = LinkImpairment(spec).report()
+        return DirectionStatus(
+            spec=LinkSpec.of(spec),
+            report=LinkReport.of(report),
+            in_flight=0,
+            overflow=0,
+            send_errors=0,
+            late_p50_ms=None,
+            late_p99_ms=None,
+        )
+
+    return RelayStatus(
+        uptime_s=1.0,
+        seed=0,
+        downstream=direction(specs["downstream"]),
+        upstream=direction(specs["upstream"]),
+        robots=["arm1"],
+        rejects={},
+    )
 
 
 def received(frame: StateFrame) -> ReceivedFrame:

@@ -63,7 +63,7 @@ class _Up:
 
 
 @contextlib.contextmanager
-def _up(tmp_path: Path) -> Iterator[_Up]:
+def _up(tmp_path: Path, *extra: str) -> Iterator[_Up]:
     api_port, zenoh_port, viz_port, zmq_port = (free_port() for _ in range(4))
     state = tmp_path / "state"
     process = launch(
@@ -81,6 +81,7 @@ def _up(tmp_path: Path) -> Iterator[_Up]:
             "--state-dir",
             str(state),
             "--no-realtime",
+            *extra,
         ),
         {**os.environ, "PDS_API_TOKEN": TOKEN},
         keep_lines=10_000,  # all it prints: the tests read every line
@@ -172,3 +173,36 @@ def test_a_dead_controller_is_reported_and_restarted_into_a_safe_hold(tmp_path: 
         resumed = _post(f"{up.base}/v1/robots/arm1/resume")
         assert resumed["mode"] == "running"
     assert up.said("controller is back")
+
+
+def test_up_with_a_network_delay_puts_a_relay_between_the_controller_and_its_clients(
+    tmp_path: Path,
+) -> None:
+    from pds.clients.relay import ask_relay
+    from pds.clients.zenoh_session import open_session
+    from pds.protocol.transport import ZenohCredentials
+
+    relay_port = free_port()
+    flags = ("--no-viz", "--relay-port", str(relay_port), "--network-delay-ms", "40")
+    with _up(tmp_path, *flags, "--network-loss", "0.01") as up:
+        endpoint = f"tcp/127.0.0.1:{relay_port}"
+        assert up.said(f"pds up: relay      {endpoint}: delay 40 ms, jitter 0 ms, loss 0.01")
+        # The API reaches the robot through the relay, and reports the relay's impairment.
+        _eventually(lambda: _get(f"{up.base}/v1/robots")["data"] == ["arm1"], "the robot")
+        network = _get(f"{up.base}/v1/network")
+        assert network["downstream"]["spec"] == {
+            "delay_s": 0.04,
+            "jitter_s": 0.0,
+            "loss": 0.01,
+            "reorder": True,
+        }
+        assert network["robots"] == ["arm1"]
+        # Another client joins at the printed endpoint with the deployment's credentials.
+        observer = ZenohCredentials.load(up.state / "zenoh" / "observer.json")
+        session = open_session([], [endpoint], observer, client=True)
+        try:
+            status = ask_relay(session).status
+            assert status is not None and status.downstream.report.sent > 0
+        finally:
+            session.close()
+    assert up.process.returncode == 0, up.printed
