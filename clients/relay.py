@@ -120,6 +120,7 @@ class RelayDirection:
         self._overflow = 0
         self._send_errors = 0
         self._lateness_s: deque[float] = deque(maxlen=DELAY_WINDOW)
+        self._delays_since_change_s: deque[float] = deque(maxlen=DELAY_WINDOW)
         self._last_error_log_s = -float("inf")
         self._thread = threading.Thread(target=self._run, name=f"relay {name}", daemon=True)
         self._thread.start()
@@ -133,6 +134,7 @@ class RelayDirection:
     def spec(self, spec: ImpairmentSpec) -> None:
         with self._ready:
             self._link.spec = spec
+            self._delays_since_change_s.clear()
 
     def offer(self, size: int, action: Callable[[], None]) -> float | None:
         """A message of `size` bytes offered now: `action` (which sends it on) is scheduled at
@@ -149,6 +151,7 @@ class RelayDirection:
                 return None
             self._messages += 1
             self._bytes += size
+            self._delays_since_change_s.append(arrival - now)
             self._push(_Scheduled(arrival, next(self._order), action, size))
         return arrival
 
@@ -171,7 +174,8 @@ class RelayDirection:
                 in_flight=self._messages,
                 overflow=self._overflow,
                 send_errors=self._send_errors,
-                **_lateness_ms(self._lateness_s),
+                **_percentiles_ms(self._lateness_s, "late"),
+                **_percentiles_ms(self._delays_since_change_s, "recent_delay"),
             )
 
     def close(self) -> None:
@@ -222,12 +226,13 @@ class RelayDirection:
                 _LOG.warning("relay %s: could not forward a message: %s", self.name, err)
 
 
-def _lateness_ms(lateness_s: deque[float]) -> dict[str, float | None]:
-    if not lateness_s:
-        return {"late_p50_ms": None, "late_p99_ms": None}
-    late_ms = 1e3 * np.fromiter(lateness_s, float, len(lateness_s))
-    p50, p99 = np.percentile(late_ms, (50, 99))
-    return {"late_p50_ms": float(p50), "late_p99_ms": float(p99)}
+def _percentiles_ms(values_s: deque[float], name: str) -> dict[str, float | None]:
+    """`{name}_p50_ms` and `{name}_p99_ms` of `values_s` [s], None when empty."""
+    if not values_s:
+        return {f"{name}_p50_ms": None, f"{name}_p99_ms": None}
+    values_ms = 1e3 * np.fromiter(values_s, float, len(values_s))
+    p50, p99 = np.percentile(values_ms, (50, 99))
+    return {f"{name}_p50_ms": float(p50), f"{name}_p99_ms": float(p99)}
 
 
 class _ForwardedQuery:

@@ -92,6 +92,11 @@ class DirectionStatus(_Message):
         "[ms] (what the relay itself adds), over the last 20000; None before the first"
     )
     late_p99_ms: float | None = Field(description="The same, 99th percentile [ms]")
+    recent_delay_p50_ms: float | None = Field(
+        description="Median delay given to the messages delivered since the spec last changed "
+        "[ms] (the report's percentiles span the last 20000, before the change too)"
+    )
+    recent_delay_p99_ms: float | None = Field(description="The same, 99th percentile [ms]")
 
 
 class RelayStatus(_Message):

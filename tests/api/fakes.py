@@ -185,6 +185,8 @@ def relay_status(specs: dict[str, ImpairmentSpec]) -> RelayStatus:
             send_errors=0,
             late_p50_ms=None,
             late_p99_ms=None,
+            recent_delay_p50_ms=None,
+            recent_delay_p99_ms=None,
         )
 
     return RelayStatus(

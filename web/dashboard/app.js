@@ -30,6 +30,7 @@ const dashboard = {
   activeTask: null, // the task name the stream reports
   messages: 0, // state messages received (for tests and the curious)
   last: null,
+  network: null, // the relay's latest report (GET /v1/network), null without a relay
 };
 window.pdsDashboard = dashboard;
 
@@ -475,6 +476,54 @@ async function push(axis, magnitude, duration) {
 
 // -- start ------------------------------------------------------------------------------------
 
+// -- network (pds relay) ----------------------------------------------------------------------
+
+const NETWORK_POLL_MS = 1000;
+
+function formatMs(value) {
+  return value === null || value === undefined ? "–" : `${value.toFixed(1)} ms`;
+}
+
+function showNetwork(network) {
+  dashboard.network = network;
+  $("network-absent").hidden = network !== null;
+  $("network-controls").hidden = network === null;
+  if (network === null) return;
+  const columns = [network.downstream, network.upstream];
+  for (const row of $("network-report").tBodies[0].rows) {
+    [...row.cells].slice(1).forEach((cell, index) => {
+      const direction = columns[index];
+      const { spec, report } = direction;
+      const values = {
+        spec: `${Math.round(spec.delay_s * 1000)} ± ${Math.round(spec.jitter_s * 1000)} ms, ${+(spec.loss * 100).toFixed(2)} % loss`,
+        delivered: `${report.delivered} / ${report.sent}`,
+        dropped: String(report.dropped),
+        reordered: String(report.reordered),
+        // Of the messages since the last change: the report's own window spans 20000 messages.
+        p50: formatMs(direction.recent_delay_p50_ms),
+        p99: formatMs(direction.recent_delay_p99_ms),
+      };
+      cell.textContent = values[cell.dataset.field];
+    });
+  }
+}
+
+async function pollNetwork() {
+  try {
+    showNetwork(await api("GET", "/v1/network"));
+  } catch (error) {
+    // 503: no relay between the API and its controllers.
+    showNetwork(null);
+  }
+  setTimeout(pollNetwork, NETWORK_POLL_MS);
+}
+
+async function setNetwork(delayMs, jitterMs, lossPercent) {
+  const body = { direction: "both", delay_s: delayMs / 1000, jitter_s: jitterMs / 1000, loss: lossPercent / 100 };
+  showNetwork(await api("PUT", "/v1/network", body, { auth: true }));
+  return `network: ${delayMs} ± ${jitterMs} ms, ${lossPercent} % loss, each way`;
+}
+
 async function start() {
   $("task-spec").value = JSON.stringify(SAMPLE_TASK, null, 2);
   $("robot").addEventListener("change", (event) => chooseRobot(event.target.value));
@@ -506,6 +555,12 @@ async function start() {
     attempt("push-message", () => push(IMPULSE.axis, IMPULSE.force_N, IMPULSE.duration_s)),
   );
   $("gains").addEventListener("click", () => attempt("gains-message", sendGains));
+  $("network-apply").addEventListener("click", () =>
+    attempt("network-message", () =>
+      setNetwork(Number($("network-delay").value), Number($("network-jitter").value), Number($("network-loss").value)),
+    ),
+  );
+  $("network-clear").addEventListener("click", () => attempt("network-message", () => setNetwork(0, 0, 0)));
   $("task-form").addEventListener("submit", (event) => {
     event.preventDefault();
     submitTask(false);
@@ -533,6 +588,7 @@ async function start() {
     return "";
   });
   pollRobots();
+  pollNetwork();
   requestAnimationFrame(drawPlots);
 }
 

@@ -1,0 +1,159 @@
+"""The dashboard's Network panel in a real headless Chromium, against `pds up --relay` (a
+controller with MuJoCo, a real `pds relay`, `pds api`): it shows the relay's live report, sets
+"simulate 150 ms" through the API, and shows the API's refusal of a bad value. What the relay
+does is checked through the REST API, not through the page alone."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from pds.clients.bench.viz import CHROMIUM_ARGS
+from pds.clients.launcher import free_port, launch, pds_command
+from tests.conftest import REPO_ROOT
+
+playwright_api = pytest.importorskip("playwright.sync_api")
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+ARTIFACTS = REPO_ROOT / "test-artifacts"
+TOKEN = "network-panel-token"
+ROBOT = "arm1"
+if CHROMIUM is None:
+    if os.environ.get("CI"):
+        pytest.fail("chromium is missing: .ci/run installs it", pytrace=False)
+    pytest.skip("chromium is not installed (apt-get install chromium)", allow_module_level=True)
+
+
+def _get(url: str) -> Any:
+    with urllib.request.urlopen(url, timeout=5) as response:
+        return json.loads(response.read())
+
+
+@pytest.fixture(scope="module")
+def base(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """The API's URL of a `pds up --relay` deployment (no visualiser)."""
+    api_port, zenoh_port, relay_port = (free_port() for _ in range(3))
+    state: Path = tmp_path_factory.mktemp("network-panel")
+    process = launch(
+        "pds up",
+        pds_command(
+            "up",
+            "--no-viz",
+            "--no-realtime",
+            "--relay",
+            "--api-port",
+            str(api_port),
+            "--zenoh-port",
+            str(zenoh_port),
+            "--relay-port",
+            str(relay_port),
+            "--state-dir",
+            str(state),
+        ),
+        dict(os.environ, PDS_API_TOKEN=TOKEN),
+    )
+    try:
+        process.wait_for_line("Ctrl-C stops everything", timeout_s=90)
+        url = f"http://127.0.0.1:{api_port}"
+        deadline = time.monotonic() + 20
+        while _get(f"{url}/v1/robots")["data"] != [ROBOT]:
+            assert time.monotonic() < deadline, "the robot never showed through the relay"
+            time.sleep(0.2)
+        yield url
+    finally:
+        process.stop(timeout_s=30)
+
+
+@pytest.fixture
+def page(base: str) -> Iterator[Any]:
+    with playwright_api.sync_playwright() as playwright:
+        browser = playwright.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        page = browser.new_page(viewport={"width": 1400, "height": 1100})
+        errors: list[str] = []
+        page.on("pageerror", lambda error: errors.append(str(error)))
+        page.goto(f"{base}/ui/?robot={ROBOT}")
+        page.wait_for_function("window.pdsDashboard && window.pdsDashboard.network !== null")
+        yield page
+        browser.close()
+    assert errors == [], errors
+
+
+def _answer_token_prompt(page: Any) -> None:
+    page.locator("#token-dialog").wait_for(state="visible")
+    page.fill("#token-input", TOKEN)
+    page.click("#token-save")
+
+
+def _cell(page: Any, row: str, column: int) -> str:
+    """The text of the report's `row` (its header) in `column` (1 down, 2 up)."""
+    return str(
+        page.locator(f"#network-report tr:has(th:text-is('{row}')) td").nth(column - 1).inner_text()
+    )
+
+
+def test_the_network_panel_simulates_150_ms_and_shows_the_live_report(page: Any, base: str) -> None:
+    assert page.is_visible("#network-controls") and not page.is_visible("#network-absent")
+    page.wait_for_function(
+        "window.pdsDashboard.network.downstream.report.delivered > 0", timeout=10_000
+    )
+    page.fill("#network-delay", "150")
+    page.fill("#network-jitter", "10")
+    page.fill("#network-loss", "5")
+    page.click("#network-apply")
+    _answer_token_prompt(page)
+    page.wait_for_function(
+        "document.querySelector('#network-message').textContent.includes('150 ± 10 ms')",
+        timeout=10_000,
+    )
+    network = _get(f"{base}/v1/network")
+    for direction in ("downstream", "upstream"):
+        assert network[direction]["spec"] == {
+            "delay_s": 0.15,
+            "jitter_s": 0.01,
+            "loss": 0.05,
+            "reorder": True,
+        }
+    assert _cell(page, "set", 1) == "150 ± 10 ms, 5 % loss"
+    # The report follows: frames delayed by the new spec push the p99 above 150 ms, and the
+    # loss shows in the dropped count.
+    page.wait_for_function(
+        "window.pdsDashboard.network.downstream.recent_delay_p50_ms > 100"
+        " && window.pdsDashboard.network.downstream.report.dropped > 0",
+        timeout=15_000,
+    )
+    p50 = float(_cell(page, "delay p50", 1).removesuffix(" ms"))
+    p99 = float(_cell(page, "delay p99", 1).removesuffix(" ms"))
+    assert 140.0 <= p50 <= 160.0 and p99 >= p50, (p50, p99)  # 150 ± 10 ms asked
+    assert int(_cell(page, "dropped", 1)) > 0
+    ARTIFACTS.mkdir(exist_ok=True)
+    page.locator("#network").screenshot(path=str(ARTIFACTS / "dashboard-network.png"))
+    page.click("#network-clear")
+    page.wait_for_function(
+        "document.querySelector('#network-message').textContent.includes('network: 0 ± 0 ms')",
+        timeout=10_000,
+    )
+    assert _get(f"{base}/v1/network")["upstream"]["spec"]["delay_s"] == 0.0
+
+
+def test_a_bad_value_shows_the_apis_refusal_and_changes_nothing(page: Any, base: str) -> None:
+    before = _get(f"{base}/v1/network")
+    page.fill("#network-delay", "-5")
+    page.click("#network-apply")
+    _answer_token_prompt(page)
+    page.wait_for_function(
+        "document.querySelector('#network-message').textContent.startsWith('422')",
+        timeout=10_000,
+    )
+    message = page.text_content("#network-message")
+    assert "delay_s: Input should be greater than or equal to 0" in message, message
+    assert page.get_attribute("#network-message", "class") == "message error"
+    after = _get(f"{base}/v1/network")
+    assert after["downstream"]["spec"] == before["downstream"]["spec"]
