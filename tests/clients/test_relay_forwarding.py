@@ -1,0 +1,157 @@
+"""What `pds relay` forwards, byte for byte, on a trusted bench: a raw Zenoh peer plays the
+controller (so that any payload can be sent), the relay is a real process, and a raw peer plays
+the client. Teleop puts both ways, attachments, query replies and errors, lost queries, and
+what is not forwarded."""
+
+from __future__ import annotations
+
+import itertools
+import threading
+import time
+from collections.abc import Iterator
+
+import pytest
+import zenoh
+
+from pds.clients.launcher import ChildProcess, free_port
+from pds.clients.relay import ask_relay
+from pds.clients.zenoh_session import open_session
+from pds.protocol import keys
+from pds.protocol.relay_wire import NetworkUpdate
+from tests.conftest import running_relay
+
+ROBOT = "arm1"
+
+
+class _Inbox:
+    def __init__(self) -> None:
+        self.samples: list[tuple[str, bytes, bytes | None]] = []
+        self.arrived = threading.Condition()
+
+    def __call__(self, sample: zenoh.Sample) -> None:
+        attachment = sample.attachment
+        with self.arrived:
+            self.samples.append(
+                (
+                    str(sample.key_expr),
+                    sample.payload.to_bytes(),
+                    None if attachment is None else attachment.to_bytes(),
+                )
+            )
+            self.arrived.notify_all()
+
+    def wait_for(
+        self, count: int, timeout_s: float = 10.0
+    ) -> list[tuple[str, bytes, bytes | None]]:
+        deadline = time.monotonic() + timeout_s
+        with self.arrived:
+            while len(self.samples) < count and time.monotonic() < deadline:
+                self.arrived.wait(deadline - time.monotonic())
+            return list(self.samples)
+
+
+@pytest.fixture
+def bench() -> Iterator[tuple[zenoh.Session, zenoh.Session, ChildProcess]]:
+    """(the controller's session, the client's session, the relay) on a trusted bench."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    controller = open_session([endpoint], [], None)
+    try:
+        with running_relay(endpoint, None) as (relay_endpoint, relay):
+            client = open_session([], [relay_endpoint], None, client=True)
+            try:
+                time.sleep(0.5)  # the relay's subscriptions reach the controller's session
+                yield controller, client, relay
+            finally:
+                client.close()
+    finally:
+        controller.close()
+
+
+def test_teleop_puts_cross_both_ways_unchanged_with_their_attachments(
+    bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
+) -> None:
+    controller, client, _relay = bench
+    at_controller, at_client = _Inbox(), _Inbox()
+    subscribers = [
+        controller.declare_subscriber(
+            f"pds/{ROBOT}/teleop/**", at_controller, allowed_origin=zenoh.Locality.REMOTE
+        ),
+        client.declare_subscriber(
+            f"pds/{ROBOT}/teleop/**", at_client, allowed_origin=zenoh.Locality.REMOTE
+        ),
+    ]
+    time.sleep(0.5)
+    payloads = [bytes(range(256)), b"", b"\x00" * 5000]
+    for index, payload in enumerate(payloads):
+        client.put(f"pds/{ROBOT}/teleop/s1/master", payload, attachment=b"m%d" % index)
+        controller.put(f"pds/{ROBOT}/teleop/s1/slave", payload, attachment=b"s%d" % index)
+    master = at_controller.wait_for(3)
+    slave = at_client.wait_for(3)
+    for subscriber in subscribers:
+        subscriber.undeclare()
+    assert master == [
+        (f"pds/{ROBOT}/teleop/s1/master", p, b"m%d" % i) for i, p in enumerate(payloads)
+    ]
+    assert slave == [
+        (f"pds/{ROBOT}/teleop/s1/slave", p, b"s%d" % i) for i, p in enumerate(payloads)
+    ]
+    time.sleep(0.3)
+    # Nothing echoes back: each side received only the other's puts, once.
+    assert len(at_controller.samples) == len(at_client.samples) == 3
+
+
+def test_replies_and_errors_come_back_and_a_lost_query_times_out(
+    bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
+) -> None:
+    controller, client, _relay = bench
+
+    def answer(query: zenoh.Query) -> None:
+        body = b"" if query.payload is None else query.payload.to_bytes()
+        if body == b"fail":
+            query.reply_err(b"refused: " + body)
+        else:
+            query.reply(query.key_expr, b"echo: " + body, attachment=b"a")
+
+    queryable = controller.declare_queryable(keys.control(ROBOT, "status"), answer)
+    time.sleep(0.3)
+    replies = list(client.get(keys.control(ROBOT, "status"), payload=b"hi", timeout=5.0))
+    assert [r.ok.payload.to_bytes() for r in replies if r.ok] == [b"echo: hi"]
+    assert replies[0].ok is not None and replies[0].ok.attachment is not None
+    assert replies[0].ok.attachment.to_bytes() == b"a"
+    errors = list(client.get(keys.control(ROBOT, "status"), payload=b"fail", timeout=5.0))
+    assert [r.err.payload.to_bytes() for r in errors if r.err] == [b"refused: fail"]
+    # A verb no controller has is not forwarded: refused at once, and counted.
+    assert list(client.get(f"pds/{ROBOT}/control/launch", timeout=5.0)) == []
+    assert ask_relay(client, NetworkUpdate(direction="upstream", loss=1.0)).ok
+    started = time.monotonic()
+    lost = list(client.get(keys.control(ROBOT, "status"), payload=b"x", timeout=1.0))
+    assert [r.ok for r in lost if r.ok is not None] == []  # Zenoh's own "Timeout" at most
+    # Lost: the querier waits out its own timeout, as on a real network.
+    assert time.monotonic() - started >= 0.9
+    status = ask_relay(client).status
+    queryable.undeclare()
+    assert status is not None
+    assert status.upstream.report.dropped >= 1
+    assert status.rejects.get("bad_key", 0) >= 1
+
+
+def test_reordering_is_reported_when_jitter_lets_messages_overtake(
+    bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
+) -> None:
+    controller, client, _relay = bench
+    inbox = _Inbox()
+    subscriber = client.declare_subscriber(keys.state(ROBOT), inbox)
+    assert ask_relay(client, NetworkUpdate(delay_s=0.05, jitter_s=0.02, reorder=True)).ok
+    time.sleep(0.3)
+    for index in range(300):
+        controller.put(keys.state(ROBOT), index.to_bytes(4, "little"))
+        time.sleep(0.001)
+    received = inbox.wait_for(300)
+    subscriber.undeclare()
+    order = [int.from_bytes(payload, "little") for _key, payload, _att in received]
+    assert sorted(order) == list(range(300))  # no loss asked: every one arrives
+    overtaken = sum(1 for a, b in itertools.pairwise(order) if b < a)
+    assert overtaken > 0
+    status = ask_relay(client).status
+    assert status is not None and status.downstream.report.reordered > 0
+    assert ask_relay(client, NetworkUpdate(reorder=False)).ok
