@@ -6,6 +6,8 @@ pds/<robot>/state/viz           the same frames decimated for visualisers
 pds/<robot>/events              events (task switch, limit hit, fault), JSON
 pds/<robot>/control/<verb>      queryables: status, hold, resume, task, session
 pds/<robot>/wrench/<session>    virtual human forces of one perturbation session (binary)
+pds/<robot>/teleop/**           the teleoperation channel (forwarded by the relay both ways)
+pds/@relay/status, …/config     queryables of `pds relay` (a verbatim chunk: never a robot's)
 """
 
 from __future__ import annotations
