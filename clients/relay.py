@@ -443,7 +443,12 @@ class Relay:
                 lambda reply: self._on_reply(forwarded, reply),
                 lambda: self._on_replies_end(forwarded),
             )
-            self._upstream.get(selector, handler, **options)
+            try:
+                self._upstream.get(selector, handler, **options)
+            except zenoh.ZError:
+                # Never asked upstream: it ends now (the sender thread counts the error).
+                self._end_query(forwarded, time.monotonic())
+                raise
 
         if self.directions["upstream"].offer(len(body or b""), ask) is None:
             self._end_query(forwarded, now + QUERY_HOLD_S)

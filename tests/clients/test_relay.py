@@ -175,13 +175,13 @@ def test_a_wrench_session_opened_and_driven_through_the_relay_pushes_the_arm(
 def test_a_config_change_applies_live_to_queries_both_ways(
     operator: zenoh.Session,
 ) -> None:
-    fleet = Fleet(operator)
-    fleet.status(ROBOT)
-    assert ask_relay(operator, NetworkUpdate(delay_s=0.15)).ok
-    started = time.monotonic()
-    assert fleet.status(ROBOT).robot == ROBOT
-    # The query waits 150 ms on the way up and its reply 150 ms on the way down: never less.
-    assert time.monotonic() - started >= 0.3
+    with Fleet(operator) as fleet:
+        fleet.status(ROBOT)
+        assert ask_relay(operator, NetworkUpdate(delay_s=0.15)).ok
+        started = time.monotonic()
+        assert fleet.status(ROBOT).robot == ROBOT
+        # The query waits 150 ms on the way up and its reply 150 ms on the way down: never less.
+        assert time.monotonic() - started >= 0.3
     status = _status(operator)
     assert status.upstream.spec.delay_s == status.downstream.spec.delay_s == 0.15
 
@@ -309,7 +309,8 @@ def test_hostile_messages_on_the_relays_keys_do_not_crash_it(
     assert sum(status.rejects.values()) >= 50
     assert deployment[2].poll() is None
     # The controller behind it still answers through it.
-    assert Fleet(operator).status(ROBOT).robot == ROBOT
+    with Fleet(operator) as fleet:
+        assert fleet.status(ROBOT).robot == ROBOT
 
 
 def test_the_relay_prints_its_report_and_a_final_one_when_stopped(

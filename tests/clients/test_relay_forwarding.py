@@ -155,3 +155,30 @@ def test_reordering_is_reported_when_jitter_lets_messages_overtake(
     status = ask_relay(client).status
     assert status is not None and status.downstream.report.reordered > 0
     assert ask_relay(client, NetworkUpdate(reorder=False)).ok
+
+
+def test_the_report_counts_exactly_what_the_client_received(
+    bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
+) -> None:
+    controller, client, _relay = bench
+    inbox = _Inbox()
+    subscriber = client.declare_subscriber(keys.state(ROBOT), inbox)
+    assert ask_relay(client, NetworkUpdate(direction="downstream", loss=0.3, delay_s=0.01)).ok
+    before = ask_relay(client).status
+    time.sleep(0.3)
+    for index in range(400):
+        controller.put(keys.state(ROBOT), index.to_bytes(4, "little"))
+        time.sleep(0.001)
+    time.sleep(0.5)  # the last ones in flight
+    after = ask_relay(client).status
+    subscriber.undeclare()
+    assert before is not None and after is not None
+    sent = after.downstream.report.sent - before.downstream.report.sent
+    delivered = after.downstream.report.delivered - before.downstream.report.delivered
+    dropped = after.downstream.report.dropped - before.downstream.report.dropped
+    # The relay answers its own keys directly, not through the link: only these frames crossed
+    # downstream meanwhile.
+    assert sent == 400
+    assert delivered + dropped == sent
+    assert len(inbox.samples) == delivered
+    assert 0.2 <= dropped / sent <= 0.4
