@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 if TYPE_CHECKING:
     from pds.clients.rest import ApiClient
+    from pds.protocol.link_impairment import ImpairmentSpec
     from pds.protocol.task import TaskSpec
     from pds.protocol.transport import ZenohCredentials
 
@@ -408,6 +409,10 @@ def _up(args: argparse.Namespace) -> int:
 
     if not 1 <= args.realtime_priority <= 99:
         return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
+    try:
+        network = _up_network(args)
+    except ValueError as err:
+        return _fail(str(err).replace("loss:", "--network-loss:"))
 
     return run_up(
         Deployment(
@@ -422,8 +427,26 @@ def _up(args: argparse.Namespace) -> int:
             realtime_priority=None if args.no_realtime else args.realtime_priority,
             zenoh_auth=not args.no_zenoh_auth,
             also_connect=tuple(args.connect),
+            network=network,
+            relay_port=args.relay_port,
         )
     )
+
+
+def _up_network(args: argparse.Namespace) -> ImpairmentSpec | None:
+    """The relay's first impairment for `pds up`, or None without a relay; ValueError."""
+    from pds.protocol.link_impairment import ImpairmentSpec
+
+    given = (args.network_delay_ms, args.network_jitter_ms, args.network_loss)
+    if not args.relay and all(value is None for value in given):
+        return None
+    delay, jitter, loss = (0.0 if value is None else value for value in given)
+    spec = ImpairmentSpec(delay / 1e3, jitter / 1e3, loss)
+    try:
+        return spec.checked()
+    except ValueError as err:
+        message = str(err).replace("delay_s", "--network-delay-ms (in s)")
+        raise ValueError(message.replace("jitter_s", "--network-jitter-ms (in s)")) from None
 
 
 def _api_client(args: argparse.Namespace) -> ApiClient:
@@ -478,6 +501,93 @@ def _gains(args: argparse.Namespace) -> int:
     return 0
 
 
+def _relay(args: argparse.Namespace) -> int:
+    import logging
+    import logging.handlers
+    import queue
+
+    from pds.protocol.link_impairment import ImpairmentSpec
+    from pds.protocol.transport import CredentialsError, ZenohCredentials
+
+    try:
+        credentials = _zenoh_credentials(args)
+    except CredentialsError as err:
+        return _fail(str(err))
+    dictionary = Path(args.dictionary) if args.dictionary else None
+    if dictionary is None and credentials is not None:
+        dictionary = credentials.dictionary_file
+    if dictionary is None and credentials is not None:
+        return _fail(
+            "--dictionary: a relay with credentials needs the deployment's dictionary "
+            "(e.g. .pds/zenoh/dictionary.txt) to authenticate its clients; --no-zenoh-auth runs "
+            "both sides on a trusted bench"
+        )
+    if dictionary is not None and not dictionary.is_file():
+        return _fail(f"--dictionary: {dictionary} does not exist")
+    try:
+        spec = ImpairmentSpec(
+            args.delay_ms / 1e3, args.jitter_ms / 1e3, args.loss, not args.no_reorder
+        ).checked()
+    except ValueError as err:
+        return _fail(str(err))
+    if not args.report_every >= 0:
+        return _fail(f"--report-every: expected seconds ≥ 0, got {args.report_every:g}")
+
+    import zenoh
+
+    from pds.clients.relay import run_relay
+    from pds.clients.zenoh_session import open_session, zenoh_config
+    from pds.protocol.transport import relay_session_config
+
+    logs: queue.SimpleQueue[logging.LogRecord] = queue.SimpleQueue()
+    printer = logging.StreamHandler(sys.stderr)
+    printer.setFormatter(logging.Formatter("pds %(message)s"))
+    listener = logging.handlers.QueueListener(logs, printer)
+    logger = logging.getLogger("pds.relay")
+    logger.addHandler(logging.handlers.QueueHandler(logs))  # Zenoh's threads never write
+    logger.setLevel(logging.INFO)
+    logger.propagate = False
+    listener.start()
+
+    def say(line: str) -> None:
+        print(f"pds relay: {line}", file=sys.stderr, flush=True)
+
+    stop = threading.Event()
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(signum, lambda *_: stop.set())
+    # Upstream the relay is a client like any other: it never checks peers itself there.
+    own = None if credentials is None else ZenohCredentials(credentials.user, credentials.password)
+    upstream = open_session([], args.connect, own)
+    try:
+        downstream = zenoh.open(zenoh_config(relay_session_config(args.listen, dictionary)))
+    except zenoh.ZError as err:
+        upstream.close()
+        listener.stop()
+        return _fail(f"--listen: cannot listen on {', '.join(args.listen)} ({err})")
+    checked = "authenticated, access-controlled" if dictionary else "open (trusted bench)"
+    where = (
+        f"clients connect to {', '.join(args.listen)} ({checked}); controllers at "
+        f"{', '.join(args.connect)}"
+    )
+    try:
+        final = run_relay(
+            upstream,
+            downstream,
+            spec,
+            args.seed,
+            stop,
+            say,
+            args.report_every,
+            ready=lambda: print(f"pds relay: running: {where}", flush=True),
+        )
+    finally:
+        downstream.close()
+        upstream.close()
+        listener.stop()
+    print(final.model_dump_json(indent=2))
+    return 0
+
+
 _BENCHMARKS = {
     # kind: (module, runner, help, what --seconds means)
     "tick": (
@@ -509,6 +619,12 @@ _BENCHMARKS = {
         "run_port_benchmark",
         "a remote K_h = 1000 N/m spring over a delayed network, with and without passivity",
         "simulated time per run [s]",
+    ),
+    "relay": (
+        "pds.clients.bench.relay",
+        "run_relay_benchmark",
+        "what pds relay adds to latency at zero impairment, down, up and query round trip",
+        "length of the streams [s]",
     ),
 }
 
@@ -855,7 +971,66 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="no Zenoh authentication or access control: a trusted bench only",
     )
+    up.add_argument(
+        "--relay",
+        action="store_true",
+        help="put a pds relay between the controller and its clients (the API, the visualiser), "
+        "its impairment set from the dashboard (docs/network.md)",
+    )
+    up.add_argument("--relay-port", type=int, default=7448, help="the relay's Zenoh port (7448)")
+    up.add_argument(
+        "--network-delay-ms", type=float, help="start the relay with this one-way delay [ms]"
+    )
+    up.add_argument(
+        "--network-jitter-ms", type=float, help="start the relay with this delay jitter [ms]"
+    )
+    up.add_argument(
+        "--network-loss", type=float, help="start the relay with this loss probability (0-1)"
+    )
     up.set_defaults(handler=_up)
+
+    relay = verbs.add_parser(
+        "relay",
+        parents=[zenoh_options],
+        help="sit between controllers and their clients and delay, jitter, drop and reorder "
+        "the traffic, seeded (docs/network.md)",
+    )
+    relay.add_argument(
+        "--connect",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="a controller's Zenoh endpoint (repeatable)",
+    )
+    relay.add_argument(
+        "--listen",
+        action="append",
+        required=True,
+        metavar="ENDPOINT",
+        help="endpoint the clients connect to instead of the controller's (repeatable)",
+    )
+    relay.add_argument(
+        "--dictionary",
+        metavar="FILE",
+        help="the deployment's dictionary.txt: clients are authenticated against it and held to "
+        "the controller's access rules (default: the credentials file's dictionary_file)",
+    )
+    relay.add_argument("--delay-ms", type=float, default=0.0, help="mean one-way delay [ms] (0)")
+    relay.add_argument("--jitter-ms", type=float, default=0.0, help="delay std. dev. [ms] (0)")
+    relay.add_argument("--loss", type=float, default=0.0, help="drop probability, 0-1 (0)")
+    relay.add_argument(
+        "--no-reorder", action="store_true", help="never let a message overtake an earlier one"
+    )
+    relay.add_argument(
+        "--seed", type=int, default=0, help="seed (downstream SEED, upstream SEED+1; default 0)"
+    )
+    relay.add_argument(
+        "--report-every",
+        type=float,
+        default=10.0,
+        help="seconds between reports (0: only at the end; default 10)",
+    )
+    relay.set_defaults(handler=_relay)
 
     credentials = verbs.add_parser(
         "credentials",
