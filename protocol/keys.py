@@ -134,10 +134,11 @@ RELAY_DOWNSTREAM_PUTS = (
     f"{PREFIX}/*/state",
     f"{PREFIX}/*/state/viz",
     f"{PREFIX}/*/events",
-    f"{PREFIX}/*/teleop/**",
+    f"{PREFIX}/*/teleop/*/slave",
 )
-"""What `pds relay` takes from the controllers and puts to its clients."""
-RELAY_UPSTREAM_PUTS = (f"{PREFIX}/*/wrench/*", f"{PREFIX}/*/teleop/**")
+"""What `pds relay` takes from the controllers and puts to its clients. (Each key exactly as
+the access rules grant it: a controller refuses a subscription wider than the rule.)"""
+RELAY_UPSTREAM_PUTS = (f"{PREFIX}/*/wrench/*", f"{PREFIX}/*/teleop/*/master")
 """What `pds relay` takes from its clients and puts to the controllers."""
 RELAY_QUERIES = (f"{PREFIX}/*/control/*", f"{PREFIX}/*/active_task")
 """Queries `pds relay` takes from its clients and asks the controllers; replies go back."""
