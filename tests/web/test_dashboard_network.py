@@ -157,3 +157,42 @@ def test_a_bad_value_shows_the_apis_refusal_and_changes_nothing(page: Any, base:
     assert page.get_attribute("#network-message", "class") == "message error"
     after = _get(f"{base}/v1/network")
     assert after["downstream"]["spec"] == before["downstream"]["spec"]
+
+
+def test_the_browser_master_teleoperates_at_the_delay_the_relay_sets(page: Any, base: str) -> None:
+    """ "Simulate 150 ms" in the Network panel, then drag the Teleoperate pad: the end effector
+    follows through the wave channel, delayed both ways, and the channel stays passive."""
+    page.fill("#network-delay", "150")
+    page.fill("#network-jitter", "10")
+    page.fill("#network-loss", "0")
+    page.click("#network-apply")
+    _answer_token_prompt(page)
+    page.wait_for_function(
+        "document.querySelector('#network-message').textContent.includes('150 ± 10 ms')",
+        timeout=10_000,
+    )
+    before = _get(f"{base}/v1/robots/{ROBOT}/state")["ee_position"]
+    page.click("#teleop-start")
+    page.wait_for_function("window.pdsTeleop.started", timeout=10_000)
+    page.wait_for_function("window.pdsTeleop.last && window.pdsTeleop.last.slave_m", timeout=10_000)
+    pad = page.locator("#teleop-pad").bounding_box()
+    center_x, center_y = pad["x"] + pad["width"] / 2, pad["y"] + pad["height"] / 2
+    page.mouse.move(center_x, center_y)
+    page.mouse.down()
+    for step in range(1, 21):  # to +6 cm in y
+        page.mouse.move(center_x + step * 0.3 * pad["width"] / 20, center_y)
+        page.wait_for_timeout(30)
+    page.mouse.up()
+    page.wait_for_function("window.pdsTeleop.last.slave_m[1] > 0.01", timeout=15_000)
+    page.wait_for_timeout(1500)
+    last = page.evaluate("window.pdsTeleop.last")
+    assert last["stored_energy_J"] >= 0.0 and last["gaps"] > 0, last  # delayed packets: gaps
+    assert last["reflected_N"][1] > 0.1, last
+    assert page.evaluate("window.pdsTeleop.errors") == []
+    after = _get(f"{base}/v1/robots/{ROBOT}/state")["ee_position"]
+    assert after[1] - before[1] > 0.01, (before, after)
+    network = _get(f"{base}/v1/network")
+    assert network["upstream"]["recent_delay_p50_ms"] > 100, network["upstream"]
+    page.click("#teleop-stop")
+    page.click("#network-clear")
+    assert _get(f"{base}/v1/robots/{ROBOT}/energy")["passive"]
