@@ -13,12 +13,20 @@ end's own view: all must stay ≥ 0), the robot's audit verdict, the final coord
 ‖q_m − q_s‖ and how far the end effector went of the 5 cm, the force reflected to the master
 against the force the robot's end effector meets at the end, the bound's work (periods it
 scaled a wave down), and the teleoperation session's port call per tick.
+
+Then the loop rates between real processes (`measure_loop_rates`): a paced `pds controller`
+alone, then with `pds teleop`'s master (a simulated device following a sinusoid) driving it over
+Zenoh on loopback, each for the same time: the master's achieved rate and late periods, the
+packets each end received per second, and the controller's pacing (lateness percentiles,
+deadline misses) with and without the session, measured in the same run.
 """
 
 from __future__ import annotations
 
 import datetime
+import json
 import math
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -26,8 +34,13 @@ from typing import Any
 
 import numpy as np
 
+from pds.clients.bench.loop import PACING_FIGURES
 from pds.clients.bench.tick import describe_machine
-from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Step
+from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Sinusoid, Step
+from pds.clients.launcher import free_port, launch, pds_command
+from pds.clients.robot_link import RobotLink
+from pds.clients.teleop import MASTER_PERIOD_S as TELEOP_MASTER_PERIOD_S
+from pds.clients.teleop import run_teleop
 from pds.protocol.commands import SessionLimits, TeleopSettings
 from pds.protocol.link_impairment import DelayLine, ImpairmentSpec
 from pds.protocol.state_wire import TELEOP_MASTER_CONTEXT, TELEOP_SLAVE_CONTEXT, WrenchSigner
@@ -187,9 +200,62 @@ DELAYS_S = (0.0, 0.05, 0.2, 0.5)
 LOSSES = (0.0, 0.2)
 
 
+def measure_loop_rates(seconds: float = 10.0) -> dict[str, Any]:
+    """The controller alone, then teleoperated by `pds teleop`'s master, `seconds` each (module
+    docstring): pacing of both, and the teleoperation's rates."""
+    figures: dict[str, Any] = {}
+    with tempfile.TemporaryDirectory() as folder:
+        for scenario in ("alone", "teleoperated"):
+            endpoint = f"tcp/127.0.0.1:{free_port()}"
+            timing = Path(folder) / f"{scenario}.json"
+            controller = launch(
+                "pds controller",
+                pds_command(
+                    "controller",
+                    "--robot",
+                    ROBOT,
+                    "--listen",
+                    endpoint,
+                    "--seconds",
+                    f"{seconds + 4.0:g}",
+                    "--timing-out",
+                    str(timing),
+                    "--no-zenoh-auth",
+                ),
+            )
+            try:
+                controller.wait_for_line("running")
+                if scenario == "teleoperated":
+                    with RobotLink.connect(ROBOT, [endpoint], None) as link:
+                        start = time.monotonic()
+                        target = Sinusoid((0.0, 0.03, 0.0), 0.5)
+                        report = run_teleop(link, target, seconds)
+                        wall = time.monotonic() - start
+                    channel = report.slave_channel or {}
+                    figures["master_hz"] = round(report.periods / wall, 1)
+                    figures["master_target_hz"] = round(1.0 / TELEOP_MASTER_PERIOD_S, 1)
+                    figures["master_late_share"] = round(report.late_periods / report.periods, 4)
+                    figures["robot_packets_at_master_per_s"] = round(report.received / wall, 1)
+                    figures["master_packets_at_robot_per_s"] = round(
+                        channel.get("received", 0) / wall, 1
+                    )
+                    figures["min_stored_energy_J"] = report.min_stored_energy_J
+                controller.wait_for_exit(seconds + 30.0)
+            finally:
+                controller.stop()
+            pacing = json.loads(timing.read_text())
+            figures[scenario] = {key: pacing.get(key) for key in PACING_FIGURES}
+    alone, teleoperated = figures["alone"], figures["teleoperated"]
+    figures["teleoperated_to_alone_p99_lateness_ratio"] = round(
+        teleoperated["lateness_p99_us"] / max(alone["lateness_p99_us"], 1e-9), 2
+    )
+    return figures
+
+
 def run_teleop_benchmark(seconds: float = 8.0, record: Path | None = None) -> dict[str, Any]:
     """Every delay × loss (jitter 20 % of the delay), and the traditional architecture at
-    200 ms; the figures, appended to `record` as a table."""
+    200 ms, in lockstep; then the loop rates between real processes (`seconds` each); the
+    figures, appended to `record` as tables."""
     robot = RobotModel()
     scenarios = [
         TeleopScenario(delay_s=d, jitter_s=0.2 * d, loss=loss, seconds=seconds)
@@ -221,6 +287,7 @@ def run_teleop_benchmark(seconds: float = 8.0, record: Path | None = None) -> di
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "seconds": seconds,
         "rows": rows,
+        "loop_rates": measure_loop_rates(seconds),
         "machine": describe_machine(),
     }
     if record is not None:
@@ -246,7 +313,23 @@ def _append_record(path: Path, report: dict[str, Any]) -> None:
         "final y over the 5 cm (the robot's home spring "
         "holds it back, and the master feels that: reflected_y against robot_force_y, the "
         "force the channel puts on the robot); port_call: the teleoperation session's share of "
-        "the tick.\n\n" + table
+        "the tick.\n\n" + table + _loop_rates_section(report["loop_rates"], report["seconds"])
     )
     with path.open("a") as stream:
         stream.write(section)
+
+
+def _loop_rates_section(rates: dict[str, Any], seconds: float) -> str:
+    alone, teleoperated = rates["alone"], rates["teleoperated"]
+    rows = "".join(f"| {key} | {alone[key]} | {teleoperated[key]} |\n" for key in PACING_FIGURES)
+    return (
+        f"\nLoop rates between real processes on loopback ({seconds:g} s each): `pds teleop`'s "
+        f"master ran at {rates['master_hz']} Hz (asked {rates['master_target_hz']} Hz; "
+        f"{100 * rates['master_late_share']:.2f} % of its periods late); the master received "
+        f"{rates['robot_packets_at_master_per_s']} robot packets a second and the robot "
+        f"{rates['master_packets_at_robot_per_s']} master packets a second; the lowest stored "
+        f"energy the master saw was {rates['min_stored_energy_J']:.3g} J. The controller's "
+        "pacing alone and teleoperated (p99 lateness ratio "
+        f"{rates['teleoperated_to_alone_p99_lateness_ratio']}):\n\n"
+        "| pacing | alone | teleoperated |\n|---|---|---|\n" + rows
+    )
