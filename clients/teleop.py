@@ -143,6 +143,18 @@ class TeleopChannel:
                 bodies.append(body)
         return bodies
 
+    def deliver(self, receive: Callable[[bytes], object]) -> tuple[int, int]:
+        """Hand the robot's packets that arrived to `receive` (a wave end's); (taken, refused
+        by it as WavePacketError)."""
+        taken = refused = 0
+        for body in self.take():
+            try:
+                receive(body)
+                taken += 1
+            except WavePacketError:
+                refused += 1
+        return taken, refused
+
     def close(self) -> None:
         self._subscriber.undeclare()
         self._publisher.undeclare()
@@ -299,12 +311,9 @@ def _run(
     next_origin_check = start
     for k in range(periods):
         now = k * period_s
-        for body in channel.take():
-            try:
-                master.receive(body)
-                received += 1
-            except WavePacketError:
-                rejected += 1
+        taken, refused = channel.deliver(master.receive)
+        received += taken
+        rejected += refused
         tick = master.step(now)
         channel.send(tick.wave.packet)
         reflected = tick.wave.channel_force

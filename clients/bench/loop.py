@@ -129,9 +129,11 @@ def _scenario(env: dict[str, str]) -> Iterator[_Processes]:
         processes.stop_all()
 
 
-def _controller_args(
+def controller_args(
     endpoint: str, seconds: float, timing: Path, realtime_priority: int | None = None
 ) -> list[str]:
+    """`pds controller` of robot `ROBOT` on `endpoint` for `seconds`, its pacing figures
+    written to `timing`."""
     args = pds_command(
         "controller",
         "--robot",
@@ -410,7 +412,7 @@ def _force(env: dict[str, str], work: Path) -> dict[str, Any]:
     with _scenario(env) as processes:
         # Long enough for the probe; stopped with SIGTERM once it is done.
         controller = processes.start(
-            "the force controller", _controller_args(endpoint, 600, timing_path), "controller"
+            "the force controller", controller_args(endpoint, 600, timing_path), "controller"
         )
         controller.wait_for_line("running")
         probe = processes.start(
@@ -427,7 +429,7 @@ def _idle(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
     timing_path = work / "idle_timing.json"
     with _scenario(env) as processes:
         controller = processes.start(
-            "the idle controller", _controller_args(endpoint, seconds, timing_path), "controller"
+            "the idle controller", controller_args(endpoint, seconds, timing_path), "controller"
         )
         controller.wait_for_line("running")
         controller.wait_for_exit(seconds + READY_TIMEOUT_S)
@@ -461,7 +463,7 @@ def _loaded(
         api.wait_for_http(f"http://127.0.0.1:{port}/healthz")
         controller = processes.start(
             f"the {tag} controller",
-            _controller_args(endpoint, seconds, timing_path, realtime_priority),
+            controller_args(endpoint, seconds, timing_path, realtime_priority),
             "controller",
         )
         controller.wait_for_line("running")
@@ -524,7 +526,7 @@ def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
         api.wait_for_http(f"http://127.0.0.1:{port}/healthz")
         # Long enough for the measurements; stopped with SIGTERM once they are done.
         controller = processes.start(
-            "the REST controller", _controller_args(endpoint, 600, timing_path), "controller"
+            "the REST controller", controller_args(endpoint, 600, timing_path), "controller"
         )
         controller.wait_for_line("running")
         api.wait_for_http(f"http://127.0.0.1:{port}/v1/robots/{ROBOT}/status")

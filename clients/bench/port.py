@@ -38,7 +38,7 @@ from typing import Any
 
 import numpy as np
 
-from pds.clients.bench.tick import describe_machine
+from pds.clients.bench.tick import describe_machine, markdown_table
 from pds.protocol.commands import SessionLimits
 from pds.protocol.force_profile import ForceProfile, TwoPortSpring
 from pds.protocol.link_impairment import DelayLine, ImpairmentSpec
@@ -289,10 +289,7 @@ def run_port_benchmark(
 
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
-    rows = report["rows"]
-    columns = list(rows[0])
-    table = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
-    table += "".join("| " + " | ".join(str(row[c]) for c in columns) + " |\n" for row in rows)
+    table = markdown_table(report["rows"])
     machine = report["machine"]
     section = (
         f"\n## `pds bench port`, {report['date']}\n\n"

@@ -34,10 +34,10 @@ from typing import Any
 
 import numpy as np
 
-from pds.clients.bench.loop import PACING_FIGURES
-from pds.clients.bench.tick import describe_machine
+from pds.clients.bench.loop import PACING_FIGURES, controller_args
+from pds.clients.bench.tick import describe_machine, markdown_table
 from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Sinusoid, Step
-from pds.clients.launcher import free_port, launch, pds_command
+from pds.clients.launcher import free_port, launch
 from pds.clients.robot_link import RobotLink
 from pds.clients.teleop import MASTER_PERIOD_S as TELEOP_MASTER_PERIOD_S
 from pds.clients.teleop import run_teleop
@@ -208,21 +208,7 @@ def measure_loop_rates(seconds: float = 10.0) -> dict[str, Any]:
         for scenario in ("alone", "teleoperated"):
             endpoint = f"tcp/127.0.0.1:{free_port()}"
             timing = Path(folder) / f"{scenario}.json"
-            controller = launch(
-                "pds controller",
-                pds_command(
-                    "controller",
-                    "--robot",
-                    ROBOT,
-                    "--listen",
-                    endpoint,
-                    "--seconds",
-                    f"{seconds + 4.0:g}",
-                    "--timing-out",
-                    str(timing),
-                    "--no-zenoh-auth",
-                ),
-            )
+            controller = launch("pds controller", controller_args(endpoint, seconds + 4.0, timing))
             try:
                 controller.wait_for_line("running")
                 if scenario == "teleoperated":
@@ -296,10 +282,7 @@ def run_teleop_benchmark(seconds: float = 8.0, record: Path | None = None) -> di
 
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
-    rows = report["rows"]
-    columns = list(rows[0])
-    table = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
-    table += "".join("| " + " | ".join(str(row[c]) for c in columns) + " |\n" for row in rows)
+    table = markdown_table(report["rows"])
     machine = report["machine"]
     section = (
         f"\n## `pds bench teleop`, {report['date']}\n\n"

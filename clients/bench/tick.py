@@ -92,6 +92,15 @@ def _percentiles_us(samples_ns: np.ndarray) -> tuple[float, float]:
     return round(float(p50), 2), round(float(p99), 2)
 
 
+def markdown_table(rows: list[dict[str, Any]]) -> str:
+    """Rows of figures (the same keys in each) as a markdown table, the keys as its header."""
+    columns = list(rows[0])
+    header = "| " + " | ".join(columns) + " |\n|" + "---|" * len(columns) + "\n"
+    return header + "".join(
+        "| " + " | ".join(str(row[c]) for c in columns) + " |\n" for row in rows
+    )
+
+
 def describe_machine() -> dict[str, Any]:
     cpu = platform.processor() or "unknown"
     try:

@@ -32,10 +32,10 @@ from pds.clients.bench.loop import (
     PACING_FIGURES,
     REALTIME_PRIORITY,
     ROBOT,
-    _controller_args,
     _floor,
     _pacing,
     _scenario,
+    controller_args,
     with_credentials,
 )
 from pds.clients.launcher import READY_TIMEOUT_S, ChildProcess, free_port, pds_command
@@ -71,7 +71,7 @@ def _run(
     with _scenario(env) as processes:
         controller = processes.start(
             f"the {tag} controller",
-            _controller_args(endpoint, seconds, timing_path, realtime_priority),
+            controller_args(endpoint, seconds, timing_path, realtime_priority),
             "controller",
         )
         controller.wait_for_line("running")

@@ -18,6 +18,8 @@ from pds.protocol.state_wire import WRENCH_SIZE
 from pds.server.service.status import StatusSnapshot, send_reply, status_reply
 from pds.server.service.wrench_sessions import TELEOP_MESSAGE_SIZES
 
+WRENCH_SIZES = frozenset((WRENCH_SIZE,))
+
 CONTROL_INBOX = 256
 """Control requests waiting for the loop; more are dropped (the querier gets no reply)."""
 WRENCH_INBOX = 1024
@@ -93,6 +95,12 @@ class ControllerPorts:
     # -- Zenoh callbacks ----------------------------------------------------------------------
 
     def _on_wrench(self, sample: zenoh.Sample) -> None:
+        self._enqueue(sample, WRENCH_SIZES)
+
+    def _on_teleop(self, sample: zenoh.Sample) -> None:
+        self._enqueue(sample, TELEOP_MESSAGE_SIZES)
+
+    def _enqueue(self, sample: zenoh.Sample, sizes: frozenset[int]) -> None:
         payload = sample.payload
         size = len(payload)
         with self._lock:
@@ -101,22 +109,7 @@ class ControllerPorts:
                 return
         # A message of the wrong size is rejected for its size: not worth copying.
         self.wrench_inbox.append(
-            (str(sample.key_expr), payload.to_bytes() if size == WRENCH_SIZE else None, size)
-        )
-
-    def _on_teleop(self, sample: zenoh.Sample) -> None:
-        payload = sample.payload
-        size = len(payload)
-        with self._lock:
-            if len(self.wrench_inbox) >= WRENCH_INBOX:
-                self._dropped["wrench"] += 1
-                return
-        self.wrench_inbox.append(
-            (
-                str(sample.key_expr),
-                payload.to_bytes() if size in TELEOP_MESSAGE_SIZES else None,
-                size,
-            )
+            (str(sample.key_expr), payload.to_bytes() if size in sizes else None, size)
         )
 
     def put_teleop(self, key: str, packet: bytes) -> None:

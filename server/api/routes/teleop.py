@@ -46,7 +46,7 @@ from pds.protocol.commands import (
     TeleopSettings,
 )
 from pds.protocol.errors import format_validation_error
-from pds.protocol.wave_channel import GapPolicy, WavePacketError, WaveSettings
+from pds.protocol.wave_channel import GapPolicy, WaveSettings
 from pds.server.api.deps import AllowedOrigin, GatewayDep, SettingsDep, check_token
 from pds.server.api.gateway import Gateway
 
@@ -244,12 +244,9 @@ async def _master_loop(
     k = 0
     while not done.is_set():
         now = k * period
-        for body in channel.take():
-            try:
-                master.receive(body)
-                received += 1
-            except WavePacketError:
-                rejected += 1
+        taken, refused = channel.deliver(master.receive)
+        received += taken
+        rejected += refused
         tick = master.step(now)
         channel.send(tick.packet)
         if origin is None and time.monotonic() >= next_origin_poll:
