@@ -331,7 +331,7 @@ def _up(args: argparse.Namespace) -> int:
     try:
         network = _up_network(args)
     except ValueError as err:
-        return _fail(str(err).replace("loss:", "--network-loss:"))
+        return _fail(str(err))
 
     return run_up(
         Deployment(
@@ -354,18 +354,28 @@ def _up(args: argparse.Namespace) -> int:
 
 def _up_network(args: argparse.Namespace) -> ImpairmentSpec | None:
     """The relay's first impairment for `pds up`, or None without a relay; ValueError."""
-    from pds.protocol.link_impairment import ImpairmentSpec
-
     given = (args.network_delay_ms, args.network_jitter_ms, args.network_loss)
     if not args.relay and all(value is None for value in given):
         return None
     delay, jitter, loss = (0.0 if value is None else value for value in given)
-    spec = ImpairmentSpec(delay / 1e3, jitter / 1e3, loss)
-    try:
-        return spec.checked()
-    except ValueError as err:
-        message = str(err).replace("delay_s", "--network-delay-ms (in s)")
-        raise ValueError(message.replace("jitter_s", "--network-jitter-ms (in s)")) from None
+    return _impairment_from_flags(delay, jitter, loss, True, "--network-")
+
+
+def _impairment_from_flags(
+    delay_ms: float, jitter_ms: float, loss: float, reorder: bool, prefix: str
+) -> ImpairmentSpec:
+    """The spec the flags `{prefix}delay-ms`, `…jitter-ms`, `…loss` say; ValueError naming the
+    flag and what it accepts."""
+    from pds.protocol.link_impairment import MAX_DELAY_S, ImpairmentSpec
+
+    for flag, value, top in (
+        ("delay-ms", delay_ms, 1e3 * MAX_DELAY_S),
+        ("jitter-ms", jitter_ms, 1e3 * MAX_DELAY_S),
+        ("loss", loss, 1.0),
+    ):
+        if not 0.0 <= value <= top:  # NaN fails too
+            raise ValueError(f"{prefix}{flag}: expected 0 to {top:g}, got {value:g}")
+    return ImpairmentSpec(delay_ms / 1e3, jitter_ms / 1e3, loss, reorder).checked()
 
 
 def _api_client(args: argparse.Namespace) -> ApiClient:
@@ -425,7 +435,6 @@ def _relay(args: argparse.Namespace) -> int:
     import logging.handlers
     import queue
 
-    from pds.protocol.link_impairment import ImpairmentSpec
     from pds.protocol.transport import CredentialsError, ZenohCredentials
 
     try:
@@ -444,9 +453,9 @@ def _relay(args: argparse.Namespace) -> int:
     if dictionary is not None and not dictionary.is_file():
         return _fail(f"--dictionary: {dictionary} does not exist")
     try:
-        spec = ImpairmentSpec(
-            args.delay_ms / 1e3, args.jitter_ms / 1e3, args.loss, not args.no_reorder
-        ).checked()
+        spec = _impairment_from_flags(
+            args.delay_ms, args.jitter_ms, args.loss, not args.no_reorder, "--"
+        )
     except ValueError as err:
         return _fail(str(err))
     if not args.report_every >= 0:

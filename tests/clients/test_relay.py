@@ -28,7 +28,14 @@ from pds.protocol import keys
 from pds.protocol.commands import SessionLimits
 from pds.protocol.relay_wire import NetworkUpdate, RelayStatus
 from pds.protocol.transport import ZenohCredentials
-from tests.conftest import REPO_ROOT, Credentials, as_role, running_controller, running_relay
+from tests.conftest import (
+    REPO_ROOT,
+    Credentials,
+    as_role,
+    run_pds,
+    running_controller,
+    running_relay,
+)
 
 ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
@@ -352,3 +359,30 @@ def _raw_config(session: zenoh.Session, body: bytes) -> dict[str, object]:
     assert replies and replies[0].ok is not None
     answer: dict[str, object] = json.loads(replies[0].ok.payload.to_bytes())
     return answer
+
+
+@pytest.mark.parametrize(
+    ("flags", "message"),
+    [
+        (["--no-zenoh-auth", "--delay-ms", "20000"], "--delay-ms: expected 0 to 10000, got 20000"),
+        (["--no-zenoh-auth", "--jitter-ms", "-1"], "--jitter-ms: expected 0 to 10000, got -1"),
+        (["--no-zenoh-auth", "--loss", "1.5"], "--loss: expected 0 to 1, got 1.5"),
+        (["--no-zenoh-auth", "--loss", "nan"], "--loss: expected 0 to 1, got nan"),
+        (["--role", "perturber"], "--dictionary: a relay with credentials needs the deployment's"),
+        (["--role", "operator", "--dictionary", "/nonexistent"], "/nonexistent does not exist"),
+    ],
+)
+def test_bad_relay_flags_are_refused_with_the_flag_named(
+    credentials: Credentials, flags: list[str], message: str
+) -> None:
+    if flags[0] == "--role":
+        flags = ["--zenoh-credentials", str(credentials[flags[1]]), *flags[2:]]
+    result = run_pds("relay", "--connect", "tcp/127.0.0.1:9", "--listen", "tcp/127.0.0.1:9", *flags)
+    assert result.returncode == 2, result.stderr
+    assert message in result.stderr, result.stderr
+
+
+def test_pds_up_refuses_a_bad_network_flag_with_the_flag_named() -> None:
+    result = run_pds("up", "--network-loss", "2")
+    assert result.returncode == 2
+    assert "--network-loss: expected 0 to 1, got 2" in result.stderr, result.stderr

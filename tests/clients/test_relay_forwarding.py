@@ -182,3 +182,26 @@ def test_the_report_counts_exactly_what_the_client_received(
     assert delivered + dropped == sent
     assert len(inbox.samples) == delivered
     assert 0.2 <= dropped / sent <= 0.4
+
+
+def test_a_flood_of_lost_queries_is_bounded_and_the_relay_still_answers(
+    bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
+) -> None:
+    from pds.clients.relay import MAX_PENDING_QUERIES
+
+    _controller, client, relay = bench
+    assert ask_relay(client, NetworkUpdate(direction="upstream", loss=1.0)).ok
+    extra = 100
+    for _ in range(MAX_PENDING_QUERIES + extra):
+        # A callback: the query runs in the background, as a flooding peer's would.
+        client.get(keys.control(ROBOT, "status"), lambda _reply: None, timeout=30.0)
+    deadline = time.monotonic() + 10.0
+    while True:
+        status = ask_relay(client).status
+        assert status is not None
+        if status.rejects.get("queries_full", 0) >= extra or time.monotonic() > deadline:
+            break
+        time.sleep(0.1)
+    assert status.rejects.get("queries_full", 0) >= extra, status.rejects
+    assert status.upstream.report.dropped == MAX_PENDING_QUERIES
+    assert relay.poll() is None
