@@ -62,6 +62,30 @@ class _Message(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
+_Positive = Annotated[float, Field(strict=True, gt=0.0, le=1e4, allow_inf_nan=False)]
+
+
+class TeleopSettings(_Message):
+    """A teleoperation session's wave channel (docs/teleop/README.md): the robot's end
+    effector is the slave of a remote master, coupled through the scattering transform with
+    the Chopra–Spong–Lozano coordination (transmit r = ẋ + λ(x − x₀), x₀ the end effector's
+    position on the session's first tick). b and λ must be the master's too."""
+
+    impedance_N_s_m: _Positive = Field(50.0, description="Wave impedance b [N s/m]")
+    lam_per_s: Annotated[float, Field(strict=True, ge=0.0, le=100.0, allow_inf_nan=False)] = Field(
+        2.0, description="λ [1/s]; 0 is the traditional velocity-wave architecture"
+    )
+    gain_N_s_m: _Positive = Field(100.0, description="The slave's coordinating gain K_s [N s/m]")
+    axes: Literal[1, 3] = Field(
+        3, description="3: x, y, z of the end effector; 1: x only (the others free)"
+    )
+    gap: Literal["hold", "zero"] = Field(
+        "hold",
+        description="In a tick without a fresh master packet: hold the last wave (within the "
+        "energy the master reported sent) or use zero",
+    )
+
+
 class SessionLimits(_Message):
     """Limits of one perturbation session (a remote "virtual human")."""
 
@@ -80,6 +104,22 @@ class SessionLimits(_Message):
     )
     ttl_s: Annotated[float, Field(strict=True, gt=0.0, le=86400.0, allow_inf_nan=False)] = Field(
         600.0, description="The session closes itself this long after opening [s]"
+    )
+    passivity: Literal["off", "observe", "enforce"] = Field(
+        "off",
+        description="For a client that is a two-port (a virtual spring from a hand, a "
+        "teleoperation master), whose wrench messages report the energy its side has put in: "
+        "'enforce' lets the session deliver no more energy to the robot than that (a "
+        "time-domain passivity observer and controller on the port, which delay and loss only "
+        "make more cautious); 'observe' only watches, and the audit fails if the session "
+        "delivers more; 'off' (a force source, e.g. a push) is bounded by energy_budget_J "
+        "alone. The energy budget holds in every mode",
+    )
+    teleop: TeleopSettings | None = Field(
+        None,
+        description="Make this a teleoperation session: its force comes from the wave channel "
+        "(master packets on pds/<robot>/teleop/<session>/master, the robot's on …/slave), "
+        "clipped to max_force_N; the watchdog, budget and TTL hold as for wrenches",
     )
 
 
@@ -146,6 +186,23 @@ SWITCH_WAIT_S = 5.0
 """How long a task switch or gain change may wait for the tank to afford it [s]."""
 
 
+class TeleopStatus(_Message):
+    """A teleoperation session's channel as the robot's end sees it."""
+
+    origin_m: list[float] | None = Field(
+        description="x₀, the end effector's position on the session's first tick (the slave's "
+        "q = x − x₀), world [m]; None before it"
+    )
+    stored_energy_J: float = Field(
+        description="The channel's stored energy as this end can compute it (≥ 0: passive) [J]"
+    )
+    received: int = Field(description="Master packets taken")
+    stale: int = Field(description="Of those, older than the newest (energy report only)")
+    gaps: int = Field(description="Ticks without a fresh master packet")
+    clipped: int = Field(description="Ticks in which the energy bound scaled the wave down")
+    clipped_energy_J: float = Field(description="Energy the bound withheld [J]")
+
+
 class SessionStatus(_Message):
     """One session as anyone may see it: no id, no key."""
 
@@ -159,6 +216,23 @@ class SessionStatus(_Message):
     torque_Nm: list[float] = Field(description="Torque currently applied, world axes [N m]")
     state: Literal["active", "silent", "exhausted"]
     expires_in_s: float
+    energy_in_J: float = Field(
+        0.0, description="The energy the client reports its side has put in (two-port) [J]"
+    )
+    delivered_J: float = Field(
+        0.0,
+        description="Net work the session's wrench has done on the robot (what it absorbed "
+        "counted negative) [J]",
+    )
+    passivity_margin_J: float = Field(
+        0.0,
+        description="energy_in_J − delivered_J: what the session may still deliver (two-port); "
+        "below zero, the network made energy",
+    )
+    passivity_interventions: int = Field(
+        0, description="Ticks in which the passivity controller reduced the session's wrench"
+    )
+    teleop: TeleopStatus | None = Field(None, description="A teleoperation session's channel")
 
 
 class SessionGrant(_Message):
@@ -167,6 +241,12 @@ class SessionGrant(_Message):
     session: SessionId
     key: SessionKey
     wrench_key: str = Field(description="Zenoh key to put the session's wrench messages on")
+    teleop_master_key: str | None = Field(
+        None, description="A teleoperation session: the key to put signed master packets on"
+    )
+    teleop_slave_key: str | None = Field(
+        None, description="A teleoperation session: the key the robot's packets come on"
+    )
     label: str
     limits: SessionLimits
     expires_in_s: float
@@ -235,7 +315,8 @@ class ControllerStatus(_Message):
         description="Rejected inputs by reason: oversized, too_deep, not_json, non_finite, "
         "invalid, refused (not now: holding, fault, another change pending), inbox_full, "
         "session_cap, bad_key, unknown_session, malformed, malformed_key, bad_tag, "
-        "stale_sequence, over_limit, budget_spent, internal_error",
+        "stale_sequence, over_limit, budget_spent, energy_missing, energy_decreased, "
+        "internal_error",
     )
     deadline_misses: int
     sessions: list[SessionStatus]

@@ -12,7 +12,25 @@ Owned by the control loop; Zenoh callbacks only queue raw messages for it. Per s
 - the energy budget is a hard bound, like a port tank: each tick the session's wrench is
   scaled so that the work it is predicted to do over the tick fits in what is left of the
   budget, and once the budget is spent it is zero at once;
-- the session closes itself after its TTL.
+- passivity over a delayed network (`SessionLimits.passivity`): a two-port client (a virtual
+  spring from a hand, a teleoperation master) reports in each message the energy its own side
+  has put in so far, E_in. The session's passivity observer keeps the net work its wrench has
+  done on the robot, E_out (what the robot gave back counted negative), and its margin
+  E_in − E_out. With `enforce`, the passivity controller scales the wrench each tick so that
+  the work predicted over the tick fits in the margin, the same way as for the budget: the
+  port delivers no more than the client put in, whatever the delay. E_in is the newest
+  accepted message's, so a late or lost message leaves an older, smaller E_in: the controller
+  is only more cautious. With `observe`, nothing is changed and the audit fails once the
+  margin goes below its tolerance (the undefended case, to show and to diagnose it);
+- the session closes itself after its TTL;
+- a teleoperation session (`SessionLimits.teleop`) takes no wrench messages: its force is the
+  slave end of a wave channel (`pds.protocol.wave_channel.WaveSlave`, the Chopra–Spong–Lozano
+  coupling with per-direction wave-energy bounding), fed by its master's signed packets and
+  stepped once per tick with the end effector's position relative to where it was on the
+  session's first tick; the force is F_sd − λΛẋ (the CSL slave law on the end effector, Λ its
+  translational inertia), clipped to the force limit, and the robot's packet back is sent after
+  the tick. The watchdog, the budget and the TTL hold as for wrenches: a silent master's force
+  ramps to zero.
 
 At most `MAX_OPEN_SESSIONS` are open per robot, and a tick looks at most at
 `MAX_WRENCH_MESSAGES_PER_TICK` messages, so a tick's cost is bounded whatever the clients do.
@@ -30,8 +48,22 @@ import numpy as np
 from numpy.typing import NDArray
 
 from pds.protocol import keys
-from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus
-from pds.protocol.state_wire import WireError, WrenchSigner, decode_wrench
+from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus, TeleopStatus
+from pds.protocol.state_wire import (
+    TELEOP_MASTER_CONTEXT,
+    TELEOP_SLAVE_CONTEXT,
+    WRENCH_TAG_SIZE,
+    WireError,
+    WrenchSigner,
+    decode_wrench,
+)
+from pds.protocol.wave_channel import (
+    MAX_AXES,
+    GapPolicy,
+    WaveSettings,
+    WaveSlave,
+    wave_packet_size,
+)
 from pds.server.control.robot_model import RobotKinematics
 
 FloatArray = NDArray[np.float64]
@@ -47,6 +79,12 @@ MAX_WRENCH_MESSAGES_PER_TICK = 32
 rest wait for the next tick."""
 EXHAUSTED_J = 1e-9
 """A budget with less than this left is spent [J]."""
+PASSIVITY_EVENT_S = 1.0
+"""A two-port session's `passivity_limited` event comes at most this often [s]."""
+TELEOP_MESSAGE_SIZES = frozenset(
+    wave_packet_size(axes) + WRENCH_TAG_SIZE for axes in range(1, MAX_AXES + 1)
+)
+"""Sizes of a signed master packet: anything else is rejected unread."""
 
 
 class SessionRefusedError(ValueError):
@@ -74,6 +112,82 @@ class PortMotion(NamedTuple):
     response: FloatArray
 
 
+class TeleopSlave:
+    """The robot's end of a teleoperation session: the wave channel's slave, its signers, and
+    the packet to send back after the tick.
+
+    Args:
+        limits: The session's limits (with `teleop` set).
+        period_s: The control period [s].
+        key: The session key; robot, session: the ids (for the signatures).
+    """
+
+    def __init__(
+        self, limits: SessionLimits, period_s: float, key: str, robot: str, session: str
+    ) -> None:
+        settings = limits.teleop
+        assert settings is not None
+        self.wave = WaveSlave(
+            WaveSettings(
+                impedance=settings.impedance_N_s_m,
+                lam=settings.lam_per_s,
+                gain=settings.gain_N_s_m,
+                period_s=period_s,
+                axes=settings.axes,
+                gap=GapPolicy(settings.gap),
+            )
+        )
+        self.axes = settings.axes
+        self.lam = settings.lam_per_s
+        self.max_force_N = limits.max_force_N
+        self.master_signer = WrenchSigner(key, robot, session, TELEOP_MASTER_CONTEXT)
+        self.slave_signer = WrenchSigner(key, robot, session, TELEOP_SLAVE_CONTEXT)
+        self.reply_key = keys.teleop_slave(robot, session)
+        self.origin: FloatArray | None = None
+        self.outgoing: bytes | None = None
+
+    def receive(self, message: bytes) -> None:
+        """Take one signed master packet; WireError (reason for counters) if it is not one."""
+        body = self.master_signer.open(message)
+        if body is None:
+            raise WireError("teleop packet: the tag does not match the session key", "bad_tag")
+        self.wave.receive(body)
+
+    def step(
+        self, now_s: float, position: FloatArray, velocity: FloatArray, momentum: FloatArray
+    ) -> FloatArray:
+        """The session's wrench for the coming tick [N, N m], world axes, from the end
+        effector's `position` [m], `velocity` ẋ [m/s] and Λẋ [kg m/s] (Λ its translational
+        inertia); the packet to send back is left in `outgoing`."""
+        if self.origin is None:
+            self.origin = position.copy()
+        axes = self.axes
+        relative = (position - self.origin)[:axes]
+        tick = self.wave.step(now_s, relative, velocity[:axes])
+        force = np.zeros(3)
+        force[:axes] = tick.command
+        # The CSL slave law τ_s = −Λ λ ẋ + F_sd makes the arm passive in (F_sd, r).
+        force[:axes] -= self.lam * momentum[:axes]
+        norm = math.hypot(*force)
+        if norm > self.max_force_N:
+            force *= self.max_force_N / norm
+        self.outgoing = self.slave_signer.sign(tick.packet)
+        return np.concatenate((force, np.zeros(3)))
+
+    def status(self) -> TeleopStatus:
+        wave = self.wave
+        report = wave.report()
+        return TeleopStatus(
+            origin_m=None if self.origin is None else [float(v) for v in self.origin],
+            stored_energy_J=wave.stored_energy_view_J,
+            received=report.received,
+            stale=report.stale,
+            gaps=report.gaps,
+            clipped=report.clipped,
+            clipped_energy_J=report.clipped_energy_J,
+        )
+
+
 @dataclass
 class WrenchSession:
     """One session's state, in controller time [s]."""
@@ -94,6 +208,27 @@ class WrenchSession:
     last_share: float = 1.0
     """The share of its wrench the budget let through this tick: below 1, the tick spends the
     budget's last, and the session is exhausted after it."""
+    energy_in_J: float = 0.0
+    """E_in: the energy the client reports its side has put in so far (two-port) [J]."""
+    delivered_J: float = 0.0
+    """E_out: net work of the session's wrench on the robot [J]."""
+    interventions: int = 0
+    """Ticks in which the passivity controller scaled the wrench down."""
+    teleop: TeleopSlave | None = None
+    """A teleoperation session's slave end."""
+    reported_interventions: int = 0
+    reported_at_s: float = -math.inf
+    reported_active: bool = False
+
+    @property
+    def two_port(self) -> bool:
+        """Whether the session's client reports its input energy (passivity observe/enforce)."""
+        return self.limits.passivity != "off"
+
+    @property
+    def margin_J(self) -> float:
+        """E_in − E_out: what the session may still deliver (below 0: energy was made) [J]."""
+        return self.energy_in_J - self.delivered_J
 
     @property
     def public_name(self) -> str:
@@ -114,6 +249,7 @@ class WrenchSession:
         return max(0.0, 1.0 - (now_s - start) / RAMP_S)
 
     def status(self, now_s: float, applied: FloatArray | None = None) -> SessionStatus:
+        teleop = self.teleop
         wrench = self.scale(now_s) * self.wrench if applied is None else applied
         state = (
             "exhausted"
@@ -131,7 +267,28 @@ class WrenchSession:
             torque_Nm=[float(v) for v in wrench[3:]],
             state=state,
             expires_in_s=max(0.0, self.opened_s + self.limits.ttl_s - now_s),
+            energy_in_J=self.energy_in_J,
+            delivered_J=self.delivered_J,
+            passivity_margin_J=self.margin_J,
+            passivity_interventions=self.interventions,
+            teleop=None if teleop is None else teleop.status(),
         )
+
+
+def solve3(matrix: FloatArray, vector: FloatArray) -> FloatArray:
+    """x with `matrix` x = `vector`, for a 3×3 symmetric positive definite matrix, by Cramer's
+    rule on floats (a tenth of `np.linalg.solve`'s cost at this size)."""
+    (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
+    x, y, z = vector.tolist()
+    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
+    determinant = a * co_a + b * co_b + c * co_c
+    return np.array(
+        (
+            (x * co_a + y * (c * h - b * i) + z * (b * f - c * e)) / determinant,
+            (x * co_b + y * (a * i - c * g) + z * (c * d - a * f)) / determinant,
+            (x * co_c + y * (b * g - a * h) + z * (a * e - b * d)) / determinant,
+        )
+    )
 
 
 def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> float:
@@ -154,11 +311,16 @@ def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> 
 class SessionTable:
     """All open sessions of one robot."""
 
-    def __init__(self, robot: str) -> None:
+    def __init__(self, robot: str, period_s: float = 1e-3) -> None:
         self._robot = robot
+        self._period_s = period_s
         self._sessions: dict[str, WrenchSession] = {}
         self._applied: dict[str, FloatArray] = {}
         self.rejected_total = 0
+        self.worst_margin_J = 0.0
+        """The lowest passivity margin any two-port session has had [J] (0 if none went
+        below): what the audit checks."""
+        self._closed_port_totals = (0.0, 0.0, 0)
 
     def __len__(self) -> int:
         return len(self._sessions)
@@ -175,19 +337,28 @@ class SessionTable:
         while session_id in self._sessions:  # 64 random bits: practically never
             session_id = secrets.token_hex(8)
         key = secrets.token_urlsafe(32)
+        robot = self._robot
+        teleop = (
+            None
+            if limits.teleop is None
+            else TeleopSlave(limits, self._period_s, key, robot, session_id)
+        )
         self._sessions[session_id] = WrenchSession(
             session_id,
             key,
             label,
             limits,
-            WrenchSigner(key, self._robot, session_id),
+            WrenchSigner(key, robot, session_id),
             opened_s=now_s,
             last_message_s=now_s,
+            teleop=teleop,
         )
         return SessionGrant(
             session=session_id,
             key=key,
-            wrench_key=keys.wrench(self._robot, session_id),
+            wrench_key=keys.wrench(robot, session_id),
+            teleop_master_key=None if teleop is None else keys.teleop_master(robot, session_id),
+            teleop_slave_key=None if teleop is None else teleop.reply_key,
             label=label,
             limits=limits,
             expires_in_s=limits.ttl_s,
@@ -203,9 +374,7 @@ class SessionTable:
 
     def close(self, session_id: str, key: str) -> None:
         """Close an owned session (SessionRefusedError if not); its wrench stops at once."""
-        self.owned(session_id, key)
-        del self._sessions[session_id]
-        self._applied.pop(session_id, None)
+        self._forget(self.owned(session_id, key))
 
     def receive(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
         """Take one wrench message; the reason if it was rejected, else None."""
@@ -213,8 +382,17 @@ class SessionTable:
         if session is None:
             self.rejected_total += 1
             return WireError("no open session with that id", "unknown_session")
+        if session.teleop is not None:
+            return self._reject(
+                session,
+                WireError(
+                    "a teleoperation session takes master packets on its teleop key, not "
+                    "wrench messages",
+                    "not_teleop",
+                ),
+            )
         try:
-            sequence, values = decode_wrench(payload, session.signer)
+            sequence, values, energy_in = decode_wrench(payload, session.signer)
         except WireError as err:
             return self._reject(session, err)
         if session.exhausted_s is not None:
@@ -245,11 +423,81 @@ class SessionTable:
                     "over_limit",
                 ),
             )
+        if session.two_port:
+            if energy_in is None:
+                return self._reject(
+                    session,
+                    WireError(
+                        f"the session was opened with passivity {session.limits.passivity!r}: "
+                        "its messages must report the energy in",
+                        "energy_missing",
+                    ),
+                )
+            if energy_in < session.energy_in_J:
+                return self._reject(
+                    session,
+                    WireError(
+                        f"energy in {energy_in:.6g} J below the {session.energy_in_J:.6g} J "
+                        "reported before: it may only grow",
+                        "energy_decreased",
+                    ),
+                )
+            session.energy_in_J = energy_in
         session.wrench = np.array(values)
         session.last_sequence = sequence
         session.last_message_s = now_s
         session.messages += 1
         return None
+
+    def receive_teleop(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
+        """Take one signed master packet of a teleoperation session; the reason if it was
+        rejected (nothing changed then), else None."""
+        session = self._sessions.get(session_id)
+        if session is None:
+            self.rejected_total += 1
+            return WireError("no open session with that id", "unknown_session")
+        teleop = session.teleop
+        if teleop is None:
+            return self._reject(
+                session, WireError("not a teleoperation session: send wrenches", "not_teleop")
+            )
+        if session.exhausted_s is not None:
+            return self._reject(session, WireError("energy budget spent", "budget_spent"))
+        try:
+            teleop.receive(payload)
+        except WireError as err:  # WavePacketError included: malformed, or b, λ, axes differ
+            return self._reject(session, err)
+        session.last_message_s = now_s
+        session.messages += 1
+        return None
+
+    def teleop_end(self, session_id: str) -> TeleopSlave | None:
+        """The slave end of an open teleoperation session (for simulations and benchmarks)."""
+        session = self._sessions.get(session_id)
+        return None if session is None else session.teleop
+
+    @property
+    def teleoperated(self) -> bool:
+        """Whether a teleoperation session is open."""
+        return any(s.teleop is not None for s in self._sessions.values())
+
+    def step_teleop(
+        self, now_s: float, position: FloatArray, velocity: FloatArray, momentum: FloatArray
+    ) -> None:
+        """Step every teleoperation session's slave end: its wrench for the coming tick."""
+        for session in self._sessions.values():
+            if session.teleop is not None:
+                session.wrench = session.teleop.step(now_s, position, velocity, momentum)
+
+    def take_outgoing(self) -> list[tuple[str, bytes]]:
+        """(key, packet) of every teleoperation session's packet back from the last tick."""
+        outgoing = []
+        for session in self._sessions.values():
+            teleop = session.teleop
+            if teleop is not None and teleop.outgoing is not None:
+                outgoing.append((teleop.reply_key, teleop.outgoing))
+                teleop.outgoing = None
+        return outgoing
 
     def public_name(self, session_id: str) -> str | None:
         """How events may name an open session (its label), None if it is not open."""
@@ -272,9 +520,31 @@ class SessionTable:
         """Close the sessions whose TTL has passed; their labels."""
         expired = [s for s in self._sessions.values() if now_s >= s.opened_s + s.limits.ttl_s]
         for session in expired:
-            del self._sessions[session.session_id]
-            self._applied.pop(session.session_id, None)
+            self._forget(session)
         return [s.public_name for s in expired]
+
+    def _forget(self, session: WrenchSession) -> None:
+        """Close `session`, keeping its two-port totals in `port_totals`."""
+        del self._sessions[session.session_id]
+        self._applied.pop(session.session_id, None)
+        if session.two_port:
+            energy_in, delivered, interventions = self._closed_port_totals
+            self._closed_port_totals = (
+                energy_in + session.energy_in_J,
+                delivered + session.delivered_J,
+                interventions + session.interventions,
+            )
+
+    def port_totals(self) -> tuple[float, float, int]:
+        """(E_in [J], E_out [J], interventions) summed over every two-port session so far,
+        closed ones included."""
+        energy_in, delivered, interventions = self._closed_port_totals
+        for session in self._sessions.values():
+            if session.two_port:
+                energy_in += session.energy_in_J
+                delivered += session.delivered_J
+                interventions += session.interventions
+        return energy_in, delivered, interventions
 
     def applied_total(self) -> FloatArray:
         """The sum of the wrenches applied over the last tick (world axes) [N, N m]."""
@@ -299,10 +569,15 @@ class SessionTable:
             applied = []
             for session, wrench in candidates:
                 own = motion.response @ wrench
-                share = budget_scale(
-                    float(wrench @ own), float(wrench @ (everything - own)), session.remaining_J
-                )
+                own_work = float(wrench @ own)
+                other_work = float(wrench @ (everything - own))
+                share = budget_scale(own_work, other_work, session.remaining_J)
                 session.last_share = share
+                if session.limits.passivity == "enforce":
+                    passive_share = budget_scale(own_work, other_work, session.margin_J)
+                    if passive_share < share:
+                        share = passive_share
+                        session.interventions += 1
                 applied.append((session, share * wrench if share < 1.0 else wrench))
         self._applied = {s.session_id: w for s, w in applied}
         return applied
@@ -319,6 +594,9 @@ class SessionTable:
             work = float(wrench @ twist_displacement)
             if work > 0.0:
                 session.work_J += work
+            session.delivered_J += work
+            if session.two_port and session.margin_J < self.worst_margin_J:
+                self.worst_margin_J = session.margin_J
             spent = session.last_share < 1.0 or session.remaining_J < EXHAUSTED_J
             if session.exhausted_s is None and spent:
                 session.exhausted_s = now_s
@@ -327,6 +605,41 @@ class SessionTable:
 
     def statuses(self, now_s: float) -> list[SessionStatus]:
         return [s.status(now_s, self._applied.get(s.session_id)) for s in self._sessions.values()]
+
+    def passivity_events(self, now_s: float, tolerance_J: float) -> list[tuple[str, str]]:
+        """Events (kind, detail) of the two-port sessions since the last call: the passivity
+        controller acting (at most once per `PASSIVITY_EVENT_S` per session), and a session
+        that only observes going active (once)."""
+        events = []
+        for session in self._sessions.values():
+            if not session.two_port:
+                continue
+            name = session.public_name
+            margin = session.margin_J
+            if (
+                session.interventions > session.reported_interventions
+                and now_s - session.reported_at_s >= PASSIVITY_EVENT_S
+            ):
+                session.reported_interventions = session.interventions
+                session.reported_at_s = now_s
+                events.append(
+                    (
+                        "passivity_limited",
+                        f"session {name}: the passivity controller reduced its wrench on "
+                        f"{session.interventions} ticks so far ({session.delivered_J:.3f} J "
+                        f"delivered of {session.energy_in_J:.3f} J put in)",
+                    )
+                )
+            if not session.reported_active and margin < -tolerance_J:
+                session.reported_active = True
+                events.append(
+                    (
+                        "port_active",
+                        f"session {name}: delivered {-margin:.3g} J more than its client put "
+                        "in: the network made energy (the audit fails)",
+                    )
+                )
+        return events
 
 
 class SessionForcePort:
@@ -370,6 +683,14 @@ class SessionForcePort:
             self._applied = []
             return None
         motion = None if previous is None else self._motion(kin, dq, previous[1])
+        if sessions.teleoperated:
+            if motion is None:
+                jacobian = kin.jacobian[:3]
+                mobility = jacobian @ kin.mass_matrix_inverse @ jacobian.T
+            else:
+                mobility = motion.response[:3, :3] / (0.5 * self._period_s**2)
+            momentum = solve3(mobility, kin.linear_velocity)
+            sessions.step_teleop(now_s, kin.position, kin.linear_velocity, momentum)
         self._applied = sessions.wrenches(now_s, motion)
         wrench = np.zeros(6)
         for _session, session_wrench in self._applied:
