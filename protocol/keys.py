@@ -134,10 +134,12 @@ RELAY_DOWNSTREAM_PUTS = (
     f"{PREFIX}/*/state",
     f"{PREFIX}/*/state/viz",
     f"{PREFIX}/*/events",
-    f"{PREFIX}/*/teleop/**",
+    f"{PREFIX}/*/teleop/*/slave",
 )
-"""What `pds relay` takes from the controllers and puts to its clients."""
-RELAY_UPSTREAM_PUTS = (f"{PREFIX}/*/wrench/*", f"{PREFIX}/*/teleop/**")
+"""What `pds relay` takes from the controllers and puts to its clients. The teleop keys are
+each direction's exactly, as the access rules grant them: a subscription to `teleop/**` is
+broader than the operator's grant, and a controller refuses it."""
+RELAY_UPSTREAM_PUTS = (f"{PREFIX}/*/wrench/*", f"{PREFIX}/*/teleop/*/master")
 """What `pds relay` takes from its clients and puts to the controllers."""
 RELAY_QUERIES = (f"{PREFIX}/*/control/*", f"{PREFIX}/*/active_task")
 """Queries `pds relay` takes from its clients and asks the controllers; replies go back."""

@@ -386,3 +386,28 @@ def test_pds_up_refuses_a_bad_network_flag_with_the_flag_named() -> None:
     result = run_pds("up", "--network-loss", "2")
     assert result.returncode == 2
     assert "--network-loss: expected 0 to 1, got 2" in result.stderr, result.stderr
+
+
+def test_a_teleoperation_session_works_through_the_relay_under_access_control(
+    credentials: Credentials,
+) -> None:
+    from pds.clients.haptic_master import Step
+    from pds.clients.teleop import run_teleop
+
+    robot = "teleop1"
+    with (
+        running_controller(robot, None, credentials) as (controller, _process),
+        running_relay(controller, credentials, "--delay-ms", "25", "--no-reorder") as (relay, _r),
+        RobotLink.connect(robot, [relay], as_role(credentials, "perturber")) as link,
+    ):
+        report = run_teleop(
+            link, Step(at_s=0.3, before=(0.0, 0.0, 0.0), after=(0.0, 0.05, 0.0)), 3.0
+        )
+        network = _status(link.session)
+    # The robot's packets come back through the relay, 50 ms round trip, none refused.
+    assert report.received > 0.5 * report.periods, report.summary()
+    assert report.rejected == 0
+    assert report.final_slave_m is not None and report.final_slave_m[1] > 0.025
+    assert report.min_stored_energy_J >= -1e-9
+    assert network.upstream.report.delivered > 0.5 * report.periods
+    assert network.downstream.report.delivered > 0
