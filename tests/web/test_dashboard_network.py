@@ -157,3 +157,37 @@ def test_a_bad_value_shows_the_apis_refusal_and_changes_nothing(page: Any, base:
     assert page.get_attribute("#network-message", "class") == "message error"
     after = _get(f"{base}/v1/network")
     assert after["downstream"]["spec"] == before["downstream"]["spec"]
+
+
+def test_the_browser_master_drags_the_robot_through_the_relays_delay(page: Any, base: str) -> None:
+    """The dashboard's teleoperation pad, with the relay delaying both ways by 100 ms: the robot
+    follows through the wave channel at that delay, and the channel stays passive."""
+    request = urllib.request.Request(
+        f"{base}/v1/network",
+        data=json.dumps({"delay_s": 0.1, "jitter_s": 0.005, "loss": 0.0}).encode(),
+        method="PUT",
+        headers={"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"},
+    )
+    with urllib.request.urlopen(request, timeout=10) as response:
+        assert json.loads(response.read())["upstream"]["spec"]["delay_s"] == 0.1
+    page.evaluate(f"window.pdsDashboard.token = {json.dumps(TOKEN)}")
+    page.click("#teleop-start")
+    page.wait_for_function("window.pdsTeleop.last && window.pdsTeleop.last.slave_m", timeout=15_000)
+    pad = page.locator("#teleop-pad").bounding_box()
+    center_x, center_y = pad["x"] + pad["width"] / 2, pad["y"] + pad["height"] / 2
+    page.mouse.move(center_x, center_y)
+    page.mouse.down()
+    for step in range(1, 21):  # to +6 cm in y, in steps
+        page.mouse.move(center_x + step * 0.3 * pad["width"] / 20, center_y)
+        page.wait_for_timeout(30)
+    page.mouse.up()
+    page.wait_for_function("window.pdsTeleop.last.slave_m[1] > 0.01", timeout=15_000)
+    last = page.evaluate("window.pdsTeleop.last")
+    assert last["stored_energy_J"] >= 0.0, last
+    assert page.evaluate("window.pdsTeleop.errors") == []
+    network = _get(f"{base}/v1/network")
+    # The wave packets crossed the relay both ways, delayed as set.
+    assert network["upstream"]["report"]["delivered"] > 100
+    assert network["downstream"]["recent_delay_p50_ms"] >= 95.0
+    page.click("#teleop-stop")
+    assert _get(f"{base}/v1/robots/{ROBOT}/energy")["passive"]
