@@ -208,7 +208,8 @@ def measure_loop_rates(seconds: float = 10.0) -> dict[str, Any]:
         for scenario in ("alone", "teleoperated"):
             endpoint = f"tcp/127.0.0.1:{free_port()}"
             timing = Path(folder) / f"{scenario}.json"
-            controller = launch("pds controller", controller_args(endpoint, seconds + 4.0, timing))
+            args = [*controller_args(endpoint, seconds + 4.0, timing), "--no-zenoh-auth"]
+            controller = launch("pds controller", args)
             try:
                 controller.wait_for_line("running")
                 if scenario == "teleoperated":
