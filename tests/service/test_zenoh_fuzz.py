@@ -33,8 +33,16 @@ from pds.protocol.commands import (
     SessionRequest,
     parse_request,
 )
-from pds.protocol.state_wire import WRENCH_SIZE, WrenchSigner, encode_wrench
+from pds.protocol.state_wire import (
+    TELEOP_MASTER_CONTEXT,
+    TELEOP_SLAVE_CONTEXT,
+    WRENCH_SIZE,
+    WrenchSigner,
+    encode_wrench,
+)
 from pds.protocol.task import parse_task
+from pds.protocol.wave_channel import WaveMaster, WaveSettings
+from pds.server.service.wrench_sessions import TELEOP_MESSAGE_SIZES
 from tests.conftest import Credentials, running_controller
 from tests.service.peer import ROBOT, Peer
 
@@ -368,5 +376,76 @@ def test_the_wrench_port_refuses_hostile_messages_and_keeps_ticking(
     status = peer.query("status").status
     assert status is not None
     (session,) = [s for s in status.sessions if s.label == "test"]
+    assert session.messages == 0 and session.work_J == 0.0
+    peer.query("session", {"action": "close", "session": grant.session, "key": grant.key})
+
+
+def _teleop_payloads(grant: SessionGrant) -> st.SearchStrategy[tuple[str, bytes]]:
+    """Hostile master packets: noise of any size and of the sizes the port copies, packets
+    signed with another key or for the other direction, and ones signed with the session's key
+    whose body is noise or a real packet of another b, λ or axis count."""
+    assert grant.teleop_master_key is not None
+    master = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_MASTER_CONTEXT)
+    played_back = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_SLAVE_CONTEXT)
+    forger = WrenchSigner("A" * 43, ROBOT, grant.session, TELEOP_MASTER_CONTEXT)
+    sizes = sorted(TELEOP_MESSAGE_SIZES)
+
+    def packet(impedance: float, lam: float, axes: int) -> bytes:
+        wave = WaveMaster(
+            WaveSettings(impedance=impedance, lam=lam, gain=10.0, period_s=2e-3, axes=axes)
+        )
+        return wave.step(0.0, np.full(axes, 0.01), np.zeros(axes)).packet
+
+    real = packet(50.0, 2.0, 3)
+    mismatched = st.one_of(
+        st.builds(packet, st.floats(1.0, 49.0), st.just(2.0), st.just(3)),
+        st.builds(packet, st.just(50.0), st.floats(0.0, 1.9), st.just(3)),
+        st.builds(packet, st.just(50.0), st.just(2.0), st.just(1)),
+    )
+    keys_used = st.sampled_from(
+        [grant.teleop_master_key, keys.teleop_master(ROBOT, "0123456789abcdef")]
+    )
+    payloads = st.one_of(
+        st.binary(max_size=200),
+        st.sampled_from(sizes).flatmap(lambda n: st.binary(min_size=n, max_size=n)),
+        st.just(forger.sign(real)),
+        st.just(played_back.sign(real)),
+        st.sampled_from([s - 16 for s in sizes]).flatmap(
+            lambda n: st.binary(min_size=n, max_size=n).map(master.sign)
+        ),
+        mismatched.map(master.sign),
+    )
+    return st.tuples(keys_used, payloads)
+
+
+@pytest.mark.slow
+def test_the_teleop_port_refuses_hostile_packets_and_keeps_ticking(
+    peer: Peer, controller: tuple[str, ChildProcess]
+) -> None:
+    reply = peer.query(
+        "session", {"action": "open", "limits": {"teleop": {}}, "label": "teleop-fuzz"}
+    )
+    assert reply.ok and reply.grant is not None, reply.detail
+    grant = reply.grant
+    watch = _Watch(peer, controller[1])
+    sent: list[int] = []
+
+    @seed(20261216)
+    @settings(_SETTINGS, max_examples=EXAMPLES)
+    @given(_teleop_payloads(grant))
+    def rejected(message: tuple[str, bytes]) -> None:
+        key, payload = message
+        peer.session.put(key, payload)
+        sent.append(1)
+        if len(sent) % 200 == 0:
+            time.sleep(0.05)  # stay under the inbox bound: each message must be looked at
+
+    rejected()
+    time.sleep(0.5)
+    watch.check(sent_commands=0, sent_wrenches=len(sent))
+    status = peer.query("status").status
+    assert status is not None
+    (session,) = [s for s in status.sessions if s.label == "teleop-fuzz"]
+    assert session.teleop is not None and session.teleop.received == 0
     assert session.messages == 0 and session.work_J == 0.0
     peer.query("session", {"action": "close", "session": grant.session, "key": grant.key})
