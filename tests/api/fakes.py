@@ -17,6 +17,7 @@ from pds.protocol.commands import (
     ControllerStatus,
     ControlReply,
     OpenSession,
+    SessionGrant,
     SessionRequest,
     SessionStatus,
 )
@@ -91,6 +92,26 @@ def state_frame(sequence: int = 42, task_revision: int = 0) -> StateFrame:
     )
 
 
+class FakeTeleopChannel:
+    """A teleoperation channel to nowhere: it keeps the master packets sent, and no robot
+    answers."""
+
+    def __init__(self, robot: str, grant: SessionGrant) -> None:
+        self.robot, self.grant = robot, grant
+        self.sent: list[bytes] = []
+        self.rejected = 0
+        self.closed = False
+
+    def send(self, packet: bytes) -> None:
+        self.sent.append(packet)
+
+    def deliver(self, receive: Any) -> tuple[int, int]:
+        return 0, 0
+
+    def close(self) -> None:
+        self.closed = True
+
+
 class FakeGateway:
     """Answers every query like a willing controller, and records what it was asked. Sessions
     are the controller's own `SessionTable`: capabilities with real keys.
@@ -113,6 +134,7 @@ class FakeGateway:
         self.wire_errors: dict[str, str] = {}
         self.network = {name: ImpairmentSpec() for name in DIRECTIONS}
         self.no_relay = False
+        self.teleop_channels: list[FakeTeleopChannel] = []
 
     async def query(
         self, robot: str, verb: str, body: dict[str, Any] | None = None
@@ -160,6 +182,10 @@ class FakeGateway:
 
     def events_after(self, robot: str, index: int) -> list[tuple[int, ControllerEvent]]:
         return [item for item in self.events.get(robot, []) if item[0] > index]
+
+    def teleop_channel(self, robot: str, grant: SessionGrant) -> FakeTeleopChannel:
+        self.teleop_channels.append(FakeTeleopChannel(robot, grant))
+        return self.teleop_channels[-1]
 
     def put_wrench(self, robot: str, session: str, key: str, wrench: tuple[float, ...]) -> None:
         self.wrenches.append((robot, session, key, wrench))
