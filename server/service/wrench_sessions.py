@@ -159,20 +159,27 @@ class TeleopSlave:
         """The session's wrench for the coming tick [N, N m], world axes, from the end
         effector's `position` [m], `velocity` ẋ [m/s] and Λẋ [kg m/s] (Λ its translational
         inertia); the packet to send back is left in `outgoing`."""
-        if self.origin is None:
-            self.origin = position.copy()
+        origin = self.origin
+        if origin is None:
+            origin = self.origin = position.copy()
         axes = self.axes
-        relative = (position - self.origin)[:axes]
-        tick = self.wave.step(now_s, relative, velocity[:axes])
-        force = np.zeros(3)
-        force[:axes] = tick.command
-        # The CSL slave law τ_s = −Λ λ ẋ + F_sd makes the arm passive in (F_sd, r).
-        force[:axes] -= self.lam * momentum[:axes]
+        relative = position - origin
+        if axes < 3:
+            relative, velocity = relative[:axes], velocity[:axes]
+        tick = self.wave.step(now_s, relative, velocity)
+        # The CSL slave law τ_s = −Λ λ ẋ + F_sd makes the arm passive in (F_sd, r). On plain
+        # floats: three components cost less so than as arrays.
+        lam = self.lam
+        inertial = momentum.tolist()
+        force = [0.0, 0.0, 0.0]
+        for axis, command in enumerate(tick.command.tolist()):
+            force[axis] = command - lam * inertial[axis]
         norm = math.hypot(*force)
         if norm > self.max_force_N:
-            force *= self.max_force_N / norm
+            shrink = self.max_force_N / norm
+            force = [shrink * f for f in force]
         self.outgoing = self.slave_signer.sign(tick.packet)
-        return np.concatenate((force, np.zeros(3)))
+        return np.array((*force, 0.0, 0.0, 0.0))
 
     def status(self) -> TeleopStatus:
         wave = self.wave
