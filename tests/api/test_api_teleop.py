@@ -86,14 +86,19 @@ def test_hostile_messages_get_errors_and_the_master_keeps_running(client: TestCl
             if isinstance(message, dict) and message.get("type") == "stop":
                 return  # would end the session: not hostile
             socket.send_text(text)
-            # Each message is answered, if at all, by an error; the master's updates go on.
+            # A bad message is answered by an error, a valid one by nothing; the master's
+            # updates go on meanwhile (20 a second).
+            valid = _is_valid_handle(message)
             for _ in range(50):
                 reply = socket.receive_json()
                 if reply["type"] == "error":
+                    assert not valid, (text, reply)
                     break
                 assert reply["type"] == "teleop"
-                if _is_valid_handle(message):
+                if valid:
                     break
+            else:
+                pytest.fail(f"no error for {text!r}")
 
         refused()
         socket.send_text(json.dumps({"type": "handle", "position_m": [0.0, 0.01, 0.0]}))
