@@ -273,11 +273,17 @@ function onState(message) {
   $("task-name").textContent = message.task || "–";
   $("time").textContent = `${message.time_s.toFixed(2)} s (tick ${message.sequence})`;
   $("tank-value").textContent = `${formatNumber(energy.tank_J)} J`;
-  // The verdict is on every interval: the residual's largest rise (drawup), not its value.
-  const passive = energy.drawup_J <= energy.tolerance_J;
+  // The verdict is on every interval (the residual's largest rise, not its value) and covers
+  // every check of the audit: the tank's, and the remote ports'.
+  const verdict = message.passive ? "passive" : `NOT passive: ${message.failed_checks.join(", ")}`;
   $("residual-value").textContent =
     `${formatNumber(energy.residual_J)} J, largest rise ${formatNumber(energy.drawup_J)} J ` +
-    `(tolerance ${formatNumber(energy.tolerance_J)} J, ${passive ? "passive" : "NOT passive"})`;
+    `(tolerance ${formatNumber(energy.tolerance_J)} J, ${verdict})`;
+  $("port-value").textContent =
+    energy.port_in_J || energy.port_out_J || message.port_interventions
+      ? `${formatNumber(energy.port_out_J)} J delivered of ${formatNumber(energy.port_in_J)} J put in, ` +
+        `${message.port_interventions} ticks limited`
+      : "none";
   $("force-value").textContent = `${formatNumber(message.external_force_N)} N`;
   $("distance-value").textContent =
     message.distance_to_attractor_m === null ? "–" : `${formatNumber(message.distance_to_attractor_m)} m`;
