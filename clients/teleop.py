@@ -30,7 +30,7 @@ import numpy as np
 import zenoh
 from numpy.typing import NDArray
 
-from pds.clients.fleet import Fleet
+from pds.clients.fleet import Fleet, LinkError
 from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Trajectory
 from pds.clients.robot_link import RobotLink
 from pds.protocol.commands import SessionGrant, SessionLimits, TeleopSettings
@@ -47,6 +47,8 @@ FloatArray = NDArray[np.float64]
 
 MASTER_PERIOD_S = 0.002
 """The master's period [s]: 500 Hz, what a Python loop keeps on a shared machine."""
+ORIGIN_POLL_S = 0.1
+"""How often to ask for the session's x₀ until it is set [s]."""
 INBOX = 1024
 """Robot packets kept between two master periods; more are dropped (and counted)."""
 
@@ -288,6 +290,34 @@ def run_teleop(
     return report
 
 
+class _OriginWatch:
+    """x₀ of a teleoperation session, asked of the controller by a thread of its own until it
+    is set (on the slave's first tick): a query crosses the network, which may be slow, and the
+    master's loop must not wait for it."""
+
+    def __init__(self, session: Any) -> None:
+        self.value: FloatArray | None = None
+        self._session = session
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._ask, name="teleop-origin", daemon=True)
+        self._thread.start()
+
+    def _ask(self) -> None:
+        while not self._stop.is_set() and self.value is None:
+            try:
+                teleop = self._session.status().teleop
+            except LinkError:  # a lost or late query: ask again
+                teleop = None
+            if teleop is not None and teleop.origin_m is not None:
+                self.value = np.asarray(teleop.origin_m, dtype=float)
+                return
+            self._stop.wait(ORIGIN_POLL_S)
+
+    def stop(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=15.0)
+
+
 def _run(
     master: SimulatedMaster,
     channel: TeleopChannel,
@@ -300,7 +330,7 @@ def _run(
     on_period: Callable[[TeleopSample], None] | None,
 ) -> TeleopReport:
     axes = master.device.axes
-    origin: FloatArray | None = None
+    origin = _OriginWatch(session)
     received = rejected = late = 0
     min_energy = math.inf
     samples: list[TeleopSample] = []
@@ -308,7 +338,6 @@ def _run(
     reflected = np.zeros(axes)
     periods = round(seconds / period_s)
     start = time.monotonic()
-    next_origin_check = start
     for k in range(periods):
         now = k * period_s
         taken, refused = channel.deliver(master.receive)
@@ -319,15 +348,9 @@ def _run(
         reflected = tick.wave.channel_force
         energy = master.wave.stored_energy_view_J
         min_energy = min(min_energy, energy)
-        if origin is None and time.monotonic() >= next_origin_check:
-            # x₀ is set on the slave's first tick: ask for it until it is there (rarely).
-            next_origin_check = time.monotonic() + 0.1
-            teleop = session.status().teleop
-            if teleop is not None and teleop.origin_m is not None:
-                origin = np.asarray(teleop.origin_m)
         latest = fleet.latest(robot)
-        if origin is not None and latest is not None:
-            slave = (latest.frame.ee_position - origin)[:axes].tolist()
+        if origin.value is not None and latest is not None:
+            slave = (latest.frame.ee_position - origin.value)[:axes].tolist()
         sample = TeleopSample(
             time_s=now,
             master_m=master.device.position.tolist(),
@@ -346,6 +369,7 @@ def _run(
             time.sleep(pause)
         else:
             late += 1
+    origin.stop()
     final_master = master.device.position.tolist()
     error = None if slave is None else float(math.dist(final_master, slave))
     return TeleopReport(
