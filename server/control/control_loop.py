@@ -24,6 +24,7 @@ Each is held constant over the period, so its work is exactly τᵀΔq.
 
 from __future__ import annotations
 
+import math
 import traceback
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -224,10 +225,10 @@ class ControlLoop:
             displacement = q - previous_q
             disturbance = state.disturbance_torque
             if disturbance is not None:
-                port_work = float(disturbance @ displacement)
+                port_work = float(disturbance.dot(displacement))
             held = self._held_virtual_torque
             if held is not None:
-                port_work += float(held @ displacement)
+                port_work += float(held.dot(displacement))
         self._previous_q = q
 
         attempt: SwitchAttempt | None = None
@@ -243,7 +244,11 @@ class ControlLoop:
                     attempt = self._attempt(change, kin, q, time_s)
                 if self.mode == "running":
                     command = self.controller.compute(kin, q, dq, gravity_potential, time_s)
-                    if not np.isfinite(command.torque).all():
+                    law_torque = command.torque
+                    # τᵀτ is finite exactly when every entry is: a finite torque is within
+                    # the torque bound, far from overflowing the squares (a third of the cost
+                    # of np.isfinite(τ).all()).
+                    if not math.isfinite(law_torque.dot(law_torque)):
                         raise FloatingPointError("non-finite joint torque")
             except Exception as err:  # any failure of the law or a change: hold, never crash
                 if not self._contain_faults:
@@ -265,26 +270,28 @@ class ControlLoop:
         torque = controller_torque if virtual_torque is None else controller_torque + virtual_torque
         self._held_virtual_torque = virtual_torque
 
-        kinetic = 0.5 * float(dq @ kin.mass_matrix @ dq)
+        # `dot`, the same products as `@` to the bit, at half the dispatch.
+        kinetic = 0.5 * float(dq.dot(kin.mass_matrix).dot(dq))
         sample = self.audit.record(kinetic, energy, port_work)
+        # Positional: a NamedTuple's keyword construction costs twice as much.
         return TickRecord(
-            time_s=time_s,
-            q=q,
-            dq=dq,
-            kin=kin,
-            torque=torque,
-            controller_torque=controller_torque,
-            command=command,
-            virtual_wrench=virtual_wrench,
-            virtual_torque=virtual_torque,
-            virtual_scale=virtual_scale,
-            port_work_J=port_work,
-            kinetic_J=kinetic,
-            energy=energy,
-            sample=sample,
-            attempt=attempt,
-            fault=fault_now,
-            ds_velocity=self.controller.ds_velocity(kin, time_s),
+            time_s,
+            q,
+            dq,
+            kin,
+            torque,
+            controller_torque,
+            command,
+            virtual_wrench,
+            virtual_torque,
+            virtual_scale,
+            port_work,
+            kinetic,
+            energy,
+            sample,
+            attempt,
+            fault_now,
+            self.controller.ds_velocity(kin, time_s),
         )
 
     def _virtual(

@@ -98,17 +98,18 @@ class EnergyAudit:
         if capacity is not None and tank > capacity:
             self._tank_above_capacity_J = max(self._tank_above_capacity_J, tank - capacity)
         self._deficit_J = energy.tank_deficit_J
+        # Positional: a NamedTuple's keyword construction costs twice as much, every tick.
         return AuditSample(
-            kinetic_J=kinetic_J,
-            potential_J=energy.potential_J,
-            tank_J=tank,
-            storage_J=storage,
-            supplied_J=self._supplied_J,
-            dissipated_J=energy.dissipated_J,
-            generated_J=energy.generated_J,
-            tank_deficit_J=energy.tank_deficit_J,
-            residual_J=residual,
-            drawup_J=self._max_drawup_J,
+            kinetic_J,
+            energy.potential_J,
+            tank,
+            storage,
+            self._supplied_J,
+            energy.dissipated_J,
+            energy.generated_J,
+            energy.tank_deficit_J,
+            residual,
+            self._max_drawup_J,
         )
 
     @property

@@ -272,10 +272,13 @@ class RobotModel:
         if self._mirror_inverse:
             self._mirror(inverse)
         twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
+        # The pose as views of one fresh 4 × 4 array: `homogeneous` is a copy, unlike
+        # `translation` and `rotation`, views into the SE3 object that must each be copied.
+        pose = placement.homogeneous
         # Positional: a NamedTuple's keyword construction costs twice as much.
         return RobotKinematics(
-            placement.translation.copy(),
-            placement.rotation.copy(),
+            pose[:3, 3],
+            pose[:3, :3],
             jacobian,
             twist,
             twist[:3],

@@ -423,12 +423,14 @@ class TaskSpaceController(ABC):
 
     def energy_state(self) -> EnergyState:
         """The controller's potentials, tank and running totals at the current tick."""
+        totals = self._totals
+        # Positional (see `compute`).
         return EnergyState(
-            potential_J=self._potential_no_gravity_J,
-            tank_J=self._tank_level,
-            dissipated_J=self._totals.dissipated_J,
-            generated_J=self._totals.generated_J,
-            tank_deficit_J=self._totals.deficit_J,
+            self._potential_no_gravity_J,
+            self._tank_level,
+            totals.dissipated_J,
+            totals.generated_J,
+            totals.deficit_J,
         )
 
     def settle(
