@@ -273,25 +273,29 @@ class ControlLoop:
         # `dot`, the same products as `@` to the bit, at half the dispatch.
         kinetic = 0.5 * float(dq.dot(kin.mass_matrix).dot(dq))
         sample = self.audit.record(kinetic, energy, port_work)
-        # Positional: a NamedTuple's keyword construction costs twice as much.
-        return TickRecord(
-            time_s,
-            q,
-            dq,
-            kin,
-            torque,
-            controller_torque,
-            command,
-            virtual_wrench,
-            virtual_torque,
-            virtual_scale,
-            port_work,
-            kinetic,
-            energy,
-            sample,
-            attempt,
-            fault_now,
-            self.controller.ds_velocity(kin, time_s),
+        # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T,
+        # whose __new__ is a Python function.
+        return tuple.__new__(
+            TickRecord,
+            (
+                time_s,
+                q,
+                dq,
+                kin,
+                torque,
+                controller_torque,
+                command,
+                virtual_wrench,
+                virtual_torque,
+                virtual_scale,
+                port_work,
+                kinetic,
+                energy,
+                sample,
+                attempt,
+                fault_now,
+                self.controller.ds_velocity(kin, time_s),
+            ),
         )
 
     def _virtual(

@@ -117,11 +117,13 @@ class QuadraticSplitDS(DynamicalSystem):
         f = self.flow(x, e)
         neg_p = self._neg_p
         if neg_p is None:
-            return DSValue(f, np.zeros_like(f), f.copy(), 0.0)
+            # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
+            # (whose __new__ is a Python function); once a tick, or more.
+            return tuple.__new__(DSValue, (f, np.zeros_like(f), f.copy(), 0.0))
         # `a.dot(b)`, the same product as `a @ b` to the bit: for 3-vectors the matmul ufunc's
         # dispatch costs more than the product.
         f_c = neg_p.dot(e)
-        return DSValue(f, f_c, f - f_c, -0.5 * float(e.dot(f_c)))
+        return tuple.__new__(DSValue, (f, f_c, f - f_c, -0.5 * float(e.dot(f_c))))
 
 
 class LinearDS(QuadraticSplitDS):

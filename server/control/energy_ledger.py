@@ -111,10 +111,15 @@ def settle_period(
             kept = min(share, 1.0)
             paid += kept * work
             routed_loss += (kept - 1.0) * work
-    return PeriodEnergy(
-        stored - paid - spring_generation - active_work,
-        damping_dissipation - stored + other_dissipation + routed_loss,
-        0.0,
+    # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T (whose
+    # __new__ is a Python function); once a tick, or more.
+    return tuple.__new__(
+        PeriodEnergy,
+        (
+            stored - paid - spring_generation - active_work,
+            damping_dissipation - stored + other_dissipation + routed_loss,
+            0.0,
+        ),
     )
 
 

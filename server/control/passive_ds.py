@@ -241,26 +241,34 @@ class PassiveDSController(TaskSpaceController):
         conservative = (lambda_1 * cx, lambda_1 * cy, lambda_1 * cz)
         if self._tank_params is None:
             self.last_gates = TankGates(0.0, 1.0, 1.0)
-            return TaskForces(
-                conservative,
-                _ZERO_FORCE,
-                0.0,
-                _ZERO_FORCE,
-                1.0,
-                damping_force,
-                (lambda_1 * rx, lambda_1 * ry, lambda_1 * rz),
+            # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
+            # (whose __new__ is a Python function); once a tick, or more.
+            return tuple.__new__(
+                TaskForces,
+                (
+                    conservative,
+                    _ZERO_FORCE,
+                    0.0,
+                    _ZERO_FORCE,
+                    1.0,
+                    damping_force,
+                    (lambda_1 * rx, lambda_1 * ry, lambda_1 * rz),
+                ),
             )
         z_band = self._z_band_relative * float(f_r.dot(f_r)) + _Z_BAND_FLOOR
         gates = flow_gates(z, tank_level_J, self._tank_params, z_band)
         self.last_gates = gates
         alpha, beta_s, beta_r = gates
         routed_gain = beta_r * lambda_1
-        return TaskForces(
-            conservative,
-            damping_force,
-            alpha,
-            (routed_gain * rx, routed_gain * ry, routed_gain * rz),
-            beta_s / beta_r if beta_r > 0.0 else 1.0,
-            _ZERO_FORCE,
-            _ZERO_FORCE,
+        return tuple.__new__(
+            TaskForces,
+            (
+                conservative,
+                damping_force,
+                alpha,
+                (routed_gain * rx, routed_gain * ry, routed_gain * rz),
+                beta_s / beta_r if beta_r > 0.0 else 1.0,
+                _ZERO_FORCE,
+                _ZERO_FORCE,
+            ),
         )

@@ -90,7 +90,9 @@ def flow_gates(z: float, s: float, params: TankParameters, z_band: float) -> Tan
         eps_full = FULL_SIDE_BAND_RATIO * z_band
         b = 1.0 - smooth_step((eps_full - z) / eps_full) * full
         b_r = b if z >= 0.0 else 1.0 - full * (1.0 - smooth_step(-z / eps_full))
-    return TankGates(alpha, a * b, a * b_r)
+    # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T (whose
+    # __new__ is a Python function); once a tick, or more.
+    return tuple.__new__(TankGates, (alpha, a * b, a * b_r))
 
 
 class TankStep(NamedTuple):
@@ -110,8 +112,8 @@ def update_level(s: float, change_J: float, params: TankParameters) -> TankStep:
     """
     level = s + change_J
     capacity = params.capacity_J
-    if level > capacity:
-        return TankStep(capacity, level - capacity, 0.0)
+    if level > capacity:  # tuple.__new__: see flow_gates
+        return tuple.__new__(TankStep, (capacity, level - capacity, 0.0))
     if level < 0.0:
-        return TankStep(0.0, 0.0, -level)
-    return TankStep(level, 0.0, 0.0)
+        return tuple.__new__(TankStep, (0.0, 0.0, -level))
+    return tuple.__new__(TankStep, (level, 0.0, 0.0))

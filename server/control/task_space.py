@@ -424,13 +424,16 @@ class TaskSpaceController(ABC):
     def energy_state(self) -> EnergyState:
         """The controller's potentials, tank and running totals at the current tick."""
         totals = self._totals
-        # Positional (see `compute`).
-        return EnergyState(
-            self._potential_no_gravity_J,
-            self._tank_level,
-            totals.dissipated_J,
-            totals.generated_J,
-            totals.deficit_J,
+        # tuple.__new__: see `compute`.
+        return tuple.__new__(
+            EnergyState,
+            (
+                self._potential_no_gravity_J,
+                self._tank_level,
+                totals.dissipated_J,
+                totals.generated_J,
+                totals.deficit_J,
+            ),
         )
 
     def settle(
@@ -593,9 +596,10 @@ class TaskSpaceController(ABC):
             # Limited per joint: the difference's work is paid from the tank as an active term.
             clipping = limited - applied
             applied = limited
-        # Positional, here and below: a NamedTuple's keyword construction costs twice as much.
-        self._held = HeldTorques(
-            components, potential_with_gravity, forces.fill_gate, shares, clipping
+        # Here and below, tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of
+        # calling T, whose __new__ is a Python function.
+        self._held = tuple.__new__(
+            HeldTorques, (components, potential_with_gravity, forces.fill_gate, shares, clipping)
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
@@ -614,7 +618,7 @@ class TaskSpaceController(ABC):
                 c[2] + d[2] + t[2] + a[2] + r[2],
             )
         )
-        return Command(applied, force, scale is None or scale < 1.0, command)
+        return tuple.__new__(Command, (applied, force, scale is None or scale < 1.0, command))
 
     def _predicted_limit_charge(
         self,
@@ -758,7 +762,10 @@ class TaskSpaceController(ABC):
         if self._uses_zone and self._in_a_zone(q):
             zone_excess = joint_limit_zone_excess(q, self._zone_low, self._zone_high)
             potential += 0.5 * self._zone_stiffness * float(zone_excess @ zone_excess)
-        return _PotentialTerms(potential, posture_error, rotation_error, wall_offset, zone_excess)
+        # tuple.__new__: see `compute`.
+        return tuple.__new__(
+            _PotentialTerms, (potential, posture_error, rotation_error, wall_offset, zone_excess)
+        )
 
     def _in_a_zone(self, q: FloatArray) -> bool:
         """Whether a joint is inside its limit zone: outside [low, high], where
