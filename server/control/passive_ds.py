@@ -215,15 +215,16 @@ class PassiveDSController(TaskSpaceController):
         value = self._value
         if value is None:
             raise RuntimeError("_task_forces called before _prepare")
-        # Component by component on Python floats, as the base class's wrenches (see
-        # task_space.Vector3): the end-effector DS is 3-D. Dot products stay numpy's, whose
-        # bits a sum of float products does not always reproduce.
-        velocity, f, f_r = kin.linear_velocity, value.f, value.f_r
+        # Component by component on Python floats, dot products included, as the base class's
+        # wrenches (see task_space.Vector3): the end-effector DS is 3-D.
+        velocity, f = kin.linear_velocity, value.f
         vx, vy, vz = velocity.tolist()
         fx, fy, fz = f.tolist()
         cx, cy, cz = value.f_c.tolist()
-        rx, ry, rz = f_r.tolist()
-        gains = self._damping.closed_form_gains(float(f.dot(f)), float(f.dot(velocity)))
+        rx, ry, rz = value.f_r.tolist()
+        gains = self._damping.closed_form_gains(
+            fx * fx + fy * fy + fz * fz, fx * vx + fy * vy + fz * vz
+        )
         damping_force: Vector3
         if gains is None:
             damping_force = self._damping.force(f, velocity).tolist()
@@ -235,7 +236,7 @@ class PassiveDSController(TaskSpaceController):
                 -rest * vz - along * fz,
             )
         self._last_damping_force = damping_force
-        z = float(velocity.dot(f_r))
+        z = vx * rx + vy * ry + vz * rz
         self.last_z = z
         lambda_1 = self._lambda_1
         conservative = (lambda_1 * cx, lambda_1 * cy, lambda_1 * cz)
@@ -255,7 +256,7 @@ class PassiveDSController(TaskSpaceController):
                     (lambda_1 * rx, lambda_1 * ry, lambda_1 * rz),
                 ),
             )
-        z_band = self._z_band_relative * float(f_r.dot(f_r)) + _Z_BAND_FLOOR
+        z_band = self._z_band_relative * (rx * rx + ry * ry + rz * rz) + _Z_BAND_FLOOR
         gates = flow_gates(z, tank_level_J, self._tank_params, z_band)
         self.last_gates = gates
         alpha, beta_s, beta_r = gates

@@ -50,10 +50,10 @@ FloatArray = NDArray[np.float64]
 
 # Regularisation of the task-space inertia inverse near singular configurations [1/kg].
 _TASK_INERTIA_REGULARISATION = 1e-6
-# The gufunc np.linalg.inv computes with (the same bits), without its Python wrapper: the
-# wrapper's checks and the errstate that turns a singular matrix into LinAlgError cost three
-# times the inverse of a 6 × 6, and the regularised task inertia is positive definite.
-_inverse = _umath_linalg.inv
+# The gufunc np.linalg.solve computes with (the same bits), without its Python wrapper: the
+# wrapper's checks and the errstate that turns a singular matrix into LinAlgError cost more than
+# solving the 6 × 6 system, and the regularised task inertia is positive definite.
+_solve = _umath_linalg.solve
 # Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
@@ -326,6 +326,7 @@ class TaskSpaceController(ABC):
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
         self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
+        self._identity = np.eye(torque_limits.size)
         # The per-role wrenches [F; m] of a tick, one row each, written into the array's memory
         # by one struct.pack_into (half the cost of assigning a tuple to it); rows and entries
         # of springs that are off stay zero.
@@ -333,9 +334,6 @@ class TaskSpaceController(ABC):
         self._wrench_memory = memoryview(self._wrenches.data)
         self._orientation_damping = orientation.damping_Nms_per_rad
         self._nullspace_damping = posture.damping_Nms_per_rad
-        # ‖ẋ‖² [m²/s²] below which the speed is under its limit whatever the rounding (a margin
-        # of 1e-9, millions of times the roundings of a 3-term sum).
-        self._clearly_below_speed_limit = (1.0 - 1e-9) * limits.max_speed_m_per_s**2
         # With a tank, the posture spring's projection is routed through it in a row of its own.
         self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
         self._tank_params = tank[0] if tank is not None else None
@@ -498,7 +496,7 @@ class TaskSpaceController(ABC):
                 -self._rotation_stiffness * (kin.rotation @ rotation_error)
             ).tolist()
         force_dissipative = forces.dissipative
-        overspeed = self._overspeed_force(kin.linear_velocity, twist)
+        overspeed = self._overspeed_force(twist)
         if overspeed is not None:
             force_dissipative = [f + o for f, o in zip(force_dissipative, overspeed, strict=True)]
         d_w = -self._orientation_damping
@@ -537,20 +535,24 @@ class TaskSpaceController(ABC):
 
         shares: tuple[float, ...] = (forces.routed_share,)
         if self._uses_nullspace:
-            # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ.
-            # `a.dot(b)` rather than `a @ b` (the same product, to the bit): for arrays this
-            # small the matmul ufunc's dispatch costs as much as the product; and vᵀA rather
-            # than Aᵀv, which saves the transpose.
+            # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ, and
+            # the damping N D Nᵀ q̇ with D = d I. J̄ᵀ by one solve (not the inverse times
+            # J M⁻¹), and Nᵀ = I − J̄ J as a matrix, which applies both projections in one
+            # product each. `a.dot(b)` rather than `a @ b`: for arrays this small the matmul
+            # ufunc's dispatch costs as much as the product; and vᵀA rather than Aᵀv, which
+            # saves the transpose.
             j_minv = jacobian.dot(kin.mass_matrix_inverse)
             task_inertia_inverse = j_minv.dot(jacobian.T)
             task_inertia_inverse += self._task_regularisation
-            jbar_t = _inverse(task_inertia_inverse).dot(j_minv)
-            nullspace_velocity = dq - kin.twist.dot(jbar_t)  # Nᵀ q̇, with J q̇ the twist
-            damping = self._nullspace_damping * nullspace_velocity
+            jbar_t = _solve(task_inertia_inverse, j_minv)
+            nullspace_t = self._identity - jbar_t.T.dot(jacobian)  # Nᵀ = I − J̄ J
+            damping = self._nullspace_damping * nullspace_t.dot(dq)  # D Nᵀ q̇
             dissipative_row = components[DISSIPATIVE]  # a view: -= needs no write-back
-            dissipative_row -= damping - jbar_t.dot(damping).dot(jacobian)
+            dissipative_row -= damping.dot(nullspace_t)  # N D Nᵀ q̇, as (D Nᵀ q̇)ᵀ Nᵀ
             if posture_error is not None:
-                projection = jbar_t.dot(k_q * posture_error).dot(jacobian)
+                # Jᵀ J̄ᵀ K_q (q − q_d) = (I − N) K_q (q − q_d).
+                spring = k_q * posture_error
+                projection = spring - spring.dot(nullspace_t)
                 if self._tank_params is not None:
                     share, gate = self._posture_gates(
                         float(projection @ dq),
@@ -799,15 +801,11 @@ class TaskSpaceController(ABC):
         share = gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0
         return share, gates.beta_r
 
-    def _overspeed_force(self, velocity: FloatArray, twist: Sequence[float]) -> Vector3 | None:
+    def _overspeed_force(self, twist: Sequence[float]) -> Vector3 | None:
         """The overspeed damping force for ẋ, or None below the speed limit (`twist`: [ẋ; ω]
         as floats)."""
         vx, vy, vz = twist[0], twist[1], twist[2]
-        if vx * vx + vy * vy + vz * vz < self._clearly_below_speed_limit:
-            # numpy's ‖ẋ‖², which decides, is within a few roundings of this sum (three
-            # products of one sign): below the limit too, so its dot product is spared.
-            return None
-        speed = math.sqrt(float(velocity.dot(velocity)))
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         excess = speed - self._limits.max_speed_m_per_s
         if excess <= 0.0:
             return None
