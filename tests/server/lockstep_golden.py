@@ -3,14 +3,18 @@
 `python -m tests.server.lockstep_golden` records `tests/data/lockstep_golden.json`: for each
 run, the SHA-256 of its logged trajectories (the bits) and every 50th tick of them (the values).
 The values were recorded once, before the one-tick refactor (issue 11), and are kept: a later
-recording only refreshes the bits and the machine they were recorded on.
+recording only refreshes the bits and the machine they were recorded on. `--values NAME ...`
+records the named runs' values anew too: for a change that rounds differently, in a run whose
+dynamics amplify rounding past 1e-9 (the commit that does it says by how much they moved).
 """
 
 from __future__ import annotations
 
+import argparse
 import hashlib
 import json
 import sys
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -83,16 +87,25 @@ def machine() -> dict[str, str]:
     return {key: described[key] for key in ("cpu", "python", "numpy", "mujoco", "pin")}
 
 
-def record() -> None:
+def record(new_values: Sequence[str] = ()) -> None:
+    """Record every run's bits; keep its recorded values unless it is named in `new_values`."""
+    names = [r[0] for r in RUNS]
+    unknown = sorted(set(new_values) - set(names))
+    if unknown:
+        raise SystemExit(f"--values: no run named {unknown}; the runs are {names}")
     previous = json.loads(GOLDEN_PATH.read_text()) if GOLDEN_PATH.exists() else {}
     runs: dict[str, Any] = {}
-    for name, *_ in RUNS:
+    for name in names:
         result = run(name)
-        kept = previous.get("runs", {}).get(name, {}).get("samples")
+        kept = None if name in new_values else previous.get("runs", {}).get(name, {}).get("samples")
         runs[name] = {"sha256": digest(result), "samples": kept or samples(result)}
-        print(name, runs[name]["sha256"])
+        print(name, runs[name]["sha256"], "values recorded anew" if kept is None else "")
     GOLDEN_PATH.write_text(json.dumps({"machine": machine(), "runs": runs}) + "\n")
 
 
 if __name__ == "__main__":
-    sys.exit(record())
+    parser = argparse.ArgumentParser(description="Record the lockstep regression reference.")
+    parser.add_argument(
+        "--values", nargs="+", default=(), metavar="NAME", help="runs whose values to record anew"
+    )
+    sys.exit(record(parser.parse_args().values))
