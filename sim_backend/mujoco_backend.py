@@ -42,8 +42,21 @@ DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models
 _WRENCH_SIZE = 6
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _as_vector(value: object, size: int, what: str) -> FloatArray:
     """`value` as a float64 vector of length `size`, or a `BackendInputError` naming `what`."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype is _FLOAT64
+        and value.shape == (size,)
+        and math.isfinite(np.add.reduce(value))
+    ):
+        # What the 1 kHz loop passes, at a fifth of the cost of the checks below: a sum is
+        # finite only if every entry is (an overflowing sum of finite entries takes the
+        # checks below, which pass it).
+        return value
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -202,7 +215,8 @@ class MujocoBackend(Backend, DisturbancePort):
         mujoco.mj_step(model, data)
         # A sum is NaN/inf iff some entry is (or it overflows, which is divergence anyway); this
         # is cheaper than two isfinite().all() passes in a 1 kHz loop.
-        if not math.isfinite(float(data.qpos.sum() + data.qvel.sum())):
+        # np.add.reduce: what ndarray.sum calls (the same bits), without its Python wrapper.
+        if not math.isfinite(float(np.add.reduce(data.qpos) + np.add.reduce(data.qvel))):
             raise SimulationDivergedError(
                 f"state not finite at t={data.time:.6f} s: q={data.qpos}, dq={data.qvel}"
             )

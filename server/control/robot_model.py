@@ -257,8 +257,12 @@ class RobotModel:
         and world Jacobians), the ee frame placement, the ee frame Jacobian, g(q) and M⁻¹. The ee
         twist is J q̇ rather than a velocity pass, which is exact for a fixed-base chain.
         """
-        q = self._checked(q, "q")
-        dq = self._checked(dq, "dq")
+        shape = self._shape
+        # `_checked`'s fast path in line: a call less for each argument, every tick.
+        if not (type(q) is np.ndarray and q.dtype is _FLOAT64 and q.shape == shape):
+            q = self._checked(q, "q")
+        if not (type(dq) is np.ndarray and dq.dtype is _FLOAT64 and dq.shape == shape):
+            dq = self._checked(dq, "dq")
         model, data, frame = self._model, self._data, self._ee_frame_id
         # Fresh arrays, as pinocchio's bindings return them (see _mass_matrix, whose CRBA this
         # repeats in line: a call less on the 1 kHz path).

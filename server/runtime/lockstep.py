@@ -377,11 +377,12 @@ def run_lockstep(
         else:
             wrench = forces.wrench(time_s, kin.position, kin.linear_velocity)
             external = no_torque
-            if disturbance is not None and (pushing or wrench.any()):
+            # np.count_nonzero: wrench.any()'s answer without its Python wrapper.
+            if disturbance is not None and (pushing or np.count_nonzero(wrench)):
                 # A zero wrench after a zero one changes nothing: most ticks have no push.
                 disturbance.apply_disturbance_wrench(wrench)
                 external = disturbance.disturbance_joint_torque()
-                pushing = bool(wrench.any())
+                pushing = bool(np.count_nonzero(wrench))
         t_written = clock()
 
         dissipative = controller.dissipative_torque
