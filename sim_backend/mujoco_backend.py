@@ -51,11 +51,11 @@ def _as_vector(value: object, size: int, what: str) -> FloatArray:
         type(value) is np.ndarray
         and value.dtype is _FLOAT64
         and value.shape == (size,)
-        and math.isfinite(np.add.reduce(value))
+        and math.isfinite(sum(value.tolist()))
     ):
-        # What the 1 kHz loop passes, at a fifth of the cost of the checks below: a sum is
-        # finite only if every entry is (an overflowing sum of finite entries takes the
-        # checks below, which pass it).
+        # What the 1 kHz loop passes, at a third of the cost of the checks below: a sum of
+        # Python floats is finite only if every entry is, and raises no floating-point warning
+        # (finite entries whose sum overflows take the checks below, which pass them).
         return value
     try:
         arr = np.asarray(value, dtype=np.float64)
@@ -214,9 +214,13 @@ class MujocoBackend(Backend, DisturbancePort):
         self._last_step_disturbance = None if self._wrench_is_zero else self._tau_ext.copy()
         mujoco.mj_step(model, data)
         # A sum is NaN/inf iff some entry is (or it overflows, which is divergence anyway); this
-        # is cheaper than two isfinite().all() passes in a 1 kHz loop.
-        # np.add.reduce: what ndarray.sum calls (the same bits), without its Python wrapper.
-        if not math.isfinite(float(np.add.reduce(data.qpos) + np.add.reduce(data.qvel))):
+        # is cheaper than two isfinite().all() passes in a 1 kHz loop. The sums of the entries as
+        # Python floats first, at a third of the cost of numpy's, which decide when they are not
+        # finite.
+        qpos, qvel = data.qpos, data.qvel
+        if not math.isfinite(sum(qpos.tolist()) + sum(qvel.tolist())) and not math.isfinite(
+            float(qpos.sum() + qvel.sum())
+        ):
             raise SimulationDivergedError(
                 f"state not finite at t={data.time:.6f} s: q={data.qpos}, dq={data.qvel}"
             )

@@ -221,12 +221,12 @@ class ControlLoop:
         kin = self.robot.compute(q, dq)
         port_work = 0.0
         previous_q = self._previous_q
-        if previous_q is not None:
+        disturbance = state.disturbance_torque
+        held = self._held_virtual_torque
+        if previous_q is not None and (disturbance is not None or held is not None):
             displacement = q - previous_q
-            disturbance = state.disturbance_torque
             if disturbance is not None:
                 port_work = float(disturbance.dot(displacement))
-            held = self._held_virtual_torque
             if held is not None:
                 port_work += float(held.dot(displacement))
         self._previous_q = q
