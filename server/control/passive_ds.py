@@ -211,6 +211,12 @@ class PassiveDSController(TaskSpaceController):
         """The DS damping force −D(f) ẋ of the last tick, before the torque limits, (3,) [N]."""
         return np.array(self._last_damping_force)
 
+    @property
+    def last_damping_force_components(self) -> Vector3:
+        """`last_damping_force` as three floats [N], without building an array (for a log
+        written every tick)."""
+        return self._last_damping_force
+
     def _task_forces(self, kin: RobotKinematics, tank_level_J: float) -> TaskForces:
         value = self._value
         if value is None:

@@ -412,14 +412,19 @@ def run_lockstep(
         rotations[k] = kin.rotation
         if isinstance(controller, PassiveDSController):
             gates = controller.last_gates
-            gate_rows[k, :5] = (
+            scale = controller.last_saturation_scale
+            dx, dy, dz = controller.last_damping_force_components
+            # One row assignment of floats: the same products as scale · last_damping_force.
+            gate_rows[k] = (
                 gates.alpha,
                 gates.beta_s,
                 gates.beta_r,
                 controller.last_z,
                 controller.lambda_1,
+                scale * dx,
+                scale * dy,
+                scale * dz,
             )
-            gate_rows[k, 5:] = controller.last_saturation_scale * controller.last_damping_force
         elif (
             isinstance(controller, BaselineImpedanceController) and controller.reference is not None
         ):
