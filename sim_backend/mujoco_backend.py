@@ -42,8 +42,21 @@ DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models
 _WRENCH_SIZE = 6
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _as_vector(value: object, size: int, what: str) -> FloatArray:
     """`value` as a float64 vector of length `size`, or a `BackendInputError` naming `what`."""
+    if (
+        type(value) is np.ndarray
+        and value.dtype is _FLOAT64
+        and value.shape == (size,)
+        and math.isfinite(sum(value.tolist()))
+    ):
+        # What the 1 kHz loop passes, at a third of the cost of the checks below: a sum of
+        # Python floats is finite only if every entry is, and raises no floating-point warning
+        # (finite entries whose sum overflows take the checks below, which pass them).
+        return value
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError) as exc:
@@ -158,8 +171,11 @@ class MujocoBackend(Backend, DisturbancePort):
         """Time [s], q [rad] and q̇ [rad/s] now, as copies, and the disturbance's joint torque
         over the last step (None if there was none)."""
         data = self._data
-        return JointState(
-            float(data.time), data.qpos.copy(), data.qvel.copy(), self._last_step_disturbance
+        # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
+        # (whose __new__ is a Python function); once a tick, or more.
+        return tuple.__new__(
+            JointState,
+            (float(data.time), data.qpos.copy(), data.qvel.copy(), self._last_step_disturbance),
         )
 
     def write_torques(self, tau: FloatArray) -> None:
@@ -198,8 +214,13 @@ class MujocoBackend(Backend, DisturbancePort):
         self._last_step_disturbance = None if self._wrench_is_zero else self._tau_ext.copy()
         mujoco.mj_step(model, data)
         # A sum is NaN/inf iff some entry is (or it overflows, which is divergence anyway); this
-        # is cheaper than two isfinite().all() passes in a 1 kHz loop.
-        if not math.isfinite(float(data.qpos.sum() + data.qvel.sum())):
+        # is cheaper than two isfinite().all() passes in a 1 kHz loop. The sums of the entries as
+        # Python floats first, at a third of the cost of numpy's, which decide when they are not
+        # finite.
+        qpos, qvel = data.qpos, data.qvel
+        if not math.isfinite(sum(qpos.tolist()) + sum(qvel.tolist())) and not math.isfinite(
+            float(qpos.sum() + qvel.sum())
+        ):
             raise SimulationDivergedError(
                 f"state not finite at t={data.time:.6f} s: q={data.qpos}, dq={data.qvel}"
             )

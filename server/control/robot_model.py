@@ -257,8 +257,12 @@ class RobotModel:
         and world Jacobians), the ee frame placement, the ee frame Jacobian, g(q) and M⁻¹. The ee
         twist is J q̇ rather than a velocity pass, which is exact for a fixed-base chain.
         """
-        q = self._checked(q, "q")
-        dq = self._checked(dq, "dq")
+        shape = self._shape
+        # `_checked`'s fast path in line: a call less for each argument, every tick.
+        if not (type(q) is np.ndarray and q.dtype is _FLOAT64 and q.shape == shape):
+            q = self._checked(q, "q")
+        if not (type(dq) is np.ndarray and dq.dtype is _FLOAT64 and dq.shape == shape):
+            dq = self._checked(dq, "dq")
         model, data, frame = self._model, self._data, self._ee_frame_id
         # Fresh arrays, as pinocchio's bindings return them (see _mass_matrix, whose CRBA this
         # repeats in line: a call less on the 1 kHz path).
@@ -272,17 +276,24 @@ class RobotModel:
         if self._mirror_inverse:
             self._mirror(inverse)
         twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
-        # Positional: a NamedTuple's keyword construction costs twice as much.
-        return RobotKinematics(
-            placement.translation.copy(),
-            placement.rotation.copy(),
-            jacobian,
-            twist,
-            twist[:3],
-            twist[3:],
-            mass,
-            inverse,
-            gravity,
+        # The pose as views of one fresh 4 × 4 array: `homogeneous` is a copy, unlike
+        # `translation` and `rotation`, views into the SE3 object that must each be copied.
+        pose = placement.homogeneous
+        # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T,
+        # whose __new__ is a Python function.
+        return tuple.__new__(
+            RobotKinematics,
+            (
+                pose[:3, 3],
+                pose[:3, :3],
+                jacobian,
+                twist,
+                twist[:3],
+                twist[3:],
+                mass,
+                inverse,
+                gravity,
+            ),
         )
 
     def kinetic_energy(self, q: FloatArray, dq: FloatArray) -> float:

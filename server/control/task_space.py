@@ -50,10 +50,10 @@ FloatArray = NDArray[np.float64]
 
 # Regularisation of the task-space inertia inverse near singular configurations [1/kg].
 _TASK_INERTIA_REGULARISATION = 1e-6
-# The gufunc np.linalg.inv computes with (the same bits), without its Python wrapper: the
-# wrapper's checks and the errstate that turns a singular matrix into LinAlgError cost three
-# times the inverse of a 6 × 6, and the regularised task inertia is positive definite.
-_inverse = _umath_linalg.inv
+# The gufunc np.linalg.solve computes with (the same bits), without its Python wrapper: the
+# wrapper's checks and the errstate that turns a singular matrix into LinAlgError cost more than
+# solving the 6 × 6 system, and the regularised task inertia is positive definite.
+_solve = _umath_linalg.solve
 # Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
@@ -326,6 +326,7 @@ class TaskSpaceController(ABC):
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
         self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
+        self._identity = np.eye(torque_limits.size)
         # The per-role wrenches [F; m] of a tick, one row each, written into the array's memory
         # by one struct.pack_into (half the cost of assigning a tuple to it); rows and entries
         # of springs that are off stay zero.
@@ -333,11 +334,9 @@ class TaskSpaceController(ABC):
         self._wrench_memory = memoryview(self._wrenches.data)
         self._orientation_damping = orientation.damping_Nms_per_rad
         self._nullspace_damping = posture.damping_Nms_per_rad
-        # ‖ẋ‖² [m²/s²] below which the speed is under its limit whatever the rounding (a margin
-        # of 1e-9, millions of times the roundings of a 3-term sum).
-        self._clearly_below_speed_limit = (1.0 - 1e-9) * limits.max_speed_m_per_s**2
         # With a tank, the posture spring's projection is routed through it in a row of its own.
         self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
+        self._row_ones = np.ones(_WRENCH_ROLES + int(self._routes_posture))  # 1 for each row
         self._tank_params = tank[0] if tank is not None else None
         self._tank_level = tank[1] if tank is not None else 0.0
         self._held: HeldTorques | None = None
@@ -423,12 +422,17 @@ class TaskSpaceController(ABC):
 
     def energy_state(self) -> EnergyState:
         """The controller's potentials, tank and running totals at the current tick."""
-        return EnergyState(
-            potential_J=self._potential_no_gravity_J,
-            tank_J=self._tank_level,
-            dissipated_J=self._totals.dissipated_J,
-            generated_J=self._totals.generated_J,
-            tank_deficit_J=self._totals.deficit_J,
+        totals = self._totals
+        # tuple.__new__: see `compute`.
+        return tuple.__new__(
+            EnergyState,
+            (
+                self._potential_no_gravity_J,
+                self._tank_level,
+                totals.dissipated_J,
+                totals.generated_J,
+                totals.deficit_J,
+            ),
         )
 
     def settle(
@@ -493,7 +497,7 @@ class TaskSpaceController(ABC):
                 -self._rotation_stiffness * (kin.rotation @ rotation_error)
             ).tolist()
         force_dissipative = forces.dissipative
-        overspeed = self._overspeed_force(kin.linear_velocity, twist)
+        overspeed = self._overspeed_force(twist)
         if overspeed is not None:
             force_dissipative = [f + o for f, o in zip(force_dissipative, overspeed, strict=True)]
         d_w = -self._orientation_damping
@@ -532,20 +536,24 @@ class TaskSpaceController(ABC):
 
         shares: tuple[float, ...] = (forces.routed_share,)
         if self._uses_nullspace:
-            # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ.
-            # `a.dot(b)` rather than `a @ b` (the same product, to the bit): for arrays this
-            # small the matmul ufunc's dispatch costs as much as the product; and vᵀA rather
-            # than Aᵀv, which saves the transpose.
+            # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ, and
+            # the damping N D Nᵀ q̇ with D = d I. J̄ᵀ by one solve (not the inverse times
+            # J M⁻¹), and Nᵀ = I − J̄ J as a matrix, which applies both projections in one
+            # product each. `a.dot(b)` rather than `a @ b`: for arrays this small the matmul
+            # ufunc's dispatch costs as much as the product; and vᵀA rather than Aᵀv, which
+            # saves the transpose.
             j_minv = jacobian.dot(kin.mass_matrix_inverse)
             task_inertia_inverse = j_minv.dot(jacobian.T)
             task_inertia_inverse += self._task_regularisation
-            jbar_t = _inverse(task_inertia_inverse).dot(j_minv)
-            nullspace_velocity = dq - kin.twist.dot(jbar_t)  # Nᵀ q̇, with J q̇ the twist
-            damping = self._nullspace_damping * nullspace_velocity
+            jbar_t = _solve(task_inertia_inverse, j_minv)
+            nullspace_t = self._identity - jbar_t.T.dot(jacobian)  # Nᵀ = I − J̄ J
+            damping = self._nullspace_damping * nullspace_t.dot(dq)  # D Nᵀ q̇
             dissipative_row = components[DISSIPATIVE]  # a view: -= needs no write-back
-            dissipative_row -= damping - jbar_t.dot(damping).dot(jacobian)
+            dissipative_row -= damping.dot(nullspace_t)  # N D Nᵀ q̇, as (D Nᵀ q̇)ᵀ Nᵀ
             if posture_error is not None:
-                projection = jbar_t.dot(k_q * posture_error).dot(jacobian)
+                # Jᵀ J̄ᵀ K_q (q − q_d) = (I − N) K_q (q − q_d).
+                spring = k_q * posture_error
+                projection = spring - spring.dot(nullspace_t)
                 if self._tank_params is not None:
                     share, gate = self._posture_gates(
                         float(projection @ dq),
@@ -558,8 +566,11 @@ class TaskSpaceController(ABC):
                 else:
                     components[ACTIVE] += projection
 
-        # np.add.reduce is what ndarray.sum calls, without its Python-level wrapper.
-        command = np.add.reduce(components, axis=0)
+        # The rows' sum as 1ᵀ·components by OpenBLAS's gemv, at 40 % of the cost of
+        # np.add.reduce's axis handling. Each multiply by 1 is exact, and the five rows of the
+        # usual ledger are added in their order (the same bits, compared over 20 lockstep runs);
+        # a sixth, the routed posture, joins in the kernel's blocks of four (the last bits differ).
+        command = self._row_ones.dot(components)
         gravity = kin.gravity_torque
         previous = gravity if self._previous_torque is None else self._previous_torque
         scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
@@ -591,9 +602,10 @@ class TaskSpaceController(ABC):
             # Limited per joint: the difference's work is paid from the tank as an active term.
             clipping = limited - applied
             applied = limited
-        # Positional, here and below: a NamedTuple's keyword construction costs twice as much.
-        self._held = HeldTorques(
-            components, potential_with_gravity, forces.fill_gate, shares, clipping
+        # Here and below, tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of
+        # calling T, whose __new__ is a Python function.
+        self._held = tuple.__new__(
+            HeldTorques, (components, potential_with_gravity, forces.fill_gate, shares, clipping)
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
@@ -612,7 +624,7 @@ class TaskSpaceController(ABC):
                 c[2] + d[2] + t[2] + a[2] + r[2],
             )
         )
-        return Command(applied, force, scale is None or scale < 1.0, command)
+        return tuple.__new__(Command, (applied, force, scale is None or scale < 1.0, command))
 
     def _predicted_limit_charge(
         self,
@@ -756,7 +768,10 @@ class TaskSpaceController(ABC):
         if self._uses_zone and self._in_a_zone(q):
             zone_excess = joint_limit_zone_excess(q, self._zone_low, self._zone_high)
             potential += 0.5 * self._zone_stiffness * float(zone_excess @ zone_excess)
-        return _PotentialTerms(potential, posture_error, rotation_error, wall_offset, zone_excess)
+        # tuple.__new__: see `compute`.
+        return tuple.__new__(
+            _PotentialTerms, (potential, posture_error, rotation_error, wall_offset, zone_excess)
+        )
 
     def _in_a_zone(self, q: FloatArray) -> bool:
         """Whether a joint is inside its limit zone: outside [low, high], where
@@ -790,15 +805,11 @@ class TaskSpaceController(ABC):
         share = gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0
         return share, gates.beta_r
 
-    def _overspeed_force(self, velocity: FloatArray, twist: Sequence[float]) -> Vector3 | None:
+    def _overspeed_force(self, twist: Sequence[float]) -> Vector3 | None:
         """The overspeed damping force for ẋ, or None below the speed limit (`twist`: [ẋ; ω]
         as floats)."""
         vx, vy, vz = twist[0], twist[1], twist[2]
-        if vx * vx + vy * vy + vz * vz < self._clearly_below_speed_limit:
-            # numpy's ‖ẋ‖², which decides, is within a few roundings of this sum (three
-            # products of one sign): below the limit too, so its dot product is spared.
-            return None
-        speed = math.sqrt(float(velocity.dot(velocity)))
+        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
         excess = speed - self._limits.max_speed_m_per_s
         if excess <= 0.0:
             return None

@@ -377,11 +377,12 @@ def run_lockstep(
         else:
             wrench = forces.wrench(time_s, kin.position, kin.linear_velocity)
             external = no_torque
-            if disturbance is not None and (pushing or wrench.any()):
+            # np.count_nonzero: wrench.any()'s answer without its Python wrapper.
+            if disturbance is not None and (pushing or np.count_nonzero(wrench)):
                 # A zero wrench after a zero one changes nothing: most ticks have no push.
                 disturbance.apply_disturbance_wrench(wrench)
                 external = disturbance.disturbance_joint_torque()
-                pushing = bool(wrench.any())
+                pushing = bool(np.count_nonzero(wrench))
         t_written = clock()
 
         dissipative = controller.dissipative_torque
@@ -411,14 +412,19 @@ def run_lockstep(
         rotations[k] = kin.rotation
         if isinstance(controller, PassiveDSController):
             gates = controller.last_gates
-            gate_rows[k, :5] = (
+            scale = controller.last_saturation_scale
+            dx, dy, dz = controller.last_damping_force_components
+            # One row assignment of floats: the same products as scale · last_damping_force.
+            gate_rows[k] = (
                 gates.alpha,
                 gates.beta_s,
                 gates.beta_r,
                 controller.last_z,
                 controller.lambda_1,
+                scale * dx,
+                scale * dy,
+                scale * dz,
             )
-            gate_rows[k, 5:] = controller.last_saturation_scale * controller.last_damping_force
         elif (
             isinstance(controller, BaselineImpedanceController) and controller.reference is not None
         ):
