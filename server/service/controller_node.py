@@ -288,6 +288,8 @@ class ControllerNode:
                 if self._sequence % SNAPSHOT_TICKS == 0:
                     tolerance = self.loop.audit.tolerance_J
                     for kind, detail in self._sessions.passivity_events(now, tolerance):
+                        # Queued for the log's own thread: no I/O in the tick.
+                        _LOG.warning("controller %s: %s: %s", self._robot_id, kind, detail)
                         self._event(kind, detail)
                 if answered or self._sequence % SNAPSHOT_TICKS == 0:
                     self._ports.snapshot = self._snapshot()

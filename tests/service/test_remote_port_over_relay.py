@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from pds.clients.haptic_master import Step
+from pds.clients.launcher import ChildProcess
 from pds.clients.robot_link import RobotLink
 from pds.clients.teleop import run_teleop
 from tests.conftest import (
@@ -26,6 +27,18 @@ from tests.conftest import (
 )
 
 ROBOT = "remote1"
+
+
+def link_events(controller: ChildProcess) -> list[dict[str, str]]:
+    """The passivity events the controller logged (its stderr, read with its stdout)."""
+    found = []
+    for line in controller.last_lines():
+        for kind in ("port_active", "passivity_limited"):
+            if f": {kind}: " in line:
+                found.append({"type": kind, "line": line})
+    return found
+
+
 DELAY_MS = "100"
 
 
@@ -61,7 +74,7 @@ def test_a_delayed_stiff_spring_fails_the_audit_undefended_and_holds_defended(
     passivity: str, credentials: Credentials, tmp_path: Path
 ) -> None:
     with (
-        running_controller(ROBOT, None, credentials) as (endpoint, _controller),
+        running_controller(ROBOT, None, credentials) as (endpoint, controller),
         running_relay(endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "5") as (
             relayed,
             _relay,
@@ -85,16 +98,19 @@ def test_a_delayed_stiff_spring_fails_the_audit_undefended_and_holds_defended(
             *zenoh_args(credentials, "perturber"),
         )
         status = link.status()
+        events = [e["type"] for e in link_events(controller)]
     assert played.returncode == 0, played.stderr
     summary = json.loads(played.stdout)
     if passivity == "observe":
         assert summary["delivered_J"] > 3.0 * summary["energy_in_J"], summary
         assert not status.passive
         assert any("the network made energy" in r for r in status.verdict_reasons)
+        assert "port_active" in events  # logged, once
     else:
         assert status.passive, status.verdict_reasons
         assert summary["delivered_J"] <= summary["energy_in_J"] + 0.05, summary
         assert summary["passivity_interventions"] > 0
+        assert "passivity_limited" in events and "port_active" not in events
 
 
 def test_teleoperation_through_the_relay_stays_passive_and_tracks(
