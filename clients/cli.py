@@ -629,6 +629,12 @@ _BENCHMARKS = {
         "a remote K_h = 1000 N/m spring over a delayed network, with and without passivity",
         "simulated time per run [s]",
     ),
+    "bridge": (
+        "pds.clients.bench.bridge",
+        "run_bridge_benchmark",
+        "the bridge protocol's round trip on loopback, over UDP and over Zenoh",
+        "length of each transport's run [s]",
+    ),
     "relay": (
         "pds.clients.bench.relay",
         "run_relay_benchmark",
