@@ -10,7 +10,7 @@ is and what the driver itself enforces.
 
     8   uint16      n, joints (1 to 16)
     10  uint16      watchdog [ms]: with no command for this long, the driver holds (1 to 1000)
-    12  4 bytes     reserved (0)
+    12  uint32      the driver's period [µs]: a state comes this often (100 to 100 000)
     16  float64[n]  torque limits [N m] (> 0)
     .   float64[n]  torque-rate limits [N m/s] (> 0)
     .   64 bytes    robot model name, UTF-8, NUL-padded
@@ -73,6 +73,7 @@ BRIDGE_VERSION = 1
 MAX_JOINTS = 16
 MODEL_NAME_BYTES = 64
 MAX_WATCHDOG_MS = 1000
+PERIOD_RANGE_US = (100, 100_000)
 
 HELLO, STATE, COMMAND = 1, 2, 3
 HOLDING, FAULT = 1, 2
@@ -81,7 +82,7 @@ HOLD = 1
 """Command flag: hold."""
 
 _PREAMBLE = struct.Struct("<4sHBB")
-_HELLO = struct.Struct("<4sHBBHH4x")
+_HELLO = struct.Struct("<4sHBBHHI")
 _STATE = struct.Struct("<4sHBBHH4xQQQQ")
 _COMMAND = struct.Struct("<4sHBBH6xQQQ")
 _KNOWN_FLAGS = {HELLO: 0, STATE: HOLDING | FAULT, COMMAND: HOLD}
@@ -92,6 +93,7 @@ class DriverHello(NamedTuple):
 
     dof: int
     watchdog_ms: int
+    period_us: int
     torque_limits: FloatArray
     torque_rate_limits: FloatArray
     model: str
@@ -142,7 +144,9 @@ def encode_hello(hello: DriverHello) -> bytes:
         )
     limits = _vector(hello.torque_limits, hello.dof, "torque_limits")
     rates = _vector(hello.torque_rate_limits, hello.dof, "torque_rate_limits")
-    header = _HELLO.pack(BRIDGE_MAGIC, BRIDGE_VERSION, HELLO, 0, hello.dof, hello.watchdog_ms)
+    header = _HELLO.pack(
+        BRIDGE_MAGIC, BRIDGE_VERSION, HELLO, 0, hello.dof, hello.watchdog_ms, hello.period_us
+    )
     return header + limits.tobytes() + rates.tobytes() + name.ljust(MODEL_NAME_BYTES, b"\0")
 
 
@@ -235,11 +239,12 @@ def _all_finite(*arrays: FloatArray) -> bool:
 
 
 def _decode_hello(buffer: bytes, dof: int) -> DriverHello:
-    _magic, _version, _kind, _flags, _dof, watchdog = _HELLO.unpack_from(buffer)
-    if buffer[12:16] != bytes(4):
-        raise WireError("bridge hello: reserved bytes not 0")
+    _magic, _version, _kind, _flags, _dof, watchdog, period = _HELLO.unpack_from(buffer)
     if not 1 <= watchdog <= MAX_WATCHDOG_MS:
         raise WireError(f"bridge hello: watchdog {watchdog} ms, expected 1 to {MAX_WATCHDOG_MS}")
+    low, high = PERIOD_RANGE_US
+    if not low <= period <= high:
+        raise WireError(f"bridge hello: period {period} µs, expected {low} to {high}")
     limits = _floats(buffer, _HELLO.size, dof)
     rates = _floats(buffer, _HELLO.size + 8 * dof, dof)
     if not _all_finite(limits, rates) or (limits <= 0).any() or (rates <= 0).any():
@@ -251,7 +256,7 @@ def _decode_hello(buffer: bytes, dof: int) -> DriverHello:
         raise WireError(f"bridge hello: model name is not UTF-8 ({err.reason})") from None
     if "\0" in name:
         raise WireError("bridge hello: model name has a NUL inside it")
-    return DriverHello(dof, watchdog, limits, rates, name)
+    return DriverHello(dof, watchdog, period, limits, rates, name)
 
 
 def _decode_state(buffer: bytes, dof: int, flags: int) -> DriverState:

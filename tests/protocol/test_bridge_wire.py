@@ -42,11 +42,20 @@ def _state(**fields: object) -> DriverState:
     return DriverState(**(values | fields))  # type: ignore[arg-type]
 
 
+def _hello_named(raw: bytes) -> bytes:
+    """A hello whose 64 name bytes are `raw`."""
+    return encode_hello(DriverHello(1, 5, 1000, np.ones(1), np.ones(1), ""))[:-64] + raw
+
+
 def test_messages_round_trip() -> None:
-    hello = DriverHello(7, 5, np.full(7, 80.0), np.full(7, 1000.0), "franka-panda")
+    hello = DriverHello(7, 5, 1000, np.full(7, 80.0), np.full(7, 1000.0), "franka-panda")
     again = decode_bridge(encode_hello(hello))
     assert isinstance(again, DriverHello) and again.model == "franka-panda"
-    assert again.watchdog_ms == 5 and np.array_equal(again.torque_limits, hello.torque_limits)
+    assert (
+        again.watchdog_ms == 5
+        and again.period_us == 1000
+        and np.array_equal(again.torque_limits, hello.torque_limits)
+    )
     state = decode_bridge(encode_state(_state(holding=True, fault=3)))
     assert isinstance(state, DriverState) and state.holding and state.fault == 3
     assert np.array_equal(state.q, Q) and np.isnan(state.tau_measured).all()
@@ -81,9 +90,13 @@ def test_a_command_decodes_with_struct_alone_as_documented() -> None:
         (encode_state(_state())[:6] + b"\x09" + encode_state(_state())[7:], "kind 9"),
         (encode_state(_state())[:7] + b"\x80" + encode_state(_state())[8:], "unknown flags"),
         (encode_state(_state())[:10] + b"\x05\x00" + encode_state(_state())[12:], "disagree"),
-        (encode_hello(DriverHello(7, 0, np.ones(7), np.ones(7), "x")), "watchdog 0 ms"),
-        (encode_hello(DriverHello(7, 5, -np.ones(7), np.ones(7), "x")), "limits must be"),
-        (encode_hello(DriverHello(1, 5, np.ones(1), np.ones(1), ""))[:-64] + b"\xff" * 64, "UTF-8"),
+        (encode_hello(DriverHello(7, 0, 1000, np.ones(7), np.ones(7), "x")), "watchdog 0 ms"),
+        (encode_hello(DriverHello(7, 5, 50, np.ones(7), np.ones(7), "x")), "period 50 µs"),
+        (encode_hello(DriverHello(7, 5, 1000, -np.ones(7), np.ones(7), "x")), "limits must be"),
+        (
+            encode_hello(DriverHello(1, 5, 1000, np.ones(1), np.ones(1), ""))[:-64] + b"\xff" * 64,
+            "UTF-8",
+        ),
     ],
 )
 def test_a_bad_message_is_refused_saying_why(message: bytes, reason: str) -> None:
@@ -95,7 +108,7 @@ def test_encoding_refuses_what_cannot_be_sent() -> None:
     with pytest.raises(WireError, match="1 to 16"):
         encode_command(Command(1, 1, 1, False, np.zeros(17)))
     with pytest.raises(WireError, match="at most 64"):
-        encode_hello(DriverHello(1, 5, np.ones(1), np.ones(1), "x" * 65))
+        encode_hello(DriverHello(1, 5, 1000, np.ones(1), np.ones(1), "x" * 65))
     with pytest.raises(WireError, match=r"shape \(6,\), expected \(7,\)"):
         encode_state(_state(dq=np.zeros(6)))
 
