@@ -282,7 +282,10 @@ def run_teleop(
                 keep_samples,
                 on_period,
             )
-            final = session.status().teleop
+            try:
+                final = session.status().teleop
+            except LinkError:  # a lossy network lost the query: the run itself is done
+                final = None
             report.slave_channel = None if final is None else final.model_dump()
         finally:
             channel.close()

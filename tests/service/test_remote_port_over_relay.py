@@ -116,12 +116,16 @@ def test_a_delayed_stiff_spring_fails_the_audit_undefended_and_holds_defended(
 def test_teleoperation_through_the_relay_stays_passive_and_tracks(
     credentials: Credentials,
 ) -> None:
-    """`pds teleop`'s master over a relay with 100 ms each way, jitter and 5 % loss."""
+    """`pds teleop`'s master over a relay with 100 ms each way and 10 ms of jitter (which
+    reorders packets: the slave sees periods without a fresh one). No loss here: the session's
+    open, close and status queries cross the relay too, and a lost query waits out its 10 s
+    timeout; loss up to 20 % is in tests/server/test_teleop_arm.py."""
     with (
         running_controller(ROBOT, None, credentials) as (endpoint, _controller),
-        running_relay(
-            endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "10", "--loss", "0.05"
-        ) as (relayed, _relay),
+        running_relay(endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "10") as (
+            relayed,
+            _relay,
+        ),
         RobotLink.connect(ROBOT, [relayed], as_role(credentials, "perturber")) as link,
     ):
         report = run_teleop(link, Step(0.3, (0.0, 0.0, 0.0), (0.0, 0.05, 0.0)), 6.0)
@@ -129,7 +133,7 @@ def test_teleoperation_through_the_relay_stays_passive_and_tracks(
     assert report.received > 0 and report.rejected == 0
     assert report.min_stored_energy_J >= -1e-9
     assert report.slave_channel is not None and report.slave_channel["stored_energy_J"] >= -1e-9
-    assert report.slave_channel["gaps"] > 0  # the relay's loss and jitter reached the slave
+    assert report.slave_channel["gaps"] > 0  # the relay's jitter reached the slave
     assert report.final_slave_m is not None and report.final_slave_m[1] > 0.025, report.summary()
     assert report.final_error_m is not None and report.final_error_m < 0.03
     assert status.passive, status.verdict_reasons
