@@ -157,11 +157,9 @@ def _describe(err: Exception) -> str:
 
 
 async def _close_with(websocket: WebSocket, detail: str) -> None:
-    try:
+    with contextlib.suppress(WebSocketDisconnect, RuntimeError):  # the page is gone already
         await websocket.send_json({"type": "error", "detail": detail})
         await websocket.close(code=1008, reason=detail[:120])
-    except (WebSocketDisconnect, RuntimeError):
-        pass
 
 
 async def _drive(
@@ -210,17 +208,19 @@ async def _drive(
                 except (_RefusedError, ValidationError) as err:
                     await websocket.send_json({"type": "error", "detail": _describe(err)})
         except WebSocketDisconnect:
-            pass
+            pass  # the page left: the master loop ends on `done`
         finally:
             done.set()
 
+    origin = _Origin()
     try:
         async with anyio.create_task_group() as group:
             group.start_soon(read_handle)
-            await _master_loop(websocket, gateway, robot, grant, master, channel, period, done)
+            group.start_soon(origin.watch, gateway, robot, grant, done)
+            await _master_loop(websocket, gateway, robot, master, channel, period, done, origin)
             group.cancel_scope.cancel()
     except WebSocketDisconnect:
-        pass
+        pass  # the page left mid-send
     finally:
         channel.close()
 
@@ -229,15 +229,13 @@ async def _master_loop(
     websocket: WebSocket,
     gateway: Gateway,
     robot: str,
-    grant: SessionGrant,
     master: HandleMaster,
     channel: TeleopChannel,
     period: float,
     done: anyio.Event,
+    origin: _Origin,
 ) -> None:
     axes = master.position.shape[0]
-    origin: np.ndarray | None = None
-    next_origin_poll = 0.0
     every = max(1, round(MASTER_HZ / UPDATE_HZ))
     received = rejected = 0
     start = time.monotonic()
@@ -249,14 +247,11 @@ async def _master_loop(
         rejected += refused
         tick = master.step(now)
         channel.send(tick.packet)
-        if origin is None and time.monotonic() >= next_origin_poll:
-            next_origin_poll = time.monotonic() + ORIGIN_POLL_S
-            origin = await _origin(gateway, robot, grant)
         if k % every == 0:
             latest = gateway.latest_frame(robot)
             slave = None
-            if origin is not None and latest is not None:
-                slave = (latest.frame.ee_position - origin)[:axes]
+            if origin.value is not None and latest is not None:
+                slave = (latest.frame.ee_position - origin.value)[:axes]
             error = None if slave is None else float(np.linalg.norm(master.position - slave))
             report = master.wave.report()
             await websocket.send_json(
@@ -283,18 +278,28 @@ async def _master_loop(
             await anyio.sleep(0)  # let the reader run
 
 
-async def _origin(gateway: Gateway, robot: str, grant: SessionGrant) -> np.ndarray | None:
-    """x₀ of the session, once the controller has set it."""
-    try:
-        reply = await gateway.query(
-            robot,
-            "session",
-            InspectSession(session=grant.session, key=grant.key).model_dump(mode="json"),
-        )
-    except LinkError:
-        return None
-    teleop = None if reply.session is None else reply.session.teleop
-    if teleop is None or teleop.origin_m is None:
-        return None
-    origin = np.asarray(teleop.origin_m, dtype=float)
-    return origin if np.isfinite(origin).all() else None
+class _Origin:
+    """x₀ of the session, asked of the controller by a task of its own until it is set (on the
+    slave's first tick): a query crosses the network, which may be slow, and the master's loop
+    must not wait for it."""
+
+    def __init__(self) -> None:
+        self.value: np.ndarray | None = None
+
+    async def watch(
+        self, gateway: Gateway, robot: str, grant: SessionGrant, done: anyio.Event
+    ) -> None:
+        request = InspectSession(session=grant.session, key=grant.key).model_dump(mode="json")
+        while self.value is None and not done.is_set():
+            try:
+                reply = await gateway.query(robot, "session", request)
+            except LinkError:
+                reply = None  # lost or late: ask again
+            teleop = None if reply is None or reply.session is None else reply.session.teleop
+            if teleop is not None and teleop.origin_m is not None:
+                origin = np.asarray(teleop.origin_m, dtype=float)
+                if np.isfinite(origin).all():
+                    self.value = origin
+                    return
+            with anyio.move_on_after(ORIGIN_POLL_S):
+                await done.wait()
