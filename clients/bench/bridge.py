@@ -15,7 +15,6 @@ of periods whose round trip took more than a quarter of the period (250 µs).
 from __future__ import annotations
 
 import argparse
-import datetime
 import queue
 import socket
 import sys
@@ -26,7 +25,7 @@ from typing import Any
 import numpy as np
 import zenoh
 
-from pds.clients.bench.tick import describe_machine, markdown_table
+from pds.clients.bench.tick import markdown_table, rows_report, section_heading
 from pds.clients.launcher import free_port, launch
 from pds.clients.zenoh_session import open_session
 from pds.protocol.bridge_wire import (
@@ -182,17 +181,9 @@ def run_bridge_benchmark(seconds: float = 10.0, record: Path | None = None) -> d
             rows.append(_round_trips(transport, port, seconds))
         finally:
             server.stop()
-    machine = describe_machine()
-    report: dict[str, Any] = {
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "seconds": seconds,
-        "rows": rows,
-        "machine": machine,
-    }
+    report = rows_report(seconds, rows)
     if record is not None:
-        section = (
-            f"\n## `pds bench bridge`, {report['date']}\n\n"
-            f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}.\n\n"
+        section = section_heading("bridge", report) + (
             "The bridge protocol's round trip on loopback between two processes "
             f"(`clients/bench/bridge.py`): a 7-joint state sent every 1 ms for {seconds:g} s, "
             "answered at once by a command; measured on the sender's clock, lost after 5 ms.\n\n"

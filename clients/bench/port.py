@@ -28,7 +28,6 @@ layer per tick (the port's call, timed, against the same run with `none`).
 
 from __future__ import annotations
 
-import datetime
 import math
 import time
 from collections.abc import Sequence
@@ -38,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from pds.clients.bench.tick import describe_machine, markdown_table
+from pds.clients.bench.tick import markdown_table, rows_report, section_heading
 from pds.protocol.commands import SessionLimits
 from pds.protocol.force_profile import ForceProfile, TwoPortSpring
 from pds.protocol.link_impairment import DelayLine, ImpairmentSpec
@@ -277,12 +276,7 @@ def run_port_benchmark(
                     "port_call_p50_us": round(run.port_call_p50_us, 2),
                 }
             )
-    report = {
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "seconds": seconds,
-        "rows": rows,
-        "machine": describe_machine(),
-    }
+    report = rows_report(seconds, rows)
     if record is not None:
         _append_record(record, report)
     return report
@@ -290,10 +284,7 @@ def run_port_benchmark(
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
     table = markdown_table(report["rows"])
-    machine = report["machine"]
-    section = (
-        f"\n## `pds bench port`, {report['date']}\n\n"
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}.\n\n"
+    section = section_heading("port", report) + (
         f"A remote spring K_h = {STIFFNESS_N_M:g} N/m from a moving hand to the end effector "
         f"(`clients/bench/port.py`), {report['seconds']:g} s per run in lockstep, the delay "
         "each way with 10 % jitter. hand_in: the energy the hand put in (what the client "

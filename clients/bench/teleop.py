@@ -23,7 +23,6 @@ deadline misses) with and without the session, measured in the same run.
 
 from __future__ import annotations
 
-import datetime
 import json
 import math
 import tempfile
@@ -35,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from pds.clients.bench.loop import PACING_FIGURES, controller_args
-from pds.clients.bench.tick import describe_machine, markdown_table
+from pds.clients.bench.tick import markdown_table, rows_report, section_heading
 from pds.clients.haptic_master import HapticDevice, OperatorHand, SimulatedMaster, Sinusoid, Step
 from pds.clients.launcher import free_port, launch
 from pds.clients.robot_link import RobotLink
@@ -270,13 +269,7 @@ def run_teleop_benchmark(seconds: float = 8.0, record: Path | None = None) -> di
                 "port_call_p50_us": round(run.port_call_p50_us, 1),
             }
         )
-    report = {
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "seconds": seconds,
-        "rows": rows,
-        "loop_rates": measure_loop_rates(seconds),
-        "machine": describe_machine(),
-    }
+    report = rows_report(seconds, rows, loop_rates=measure_loop_rates(seconds))
     if record is not None:
         _append_record(record, report)
     return report
@@ -284,10 +277,7 @@ def run_teleop_benchmark(seconds: float = 8.0, record: Path | None = None) -> di
 
 def _append_record(path: Path, report: dict[str, Any]) -> None:
     table = markdown_table(report["rows"])
-    machine = report["machine"]
-    section = (
-        f"\n## `pds bench teleop`, {report['date']}\n\n"
-        f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}.\n\n"
+    section = section_heading("teleop", report) + (
         "The 7-DoF arm's end effector teleoperated by a simulated 3-DoF master "
         f"(`clients/bench/teleop.py`), {report['seconds']:g} s per run in lockstep: a 5 cm step "
         "along y at 0.5 s, the master starting 3 cm above the robot; the delay each way with "

@@ -92,6 +92,26 @@ def _percentiles_us(samples_ns: np.ndarray) -> tuple[float, float]:
     return round(float(p50), 2), round(float(p99), 2)
 
 
+def rows_report(seconds: float, rows: list[dict[str, Any]], **figures: Any) -> dict[str, Any]:
+    """A benchmark's report of rows (and other `figures`): when, how long, this machine."""
+    return {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "seconds": seconds,
+        "rows": rows,
+        **figures,
+        "machine": describe_machine(),
+    }
+
+
+def section_heading(kind: str, report: dict[str, Any]) -> str:
+    """The heading and machine line of `pds bench KIND`'s section in the record."""
+    machine = report["machine"]
+    return (
+        f"\n## `pds bench {kind}`, {report['date']}\n\n"
+        f"Machine: {machine['cpu']}, {machine['cores']} cores, Python {machine['python']}.\n\n"
+    )
+
+
 def markdown_table(rows: list[dict[str, Any]]) -> str:
     """Rows of figures (the same keys in each) as a markdown table, the keys as its header."""
     columns = list(rows[0])
