@@ -21,6 +21,7 @@ import pytest
 from pds.clients.bench.viz import CHROMIUM_ARGS
 from pds.clients.launcher import free_port, launch, pds_command
 from tests.conftest import REPO_ROOT
+from tests.web.teleop_pad import start_and_drag
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -325,18 +326,7 @@ def test_the_browser_master_drags_the_end_effector_through_the_wave_channel(
     channel's energy and the coordination error."""
     page.evaluate(f"window.pdsDashboard.token = {json.dumps(TOKEN)}")
     before = np.asarray(_get(f"{deployment.base}/v1/robots/{ROBOT}/state")["ee_position"])
-    page.click("#teleop-start")
-    page.wait_for_function("window.pdsTeleop.started", timeout=10_000)
-    page.wait_for_function("window.pdsTeleop.last && window.pdsTeleop.last.slave_m", timeout=10_000)
-    pad = page.locator("#teleop-pad").bounding_box()
-    center_x, center_y = pad["x"] + pad["width"] / 2, pad["y"] + pad["height"] / 2
-    page.mouse.move(center_x, center_y)
-    page.mouse.down()
-    # Across the pad, in steps, to +6 cm in y (the pad spans ±10 cm over its width).
-    for step in range(1, 21):
-        page.mouse.move(center_x + step * 0.3 * pad["width"] / 20, center_y)
-        page.wait_for_timeout(30)
-    page.mouse.up()
+    start_and_drag(page, 0.06)
     handle_y = page.evaluate("window.pdsTeleop.handle[1]")
     assert abs(handle_y - 0.06) < 0.002
     page.wait_for_function("window.pdsTeleop.last.slave_m[1] > 0.01", timeout=10_000)

@@ -19,6 +19,7 @@ import pytest
 from pds.clients.bench.viz import CHROMIUM_ARGS
 from pds.clients.launcher import free_port, launch, pds_command
 from tests.conftest import REPO_ROOT
+from tests.web.teleop_pad import start_and_drag
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -172,17 +173,7 @@ def test_the_browser_master_teleoperates_at_the_delay_the_relay_sets(page: Any, 
         timeout=10_000,
     )
     before = _get(f"{base}/v1/robots/{ROBOT}/state")["ee_position"]
-    page.click("#teleop-start")
-    page.wait_for_function("window.pdsTeleop.started", timeout=10_000)
-    page.wait_for_function("window.pdsTeleop.last && window.pdsTeleop.last.slave_m", timeout=10_000)
-    pad = page.locator("#teleop-pad").bounding_box()
-    center_x, center_y = pad["x"] + pad["width"] / 2, pad["y"] + pad["height"] / 2
-    page.mouse.move(center_x, center_y)
-    page.mouse.down()
-    for step in range(1, 21):  # to +6 cm in y
-        page.mouse.move(center_x + step * 0.3 * pad["width"] / 20, center_y)
-        page.wait_for_timeout(30)
-    page.mouse.up()
+    start_and_drag(page, 0.06)
     page.wait_for_function("window.pdsTeleop.last.slave_m[1] > 0.01", timeout=15_000)
     page.wait_for_timeout(1500)
     last = page.evaluate("window.pdsTeleop.last")
