@@ -18,6 +18,14 @@ ENV PIP_NO_CACHE_DIR=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1 \
     PYTHONDONTWRITEBYTECODE=1
 WORKDIR /src
+# A C compiler for the control tick's compiled kernel (server/control/_tick_kernel.c); the
+# runtime stage needs none. Pinned to bookworm's versions, as the runtime's libraries are.
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends \
+        gcc-12=12.2.0-14+deb12u1 \
+        libc6-dev=2.36-9+deb12u14 \
+    && rm -rf /var/lib/apt/lists/*
+ENV CC=gcc-12
 RUN python -m venv /opt/venv
 # The dependencies first, in a layer of their own that a change to the code does not rebuild.
 # requirements.lock pins every version; as constraints (-c) it fixes the versions of what the
@@ -32,8 +40,10 @@ COPY server server
 COPY sim_backend sim_backend
 COPY clients clients
 COPY web web
+# The kernel is optional for a pip install without a compiler; the image insists on it.
 RUN /opt/venv/bin/pip install --no-deps . \
-    && /opt/venv/bin/pip check
+    && /opt/venv/bin/pip check \
+    && /opt/venv/bin/python -c "from pds.server.control import tick_kernel; assert tick_kernel.COMPILED"
 
 FROM python:3.11.18-slim-bookworm AS runtime
 # The simulation needs no graphics libraries (MuJoCo renders nothing here; matplotlib draws

@@ -10,12 +10,16 @@ shows in them — compare ratios within one run, not absolute values across runs
   the arm with its joint friction (the friction-loss constraints, and the metering of the
   friction's work after each step);
 - realtime_factor: simulated time / wall time of the whole lockstep tick (audit and log included);
+- controller_linear_numpy_p50_us, controller_numpy_to_compiled_ratio: the linear task again
+  with the tick's numpy reference in place of the compiled kernel (tick_kernel.py), the
+  baseline measured in the same run;
 - peak_rss_mb: peak resident memory of a separate process running 60 s (configurable) of the
   linear task with logging, as `pds sim` does.
 """
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import os
 import platform
@@ -31,6 +35,7 @@ import numpy as np
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.robots import IIWA14
 from pds.protocol.task import TaskSpec
+from pds.server.control import tick_kernel
 from pds.server.control.robot_model import RobotModel
 from pds.server.runtime.lockstep import run_lockstep
 from pds.sim_backend.mujoco_backend import MujocoBackend
@@ -170,14 +175,19 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
         "timed_run_s": _TIMED_SECONDS,
     }
-    runs = (
-        ("linear", _linear_task(), None),
-        ("lpv_k5", _lpv_task(), None),
-        ("linear_friction", _linear_task(), IIWA14.joint_friction),
-    )
-    for label, task, friction in runs:
+    runs = [
+        ("linear", _linear_task(), None, True),
+        ("lpv_k5", _lpv_task(), None, True),
+        ("linear_friction", _linear_task(), IIWA14.joint_friction, True),
+    ]
+    if tick_kernel.COMPILED:
+        # The baseline in the same run: the tick's numpy reference instead of the kernel.
+        runs.append(("linear_numpy", _linear_task(), None, False))
+    for label, task, friction, compiled in runs:
         backend = MujocoBackend(joint_friction=friction)
-        result = run_lockstep(task, _push(), _TIMED_SECONDS, backend, robot, measure=True)
+        kernel = tick_kernel.compiled_kernel() if compiled else tick_kernel.reference_kernel()
+        with kernel if tick_kernel.COMPILED else contextlib.nullcontext():
+            result = run_lockstep(task, _push(), _TIMED_SECONDS, backend, robot, measure=True)
         timings = result.timings
         if timings is None:
             raise RuntimeError("lockstep run returned no timings")
@@ -195,6 +205,11 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         report["controller_p50_us"] / report["mj_step_p50_us"], 2
     )
     report["realtime_factor"] = report["realtime_factor_linear"]
+    report["tick_kernel"] = "compiled" if tick_kernel.COMPILED else "numpy (not built)"
+    if tick_kernel.COMPILED:
+        report["controller_numpy_to_compiled_ratio"] = round(
+            report["controller_linear_numpy_p50_us"] / report["controller_p50_us"], 2
+        )
     report["peak_rss_mb"] = _peak_rss_mb(seconds)
     report["peak_rss_run_s"] = seconds
     report["machine"] = describe_machine()

@@ -29,31 +29,22 @@ from typing import NamedTuple
 
 import numpy as np
 import pinocchio as pin
-from numpy.linalg import _umath_linalg
 from numpy.typing import NDArray
 
 from pds.protocol.task import LimitsSpec, OrientationSpec, PostureSpec
+from pds.server.control import tick_kernel
 from pds.server.control.dynamical_system import DynamicalSystem
 from pds.server.control.energy_ledger import (
-    ACTIVE,
     CONSERVATIVE,
     DISSIPATIVE,
     ROUTED,
     HeldTorques,
-    PeriodEnergy,
-    settle_period,
 )
 from pds.server.control.robot_model import JointLimits, RobotKinematics
-from pds.server.control.tank import TankParameters, flow_gates, update_level
+from pds.server.control.tank import FULL_SIDE_BAND_RATIO, TankParameters, update_level
 
 FloatArray = NDArray[np.float64]
 
-# Regularisation of the task-space inertia inverse near singular configurations [1/kg].
-_TASK_INERTIA_REGULARISATION = 1e-6
-# The gufunc np.linalg.solve computes with (the same bits), without its Python wrapper: the
-# wrapper's checks and the errstate that turns a singular matrix into LinAlgError cost more than
-# solving the 6 × 6 system, and the regularised task inertia is positive definite.
-_solve = _umath_linalg.solve
 # Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
@@ -173,26 +164,6 @@ def _offset_from_box(position: FloatArray, low: list[float], high: list[float]) 
     return [x - min(max(x, lo), hi) for x, lo, hi in zip(position.tolist(), low, high, strict=True)]
 
 
-def _meets_bounds(
-    command: FloatArray, bound: FloatArray, previous: FloatArray, rate: float
-) -> bool:
-    """Whether max(−bound, previous − rate) ≤ command ≤ min(bound, previous + rate) on every
-    joint, with the roundings of `saturation_scale`.
-
-    Then σ = 1 is feasible there and `saturation_scale` returns exactly 1: subtracting gravity
-    from both sides keeps each ≤ (rounding is monotonic), so every joint's ratio interval holds
-    1 (a correctly rounded quotient of a ≥ b > 0 by b is ≥ 1). A Python loop over the joints
-    is several times faster than the numpy expressions for a 7-vector; comparing with each
-    bound, rather than with their max and min, saves two calls per joint. A NaN meets no bound,
-    so it takes `saturation_scale`'s own path, as before.
-    """
-    # zip without strict=: the keyword costs CPython 3.11 a slower call path, 0.4 µs here.
-    for torque, last, most in zip(command.tolist(), previous.tolist(), bound.tolist()):  # noqa: B905
-        if not (-most <= torque <= most and last - rate <= torque <= last + rate):
-            return False
-    return True
-
-
 def saturation_scale(
     command: FloatArray,
     gravity: FloatArray,
@@ -206,9 +177,9 @@ def saturation_scale(
     Scaling the whole non-gravity command, rather than clipping each joint, keeps the
     direction of the commanded wrench and the sign of every role's power.
     """
-    if _meets_bounds(command, bound, previous, rate):
+    if tick_kernel.meets_bounds(command, bound, previous, rate):
         # The usual tick, answered without the dozen small array operations below; they would
-        # give exactly 1 here too (see _meets_bounds).
+        # give exactly 1 here too (see tick_kernel.meets_bounds).
         return 1.0
     excess = command - gravity
     low = np.maximum(-bound, previous - rate) - gravity  # σ·excess must lie in [low, high]
@@ -329,8 +300,6 @@ class TaskSpaceController(ABC):
         self._uses_nullspace = (
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
-        self._task_regularisation = _TASK_INERTIA_REGULARISATION * np.eye(6)
-        self._identity = np.eye(torque_limits.size)
         # The per-role wrenches [F; m] of a tick, one row each, written into the array's memory
         # by one struct.pack_into (half the cost of assigning a tuple to it); rows and entries
         # of springs that are off stay zero.
@@ -340,7 +309,6 @@ class TaskSpaceController(ABC):
         self._nullspace_damping = posture.damping_Nms_per_rad
         # With a tank, the posture spring's projection is routed through it in a row of its own.
         self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
-        self._row_ones = np.ones(_WRENCH_ROLES + int(self._routes_posture))  # 1 for each row
         self._tank_params = tank[0] if tank is not None else None
         self._tank_level = tank[1] if tank is not None else 0.0
         self._held: HeldTorques | None = None
@@ -523,61 +491,42 @@ class TaskSpaceController(ABC):
             *forces.routed,
             *_NO_MOMENT,
         )
-        jacobian = kin.jacobian
-        if self._routes_posture:
-            components = np.empty((_WRENCH_ROLES + 1, jacobian.shape[1]))
-            self._wrenches.dot(jacobian, out=components[:_WRENCH_ROLES])
-        else:
-            components = self._wrenches.dot(jacobian)
-        conservative_row = components[CONSERVATIVE]  # a view: += needs no write-back
-        conservative_row += kin.gravity_torque
-        if posture_error is not None:
-            components[CONSERVATIVE] -= k_q * posture_error
-        if zone_excess is not None:
-            # Inside a joint-limit zone: a spring (its potential is in the storage) and damping.
-            components[CONSERVATIVE] -= self._zone_stiffness * zone_excess
-            components[DISSIPATIVE] -= self._zone_damping * np.where(zone_excess != 0.0, dq, 0.0)
-
-        shares: tuple[float, ...] = (forces.routed_share,)
-        if self._uses_nullspace:
-            # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ, and
-            # the damping N D Nᵀ q̇ with D = d I. J̄ᵀ by one solve (not the inverse times
-            # J M⁻¹), and Nᵀ = I − J̄ J as a matrix, which applies both projections in one
-            # product each. `a.dot(b)` rather than `a @ b`: for arrays this small the matmul
-            # ufunc's dispatch costs as much as the product; and vᵀA rather than Aᵀv, which
-            # saves the transpose.
-            j_minv = jacobian.dot(kin.mass_matrix_inverse)
-            task_inertia_inverse = j_minv.dot(jacobian.T)
-            task_inertia_inverse += self._task_regularisation
-            jbar_t = _solve(task_inertia_inverse, j_minv)
-            nullspace_t = self._identity - jbar_t.T.dot(jacobian)  # Nᵀ = I − J̄ J
-            damping = self._nullspace_damping * nullspace_t.dot(dq)  # D Nᵀ q̇
-            dissipative_row = components[DISSIPATIVE]  # a view: -= needs no write-back
-            dissipative_row -= damping.dot(nullspace_t)  # N D Nᵀ q̇, as (D Nᵀ q̇)ᵀ Nᵀ
-            if posture_error is not None:
-                # Jᵀ J̄ᵀ K_q (q − q_d) = (I − N) K_q (q − q_d).
-                spring = k_q * posture_error
-                projection = spring - spring.dot(nullspace_t)
-                if self._tank_params is not None:
-                    share, gate = self._posture_gates(
-                        float(projection @ dq),
-                        _POSTURE_BAND_PER_NM2 * float(projection @ projection)
-                        + _POSTURE_BAND_FLOOR_W,
-                        self._tank_params,
-                    )
-                    np.multiply(gate, projection, out=components[ROUTED + 1])
-                    shares = (forces.routed_share, share)
-                else:
-                    components[ACTIVE] += projection
-
-        # The rows' sum as 1ᵀ·components by OpenBLAS's gemv, at 40 % of the cost of
-        # np.add.reduce's axis handling. Each multiply by 1 is exact, and the five rows of the
-        # usual ledger are added in their order (the same bits, compared over 20 lockstep runs);
-        # a sixth, the routed posture, joins in the kernel's blocks of four (the last bits differ).
-        command = self._row_ones.dot(components)
+        # The rows, the nullspace terms and the command in one call (tick_kernel: compiled, or
+        # its numpy reference).
         gravity = kin.gravity_torque
         previous = gravity if self._previous_torque is None else self._previous_torque
-        scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
+        n = gravity.shape[0]
+        routes_posture = self._routes_posture
+        components = np.empty((_WRENCH_ROLES + 1 if routes_posture else _WRENCH_ROLES, n))
+        command = np.empty(n)
+        meets_bounds, posture_share = tick_kernel.torque_rows(
+            self._wrenches,
+            kin.jacobian,
+            kin.mass_matrix_inverse,
+            gravity,
+            dq,
+            posture_error,
+            k_q,
+            zone_excess,
+            self._zone_stiffness,
+            self._zone_damping,
+            self._nullspace_damping if self._uses_nullspace else None,
+            self._posture_gating() if routes_posture else None,
+            components,
+            command,
+            self._torque_bound,
+            previous,
+            self._rate_bound,
+        )
+        shares: tuple[float, ...] = (
+            (forces.routed_share, posture_share) if routes_posture else (forces.routed_share,)
+        )
+        # Within the bounds, σ = 1 exactly (see saturation_scale): the usual tick.
+        scale = (
+            1.0
+            if meets_bounds
+            else saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
+        )
         # No uniform scale meets the rate bound when the command turned faster than the bound
         # lets the torque follow (a gate cutting f_R, say): then each joint is limited instead.
         limited = None if scale is not None else self._limit(command, previous)
@@ -781,7 +730,7 @@ class TaskSpaceController(ABC):
         """Whether a joint is inside its limit zone: outside [low, high], where
         `joint_limit_zone_excess` is not 0 (or NaN) — a loop over Python floats, several times
         cheaper than computing the excess of every tick."""
-        # zip without strict= (see _meets_bounds).
+        # zip without strict= (see tick_kernel.meets_bounds).
         for angle, low, high in zip(q.tolist(), self._zone_low_list, self._zone_high_list):  # noqa: B905
             if not low <= angle <= high:
                 return True
@@ -790,24 +739,40 @@ class TaskSpaceController(ABC):
     def _settle(self, q: FloatArray, potential_after_J: float) -> None:
         if self._held is None or self._previous_q is None:
             return
-        energy: PeriodEnergy = settle_period(
-            self._held, q - self._previous_q, potential_after_J, self._tank_params is not None
+        held = self._held
+        tank_change, dissipated, generated = tick_kernel.settle_period(
+            held.components,
+            q,
+            self._previous_q,
+            held.potential_J,
+            potential_after_J,
+            held.fill_gate,
+            held.routed_shares,
+            held.clipping,
+            self._tank_params is not None,
         )
-        self._totals.dissipated_J += energy.dissipated_J
-        self._totals.generated_J += energy.generated_J
+        self._totals.dissipated_J += dissipated
+        self._totals.generated_J += generated
         if self._tank_params is not None:
-            step = update_level(self._tank_level, energy.tank_change_J, self._tank_params)
+            step = update_level(self._tank_level, tank_change, self._tank_params)
             self._tank_level = step.level_J
             self._totals.dissipated_J += step.overflow_J
             self._totals.deficit_J += step.deficit_J
 
-    def _posture_gates(
-        self, power_W: float, band_W: float, params: TankParameters
-    ) -> tuple[float, float]:
-        """(β_s/β_R, β_R) for the posture projection, its power [W] in the role of λ_1 z."""
-        gates = flow_gates(power_W, self._tank_level, params, z_band=band_W)
-        share = gates.beta_s / gates.beta_r if gates.beta_r > 0.0 else 1.0
-        return share, gates.beta_r
+    def _posture_gating(self) -> tick_kernel.PostureGating:
+        """What gates the routed posture projection this tick: the tank as it is, and the width
+        of the switch in the projection's power [W], which takes the role of λ_1 z."""
+        params = self._tank_params
+        if params is None:
+            raise RuntimeError("a posture projection is routed only through a tank")
+        return (
+            self._tank_level,
+            params.capacity_J,
+            params.band_J,
+            FULL_SIDE_BAND_RATIO,
+            _POSTURE_BAND_PER_NM2,
+            _POSTURE_BAND_FLOOR_W,
+        )
 
     def _overspeed_force(self, twist: Sequence[float]) -> Vector3 | None:
         """The overspeed damping force for ẋ, or None below the speed limit (`twist`: [ẋ; ω]

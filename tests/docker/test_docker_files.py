@@ -396,8 +396,10 @@ def runtime_system_packages() -> frozenset[str]:
 
 def native_library_problems(dockerfile: str, needed: frozenset[str]) -> list[str]:
     """The runtime's libraries come from the slim base or the Dockerfile's apt-get install,
-    which installs nothing that none of them needs."""
-    apt = set(re.findall(r"\b(lib[\w.+-]+)=", dockerfile))
+    which installs nothing that none of them needs. Only the runtime stage counts: the builder's
+    packages (the compiler for the tick kernel) stay out of the image."""
+    runtime_stage = re.split(r"^FROM .* AS runtime$", dockerfile, maxsplit=1, flags=re.M)[-1]
+    apt = set(re.findall(r"\b(lib[\w.+-]+)=", runtime_stage))
     missing = sorted(needed - SLIM_BASE_PACKAGES - apt)
     unused = sorted(apt - needed)
     return [f"needed, not installed: {p}" for p in missing] + [

@@ -1,0 +1,449 @@
+/* The control tick's small linear algebra in compiled form (pds.server.control._tick_kernel).
+ *
+ * Two functions, each the compiled twin of a Python reference in tick_kernel.py, which states
+ * what they compute and is used when this extension is not built:
+ *
+ *   torque_rows   the per-role wrenches mapped to joint torques, the dynamically consistent
+ *                 nullspace's damping and posture projection, the rows' sum (the command) and
+ *                 whether it meets the torque and torque-rate bounds;
+ *   settle_period the energy of the last period from the held torques and the displacement.
+ *
+ * Why compiled: on these sizes (a 6 × 7 Jacobian, a 7 × 7 M⁻¹) numpy's dispatch, 0.5–1.5 µs a
+ * call whatever it computes, is most of the tick. Here the same arithmetic takes a few hundred
+ * nanoseconds; the rounding differs from numpy's BLAS kernels in the last bits.
+ *
+ * Arrays arrive through the buffer protocol (float64, C-contiguous; outputs writable), so the
+ * extension needs no numpy headers. Every size is checked against the joint count. Nothing is
+ * allocated on the heap.
+ */
+#define PY_SSIZE_T_CLEAN
+#include <Python.h>
+#include <math.h>
+#include <string.h>
+
+#define MAX_DOF 16
+#define TASK_DIM 6
+#define MAX_ROWS 8
+
+/* Rows of the ledger (energy_ledger.py): CONSERVATIVE, DISSIPATIVE, TANK_DAMPING, ACTIVE,
+ * ROUTED, then a routed posture projection. */
+enum { CONSERVATIVE = 0, DISSIPATIVE = 1, TANK_DAMPING = 2, ACTIVE = 3, ROUTED = 4 };
+
+typedef struct {
+    Py_buffer view;
+    int held;
+} Buffer;
+
+static void release(Buffer *buffers, int count) {
+    for (int i = 0; i < count; i++) {
+        if (buffers[i].held) {
+            PyBuffer_Release(&buffers[i].view);
+            buffers[i].held = 0;
+        }
+    }
+}
+
+/* A float64 C-contiguous buffer of `length` values (any length when `length` < 0, which is
+ * then stored in `*found`); `name` for the error. */
+static double *float_buffer(PyObject *obj, Buffer *buffer, Py_ssize_t length, int writable,
+                            const char *name) {
+    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
+    if (PyObject_GetBuffer(obj, &buffer->view, flags) < 0) {
+        return NULL;
+    }
+    buffer->held = 1;
+    const char *format = buffer->view.format;
+    if (buffer->view.itemsize != 8 || format == NULL ||
+        !(strcmp(format, "d") == 0 || strcmp(format, "<d") == 0 || strcmp(format, "=d") == 0)) {
+        PyErr_Format(PyExc_TypeError, "%s: expected float64 values", name);
+        return NULL;
+    }
+    if (length >= 0 && buffer->view.len != length * 8) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd values, got %zd", name, length,
+                     buffer->view.len / 8);
+        return NULL;
+    }
+    return (double *)buffer->view.buf;
+}
+
+/* The joint count of a float64 vector: its length, within 1..MAX_DOF. */
+static double *joint_vector(PyObject *obj, Buffer *buffer, Py_ssize_t *n, const char *name) {
+    double *values = float_buffer(obj, buffer, -1, 0, name);
+    if (values == NULL) return NULL;
+    *n = buffer->view.len / 8;
+    if (*n < 1 || *n > MAX_DOF) {
+        PyErr_Format(PyExc_ValueError, "%s: expected 1 to %d values, got %zd", name, MAX_DOF, *n);
+        return NULL;
+    }
+    return values;
+}
+
+static int as_double(PyObject *obj, double *out, const char *name) {
+    *out = PyFloat_AsDouble(obj);
+    if (*out == -1.0 && PyErr_Occurred()) {
+        PyErr_Clear();
+        PyErr_Format(PyExc_TypeError, "%s: expected a float", name);
+        return -1;
+    }
+    return 0;
+}
+
+/* S(r) = 10r³ − 15r⁴ + 6r⁵ on [0, 1], 0 below, 1 above (smooth_step.py). */
+static double smooth_step(double r) {
+    if (r <= 0.0) return 0.0;
+    if (r >= 1.0) return 1.0;
+    return r * r * r * (10.0 + r * (-15.0 + 6.0 * r));
+}
+
+/* β_s and β_R of tank.flow_gates for flow z, level s, capacity, band, the width of the switch
+ * near empty `z_band` and the full side's ratio to it. */
+static void flow_gates(double z, double s, double capacity, double band, double z_band,
+                       double full_side_ratio, double *beta_s, double *beta_r) {
+    if (s >= band && s - capacity + 2.0 * band <= 0.0) {
+        *beta_s = *beta_r = 1.0;
+        return;
+    }
+    double full = smooth_step((s - capacity + band) / band);
+    double empty = 1.0 - smooth_step(s / band);
+    double a = 1.0, b = 1.0, b_r = 1.0;
+    if (empty != 0.0) {
+        a = 1.0 - smooth_step((z + z_band) / z_band) * empty;
+    }
+    if (full != 0.0) {
+        double eps_full = full_side_ratio * z_band;
+        b = 1.0 - smooth_step((eps_full - z) / eps_full) * full;
+        b_r = z >= 0.0 ? b : 1.0 - full * (1.0 - smooth_step(-z / eps_full));
+    }
+    *beta_s = a * b;
+    *beta_r = a * b_r;
+}
+
+/* Solve A X = B in place of B for a symmetric positive definite 6 × 6 A (Cholesky), B 6 × n.
+ * Returns -1 when A is not positive definite. A NaN passes through to X, as in numpy. */
+static int solve_spd6(double a[TASK_DIM][TASK_DIM], double *b, int n) {
+    double l[TASK_DIM][TASK_DIM];
+    for (int i = 0; i < TASK_DIM; i++) {
+        for (int j = 0; j <= i; j++) {
+            double sum = a[i][j];
+            for (int k = 0; k < j; k++) sum -= l[i][k] * l[j][k];
+            if (i == j) {
+                if (sum <= 0.0) return -1;
+                l[i][i] = sqrt(sum);
+            } else {
+                l[i][j] = sum / l[j][j];
+            }
+        }
+    }
+    for (int c = 0; c < n; c++) {
+        double y[TASK_DIM];
+        for (int i = 0; i < TASK_DIM; i++) {
+            double sum = b[i * n + c];
+            for (int k = 0; k < i; k++) sum -= l[i][k] * y[k];
+            y[i] = sum / l[i][i];
+        }
+        for (int i = TASK_DIM - 1; i >= 0; i--) {
+            double sum = y[i];
+            for (int k = i + 1; k < TASK_DIM; k++) sum -= l[k][i] * b[k * n + c];
+            b[i * n + c] = sum / l[i][i];
+        }
+    }
+    return 0;
+}
+
+PyDoc_STRVAR(torque_rows_doc,
+             "torque_rows(wrenches, jacobian, mass_matrix_inverse, gravity, dq, posture_error,"
+             " posture_stiffness, zone_excess, zone_stiffness, zone_damping, nullspace_damping,"
+             " posture_gating, components, command, torque_bound, previous_torque, rate_bound)"
+             " -> (meets_bounds, posture_share)\n\nSee tick_kernel.torque_rows.");
+
+static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 17) {
+        PyErr_Format(PyExc_TypeError, "torque_rows: expected 17 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[11];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    Py_ssize_t n;
+    double k_q, zone_k, zone_d, d_null = 0.0, rate;
+    double level = 0.0, capacity = 0.0, band = 0.0, ratio = 0.0, band_per_nm2 = 0.0,
+           band_floor = 0.0;
+    PyObject *gating = args[11];
+    int uses_nullspace = args[10] != Py_None;
+
+    const double *dq = joint_vector(args[4], &buffers[0], &n, "dq");
+    if (dq == NULL) goto done;
+    const double *wrenches = float_buffer(args[0], &buffers[1], -1, 0, "wrenches");
+    if (wrenches == NULL) goto done;
+    Py_ssize_t wrench_rows = buffers[1].view.len / (8 * TASK_DIM);
+    if (buffers[1].view.len != wrench_rows * 8 * TASK_DIM || wrench_rows < 1 ||
+        wrench_rows > MAX_ROWS - 1) {
+        PyErr_SetString(PyExc_ValueError, "wrenches: expected 1 to 7 rows of 6 values");
+        goto done;
+    }
+    const double *jacobian = float_buffer(args[1], &buffers[2], TASK_DIM * n, 0, "jacobian");
+    if (jacobian == NULL) goto done;
+    const double *minv = float_buffer(args[2], &buffers[3], n * n, 0, "mass_matrix_inverse");
+    if (minv == NULL) goto done;
+    const double *gravity = float_buffer(args[3], &buffers[4], n, 0, "gravity");
+    if (gravity == NULL) goto done;
+    const double *posture_error = NULL;
+    if (args[5] != Py_None) {
+        posture_error = float_buffer(args[5], &buffers[5], n, 0, "posture_error");
+        if (posture_error == NULL) goto done;
+    }
+    const double *zone_excess = NULL;
+    if (args[7] != Py_None) {
+        zone_excess = float_buffer(args[7], &buffers[6], n, 0, "zone_excess");
+        if (zone_excess == NULL) goto done;
+    }
+    if (as_double(args[6], &k_q, "posture_stiffness") < 0 ||
+        as_double(args[8], &zone_k, "zone_stiffness") < 0 ||
+        as_double(args[9], &zone_d, "zone_damping") < 0 ||
+        (uses_nullspace && as_double(args[10], &d_null, "nullspace_damping") < 0) ||
+        as_double(args[16], &rate, "rate_bound") < 0) {
+        goto done;
+    }
+    if (gating != Py_None) {
+        if (!PyTuple_Check(gating) || PyTuple_GET_SIZE(gating) != 6) {
+            PyErr_SetString(PyExc_TypeError, "posture_gating: expected None or 6 floats");
+            goto done;
+        }
+        double *fields[6] = {&level, &capacity, &band, &ratio, &band_per_nm2, &band_floor};
+        for (int i = 0; i < 6; i++) {
+            if (as_double(PyTuple_GET_ITEM(gating, i), fields[i], "posture_gating") < 0) {
+                goto done;
+            }
+        }
+    }
+    /* The posture projection has a routed row of its own when a tank pays for it. */
+    int routes_posture = gating != Py_None && posture_error != NULL && uses_nullspace;
+    Py_ssize_t rows = wrench_rows + routes_posture;
+    double *components = float_buffer(args[12], &buffers[7], rows * n, 1, "components");
+    if (components == NULL) goto done;
+    double *command = float_buffer(args[13], &buffers[8], n, 1, "command");
+    if (command == NULL) goto done;
+    const double *bound = float_buffer(args[14], &buffers[9], n, 0, "torque_bound");
+    if (bound == NULL) goto done;
+    const double *previous = float_buffer(args[15], &buffers[10], n, 0, "previous_torque");
+    if (previous == NULL) goto done;
+
+    /* Each role's wrench through Jᵀ: components[r] = wrenches[r] J. */
+    for (Py_ssize_t r = 0; r < wrench_rows; r++) {
+        const double *w = wrenches + r * TASK_DIM;
+        for (Py_ssize_t j = 0; j < n; j++) {
+            double sum = 0.0;
+            for (int i = 0; i < TASK_DIM; i++) sum += w[i] * jacobian[i * n + j];
+            components[r * n + j] = sum;
+        }
+    }
+    double *conservative = components + CONSERVATIVE * n;
+    double *dissipative = components + DISSIPATIVE * n;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        conservative[j] += gravity[j];
+        if (posture_error != NULL) conservative[j] -= k_q * posture_error[j];
+        if (zone_excess != NULL) {
+            conservative[j] -= zone_k * zone_excess[j];
+            dissipative[j] -= zone_d * (zone_excess[j] != 0.0 ? dq[j] : 0.0);
+        }
+    }
+
+    double share = 1.0;
+    if (uses_nullspace) {
+        /* J̄ᵀ = (J M⁻¹ Jᵀ + εI)⁻¹ J M⁻¹ and Nᵀ = I − J̄ J. */
+        double j_minv[TASK_DIM * MAX_DOF];
+        double task[TASK_DIM][TASK_DIM];
+        for (int i = 0; i < TASK_DIM; i++) {
+            for (Py_ssize_t k = 0; k < n; k++) {
+                double sum = 0.0;
+                for (Py_ssize_t m = 0; m < n; m++) sum += jacobian[i * n + m] * minv[m * n + k];
+                j_minv[i * n + k] = sum;
+            }
+        }
+        for (int i = 0; i < TASK_DIM; i++) {
+            for (int r = 0; r < TASK_DIM; r++) {
+                double sum = 0.0;
+                for (Py_ssize_t k = 0; k < n; k++) sum += j_minv[i * n + k] * jacobian[r * n + k];
+                task[i][r] = sum;
+            }
+            task[i][i] += 1e-6;
+        }
+        if (solve_spd6(task, j_minv, (int)n) < 0) {
+            PyErr_SetString(PyExc_FloatingPointError,
+                            "the task-space inertia is not positive definite");
+            goto done;
+        }
+        double *jbar_t = j_minv; /* solved in place: J̄ᵀ, 6 × n */
+        double nullspace_t[MAX_DOF * MAX_DOF];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            for (Py_ssize_t k = 0; k < n; k++) {
+                double sum = 0.0;
+                for (int r = 0; r < TASK_DIM; r++) sum += jbar_t[r * n + i] * jacobian[r * n + k];
+                nullspace_t[i * n + k] = (i == k ? 1.0 : 0.0) - sum;
+            }
+        }
+        double damping[MAX_DOF];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double sum = 0.0;
+            for (Py_ssize_t k = 0; k < n; k++) sum += nullspace_t[i * n + k] * dq[k];
+            damping[i] = d_null * sum;
+        }
+        for (Py_ssize_t k = 0; k < n; k++) {
+            double sum = 0.0;
+            for (Py_ssize_t i = 0; i < n; i++) sum += damping[i] * nullspace_t[i * n + k];
+            dissipative[k] -= sum;
+        }
+        if (posture_error != NULL) {
+            /* Jᵀ J̄ᵀ K_q (q − q_d) = (I − N) K_q (q − q_d). */
+            double projection[MAX_DOF];
+            double power = 0.0, squared = 0.0;
+            for (Py_ssize_t k = 0; k < n; k++) {
+                double sum = 0.0;
+                for (Py_ssize_t i = 0; i < n; i++) {
+                    sum += k_q * posture_error[i] * nullspace_t[i * n + k];
+                }
+                projection[k] = k_q * posture_error[k] - sum;
+                power += projection[k] * dq[k];
+                squared += projection[k] * projection[k];
+            }
+            if (routes_posture) {
+                double beta_s, beta_r;
+                flow_gates(power, level, capacity, band, band_per_nm2 * squared + band_floor,
+                           ratio, &beta_s, &beta_r);
+                share = beta_r > 0.0 ? beta_s / beta_r : 1.0;
+                double *routed = components + (ROUTED + 1) * n;
+                for (Py_ssize_t k = 0; k < n; k++) routed[k] = beta_r * projection[k];
+            } else {
+                double *active = components + ACTIVE * n;
+                for (Py_ssize_t k = 0; k < n; k++) active[k] += projection[k];
+            }
+        }
+    }
+
+    int meets = 1;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        double sum = components[j];
+        for (Py_ssize_t r = 1; r < rows; r++) sum += components[r * n + j];
+        command[j] = sum;
+        /* A NaN meets no bound. */
+        if (!(-bound[j] <= sum && sum <= bound[j] && previous[j] - rate <= sum &&
+              sum <= previous[j] + rate)) {
+            meets = 0;
+        }
+    }
+    result = Py_BuildValue("(Od)", meets ? Py_True : Py_False, share);
+done:
+    release(buffers, 11);
+    return result;
+}
+
+PyDoc_STRVAR(settle_period_doc,
+             "settle_period(components, q, previous_q, potential_before_J, potential_after_J,"
+             " fill_gate, routed_shares, clipping, has_tank)"
+             " -> (tank_change_J, dissipated_J, generated_J)\n\nSee tick_kernel.settle_period.");
+
+static PyObject *settle_period(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 9) {
+        PyErr_Format(PyExc_TypeError, "settle_period: expected 9 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[4];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    double potential_before, potential_after, fill_gate;
+    PyObject *shares = args[6];
+    int has_tank = PyObject_IsTrue(args[8]);
+    if (has_tank < 0) return NULL;
+    if (!PyTuple_Check(shares)) {
+        PyErr_SetString(PyExc_TypeError, "routed_shares: expected a tuple of floats");
+        return NULL;
+    }
+    Py_ssize_t routed_rows = PyTuple_GET_SIZE(shares);
+    Py_ssize_t rows = ROUTED + routed_rows;
+    if (rows > MAX_ROWS) {
+        PyErr_SetString(PyExc_ValueError, "routed_shares: too many routed rows");
+        return NULL;
+    }
+    Py_ssize_t n;
+    const double *q = joint_vector(args[1], &buffers[0], &n, "q");
+    if (q == NULL) goto done;
+    const double *components = float_buffer(args[0], &buffers[1], rows * n, 0, "components");
+    if (components == NULL) goto done;
+    const double *previous_q = float_buffer(args[2], &buffers[2], n, 0, "previous_q");
+    if (previous_q == NULL) goto done;
+    const double *clipping = NULL;
+    if (args[7] != Py_None) {
+        clipping = float_buffer(args[7], &buffers[3], n, 0, "clipping");
+        if (clipping == NULL) goto done;
+    }
+    if (as_double(args[3], &potential_before, "potential_before_J") < 0 ||
+        as_double(args[4], &potential_after, "potential_after_J") < 0 ||
+        as_double(args[5], &fill_gate, "fill_gate") < 0) {
+        goto done;
+    }
+    double share[MAX_ROWS];
+    for (Py_ssize_t i = 0; i < routed_rows; i++) {
+        if (as_double(PyTuple_GET_ITEM(shares, i), &share[i], "routed_shares") < 0) goto done;
+    }
+
+    double displacement[MAX_DOF];
+    for (Py_ssize_t j = 0; j < n; j++) displacement[j] = q[j] - previous_q[j];
+    double works[MAX_ROWS];
+    for (Py_ssize_t r = 0; r < rows; r++) {
+        double sum = 0.0;
+        for (Py_ssize_t j = 0; j < n; j++) sum += components[r * n + j] * displacement[j];
+        works[r] = sum;
+    }
+    double spring_generation = works[CONSERVATIVE] + potential_after - potential_before;
+    double damping_dissipation = fmax(-works[TANK_DAMPING], 0.0);
+    double other_dissipation = fmax(-works[DISSIPATIVE], 0.0);
+    /* Positive work of a held damping torque: generated, not dissipated. */
+    double damping_generation = fmax(works[TANK_DAMPING], 0.0) + fmax(works[DISSIPATIVE], 0.0);
+    double active_work = works[ACTIVE] + damping_generation;
+    if (clipping != NULL) {
+        double sum = 0.0;
+        for (Py_ssize_t j = 0; j < n; j++) sum += clipping[j] * displacement[j];
+        active_work += sum;
+    }
+    if (!has_tank) {
+        double routed = 0.0;
+        for (Py_ssize_t r = ROUTED; r < rows; r++) routed += works[r];
+        result = Py_BuildValue("(ddd)", 0.0, damping_dissipation + other_dissipation,
+                               spring_generation + active_work + routed);
+        goto done;
+    }
+    double stored = fill_gate * damping_dissipation;
+    double paid = 0.0, routed_loss = 0.0;
+    for (Py_ssize_t i = 0; i < routed_rows; i++) {
+        double work = works[ROUTED + i];
+        if (work > 0.0) {
+            paid += work;
+        } else {
+            double kept = fmin(share[i], 1.0);
+            paid += kept * work;
+            routed_loss += (kept - 1.0) * work;
+        }
+    }
+    result = Py_BuildValue("(ddd)", stored - paid - spring_generation - active_work,
+                           damping_dissipation - stored + other_dissipation + routed_loss, 0.0);
+done:
+    release(buffers, 4);
+    return result;
+}
+
+static PyMethodDef methods[] = {
+    {"torque_rows", (PyCFunction)(void (*)(void))torque_rows, METH_FASTCALL, torque_rows_doc},
+    {"settle_period", (PyCFunction)(void (*)(void))settle_period, METH_FASTCALL,
+     settle_period_doc},
+    {NULL, NULL, 0, NULL},
+};
+
+static struct PyModuleDef module_def = {
+    PyModuleDef_HEAD_INIT, "_tick_kernel",
+    "The control tick's small linear algebra, compiled (see tick_kernel.py).", -1, methods,
+    NULL, NULL, NULL, NULL,
+};
+
+PyMODINIT_FUNC PyInit__tick_kernel(void) { return PyModule_Create(&module_def); }

@@ -1,0 +1,241 @@
+"""The compiled tick kernel against its numpy reference (server/control/tick_kernel.py).
+
+Random, seeded inputs of the tick's shapes, in every configuration the controller calls it in
+(nullspace on or off, posture spring, joint-limit zone, a tank-routed posture projection at
+every tank level), and the inputs a bug could send it: wrong sizes, dtypes and layouts.
+"""
+
+from __future__ import annotations
+
+import os
+from typing import Any
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from pds.server.control import tick_kernel
+from pds.server.control.energy_ledger import ROUTED
+from pds.server.control.robot_model import RobotModel
+from pds.server.control.tank import FULL_SIDE_BAND_RATIO
+
+if not tick_kernel.COMPILED:
+    if os.environ.get("CI") == "true":
+        raise RuntimeError(
+            "the compiled tick kernel is not built (CI builds it: a C compiler is there)"
+        )
+    pytest.skip(
+        "the compiled tick kernel is not built here (no C compiler at install)",
+        allow_module_level=True,
+    )
+
+from pds.server.control import _tick_kernel  # only once it is known to be built
+
+DOF = 7
+_WRENCH_ROWS = ROUTED + 1
+_CAPACITY_J, _BAND_J = 2.0, 0.2
+
+
+def _torque_rows_case(seed: int, **switches: bool) -> dict[str, Any]:
+    """The arguments of one torque_rows call, from `seed`; each switch turns a term on."""
+    rng = np.random.default_rng(seed)
+    jacobian = rng.normal(size=(6, DOF))
+    root = rng.normal(size=(DOF, DOF))
+    mass = root @ root.T + 0.5 * np.eye(DOF)
+    minv = np.linalg.inv(mass)
+    minv = 0.5 * (minv + minv.T)
+    routed = switches["posture"] and switches["tank"]
+    gravity = rng.normal(scale=20.0, size=DOF)
+    zone = rng.normal(scale=0.05, size=DOF) * (rng.random(DOF) < 0.4)
+    return {
+        "wrenches": rng.normal(scale=10.0, size=(_WRENCH_ROWS, 6)),
+        "jacobian": jacobian,
+        "mass_matrix_inverse": minv,
+        "gravity": gravity,
+        "dq": rng.normal(scale=0.5, size=DOF),
+        "posture_error": rng.normal(scale=0.3, size=DOF) if switches["posture"] else None,
+        "posture_stiffness": float(rng.uniform(0.0, 50.0)),
+        "zone_excess": zone if switches["zone"] else None,
+        "zone_stiffness": 30.0,
+        "zone_damping": 3.0,
+        "nullspace_damping": float(rng.uniform(0.0, 5.0)) if switches["nullspace"] else None,
+        "posture_gating": (
+            # Levels across both bands and between them, so that every gate's branch is taken.
+            float(rng.choice([0.0, 0.05, 0.15, 1.0, 1.65, 1.85, 2.0])),
+            _CAPACITY_J,
+            _BAND_J,
+            FULL_SIDE_BAND_RATIO,
+            0.05,
+            1e-6,
+        )
+        if switches["tank"]
+        else None,
+        "components": np.empty((_WRENCH_ROWS + routed, DOF)),
+        "command": np.empty(DOF),
+        "torque_bound": np.full(DOF, 200.0),
+        "previous_torque": gravity + rng.normal(scale=5.0, size=DOF),
+        "rate_bound": float(rng.uniform(1.0, 100.0)),
+    }
+
+
+def _call(function: Any, case: dict[str, Any]) -> tuple[tuple[bool, float], np.ndarray, np.ndarray]:
+    """`function` on fresh copies of the case's outputs: (its result, components, command)."""
+    arguments = dict(case, components=np.full_like(case["components"], np.nan))
+    arguments["command"] = np.full_like(case["command"], np.nan)
+    result = function(*arguments.values())
+    return result, arguments["components"], arguments["command"]
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    nullspace=st.booleans(),
+    posture=st.booleans(),
+    zone=st.booleans(),
+    tank=st.booleans(),
+)
+def test_torque_rows_agrees_with_the_reference(
+    seed: int, nullspace: bool, posture: bool, zone: bool, tank: bool
+) -> None:
+    case = _torque_rows_case(seed, nullspace=nullspace, posture=posture, zone=zone, tank=tank)
+    if posture and tank and not nullspace:
+        return  # not a configuration: a posture spring with a tank always uses the nullspace
+    (meets, share), components, command = _call(_tick_kernel.torque_rows, case)
+    (meets_ref, share_ref), components_ref, command_ref = _call(
+        tick_kernel.torque_rows_reference, case
+    )
+    np.testing.assert_allclose(components, components_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(command, command_ref, rtol=1e-9, atol=1e-9)
+    assert meets == meets_ref
+    assert share == pytest.approx(share_ref, rel=1e-6, abs=1e-9)
+
+
+def test_the_agreement_check_can_fail() -> None:
+    """A kernel whose nullspace damping were off by one part in a million is caught."""
+    case = _torque_rows_case(1, nullspace=True, posture=True, zone=False, tank=True)
+    _, components_ref, _ = _call(tick_kernel.torque_rows_reference, case)
+    skewed = dict(case, nullspace_damping=case["nullspace_damping"] * (1 + 1e-6))
+    _, components, _ = _call(_tick_kernel.torque_rows, skewed)
+    with pytest.raises(AssertionError):
+        np.testing.assert_allclose(components, components_ref, rtol=1e-9, atol=1e-9)
+
+
+def test_bounds_are_checked_like_the_reference() -> None:
+    """A command beyond the torque bound, or the rate bound, or NaN, does not meet them."""
+    case = _torque_rows_case(3, nullspace=True, posture=False, zone=False, tank=False)
+    for change in (
+        {"torque_bound": np.full(DOF, 1e-3)},
+        {"rate_bound": 1e-9},
+        {"gravity": np.full(DOF, np.nan)},
+    ):
+        (meets, _), _, _ = _call(_tick_kernel.torque_rows, dict(case, **change))
+        (meets_ref, _), _, _ = _call(tick_kernel.torque_rows_reference, dict(case, **change))
+        assert meets is meets_ref is False
+    big = dict(case, torque_bound=np.full(DOF, 1e9), rate_bound=1e9)
+    assert _call(_tick_kernel.torque_rows, big)[0][0] is True
+
+
+def _settle_case(seed: int, routed_rows: int, clipped: bool, has_tank: bool) -> dict[str, Any]:
+    rng = np.random.default_rng(seed)
+    q = rng.normal(size=DOF)
+    return {
+        "components": rng.normal(scale=10.0, size=(ROUTED + routed_rows, DOF)),
+        "q": q,
+        "previous_q": q + rng.normal(scale=1e-3, size=DOF),
+        "potential_before_J": float(rng.normal()),
+        "potential_after_J": float(rng.normal()),
+        "fill_gate": float(rng.uniform()),
+        "routed_shares": tuple(float(v) for v in rng.uniform(0.0, 1.5, size=routed_rows)),
+        "clipping": rng.normal(size=DOF) if clipped else None,
+        "has_tank": has_tank,
+    }
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    routed_rows=st.integers(0, 2),
+    clipped=st.booleans(),
+    has_tank=st.booleans(),
+)
+def test_settle_period_agrees_with_the_reference(
+    seed: int, routed_rows: int, clipped: bool, has_tank: bool
+) -> None:
+    case = _settle_case(seed, routed_rows, clipped, has_tank)
+    compiled = _tick_kernel.settle_period(*case.values())
+    reference = tick_kernel.settle_period_reference(*case.values())
+    np.testing.assert_allclose(compiled, reference, rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("change", "error"),
+    [
+        ({"jacobian": np.zeros((6, DOF - 1))}, ValueError),
+        ({"jacobian": np.zeros((6, DOF), dtype=np.float32)}, TypeError),
+        ({"jacobian": np.asfortranarray(np.ones((6, DOF)))}, (ValueError, BufferError)),
+        ({"dq": np.zeros(0)}, ValueError),
+        ({"dq": np.zeros(40)}, ValueError),
+        ({"wrenches": np.zeros((_WRENCH_ROWS, 5))}, ValueError),
+        ({"posture_stiffness": "stiff"}, TypeError),
+        ({"posture_gating": (1.0, 2.0)}, TypeError),
+        ({"components": np.zeros((_WRENCH_ROWS, DOF)).view(np.int64)}, TypeError),
+        ({"command": np.zeros(DOF).copy()[::-1]}, (ValueError, BufferError)),
+        ({"gravity": [0.0] * DOF}, TypeError),
+    ],
+)
+def test_torque_rows_rejects_what_it_cannot_compute(change: dict[str, Any], error: Any) -> None:
+    """Bad input raises a clear error (the loop's fault handling holds the arm), never a crash
+    or a read out of bounds."""
+    case = dict(_torque_rows_case(5, nullspace=True, posture=True, zone=True, tank=True), **change)
+    with pytest.raises(error):
+        _tick_kernel.torque_rows(*case.values())
+
+
+def test_read_only_outputs_are_refused() -> None:
+    case = _torque_rows_case(6, nullspace=True, posture=False, zone=False, tank=False)
+    case["command"].setflags(write=False)
+    with pytest.raises((ValueError, BufferError)):
+        _tick_kernel.torque_rows(*case.values())
+
+
+def test_settle_period_rejects_what_it_cannot_compute() -> None:
+    case = _settle_case(7, 1, True, True)
+    for change in (
+        {"components": np.zeros((ROUTED, DOF))},  # one routed share, no row for it
+        {"previous_q": np.zeros(DOF - 1)},
+        {"routed_shares": [1.0]},
+        {"clipping": np.zeros(DOF, dtype=np.float32)},
+    ):
+        with pytest.raises((ValueError, TypeError)):
+            _tick_kernel.settle_period(*dict(case, **change).values())
+    with pytest.raises(TypeError):
+        _tick_kernel.settle_period(*list(case.values())[:-1])
+
+
+def test_a_non_positive_definite_task_inertia_is_an_error() -> None:
+    """M⁻¹ = −I makes J M⁻¹ Jᵀ negative definite: the kernel says so (numpy would solve it)."""
+    case = _torque_rows_case(8, nullspace=True, posture=False, zone=False, tank=False)
+    case["mass_matrix_inverse"] = -np.eye(DOF)
+    with pytest.raises(FloatingPointError, match="positive definite"):
+        _tick_kernel.torque_rows(*case.values())
+
+
+@pytest.mark.parametrize("robot_name", ["iiwa14"])
+def test_the_robot_model_hands_the_kernel_c_ordered_arrays(robot_name: str) -> None:
+    """The kernel reads C-ordered buffers; pinocchio's bindings return them (a layout change
+    would be a fault at the first tick, so it is checked here)."""
+    robot = RobotModel.for_robot(robot_name)
+    kin = robot.compute(robot.home_q_rad, np.zeros(robot.dof))
+    for array in (kin.jacobian, kin.mass_matrix_inverse, kin.gravity_torque):
+        assert array.flags.c_contiguous and array.dtype == np.float64
+
+
+def test_the_switch_between_kernels() -> None:
+    """use_compiled switches every caller; the context managers restore what was in use."""
+    with tick_kernel.reference_kernel():
+        assert tick_kernel.torque_rows is tick_kernel.torque_rows_reference
+        with tick_kernel.compiled_kernel():
+            assert tick_kernel.torque_rows is _tick_kernel.torque_rows
+        assert tick_kernel.settle_period is tick_kernel.settle_period_reference
+    assert tick_kernel.torque_rows is _tick_kernel.torque_rows
