@@ -6,7 +6,9 @@
  *   torque_rows   the per-role wrenches mapped to joint torques, the dynamically consistent
  *                 nullspace's damping and posture projection, the rows' sum (the command) and
  *                 whether it meets the torque and torque-rate bounds;
- *   settle_period the energy of the last period from the held torques and the displacement.
+ *   settle_period the energy of the last period from the held torques and the displacement;
+ *   kinetic_energy ½ q̇ᵀ M q̇;
+ *   outside_range whether any joint is outside [low, high] (in its joint-limit zone).
  *
  * Why compiled: on these sizes (a 6 × 7 Jacobian, a 7 × 7 M⁻¹) numpy's dispatch, 0.5–1.5 µs a
  * call whatever it computes, is most of the tick. Here the same arithmetic takes a few hundred
@@ -433,10 +435,73 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(kinetic_energy_doc,
+             "kinetic_energy(mass_matrix, dq) -> float\n\nSee tick_kernel.kinetic_energy.");
+
+static PyObject *kinetic_energy(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 2) {
+        PyErr_Format(PyExc_TypeError, "kinetic_energy: expected 2 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[2];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    Py_ssize_t n;
+    const double *dq = joint_vector(args[1], &buffers[0], &n, "dq");
+    if (dq == NULL) goto done;
+    const double *mass = float_buffer(args[0], &buffers[1], n * n, 0, "mass_matrix");
+    if (mass == NULL) goto done;
+    double sum = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double row = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++) row += mass[i * n + k] * dq[k];
+        sum += dq[i] * row;
+    }
+    result = PyFloat_FromDouble(0.5 * sum);
+done:
+    release(buffers, 2);
+    return result;
+}
+
+PyDoc_STRVAR(outside_range_doc,
+             "outside_range(q, low, high) -> bool\n\nSee tick_kernel.outside_range.");
+
+static PyObject *outside_range(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "outside_range: expected 3 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[3];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    Py_ssize_t n;
+    const double *q = joint_vector(args[0], &buffers[0], &n, "q");
+    if (q == NULL) goto done;
+    const double *low = float_buffer(args[1], &buffers[1], n, 0, "low");
+    if (low == NULL) goto done;
+    const double *high = float_buffer(args[2], &buffers[2], n, 0, "high");
+    if (high == NULL) goto done;
+    int outside = 0;
+    for (Py_ssize_t j = 0; j < n; j++) {
+        if (!(low[j] <= q[j] && q[j] <= high[j])) outside = 1; /* a NaN is outside */
+    }
+    result = outside ? Py_True : Py_False;
+    Py_INCREF(result);
+done:
+    release(buffers, 3);
+    return result;
+}
+
 static PyMethodDef methods[] = {
     {"torque_rows", (PyCFunction)(void (*)(void))torque_rows, METH_FASTCALL, torque_rows_doc},
     {"settle_period", (PyCFunction)(void (*)(void))settle_period, METH_FASTCALL,
      settle_period_doc},
+    {"kinetic_energy", (PyCFunction)(void (*)(void))kinetic_energy, METH_FASTCALL,
+     kinetic_energy_doc},
+    {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,
+     outside_range_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -37,6 +37,7 @@ from typing import Literal, NamedTuple, Protocol
 import numpy as np
 
 from pds.protocol.task import TaskSpec
+from pds.server.control import tick_kernel
 from pds.server.control.energy_audit import AuditSample, EnergyAudit
 from pds.server.control.factory import build_controller
 from pds.server.control.passive_ds import PassiveDSController
@@ -288,8 +289,7 @@ class ControlLoop:
         torque = controller_torque if virtual_torque is None else controller_torque + virtual_torque
         self._held_virtual_torque = virtual_torque
 
-        # `dot`, the same products as `@` to the bit, at half the dispatch.
-        kinetic = 0.5 * float(dq.dot(kin.mass_matrix).dot(dq))
+        kinetic = tick_kernel.kinetic_energy(kin.mass_matrix, dq)
         sample = self.audit.record(kinetic, energy, port_work, friction_work)
         # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T,
         # whose __new__ is a Python function.

@@ -294,8 +294,6 @@ class TaskSpaceController(ABC):
         self._zone_low = np.minimum(joint_limits.position_min_rad + zone.width_rad, middle)
         self._zone_high = np.maximum(joint_limits.position_max_rad - zone.width_rad, middle)
         self._uses_zone = self._zone_stiffness > 0.0 or self._zone_damping > 0.0
-        self._zone_low_list = self._zone_low.tolist()
-        self._zone_high_list = self._zone_high.tolist()
 
         self._uses_nullspace = (
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
@@ -718,23 +716,13 @@ class TaskSpaceController(ABC):
             wall_offset = _offset_from_box(kin.position, *self._box)
             potential += 0.5 * self._wall_stiffness * float(np.dot(wall_offset, wall_offset))
         zone_excess: FloatArray | None = None
-        if self._uses_zone and self._in_a_zone(q):
+        if self._uses_zone and tick_kernel.outside_range(q, self._zone_low, self._zone_high):
             zone_excess = joint_limit_zone_excess(q, self._zone_low, self._zone_high)
             potential += 0.5 * self._zone_stiffness * float(zone_excess @ zone_excess)
         # tuple.__new__: see `compute`.
         return tuple.__new__(
             _PotentialTerms, (potential, posture_error, rotation_error, wall_offset, zone_excess)
         )
-
-    def _in_a_zone(self, q: FloatArray) -> bool:
-        """Whether a joint is inside its limit zone: outside [low, high], where
-        `joint_limit_zone_excess` is not 0 (or NaN) — a loop over Python floats, several times
-        cheaper than computing the excess of every tick."""
-        # zip without strict= (see tick_kernel.meets_bounds).
-        for angle, low, high in zip(q.tolist(), self._zone_low_list, self._zone_high_list):  # noqa: B905
-            if not low <= angle <= high:
-                return True
-        return False
 
     def _settle(self, q: FloatArray, potential_after_J: float) -> None:
         if self._held is None or self._previous_q is None:

@@ -9,7 +9,9 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
   springs' joint torques, the dynamically consistent nullspace's damping and posture projection
   (with the tank's gates when the tank pays for it), the rows' sum (the command) and whether it
   meets the torque and torque-rate bounds;
-- `settle_period`: the energy of the last period (energy_ledger.settle_period).
+- `settle_period`: the energy of the last period (energy_ledger.settle_period);
+- `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
+  numpy's calls cost ten times the arithmetic.
 
 The Python functions here are the reference: the same arithmetic in numpy, used when the
 extension is not built (it is optional: a machine without a C compiler still installs pds) and
@@ -187,8 +189,26 @@ def settle_period_reference(
     return energy.tank_change_J, energy.dissipated_J, energy.generated_J
 
 
+def kinetic_energy_reference(mass_matrix: FloatArray, dq: FloatArray) -> float:
+    """½ q̇ᵀ M q̇ [J]."""
+    # `dot`, the same products as `@` to the bit, at half the dispatch.
+    return 0.5 * float(dq.dot(mass_matrix).dot(dq))
+
+
+def outside_range_reference(q: FloatArray, low: FloatArray, high: FloatArray) -> bool:
+    """Whether a joint is outside [low, high] (a NaN is): a loop over Python floats, several
+    times cheaper than numpy's comparisons for a 7-vector."""
+    # zip without strict= (see meets_bounds).
+    for angle, lowest, highest in zip(q.tolist(), low.tolist(), high.tolist()):  # noqa: B905
+        if not lowest <= angle <= highest:
+            return True
+    return False
+
+
 torque_rows = torque_rows_reference
 settle_period = settle_period_reference
+kinetic_energy = kinetic_energy_reference
+outside_range = outside_range_reference
 
 
 def use_compiled(compiled: bool = True) -> None:
@@ -197,7 +217,7 @@ def use_compiled(compiled: bool = True) -> None:
     Raises:
         RuntimeError: `compiled` asked for, and the extension is not installed.
     """
-    global torque_rows, settle_period
+    global torque_rows, settle_period, kinetic_energy, outside_range
     if compiled and _tick_kernel is None:
         raise RuntimeError(
             "the compiled tick kernel is not installed (pds was built without a C compiler); "
@@ -205,8 +225,10 @@ def use_compiled(compiled: bool = True) -> None:
         )
     if compiled and _tick_kernel is not None:
         torque_rows, settle_period = _tick_kernel.torque_rows, _tick_kernel.settle_period
+        kinetic_energy, outside_range = _tick_kernel.kinetic_energy, _tick_kernel.outside_range
     else:
         torque_rows, settle_period = torque_rows_reference, settle_period_reference
+        kinetic_energy, outside_range = kinetic_energy_reference, outside_range_reference
 
 
 @contextmanager
@@ -225,13 +247,13 @@ def compiled_kernel() -> Iterator[None]:
 
 @contextmanager
 def _kernel_in_use(compiled: bool) -> Iterator[None]:
-    global torque_rows, settle_period
-    saved = torque_rows, settle_period
+    global torque_rows, settle_period, kinetic_energy, outside_range
+    saved = torque_rows, settle_period, kinetic_energy, outside_range
     use_compiled(compiled)
     try:
         yield
     finally:
-        torque_rows, settle_period = saved
+        torque_rows, settle_period, kinetic_energy, outside_range = saved
 
 
 use_compiled(COMPILED)

@@ -239,3 +239,29 @@ def test_the_switch_between_kernels() -> None:
             assert tick_kernel.torque_rows is _tick_kernel.torque_rows
         assert tick_kernel.settle_period is tick_kernel.settle_period_reference
     assert tick_kernel.torque_rows is _tick_kernel.torque_rows
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_kinetic_energy_and_the_zone_test_agree_with_the_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    root = rng.normal(size=(DOF, DOF))
+    mass = root @ root.T
+    dq = rng.normal(size=DOF)
+    assert _tick_kernel.kinetic_energy(mass, dq) == pytest.approx(
+        tick_kernel.kinetic_energy_reference(mass, dq), rel=1e-12
+    )
+    q = rng.uniform(-1.0, 1.0, size=DOF)
+    if rng.random() < 0.2:
+        q[rng.integers(DOF)] = np.nan
+    low, high = np.full(DOF, -0.9), np.full(DOF, 0.9)
+    assert _tick_kernel.outside_range(q, low, high) is tick_kernel.outside_range_reference(
+        q, low, high
+    )
+
+
+def test_kinetic_energy_and_the_zone_test_reject_bad_sizes() -> None:
+    with pytest.raises(ValueError):
+        _tick_kernel.kinetic_energy(np.eye(DOF - 1), np.zeros(DOF))
+    with pytest.raises(ValueError):
+        _tick_kernel.outside_range(np.zeros(DOF), np.zeros(DOF), np.zeros(DOF + 1))
