@@ -8,6 +8,7 @@
  *                 whether it meets the torque and torque-rate bounds;
  *   settle_period the energy of the last period from the held torques and the displacement;
  *   kinetic_energy ½ q̇ᵀ M q̇;
+ *   spd_inverse   M⁻¹ of the (symmetric positive definite) mass matrix, by Cholesky;
  *   outside_range whether any joint is outside [low, high] (in its joint-limit zone).
  *
  * Why compiled: on these sizes (a 6 × 7 Jacobian, a 7 × 7 M⁻¹) numpy's dispatch, 0.5–1.5 µs a
@@ -152,61 +153,110 @@ static int solve_spd6(double a[TASK_DIM][TASK_DIM], double *b, int n) {
     return 0;
 }
 
+/* Three floats of a tuple or list (a law's force, a moment, an offset). */
+static int read3(PyObject *seq, double out[3], const char *name) {
+    if ((PyTuple_Check(seq) && PyTuple_GET_SIZE(seq) == 3) ||
+        (PyList_Check(seq) && PyList_GET_SIZE(seq) == 3)) {
+        for (int i = 0; i < 3; i++) {
+            PyObject *item = PyTuple_Check(seq) ? PyTuple_GET_ITEM(seq, i) : PyList_GET_ITEM(seq, i);
+            if (as_double(item, &out[i], name) < 0) return -1;
+        }
+        return 0;
+    }
+    PyErr_Format(PyExc_TypeError, "%s: expected a tuple or list of 3 floats", name);
+    return -1;
+}
+
+/* Fields of tick_kernel.TorqueMap, in its order. */
+enum {
+    WALL_STIFFNESS, ORIENTATION_DAMPING, MAX_SPEED, OVERSPEED_DAMPING, POSTURE_STIFFNESS,
+    ZONE_STIFFNESS, ZONE_DAMPING, NULLSPACE_DAMPING, RATE_BOUND, TORQUE_BOUND, TORQUE_MAP_FIELDS
+};
+/* Fields of task_space.TaskForces that hold forces. */
+enum { F_CONSERVATIVE = 0, F_TANK_DAMPING = 1, F_ROUTED = 3, F_DISSIPATIVE = 5, F_ACTIVE = 6 };
+
 PyDoc_STRVAR(torque_rows_doc,
-             "torque_rows(wrenches, jacobian, mass_matrix_inverse, gravity, dq, posture_error,"
-             " posture_stiffness, zone_excess, zone_stiffness, zone_damping, nullspace_damping,"
-             " posture_gating, components, command, torque_bound, previous_torque, rate_bound)"
+             "torque_rows(forces, wall_offset, rotation_moment, posture_error, zone_excess,"
+             " twist, jacobian, mass_matrix_inverse, gravity, dq, previous_torque,"
+             " posture_gating, torque_map, components, command, force)"
              " -> (meets_bounds, posture_share)\n\nSee tick_kernel.torque_rows.");
 
 static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 17) {
-        PyErr_Format(PyExc_TypeError, "torque_rows: expected 17 arguments, got %zd", nargs);
+    if (nargs != 16) {
+        PyErr_Format(PyExc_TypeError, "torque_rows: expected 16 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[11];
+    Buffer buffers[12];
     memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     Py_ssize_t n;
-    double k_q, zone_k, zone_d, d_null = 0.0, rate;
     double level = 0.0, capacity = 0.0, band = 0.0, ratio = 0.0, band_per_nm2 = 0.0,
            band_floor = 0.0;
-    PyObject *gating = args[11];
-    int uses_nullspace = args[10] != Py_None;
+    double parameter[TORQUE_MAP_FIELDS - 1];
+    PyObject *forces = args[0], *gating = args[11], *map = args[12];
+    const int wrench_rows = ROUTED + 1;
 
-    const double *dq = joint_vector(args[4], &buffers[0], &n, "dq");
-    if (dq == NULL) goto done;
-    const double *wrenches = float_buffer(args[0], &buffers[1], -1, 0, "wrenches");
-    if (wrenches == NULL) goto done;
-    Py_ssize_t wrench_rows = buffers[1].view.len / (8 * TASK_DIM);
-    if (buffers[1].view.len != wrench_rows * 8 * TASK_DIM || wrench_rows < 1 ||
-        wrench_rows > MAX_ROWS - 1) {
-        PyErr_SetString(PyExc_ValueError, "wrenches: expected 1 to 7 rows of 6 values");
-        goto done;
+    if (!PyTuple_Check(map) || PyTuple_GET_SIZE(map) != TORQUE_MAP_FIELDS) {
+        PyErr_SetString(PyExc_TypeError, "torque_map: expected a tick_kernel.TorqueMap");
+        return NULL;
     }
-    const double *jacobian = float_buffer(args[1], &buffers[2], TASK_DIM * n, 0, "jacobian");
-    if (jacobian == NULL) goto done;
-    const double *minv = float_buffer(args[2], &buffers[3], n * n, 0, "mass_matrix_inverse");
-    if (minv == NULL) goto done;
-    const double *gravity = float_buffer(args[3], &buffers[4], n, 0, "gravity");
-    if (gravity == NULL) goto done;
+    int uses_nullspace = PyTuple_GET_ITEM(map, NULLSPACE_DAMPING) != Py_None;
+    for (int i = 0; i < TORQUE_BOUND; i++) {
+        parameter[i] = 0.0;
+        if (i == NULLSPACE_DAMPING && !uses_nullspace) continue;
+        if (as_double(PyTuple_GET_ITEM(map, i), &parameter[i], "torque_map") < 0) return NULL;
+    }
+    if (!PyTuple_Check(forces) || PyTuple_GET_SIZE(forces) != 7) {
+        PyErr_SetString(PyExc_TypeError, "forces: expected a task_space.TaskForces");
+        return NULL;
+    }
+    /* The wrench of each role, [F; m], in the ledger's row order. */
+    double wrenches[ROUTED + 1][TASK_DIM];
+    memset(wrenches, 0, sizeof wrenches);
+    if (read3(PyTuple_GET_ITEM(forces, F_CONSERVATIVE), wrenches[CONSERVATIVE], "forces") < 0 ||
+        read3(PyTuple_GET_ITEM(forces, F_DISSIPATIVE), wrenches[DISSIPATIVE], "forces") < 0 ||
+        read3(PyTuple_GET_ITEM(forces, F_TANK_DAMPING), wrenches[TANK_DAMPING], "forces") < 0 ||
+        read3(PyTuple_GET_ITEM(forces, F_ACTIVE), wrenches[ACTIVE], "forces") < 0 ||
+        read3(PyTuple_GET_ITEM(forces, F_ROUTED), wrenches[ROUTED], "forces") < 0) {
+        return NULL;
+    }
+    if (args[1] != Py_None) {
+        double offset[3];
+        if (read3(args[1], offset, "wall_offset") < 0) return NULL;
+        for (int i = 0; i < 3; i++) {
+            wrenches[CONSERVATIVE][i] -= parameter[WALL_STIFFNESS] * offset[i];
+        }
+    }
+    if (args[2] != Py_None && read3(args[2], wrenches[CONSERVATIVE] + 3, "rotation_moment") < 0) {
+        return NULL;
+    }
+
+    const double *dq = joint_vector(args[9], &buffers[0], &n, "dq");
+    if (dq == NULL) goto done;
     const double *posture_error = NULL;
-    if (args[5] != Py_None) {
-        posture_error = float_buffer(args[5], &buffers[5], n, 0, "posture_error");
+    if (args[3] != Py_None) {
+        posture_error = float_buffer(args[3], &buffers[1], n, 0, "posture_error");
         if (posture_error == NULL) goto done;
     }
     const double *zone_excess = NULL;
-    if (args[7] != Py_None) {
-        zone_excess = float_buffer(args[7], &buffers[6], n, 0, "zone_excess");
+    if (args[4] != Py_None) {
+        zone_excess = float_buffer(args[4], &buffers[2], n, 0, "zone_excess");
         if (zone_excess == NULL) goto done;
     }
-    if (as_double(args[6], &k_q, "posture_stiffness") < 0 ||
-        as_double(args[8], &zone_k, "zone_stiffness") < 0 ||
-        as_double(args[9], &zone_d, "zone_damping") < 0 ||
-        (uses_nullspace && as_double(args[10], &d_null, "nullspace_damping") < 0) ||
-        as_double(args[16], &rate, "rate_bound") < 0) {
-        goto done;
-    }
+    const double *twist = float_buffer(args[5], &buffers[3], TASK_DIM, 0, "twist");
+    if (twist == NULL) goto done;
+    const double *jacobian = float_buffer(args[6], &buffers[4], TASK_DIM * n, 0, "jacobian");
+    if (jacobian == NULL) goto done;
+    const double *minv = float_buffer(args[7], &buffers[5], n * n, 0, "mass_matrix_inverse");
+    if (minv == NULL) goto done;
+    const double *gravity = float_buffer(args[8], &buffers[6], n, 0, "gravity");
+    if (gravity == NULL) goto done;
+    const double *previous = float_buffer(args[10], &buffers[7], n, 0, "previous_torque");
+    if (previous == NULL) goto done;
+    const double *bound = float_buffer(PyTuple_GET_ITEM(map, TORQUE_BOUND), &buffers[8], n, 0,
+                                       "torque_map.torque_bound");
+    if (bound == NULL) goto done;
     if (gating != Py_None) {
         if (!PyTuple_Check(gating) || PyTuple_GET_SIZE(gating) != 6) {
             PyErr_SetString(PyExc_TypeError, "posture_gating: expected None or 6 floats");
@@ -222,18 +272,34 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
     /* The posture projection has a routed row of its own when a tank pays for it. */
     int routes_posture = gating != Py_None && posture_error != NULL && uses_nullspace;
     Py_ssize_t rows = wrench_rows + routes_posture;
-    double *components = float_buffer(args[12], &buffers[7], rows * n, 1, "components");
+    double *components = float_buffer(args[13], &buffers[9], rows * n, 1, "components");
     if (components == NULL) goto done;
-    double *command = float_buffer(args[13], &buffers[8], n, 1, "command");
+    double *command = float_buffer(args[14], &buffers[10], n, 1, "command");
     if (command == NULL) goto done;
-    const double *bound = float_buffer(args[14], &buffers[9], n, 0, "torque_bound");
-    if (bound == NULL) goto done;
-    const double *previous = float_buffer(args[15], &buffers[10], n, 0, "previous_torque");
-    if (previous == NULL) goto done;
+    double *force = float_buffer(args[15], &buffers[11], 3, 1, "force");
+    if (force == NULL) goto done;
+    double k_q = parameter[POSTURE_STIFFNESS], zone_k = parameter[ZONE_STIFFNESS];
+    double zone_d = parameter[ZONE_DAMPING], d_null = parameter[NULLSPACE_DAMPING];
+    double rate = parameter[RATE_BOUND];
+
+    /* Overspeed damping beyond the speed limit, and the orientation damping −D_ω ω. */
+    double speed = sqrt(twist[0] * twist[0] + twist[1] * twist[1] + twist[2] * twist[2]);
+    double excess = speed - parameter[MAX_SPEED];
+    if (excess > 0.0) {
+        double gain = -(parameter[OVERSPEED_DAMPING] * excess / speed);
+        for (int i = 0; i < 3; i++) wrenches[DISSIPATIVE][i] += gain * twist[i];
+    }
+    for (int i = 3; i < TASK_DIM; i++) {
+        wrenches[DISSIPATIVE][i] = -parameter[ORIENTATION_DAMPING] * twist[i];
+    }
+    for (int i = 0; i < 3; i++) {
+        force[i] = wrenches[CONSERVATIVE][i] + wrenches[DISSIPATIVE][i] +
+                   wrenches[TANK_DAMPING][i] + wrenches[ACTIVE][i] + wrenches[ROUTED][i];
+    }
 
     /* Each role's wrench through Jᵀ: components[r] = wrenches[r] J. */
     for (Py_ssize_t r = 0; r < wrench_rows; r++) {
-        const double *w = wrenches + r * TASK_DIM;
+        const double *w = wrenches[r];
         for (Py_ssize_t j = 0; j < n; j++) {
             double sum = 0.0;
             for (int i = 0; i < TASK_DIM; i++) sum += w[i] * jacobian[i * n + j];
@@ -336,7 +402,7 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
     }
     result = Py_BuildValue("(Od)", meets ? Py_True : Py_False, share);
 done:
-    release(buffers, 11);
+    release(buffers, 12);
     return result;
 }
 
@@ -464,6 +530,75 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(spd_inverse_doc,
+             "spd_inverse(matrix, inverse) -> None\n\nSee tick_kernel.spd_inverse.");
+
+static PyObject *spd_inverse(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 2) {
+        PyErr_Format(PyExc_TypeError, "spd_inverse: expected 2 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[2];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    const double *a = float_buffer(args[0], &buffers[0], -1, 0, "matrix");
+    if (a == NULL) goto done;
+    Py_ssize_t n = 0;
+    while (n <= MAX_DOF && n * n * 8 < buffers[0].view.len) n++;
+    if (n < 1 || n > MAX_DOF || n * n * 8 != buffers[0].view.len) {
+        PyErr_Format(PyExc_ValueError, "matrix: expected a square matrix of 1 to %d rows",
+                     MAX_DOF);
+        goto done;
+    }
+    double *inverse = float_buffer(args[1], &buffers[1], n * n, 1, "inverse");
+    if (inverse == NULL) goto done;
+    /* A = L Lᵀ, then A⁻¹ = L⁻ᵀ L⁻¹, column by column of the identity. */
+    double l[MAX_DOF][MAX_DOF];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (Py_ssize_t j = 0; j <= i; j++) {
+            double sum = a[i * n + j];
+            for (Py_ssize_t k = 0; k < j; k++) sum -= l[i][k] * l[j][k];
+            if (i == j) {
+                if (!(sum > 0.0)) {
+                    /* Not positive definite, or NaN: M⁻¹ is NaN, as the torque computed from
+                     * it will be, which the loop turns into its safe hold (never an error
+                     * here, where the state is read). */
+                    for (Py_ssize_t k = 0; k < n * n; k++) inverse[k] = NAN;
+                    Py_INCREF(Py_None);
+                    result = Py_None;
+                    goto done;
+                }
+                l[i][i] = sqrt(sum);
+            } else {
+                l[i][j] = sum / l[j][j];
+            }
+        }
+    }
+    for (Py_ssize_t c = 0; c < n; c++) {
+        double y[MAX_DOF];
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double sum = i == c ? 1.0 : 0.0;
+            for (Py_ssize_t k = 0; k < i; k++) sum -= l[i][k] * y[k];
+            y[i] = sum / l[i][i];
+        }
+        for (Py_ssize_t i = n - 1; i >= 0; i--) {
+            double sum = y[i];
+            for (Py_ssize_t k = i + 1; k < n; k++) sum -= l[k][i] * inverse[k * n + c];
+            inverse[i * n + c] = sum / l[i][i];
+        }
+    }
+    /* Exactly symmetric, as pinocchio's mirrored M⁻¹ is: the upper triangle onto the lower. */
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (Py_ssize_t j = 0; j < i; j++) inverse[i * n + j] = inverse[j * n + i];
+    }
+    Py_INCREF(Py_None);
+    result = Py_None;
+done:
+    release(buffers, 2);
+    return result;
+}
+
 PyDoc_STRVAR(outside_range_doc,
              "outside_range(q, low, high) -> bool\n\nSee tick_kernel.outside_range.");
 
@@ -500,6 +635,7 @@ static PyMethodDef methods[] = {
      settle_period_doc},
     {"kinetic_energy", (PyCFunction)(void (*)(void))kinetic_energy, METH_FASTCALL,
      kinetic_energy_doc},
+    {"spd_inverse", (PyCFunction)(void (*)(void))spd_inverse, METH_FASTCALL, spd_inverse_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,
      outside_range_doc},
     {NULL, NULL, 0, NULL},

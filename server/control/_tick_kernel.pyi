@@ -1,26 +1,27 @@
 """Type stub of the compiled tick kernel (server/control/_tick_kernel.c); tick_kernel.py holds
 the Python reference of each function, with its documentation."""
 
-from pds.server.control.tick_kernel import FloatArray, PostureGating
+from collections.abc import Sequence
+
+from pds.server.control.tick_kernel import FloatArray, PostureGating, TorqueMap
 
 def torque_rows(
-    wrenches: FloatArray,
+    forces: tuple[object, ...],
+    wall_offset: Sequence[float] | None,
+    rotation_moment: Sequence[float] | None,
+    posture_error: FloatArray | None,
+    zone_excess: FloatArray | None,
+    twist: FloatArray,
     jacobian: FloatArray,
     mass_matrix_inverse: FloatArray,
     gravity: FloatArray,
     dq: FloatArray,
-    posture_error: FloatArray | None,
-    posture_stiffness: float,
-    zone_excess: FloatArray | None,
-    zone_stiffness: float,
-    zone_damping: float,
-    nullspace_damping: float | None,
+    previous_torque: FloatArray,
     posture_gating: PostureGating | None,
+    torque_map: TorqueMap,
     components: FloatArray,
     command: FloatArray,
-    torque_bound: FloatArray,
-    previous_torque: FloatArray,
-    rate_bound: float,
+    force: FloatArray,
 ) -> tuple[bool, float]: ...
 def settle_period(
     components: FloatArray,
@@ -35,3 +36,4 @@ def settle_period(
 ) -> tuple[float, float, float]: ...
 def kinetic_energy(mass_matrix: FloatArray, dq: FloatArray) -> float: ...
 def outside_range(q: FloatArray, low: FloatArray, high: FloatArray) -> bool: ...
+def spd_inverse(matrix: FloatArray, inverse: FloatArray) -> None: ...

@@ -28,6 +28,7 @@ import pinocchio as pin
 from numpy.typing import NDArray
 
 from pds.protocol.robots import IIWA14, RobotProfile, robot_profile, urdf_with_locked_joints
+from pds.server.control import tick_kernel
 
 FloatArray = NDArray[np.float64]
 
@@ -72,8 +73,9 @@ class RobotKinematics(NamedTuple):
         angular_velocity: ω = J_r q̇, shape (3,) [rad/s] (a view of twist).
         mass_matrix: M(q) incl. armature, symmetric, shape (n, n) [kg m²] (rows of prismatic
             joints in [kg]).
-        mass_matrix_inverse: M(q)⁻¹, symmetric, shape (n, n) (pinocchio's O(n) algorithm, cheaper
-            than a dense inverse).
+        mass_matrix_inverse: M(q)⁻¹, symmetric, shape (n, n): by Cholesky in the compiled tick
+            kernel, or pinocchio's O(n) algorithm without it (both cheaper than a dense
+            inverse).
         gravity_torque: g(q) = ∂V/∂q, shape (n,) [Nm].
     """
 
@@ -320,8 +322,9 @@ class RobotModel:
     def compute(self, q: FloatArray, dq: FloatArray) -> RobotKinematics:
         """Kinematics, Jacobian, M(q) and g(q) at (q [rad], q̇ [rad/s]) in one pass.
 
-        Five pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
-        and world Jacobians), the ee frame placement, the ee frame Jacobian, g(q) and M⁻¹. The ee
+        Four pinocchio calls: CRBA (WORLD convention, which also computes the joint placements
+        and world Jacobians), the ee frame placement, the ee frame Jacobian and g(q); M⁻¹ by the
+        compiled tick kernel (pinocchio's, a fifth call, without it). The ee
         twist is J q̇ rather than a velocity pass, which is exact for a fixed-base chain.
         """
         shape = self._shape
@@ -339,9 +342,11 @@ class RobotModel:
         placement = pin.updateFramePlacement(model, data, frame)
         jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
         gravity = pin.computeGeneralizedGravity(model, data, q)
-        inverse = pin.computeMinverse(model, data, q)
-        if self._mirror_inverse:
-            self._mirror(inverse)
+        inverse = tick_kernel.spd_inverse(mass)  # by Cholesky, when the compiled kernel is in use
+        if inverse is None:
+            inverse = pin.computeMinverse(model, data, q)
+            if self._mirror_inverse:
+                self._mirror(inverse)
         twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
         # The pose as views of one fresh 4 × 4 array: `homogeneous` is a copy, unlike
         # `translation` and `rotation`, views into the SE3 object that must each be copied.

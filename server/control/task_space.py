@@ -21,7 +21,6 @@ part: a controller with a tank routes it through the tank, gated like f_R.
 from __future__ import annotations
 
 import math
-import struct
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -48,7 +47,6 @@ FloatArray = NDArray[np.float64]
 # Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
 # the DS's routed term.
 _WRENCH_ROLES = ROUTED + 1
-_write_wrenches = struct.Struct(f"{_WRENCH_ROLES * 6}d").pack_into
 
 # The torque-rate bound is kept while the tank can pay this share of its level for what meeting
 # it is predicted to cost over the period; beyond it the rate bound yields (see `compute`).
@@ -72,8 +70,6 @@ Vector3 = Sequence[float]
 arithmetic is several times faster than numpy's per-operation overhead, and an elementwise
 operation rounds alike. Dot products stay numpy's: its BLAS fuses each multiply-add, which a sum
 of float products does not reproduce to the bit."""
-
-_NO_MOMENT = (0.0, 0.0, 0.0)
 
 
 class _PotentialTerms(NamedTuple):
@@ -298,15 +294,22 @@ class TaskSpaceController(ABC):
         self._uses_nullspace = (
             posture.stiffness_Nm_per_rad > 0.0 or posture.damping_Nms_per_rad > 0.0
         )
-        # The per-role wrenches [F; m] of a tick, one row each, written into the array's memory
-        # by one struct.pack_into (half the cost of assigning a tuple to it); rows and entries
-        # of springs that are off stay zero.
-        self._wrenches = np.zeros((_WRENCH_ROLES, 6))
-        self._wrench_memory = memoryview(self._wrenches.data)
         self._orientation_damping = orientation.damping_Nms_per_rad
         self._nullspace_damping = posture.damping_Nms_per_rad
         # With a tank, the posture spring's projection is routed through it in a row of its own.
         self._routes_posture = tank is not None and posture.stiffness_Nm_per_rad > 0.0
+        self._torque_map = tick_kernel.TorqueMap(
+            self._wall_stiffness,
+            self._orientation_damping,
+            limits.max_speed_m_per_s,
+            limits.overspeed_damping_Ns_per_m,
+            self._posture_stiffness,
+            self._zone_stiffness,
+            self._zone_damping,
+            self._nullspace_damping if self._uses_nullspace else None,
+            self._rate_bound,
+            self._torque_bound,
+        )
         self._tank_params = tank[0] if tank is not None else None
         self._tank_level = tank[1] if tank is not None else 0.0
         self._held: HeldTorques | None = None
@@ -448,73 +451,37 @@ class TaskSpaceController(ABC):
         self.settle(kin, q, gravity_potential_J, time_s)
         terms, potential_with_gravity = self._settled_terms
         _potential, posture_error, rotation_error, wall_offset, zone_excess = terms
-        k_q = self._posture_stiffness
-
         forces = self._task_forces(kin, self._tank_level)
 
-        # One matrix product maps every role's end-effector wrench to joint torques, straight
-        # into the ledger's rows.
-        twist = kin.twist.tolist()
-        force_conservative = forces.conservative
-        if wall_offset is not None:
-            k_w = self._wall_stiffness
-            force_conservative = [
-                f - k_w * offset for f, offset in zip(force_conservative, wall_offset, strict=True)
-            ]
-        moment_conservative: Vector3 = _NO_MOMENT
+        rotation_moment: Vector3 | None = None
         if rotation_error is not None:
-            moment_conservative = (
-                -self._rotation_stiffness * (kin.rotation @ rotation_error)
-            ).tolist()
-        force_dissipative = forces.dissipative
-        overspeed = self._overspeed_force(twist)
-        if overspeed is not None:
-            force_dissipative = [f + o for f, o in zip(force_dissipative, overspeed, strict=True)]
-        d_w = -self._orientation_damping
-        # Row by row in the ledger's order: CONSERVATIVE, DISSIPATIVE, TANK_DAMPING, ACTIVE,
-        # ROUTED.
-        _write_wrenches(
-            self._wrench_memory,
-            0,
-            *force_conservative,
-            *moment_conservative,
-            *force_dissipative,
-            d_w * twist[3],
-            d_w * twist[4],
-            d_w * twist[5],
-            *forces.tank_damping,
-            *_NO_MOMENT,
-            *forces.active,
-            *_NO_MOMENT,
-            *forces.routed,
-            *_NO_MOMENT,
-        )
-        # The rows, the nullspace terms and the command in one call (tick_kernel: compiled, or
-        # its numpy reference).
+            rotation_moment = (-self._rotation_stiffness * (kin.rotation @ rotation_error)).tolist()
+        # Every role's wrench through Jᵀ into the ledger's rows, the nullspace terms, the
+        # command and its bounds in one call (tick_kernel: compiled, or its numpy reference).
         gravity = kin.gravity_torque
         previous = gravity if self._previous_torque is None else self._previous_torque
         n = gravity.shape[0]
         routes_posture = self._routes_posture
         components = np.empty((_WRENCH_ROLES + 1 if routes_posture else _WRENCH_ROLES, n))
         command = np.empty(n)
+        force = np.empty(3)
         meets_bounds, posture_share = tick_kernel.torque_rows(
-            self._wrenches,
+            forces,
+            wall_offset,
+            rotation_moment,
+            posture_error,
+            zone_excess,
+            kin.twist,
             kin.jacobian,
             kin.mass_matrix_inverse,
             gravity,
             dq,
-            posture_error,
-            k_q,
-            zone_excess,
-            self._zone_stiffness,
-            self._zone_damping,
-            self._nullspace_damping if self._uses_nullspace else None,
+            previous,
             self._posture_gating() if routes_posture else None,
+            self._torque_map,
             components,
             command,
-            self._torque_bound,
-            previous,
-            self._rate_bound,
+            force,
         )
         shares: tuple[float, ...] = (
             (forces.routed_share, posture_share) if routes_posture else (forces.routed_share,)
@@ -560,21 +527,6 @@ class TaskSpaceController(ABC):
         )
         self._previous_q = q.copy()
         self._previous_torque = applied
-        # Every role's force part, added in the order of the rows, as a sum over them would.
-        c, d, t, a, r = (
-            force_conservative,
-            force_dissipative,
-            forces.tank_damping,
-            forces.active,
-            forces.routed,
-        )
-        force = np.array(
-            (
-                c[0] + d[0] + t[0] + a[0] + r[0],
-                c[1] + d[1] + t[1] + a[1] + r[1],
-                c[2] + d[2] + t[2] + a[2] + r[2],
-            )
-        )
         return tuple.__new__(Command, (applied, force, scale is None or scale < 1.0, command))
 
     def _predicted_limit_charge(
@@ -761,17 +713,6 @@ class TaskSpaceController(ABC):
             _POSTURE_BAND_PER_NM2,
             _POSTURE_BAND_FLOOR_W,
         )
-
-    def _overspeed_force(self, twist: Sequence[float]) -> Vector3 | None:
-        """The overspeed damping force for ẋ, or None below the speed limit (`twist`: [ẋ; ω]
-        as floats)."""
-        vx, vy, vz = twist[0], twist[1], twist[2]
-        speed = math.sqrt(vx * vx + vy * vy + vz * vz)
-        excess = speed - self._limits.max_speed_m_per_s
-        if excess <= 0.0:
-            return None
-        gain = -(self._limits.overspeed_damping_Ns_per_m * excess / speed)
-        return (gain * vx, gain * vy, gain * vz)
 
     def _limit(self, command: FloatArray, previous: FloatArray) -> FloatArray:
         """`command` clipped per joint to the torque bound and within the rate bound of

@@ -10,6 +10,8 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
   (with the tank's gates when the tank pays for it), the rows' sum (the command) and whether it
   meets the torque and torque-rate bounds;
 - `settle_period`: the energy of the last period (energy_ledger.settle_period);
+- `spd_inverse`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding costs
+  more than the arithmetic;
 - `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
   numpy's calls cost ten times the arithmetic.
 
@@ -26,16 +28,19 @@ both in one run); `COMPILED` says whether the extension is there.
 from __future__ import annotations
 
 import logging
-from collections.abc import Iterator
+import math
+import struct
+from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from types import ModuleType
+from typing import NamedTuple, Protocol
 
 import numpy as np
 from numpy.linalg import _umath_linalg
+from numpy.typing import NDArray
 
 from pds.server.control.energy_ledger import ACTIVE, CONSERVATIVE, DISSIPATIVE, ROUTED, HeldTorques
 from pds.server.control.energy_ledger import settle_period as _settle_held
-from pds.server.control.robot_model import FloatArray
 from pds.server.control.tank import TankParameters, flow_gates
 
 _tick_kernel: ModuleType | None
@@ -45,6 +50,7 @@ except ImportError:  # not built: no C compiler where pds was installed
     _tick_kernel = None
 
 _LOG = logging.getLogger(__name__)
+FloatArray = NDArray[np.float64]
 
 COMPILED: bool = _tick_kernel is not None
 """Whether the compiled kernel is installed."""
@@ -62,60 +68,166 @@ full side's band ratio (tank.FULL_SIDE_BAND_RATIO), and the width of the switch 
 projection's power, per (N·m)² of it and its floor [W]."""
 
 
+class TorqueMap(NamedTuple):
+    """A controller's constants for `torque_rows`, built once with the controller.
+
+    Attributes:
+        wall_stiffness: The workspace walls' spring [N/m] (0: no walls).
+        orientation_damping: D_ω [N·m·s/rad].
+        max_speed_m_per_s: The end-effector speed beyond which overspeed damping acts [m/s].
+        overspeed_damping: Its gain [N·s/m].
+        posture_stiffness: K_q [N·m/rad].
+        zone_stiffness, zone_damping: The joint-limit zone's spring [N·m/rad] and damping
+            [N·m·s/rad].
+        nullspace_damping: d of the nullspace damping N d Nᵀ q̇ [N·m·s/rad]; None: no nullspace
+            terms at all.
+        rate_bound: The bound on each joint's torque change per tick [N·m].
+        torque_bound: |τ| bound per joint, (n,) [N·m].
+    """
+
+    wall_stiffness: float
+    orientation_damping: float
+    max_speed_m_per_s: float
+    overspeed_damping: float
+    posture_stiffness: float
+    zone_stiffness: float
+    zone_damping: float
+    nullspace_damping: float | None
+    rate_bound: float
+    torque_bound: FloatArray
+
+
+class _Forces(Protocol):
+    """What `torque_rows` reads of task_space.TaskForces (a tuple: the kernel reads it by
+    position, conservative, tank_damping, _, routed, _, dissipative, active)."""
+
+    @property
+    def conservative(self) -> Sequence[float]: ...
+    @property
+    def tank_damping(self) -> Sequence[float]: ...
+    @property
+    def routed(self) -> Sequence[float]: ...
+    @property
+    def dissipative(self) -> Sequence[float]: ...
+    @property
+    def active(self) -> Sequence[float]: ...
+
+
+_NO_MOMENT = (0.0, 0.0, 0.0)
+_WRENCH_ROLES = ROUTED + 1
+_write_wrenches = struct.Struct(f"{_WRENCH_ROLES * 6}d").pack_into
+
+
 def torque_rows_reference(
-    wrenches: FloatArray,
+    forces: _Forces,
+    wall_offset: Sequence[float] | None,
+    rotation_moment: Sequence[float] | None,
+    posture_error: FloatArray | None,
+    zone_excess: FloatArray | None,
+    twist: FloatArray,
     jacobian: FloatArray,
     mass_matrix_inverse: FloatArray,
     gravity: FloatArray,
     dq: FloatArray,
-    posture_error: FloatArray | None,
-    posture_stiffness: float,
-    zone_excess: FloatArray | None,
-    zone_stiffness: float,
-    zone_damping: float,
-    nullspace_damping: float | None,
+    previous_torque: FloatArray,
     posture_gating: PostureGating | None,
+    torque_map: TorqueMap,
     components: FloatArray,
     command: FloatArray,
-    torque_bound: FloatArray,
-    previous_torque: FloatArray,
-    rate_bound: float,
+    force: FloatArray,
 ) -> tuple[bool, float]:
-    """The ledger's rows and the command of one tick, written into `components` and `command`.
+    """The ledger's rows, the command and the end-effector force of one tick, written into
+    `components`, `command` and `force`.
+
+    Each role's end-effector wrench, mapped to joint torques by Jᵀ into its row of the ledger:
+    the law's forces by role (`forces`), the walls' spring −k(x − clip(x)) and the orientation
+    spring's moment with the conservative ones, overspeed damping and the orientation damping
+    −D_ω ω with the dissipative ones. Then gravity and the joint springs, the dynamically
+    consistent nullspace's damping and posture projection, and the rows' sum.
 
     Args:
-        wrenches: Each role's end-effector wrench [F; m], one row per ledger row up to ROUTED,
-            shape (R, 6) [N, N·m].
-        jacobian: J, (6, n); mass_matrix_inverse: M⁻¹, (n, n); gravity: g(q), (n,) [N·m];
-            dq: q̇, (n,) [rad/s].
+        forces: The law's forces by role (task_space.TaskForces).
+        wall_offset: x − clip(x) of the workspace box [m], or None inside it.
+        rotation_moment: The orientation spring's moment [N·m], or None when it is off.
         posture_error: q − q_d (n,) [rad], or None when the posture spring is off.
-        posture_stiffness: K_q [N·m/rad].
         zone_excess: How far each joint is inside its limit zone (n,) [rad], or None.
-        zone_stiffness, zone_damping: The zone's spring [N·m/rad] and damping [N·m·s/rad].
-        nullspace_damping: d of the nullspace damping N d Nᵀ q̇ [N·m·s/rad]; None: no nullspace
-            terms at all (the posture spring is then a plain joint spring).
+        twist: [ẋ; ω] (6,); jacobian: J (6, n); mass_matrix_inverse: M⁻¹ (n, n); gravity:
+            g(q) (n,) [N·m]; dq: q̇ (n,) [rad/s].
+        previous_torque: The last tick's torque [N·m], for the rate bound.
         posture_gating: With a tank, what gates the posture projection (which then takes a
             row of its own, ROUTED + 1); None without a tank (the projection is active).
+        torque_map: The controller's constants.
         components: Out: the rows, (R, n), or (R + 1, n) with a routed posture projection.
         command: Out: their sum, (n,) [N·m].
-        torque_bound: |τ| bound per joint [N·m]; previous_torque: the last tick's torque
-            [N·m]; rate_bound: the bound on its change per tick [N·m].
+        force: Out: the commanded end-effector force, the sum of the roles' forces (3,) [N].
 
     Returns:
-        (whether the command meets every bound, so that no scaling is needed; β_s/β_R of the
-        routed posture projection, 1 when there is none).
+        (whether the command meets the torque and torque-rate bounds, so that no scaling is
+        needed; β_s/β_R of the routed posture projection, 1 when there is none).
     """
-    rows = wrenches.shape[0]
-    np.dot(wrenches, jacobian, out=components[:rows])
+    twist_values = twist.tolist()
+    force_conservative = forces.conservative
+    if wall_offset is not None:
+        k_w = torque_map.wall_stiffness
+        force_conservative = [
+            f - k_w * offset for f, offset in zip(force_conservative, wall_offset, strict=True)
+        ]
+    moment_conservative = _NO_MOMENT if rotation_moment is None else rotation_moment
+    force_dissipative = forces.dissipative
+    vx, vy, vz = twist_values[0], twist_values[1], twist_values[2]
+    speed = math.sqrt(vx * vx + vy * vy + vz * vz)
+    excess = speed - torque_map.max_speed_m_per_s
+    if excess > 0.0:
+        gain = -(torque_map.overspeed_damping * excess / speed)
+        force_dissipative = [
+            f + o for f, o in zip(force_dissipative, (gain * vx, gain * vy, gain * vz), strict=True)
+        ]
+    d_w = -torque_map.orientation_damping
+    wrenches = np.empty((_WRENCH_ROLES, 6))
+    # Row by row in the ledger's order: CONSERVATIVE, DISSIPATIVE, TANK_DAMPING, ACTIVE, ROUTED;
+    # one struct.pack_into, half the cost of assigning a tuple to the array.
+    _write_wrenches(
+        memoryview(wrenches.data),
+        0,
+        *force_conservative,
+        *moment_conservative,
+        *force_dissipative,
+        d_w * twist_values[3],
+        d_w * twist_values[4],
+        d_w * twist_values[5],
+        *forces.tank_damping,
+        *_NO_MOMENT,
+        *forces.active,
+        *_NO_MOMENT,
+        *forces.routed,
+        *_NO_MOMENT,
+    )
+    # Every role's force part, added in the order of the rows, as a sum over them would.
+    c, d, t, a, r = (
+        force_conservative,
+        force_dissipative,
+        forces.tank_damping,
+        forces.active,
+        forces.routed,
+    )
+    force[:] = (
+        c[0] + d[0] + t[0] + a[0] + r[0],
+        c[1] + d[1] + t[1] + a[1] + r[1],
+        c[2] + d[2] + t[2] + a[2] + r[2],
+    )
+
+    k_q = torque_map.posture_stiffness
+    np.dot(wrenches, jacobian, out=components[:_WRENCH_ROLES])
     conservative_row = components[CONSERVATIVE]  # a view: += needs no write-back
     conservative_row += gravity
     if posture_error is not None:
-        components[CONSERVATIVE] -= posture_stiffness * posture_error
+        components[CONSERVATIVE] -= k_q * posture_error
     if zone_excess is not None:
         # Inside a joint-limit zone: a spring (its potential is in the storage) and damping.
-        components[CONSERVATIVE] -= zone_stiffness * zone_excess
-        components[DISSIPATIVE] -= zone_damping * np.where(zone_excess != 0.0, dq, 0.0)
+        components[CONSERVATIVE] -= torque_map.zone_stiffness * zone_excess
+        components[DISSIPATIVE] -= torque_map.zone_damping * np.where(zone_excess != 0.0, dq, 0.0)
     share = 1.0
+    nullspace_damping = torque_map.nullspace_damping
     if nullspace_damping is not None:
         # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ, and the
         # damping N D Nᵀ q̇ with D = d I. J̄ᵀ by one solve (not the inverse times J M⁻¹), and
@@ -132,7 +244,7 @@ def torque_rows_reference(
         dissipative_row -= damping.dot(nullspace_t)  # N D Nᵀ q̇, as (D Nᵀ q̇)ᵀ Nᵀ
         if posture_error is not None:
             # Jᵀ J̄ᵀ K_q (q − q_d) = (I − N) K_q (q − q_d).
-            spring = posture_stiffness * posture_error
+            spring = k_q * posture_error
             projection = spring - spring.dot(nullspace_t)
             if posture_gating is not None:
                 level, capacity, band, _ratio, band_per_nm2, band_floor = posture_gating
@@ -150,7 +262,8 @@ def torque_rows_reference(
     # axis handling. Each multiply by 1 is exact, and the five rows of the usual ledger are added
     # in their order; a sixth, the routed posture, joins in the kernel's blocks of four.
     np.dot(np.ones(components.shape[0]), components, out=command)
-    return meets_bounds(command, torque_bound, previous_torque, rate_bound), share
+    met = meets_bounds(command, torque_map.torque_bound, previous_torque, torque_map.rate_bound)
+    return met, share
 
 
 def meets_bounds(command: FloatArray, bound: FloatArray, previous: FloatArray, rate: float) -> bool:
@@ -205,8 +318,20 @@ def outside_range_reference(q: FloatArray, low: FloatArray, high: FloatArray) ->
     return False
 
 
+def spd_inverse(matrix: FloatArray) -> FloatArray | None:
+    """M⁻¹ of a symmetric positive definite matrix by the compiled kernel, exactly symmetric
+    (NaN where M is not positive definite, or NaN); None when the kernel is not in use, for the
+    caller to take pinocchio's (RobotModel.compute)."""
+    if _spd_inverse is None:
+        return None
+    inverse = np.empty_like(matrix)
+    _spd_inverse(matrix, inverse)
+    return inverse
+
+
 torque_rows = torque_rows_reference
 settle_period = settle_period_reference
+_spd_inverse = None
 kinetic_energy = kinetic_energy_reference
 outside_range = outside_range_reference
 
@@ -217,7 +342,7 @@ def use_compiled(compiled: bool = True) -> None:
     Raises:
         RuntimeError: `compiled` asked for, and the extension is not installed.
     """
-    global torque_rows, settle_period, kinetic_energy, outside_range
+    global torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse
     if compiled and _tick_kernel is None:
         raise RuntimeError(
             "the compiled tick kernel is not installed (pds was built without a C compiler); "
@@ -226,7 +351,9 @@ def use_compiled(compiled: bool = True) -> None:
     if compiled and _tick_kernel is not None:
         torque_rows, settle_period = _tick_kernel.torque_rows, _tick_kernel.settle_period
         kinetic_energy, outside_range = _tick_kernel.kinetic_energy, _tick_kernel.outside_range
+        _spd_inverse = _tick_kernel.spd_inverse
     else:
+        _spd_inverse = None
         torque_rows, settle_period = torque_rows_reference, settle_period_reference
         kinetic_energy, outside_range = kinetic_energy_reference, outside_range_reference
 
@@ -247,13 +374,13 @@ def compiled_kernel() -> Iterator[None]:
 
 @contextmanager
 def _kernel_in_use(compiled: bool) -> Iterator[None]:
-    global torque_rows, settle_period, kinetic_energy, outside_range
-    saved = torque_rows, settle_period, kinetic_energy, outside_range
+    global torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse
+    saved = torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse
     use_compiled(compiled)
     try:
         yield
     finally:
-        torque_rows, settle_period, kinetic_energy, outside_range = saved
+        torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse = saved
 
 
 use_compiled(COMPILED)

@@ -19,6 +19,8 @@ from pds.server.control import tick_kernel
 from pds.server.control.energy_ledger import ROUTED
 from pds.server.control.robot_model import RobotModel
 from pds.server.control.tank import FULL_SIDE_BAND_RATIO
+from pds.server.control.task_space import TaskForces
+from pds.server.control.tick_kernel import TorqueMap
 
 if not tick_kernel.COMPILED:
     if os.environ.get("CI") == "true":
@@ -48,18 +50,25 @@ def _torque_rows_case(seed: int, **switches: bool) -> dict[str, Any]:
     routed = switches["posture"] and switches["tank"]
     gravity = rng.normal(scale=20.0, size=DOF)
     zone = rng.normal(scale=0.05, size=DOF) * (rng.random(DOF) < 0.4)
+
+    def vector() -> tuple[float, float, float]:
+        x, y, z = rng.normal(scale=10.0, size=3).tolist()
+        return (x, y, z)
+
+    forces = TaskForces(vector(), vector(), 0.7, vector(), 0.9, vector(), vector())
+    twist = rng.normal(scale=0.6, size=6)  # beyond the speed limit below, at times
     return {
-        "wrenches": rng.normal(scale=10.0, size=(_WRENCH_ROWS, 6)),
+        "forces": forces,
+        "wall_offset": list(rng.normal(scale=0.01, size=3)) if switches["zone"] else None,
+        "rotation_moment": vector() if switches["posture"] else None,
+        "posture_error": rng.normal(scale=0.3, size=DOF) if switches["posture"] else None,
+        "zone_excess": zone if switches["zone"] else None,
+        "twist": twist,
         "jacobian": jacobian,
         "mass_matrix_inverse": minv,
         "gravity": gravity,
         "dq": rng.normal(scale=0.5, size=DOF),
-        "posture_error": rng.normal(scale=0.3, size=DOF) if switches["posture"] else None,
-        "posture_stiffness": float(rng.uniform(0.0, 50.0)),
-        "zone_excess": zone if switches["zone"] else None,
-        "zone_stiffness": 30.0,
-        "zone_damping": 3.0,
-        "nullspace_damping": float(rng.uniform(0.0, 5.0)) if switches["nullspace"] else None,
+        "previous_torque": gravity + rng.normal(scale=5.0, size=DOF),
         "posture_gating": (
             # Levels across both bands and between them, so that every gate's branch is taken.
             float(rng.choice([0.0, 0.05, 0.15, 1.0, 1.65, 1.85, 2.0])),
@@ -71,20 +80,39 @@ def _torque_rows_case(seed: int, **switches: bool) -> dict[str, Any]:
         )
         if switches["tank"]
         else None,
+        "torque_map": TorqueMap(
+            wall_stiffness=2000.0,
+            orientation_damping=float(rng.uniform(0.0, 10.0)),
+            max_speed_m_per_s=1.0,
+            overspeed_damping=100.0,
+            posture_stiffness=float(rng.uniform(0.0, 50.0)),
+            zone_stiffness=30.0,
+            zone_damping=3.0,
+            nullspace_damping=float(rng.uniform(0.0, 5.0)) if switches["nullspace"] else None,
+            rate_bound=float(rng.uniform(1.0, 100.0)),
+            torque_bound=np.full(DOF, 200.0),
+        ),
         "components": np.empty((_WRENCH_ROWS + routed, DOF)),
         "command": np.empty(DOF),
-        "torque_bound": np.full(DOF, 200.0),
-        "previous_torque": gravity + rng.normal(scale=5.0, size=DOF),
-        "rate_bound": float(rng.uniform(1.0, 100.0)),
+        "force": np.empty(3),
     }
 
 
-def _call(function: Any, case: dict[str, Any]) -> tuple[tuple[bool, float], np.ndarray, np.ndarray]:
-    """`function` on fresh copies of the case's outputs: (its result, components, command)."""
-    arguments = dict(case, components=np.full_like(case["components"], np.nan))
-    arguments["command"] = np.full_like(case["command"], np.nan)
+def _with_map(case: dict[str, Any], **fields: Any) -> dict[str, Any]:
+    """`case` with some of its TorqueMap's fields changed."""
+    return dict(case, torque_map=case["torque_map"]._replace(**fields))
+
+
+def _call(
+    function: Any, case: dict[str, Any]
+) -> tuple[tuple[bool, float], np.ndarray, np.ndarray, np.ndarray]:
+    """`function` on fresh copies of the case's outputs: (its result, components, command,
+    force)."""
+    arguments = dict(case)
+    for output in ("components", "command", "force"):
+        arguments[output] = np.full_like(case[output], np.nan)
     result = function(*arguments.values())
-    return result, arguments["components"], arguments["command"]
+    return result, arguments["components"], arguments["command"], arguments["force"]
 
 
 @settings(max_examples=300, deadline=None)
@@ -101,12 +129,13 @@ def test_torque_rows_agrees_with_the_reference(
     case = _torque_rows_case(seed, nullspace=nullspace, posture=posture, zone=zone, tank=tank)
     if posture and tank and not nullspace:
         return  # not a configuration: a posture spring with a tank always uses the nullspace
-    (meets, share), components, command = _call(_tick_kernel.torque_rows, case)
-    (meets_ref, share_ref), components_ref, command_ref = _call(
+    (meets, share), components, command, force = _call(_tick_kernel.torque_rows, case)
+    (meets_ref, share_ref), components_ref, command_ref, force_ref = _call(
         tick_kernel.torque_rows_reference, case
     )
     np.testing.assert_allclose(components, components_ref, rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(command, command_ref, rtol=1e-9, atol=1e-9)
+    np.testing.assert_array_equal(force, force_ref)  # the same float additions, in order
     assert meets == meets_ref
     assert share == pytest.approx(share_ref, rel=1e-6, abs=1e-9)
 
@@ -114,9 +143,11 @@ def test_torque_rows_agrees_with_the_reference(
 def test_the_agreement_check_can_fail() -> None:
     """A kernel whose nullspace damping were off by one part in a million is caught."""
     case = _torque_rows_case(1, nullspace=True, posture=True, zone=False, tank=True)
-    _, components_ref, _ = _call(tick_kernel.torque_rows_reference, case)
-    skewed = dict(case, nullspace_damping=case["nullspace_damping"] * (1 + 1e-6))
-    _, components, _ = _call(_tick_kernel.torque_rows, skewed)
+    _, components_ref, _, _ = _call(tick_kernel.torque_rows_reference, case)
+    damping = case["torque_map"].nullspace_damping
+    _, components, _, _ = _call(
+        _tick_kernel.torque_rows, _with_map(case, nullspace_damping=damping * (1 + 1e-6))
+    )
     with pytest.raises(AssertionError):
         np.testing.assert_allclose(components, components_ref, rtol=1e-9, atol=1e-9)
 
@@ -124,15 +155,15 @@ def test_the_agreement_check_can_fail() -> None:
 def test_bounds_are_checked_like_the_reference() -> None:
     """A command beyond the torque bound, or the rate bound, or NaN, does not meet them."""
     case = _torque_rows_case(3, nullspace=True, posture=False, zone=False, tank=False)
-    for change in (
-        {"torque_bound": np.full(DOF, 1e-3)},
-        {"rate_bound": 1e-9},
-        {"gravity": np.full(DOF, np.nan)},
+    for changed in (
+        _with_map(case, torque_bound=np.full(DOF, 1e-3)),
+        _with_map(case, rate_bound=1e-9),
+        dict(case, gravity=np.full(DOF, np.nan)),
     ):
-        (meets, _), _, _ = _call(_tick_kernel.torque_rows, dict(case, **change))
-        (meets_ref, _), _, _ = _call(tick_kernel.torque_rows_reference, dict(case, **change))
+        (meets, _), *_ = _call(_tick_kernel.torque_rows, changed)
+        (meets_ref, _), *_ = _call(tick_kernel.torque_rows_reference, changed)
         assert meets is meets_ref is False
-    big = dict(case, torque_bound=np.full(DOF, 1e9), rate_bound=1e9)
+    big = _with_map(case, torque_bound=np.full(DOF, 1e9), rate_bound=1e9)
     assert _call(_tick_kernel.torque_rows, big)[0][0] is True
 
 
@@ -176,8 +207,12 @@ def test_settle_period_agrees_with_the_reference(
         ({"jacobian": np.asfortranarray(np.ones((6, DOF)))}, (ValueError, BufferError)),
         ({"dq": np.zeros(0)}, ValueError),
         ({"dq": np.zeros(40)}, ValueError),
-        ({"wrenches": np.zeros((_WRENCH_ROWS, 5))}, ValueError),
-        ({"posture_stiffness": "stiff"}, TypeError),
+        ({"wall_offset": (1.0, 2.0)}, TypeError),
+        ({"rotation_moment": "xyz"}, TypeError),
+        ({"forces": (1.0,) * 7}, TypeError),
+        ({"forces": ()}, TypeError),
+        ({"twist": np.zeros(5)}, ValueError),
+        ({"torque_map": (1.0,) * 10}, TypeError),
         ({"posture_gating": (1.0, 2.0)}, TypeError),
         ({"components": np.zeros((_WRENCH_ROWS, DOF)).view(np.int64)}, TypeError),
         ({"command": np.zeros(DOF).copy()[::-1]}, (ValueError, BufferError)),
