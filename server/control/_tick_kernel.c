@@ -6,6 +6,7 @@
  *   torque_rows   the per-role wrenches mapped to joint torques, the dynamically consistent
  *                 nullspace's damping and posture projection, the rows' sum (the command) and
  *                 whether it meets the torque and torque-rate bounds;
+ *   passive_ds_forces the passive-DS law's forces by role, its damping, z and the tank's gates;
  *   settle_period the energy of the last period from the held torques and the displacement;
  *   kinetic_energy ½ q̇ᵀ M q̇;
  *   spd_inverse   M⁻¹ of the (symmetric positive definite) mass matrix, by Cholesky;
@@ -98,16 +99,17 @@ static double smooth_step(double r) {
     return r * r * r * (10.0 + r * (-15.0 + 6.0 * r));
 }
 
-/* β_s and β_R of tank.flow_gates for flow z, level s, capacity, band, the width of the switch
- * near empty `z_band` and the full side's ratio to it. */
+/* α, β_s and β_R of tank.flow_gates for flow z, level s, capacity, band, the width of the
+ * switch near empty `z_band` and the full side's ratio to it. */
 static void flow_gates(double z, double s, double capacity, double band, double z_band,
-                       double full_side_ratio, double *beta_s, double *beta_r) {
+                       double full_side_ratio, double *alpha, double *beta_s, double *beta_r) {
     if (s >= band && s - capacity + 2.0 * band <= 0.0) {
-        *beta_s = *beta_r = 1.0;
+        *alpha = *beta_s = *beta_r = 1.0;
         return;
     }
     double full = smooth_step((s - capacity + band) / band);
     double empty = 1.0 - smooth_step(s / band);
+    *alpha = 1.0 - smooth_step((s - capacity + 2.0 * band) / band);
     double a = 1.0, b = 1.0, b_r = 1.0;
     if (empty != 0.0) {
         a = 1.0 - smooth_step((z + z_band) / z_band) * empty;
@@ -376,9 +378,9 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
                 squared += projection[k] * projection[k];
             }
             if (routes_posture) {
-                double beta_s, beta_r;
+                double alpha, beta_s, beta_r;
                 flow_gates(power, level, capacity, band, band_per_nm2 * squared + band_floor,
-                           ratio, &beta_s, &beta_r);
+                           ratio, &alpha, &beta_s, &beta_r);
                 share = beta_r > 0.0 ? beta_s / beta_r : 1.0;
                 double *routed = components + (ROUTED + 1) * n;
                 for (Py_ssize_t k = 0; k < n; k++) routed[k] = beta_r * projection[k];
@@ -403,6 +405,92 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
     result = Py_BuildValue("(Od)", meets ? Py_True : Py_False, share);
 done:
     release(buffers, 12);
+    return result;
+}
+
+PyDoc_STRVAR(passive_ds_forces_doc,
+             "passive_ds_forces(velocity, f, f_c, f_r, lambda_1, damping, damping_force, tank)"
+             " -> (forces, damping_force, z, alpha, beta_s, beta_r)\n\n"
+             "See tick_kernel.passive_ds_forces.");
+
+static PyObject *passive_ds_forces(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 8) {
+        PyErr_Format(PyExc_TypeError, "passive_ds_forces: expected 8 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[4];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    double lambda_1, damping_force[3];
+    double parameters[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
+    PyObject *damping = args[5], *given = args[6], *tank = args[7];
+    const double *v = float_buffer(args[0], &buffers[0], 3, 0, "velocity");
+    if (v == NULL) goto done;
+    const double *f = float_buffer(args[1], &buffers[1], 3, 0, "f");
+    if (f == NULL) goto done;
+    const double *f_c = float_buffer(args[2], &buffers[2], 3, 0, "f_c");
+    if (f_c == NULL) goto done;
+    const double *f_r = float_buffer(args[3], &buffers[3], 3, 0, "f_r");
+    if (f_r == NULL) goto done;
+    if (as_double(args[4], &lambda_1, "lambda_1") < 0) goto done;
+    if (tank != Py_None) {
+        if (!PyTuple_Check(tank) || PyTuple_GET_SIZE(tank) != 6) {
+            PyErr_SetString(PyExc_TypeError, "tank: expected None or 6 floats");
+            goto done;
+        }
+        for (int i = 0; i < 6; i++) {
+            if (as_double(PyTuple_GET_ITEM(tank, i), &parameters[i], "tank") < 0) goto done;
+        }
+    }
+    if (given != Py_None) {
+        /* A damping matrix with distinct orthogonal eigenvalues: its force, computed with its
+         * carried basis. */
+        if (read3(given, damping_force, "damping_force") < 0) goto done;
+    } else {
+        double rest, along_excess, epsilon;
+        if (!PyTuple_Check(damping) || PyTuple_GET_SIZE(damping) != 3 ||
+            as_double(PyTuple_GET_ITEM(damping, 0), &rest, "damping") < 0 ||
+            as_double(PyTuple_GET_ITEM(damping, 1), &along_excess, "damping") < 0 ||
+            as_double(PyTuple_GET_ITEM(damping, 2), &epsilon, "damping") < 0) {
+            if (!PyErr_Occurred()) {
+                PyErr_SetString(PyExc_TypeError, "damping: expected 3 floats");
+            }
+            goto done;
+        }
+        /* −D(f) ẋ = −λ̄ ẋ − c f, c = (λ_1 − λ̄) w fᵀẋ / ‖f‖², w = S(‖f‖/ε) (damping.py). */
+        double speed_squared = f[0] * f[0] + f[1] * f[1] + f[2] * f[2];
+        double flow_dot_velocity = f[0] * v[0] + f[1] * v[1] + f[2] * v[2];
+        double relative_speed = sqrt(speed_squared) / epsilon;
+        double weight = relative_speed >= 1.0 ? 1.0 : smooth_step(relative_speed);
+        double along = weight == 0.0 ? 0.0 : along_excess * weight * flow_dot_velocity / speed_squared;
+        for (int i = 0; i < 3; i++) damping_force[i] = -rest * v[i] - along * f[i];
+    }
+    double z = v[0] * f_r[0] + v[1] * f_r[1] + v[2] * f_r[2];
+    double alpha = 0.0, beta_s = 1.0, beta_r = 1.0;
+    if (tank == Py_None) {
+        result = Py_BuildValue("((ddd)(ddd)d(ddd)d(ddd)(ddd))(ddd)dddd", lambda_1 * f_c[0],
+                               lambda_1 * f_c[1], lambda_1 * f_c[2], 0.0, 0.0, 0.0, 0.0, 0.0,
+                               0.0, 0.0, 1.0, damping_force[0], damping_force[1],
+                               damping_force[2], lambda_1 * f_r[0], lambda_1 * f_r[1],
+                               lambda_1 * f_r[2], damping_force[0], damping_force[1],
+                               damping_force[2], z, alpha, beta_s, beta_r);
+        goto done;
+    }
+    double z_band = parameters[4] * (f_r[0] * f_r[0] + f_r[1] * f_r[1] + f_r[2] * f_r[2]) +
+                    parameters[5];
+    flow_gates(z, parameters[0], parameters[1], parameters[2], z_band, parameters[3], &alpha,
+               &beta_s, &beta_r);
+    double routed_gain = beta_r * lambda_1;
+    result = Py_BuildValue("((ddd)(ddd)d(ddd)d(ddd)(ddd))(ddd)dddd", lambda_1 * f_c[0],
+                           lambda_1 * f_c[1], lambda_1 * f_c[2], damping_force[0],
+                           damping_force[1], damping_force[2], alpha, routed_gain * f_r[0],
+                           routed_gain * f_r[1], routed_gain * f_r[2],
+                           beta_r > 0.0 ? beta_s / beta_r : 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                           damping_force[0], damping_force[1], damping_force[2], z, alpha,
+                           beta_s, beta_r);
+done:
+    release(buffers, 4);
     return result;
 }
 
@@ -635,6 +723,8 @@ static PyMethodDef methods[] = {
      settle_period_doc},
     {"kinetic_energy", (PyCFunction)(void (*)(void))kinetic_energy, METH_FASTCALL,
      kinetic_energy_doc},
+    {"passive_ds_forces", (PyCFunction)(void (*)(void))passive_ds_forces, METH_FASTCALL,
+     passive_ds_forces_doc},
     {"spd_inverse", (PyCFunction)(void (*)(void))spd_inverse, METH_FASTCALL, spd_inverse_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,
      outside_range_doc},

@@ -3,7 +3,13 @@ the Python reference of each function, with its documentation."""
 
 from collections.abc import Sequence
 
-from pds.server.control.tick_kernel import FloatArray, PostureGating, TorqueMap
+from pds.server.control.tick_kernel import (
+    DampingGains,
+    FloatArray,
+    PostureGating,
+    TankGating,
+    TorqueMap,
+)
 
 def torque_rows(
     forces: tuple[object, ...],
@@ -37,3 +43,13 @@ def settle_period(
 def kinetic_energy(mass_matrix: FloatArray, dq: FloatArray) -> float: ...
 def outside_range(q: FloatArray, low: FloatArray, high: FloatArray) -> bool: ...
 def spd_inverse(matrix: FloatArray, inverse: FloatArray) -> None: ...
+def passive_ds_forces(
+    velocity: FloatArray,
+    f: FloatArray,
+    f_c: FloatArray,
+    f_r: FloatArray,
+    lambda_1: float,
+    damping: DampingGains | None,
+    damping_force: Sequence[float] | None,
+    tank: TankGating | None,
+) -> tuple[tuple[object, ...], Sequence[float], float, float, float, float]: ...

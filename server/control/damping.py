@@ -54,6 +54,11 @@ class DampingMatrix:
         self._rest = float(orthogonal.mean()) if dim > 1 else float(values[0])
         self._along_excess = float(values[0]) - self._rest  # λ_1 − λ̄
         self._rest_matrix = self._rest * np.eye(dim)
+        self.closed_form: tuple[float, float, float] | None = (
+            (self._rest, self._along_excess, self._epsilon) if self._isotropic else None
+        )
+        """(λ̄, λ_1 − λ̄ [N·s/m], ε [m/s]): what `closed_form_gains` computes with, for the tick's
+        kernel (tick_kernel.passive_ds_forces); None when the orthogonal eigenvalues differ."""
 
     @property
     def lambdas(self) -> FloatArray:

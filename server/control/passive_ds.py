@@ -20,10 +20,11 @@ from pds.protocol.task import (
     PassiveDSControllerSpec,
     PostureSpec,
 )
+from pds.server.control import tick_kernel
 from pds.server.control.damping import DampingMatrix
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
 from pds.server.control.robot_model import JointLimits, RobotKinematics
-from pds.server.control.tank import TankGates, TankParameters, flow_gates
+from pds.server.control.tank import FULL_SIDE_BAND_RATIO, TankGates, TankParameters
 from pds.server.control.task_space import TaskForces, TaskSpaceController, Vector3
 
 # Least tank energy a gain schedule leaves untouched [J].
@@ -55,8 +56,6 @@ class _Schedule:
 
 # Smallest width of the β switch in z [m²/s²], where f_R itself vanishes.
 _Z_BAND_FLOOR = 1e-8
-# The roles a law leaves empty.
-_ZERO_FORCE = (0.0, 0.0, 0.0)
 
 
 class PassiveDSController(TaskSpaceController):
@@ -221,61 +220,33 @@ class PassiveDSController(TaskSpaceController):
         value = self._value
         if value is None:
             raise RuntimeError("_task_forces called before _prepare")
-        # Component by component on Python floats, dot products included, as the base class's
-        # wrenches (see task_space.Vector3): the end-effector DS is 3-D.
-        velocity, f = kin.linear_velocity, value.f
-        vx, vy, vz = velocity.tolist()
-        fx, fy, fz = f.tolist()
-        cx, cy, cz = value.f_c.tolist()
-        rx, ry, rz = value.f_r.tolist()
-        gains = self._damping.closed_form_gains(
-            fx * fx + fy * fy + fz * fz, fx * vx + fy * vy + fz * vz
-        )
-        damping_force: Vector3
-        if gains is None:
-            damping_force = self._damping.force(f, velocity).tolist()
-        else:
-            rest, along = gains
-            damping_force = (
-                -rest * vx - along * fx,
-                -rest * vy - along * fy,
-                -rest * vz - along * fz,
-            )
-        self._last_damping_force = damping_force
-        z = vx * rx + vy * ry + vz * rz
-        self.last_z = z
-        lambda_1 = self._lambda_1
-        conservative = (lambda_1 * cx, lambda_1 * cy, lambda_1 * cz)
-        if self._tank_params is None:
-            self.last_gates = TankGates(0.0, 1.0, 1.0)
-            # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
-            # (whose __new__ is a Python function); once a tick, or more.
-            return tuple.__new__(
-                TaskForces,
-                (
-                    conservative,
-                    _ZERO_FORCE,
-                    0.0,
-                    _ZERO_FORCE,
-                    1.0,
-                    damping_force,
-                    (lambda_1 * rx, lambda_1 * ry, lambda_1 * rz),
-                ),
-            )
-        z_band = self._z_band_relative * (rx * rx + ry * ry + rz * rz) + _Z_BAND_FLOOR
-        gates = flow_gates(z, tank_level_J, self._tank_params, z_band)
-        self.last_gates = gates
-        alpha, beta_s, beta_r = gates
-        routed_gain = beta_r * lambda_1
-        return tuple.__new__(
-            TaskForces,
-            (
-                conservative,
-                damping_force,
-                alpha,
-                (routed_gain * rx, routed_gain * ry, routed_gain * rz),
-                beta_s / beta_r if beta_r > 0.0 else 1.0,
-                _ZERO_FORCE,
-                _ZERO_FORCE,
+        velocity = kin.linear_velocity
+        closed_form = self._damping.closed_form
+        params = self._tank_params
+        # One call (tick_kernel: compiled, or its Python reference): the damping, z, the
+        # tank's gates and the forces by role.
+        forces, damping_force, z, alpha, beta_s, beta_r = tick_kernel.passive_ds_forces(
+            velocity,
+            value.f,
+            value.f_c,
+            value.f_r,
+            self._lambda_1,
+            closed_form,
+            None if closed_form is not None else self._damping.force(value.f, velocity).tolist(),
+            None
+            if params is None
+            else (
+                tank_level_J,
+                params.capacity_J,
+                params.band_J,
+                FULL_SIDE_BAND_RATIO,
+                self._z_band_relative,
+                _Z_BAND_FLOOR,
             ),
         )
+        self._last_damping_force = damping_force
+        self.last_z = z
+        # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
+        # (whose __new__ is a Python function).
+        self.last_gates = tuple.__new__(TankGates, (alpha, beta_s, beta_r))
+        return tuple.__new__(TaskForces, forces)

@@ -9,6 +9,8 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
   springs' joint torques, the dynamically consistent nullspace's damping and posture projection
   (with the tank's gates when the tank pays for it), the rows' sum (the command) and whether it
   meets the torque and torque-rate bounds;
+- `passive_ds_forces`: the passive-DS law's forces by role, with the damping's closed form and
+  the tank's gates;
 - `settle_period`: the energy of the last period (energy_ledger.settle_period);
 - `spd_inverse`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding costs
   more than the arithmetic;
@@ -41,6 +43,7 @@ from numpy.typing import NDArray
 
 from pds.server.control.energy_ledger import ACTIVE, CONSERVATIVE, DISSIPATIVE, ROUTED, HeldTorques
 from pds.server.control.energy_ledger import settle_period as _settle_held
+from pds.server.control.smooth_step import smooth_step
 from pds.server.control.tank import TankParameters, flow_gates
 
 _tick_kernel: ModuleType | None
@@ -266,6 +269,94 @@ def torque_rows_reference(
     return met, share
 
 
+DampingGains = tuple[float, float, float]
+"""The closed form of an isotropic damping matrix (damping.DampingMatrix.closed_form): λ̄ and
+λ_1 − λ̄ [N·s/m], and ε [m/s]."""
+
+TankGating = tuple[float, float, float, float, float, float]
+"""What the DS port's gates need: the tank's level, capacity and band [J], the full side's
+band ratio, and ε_e of z as c‖f_R‖² + floor: c [1] and the floor [m²/s²]."""
+
+_ZERO_FORCE = (0.0, 0.0, 0.0)
+
+
+def passive_ds_forces_reference(
+    velocity: FloatArray,
+    f: FloatArray,
+    f_c: FloatArray,
+    f_r: FloatArray,
+    lambda_1: float,
+    damping: DampingGains | None,
+    damping_force: Sequence[float] | None,
+    tank: TankGating | None,
+) -> tuple[tuple[object, ...], Sequence[float], float, float, float, float]:
+    """The passive-DS law's forces at ẋ = `velocity` (paper eq. 8), by energetic role.
+
+    F = −D(f) ẋ + λ_1 f_C + β_R λ_1 f_R with z = ẋᵀ f_R; with a tank the damping feeds it
+    (gate α) and f_R is routed through it (β_s/β_R of its work paid), without one f_R is active
+    and the damping only dissipates.
+
+    Args:
+        velocity: ẋ (3,) [m/s]; f, f_c, f_r: the DS's f(x), f_C(x), f_R(x) (3,) [m/s].
+        lambda_1: λ_1 [N·s/m].
+        damping: The isotropic damping's closed form, used when `damping_force` is None.
+        damping_force: −D(f) ẋ computed with the damping's carried basis [N] (distinct
+            orthogonal eigenvalues), or None.
+        tank: What the tank's gates need, or None without a tank.
+
+    Returns:
+        (the values of a task_space.TaskForces, −D(f) ẋ [N], z [m²/s²], α, β_s, β_R).
+    """
+    # Component by component on Python floats, dot products included: the end-effector DS is
+    # 3-D, and for three entries float arithmetic is several times faster than numpy's calls.
+    vx, vy, vz = velocity.tolist()
+    fx, fy, fz = f.tolist()
+    cx, cy, cz = f_c.tolist()
+    rx, ry, rz = f_r.tolist()
+    if damping_force is None:
+        if damping is None:
+            raise ValueError("passive_ds_forces: give the damping's closed form or its force")
+        rest, along_excess, epsilon = damping
+        speed_squared = fx * fx + fy * fy + fz * fz
+        relative_speed = math.sqrt(speed_squared) / epsilon
+        # S(r) = 1 for r ≥ 1: the call is spared away from the attractor.
+        weight = 1.0 if relative_speed >= 1.0 else smooth_step(relative_speed)
+        along = (
+            0.0
+            if weight == 0.0
+            else along_excess * weight * (fx * vx + fy * vy + fz * vz) / speed_squared
+        )
+        damping_force = (-rest * vx - along * fx, -rest * vy - along * fy, -rest * vz - along * fz)
+    z = vx * rx + vy * ry + vz * rz
+    conservative = (lambda_1 * cx, lambda_1 * cy, lambda_1 * cz)
+    forces: tuple[object, ...]
+    if tank is None:
+        forces = (
+            conservative,
+            _ZERO_FORCE,
+            0.0,
+            _ZERO_FORCE,
+            1.0,
+            damping_force,
+            (lambda_1 * rx, lambda_1 * ry, lambda_1 * rz),
+        )
+        return forces, damping_force, z, 0.0, 1.0, 1.0
+    level, capacity, band, _ratio, z_band_relative, z_band_floor = tank
+    z_band = z_band_relative * (rx * rx + ry * ry + rz * rz) + z_band_floor
+    alpha, beta_s, beta_r = flow_gates(z, level, TankParameters(capacity, band), z_band)
+    routed_gain = beta_r * lambda_1
+    forces = (
+        conservative,
+        damping_force,
+        alpha,
+        (routed_gain * rx, routed_gain * ry, routed_gain * rz),
+        beta_s / beta_r if beta_r > 0.0 else 1.0,
+        _ZERO_FORCE,
+        _ZERO_FORCE,
+    )
+    return forces, damping_force, z, alpha, beta_s, beta_r
+
+
 def meets_bounds(command: FloatArray, bound: FloatArray, previous: FloatArray, rate: float) -> bool:
     """Whether max(−bound, previous − rate) ≤ command ≤ min(bound, previous + rate) on every
     joint [N·m], with the roundings of task_space.saturation_scale.
@@ -330,6 +421,7 @@ def spd_inverse(matrix: FloatArray) -> FloatArray | None:
 
 
 torque_rows = torque_rows_reference
+passive_ds_forces = passive_ds_forces_reference
 settle_period = settle_period_reference
 _spd_inverse = None
 kinetic_energy = kinetic_energy_reference
@@ -342,7 +434,13 @@ def use_compiled(compiled: bool = True) -> None:
     Raises:
         RuntimeError: `compiled` asked for, and the extension is not installed.
     """
-    global torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse
+    global \
+        torque_rows, \
+        passive_ds_forces, \
+        settle_period, \
+        kinetic_energy, \
+        outside_range, \
+        _spd_inverse
     if compiled and _tick_kernel is None:
         raise RuntimeError(
             "the compiled tick kernel is not installed (pds was built without a C compiler); "
@@ -350,11 +448,13 @@ def use_compiled(compiled: bool = True) -> None:
         )
     if compiled and _tick_kernel is not None:
         torque_rows, settle_period = _tick_kernel.torque_rows, _tick_kernel.settle_period
+        passive_ds_forces = _tick_kernel.passive_ds_forces
         kinetic_energy, outside_range = _tick_kernel.kinetic_energy, _tick_kernel.outside_range
         _spd_inverse = _tick_kernel.spd_inverse
     else:
         _spd_inverse = None
         torque_rows, settle_period = torque_rows_reference, settle_period_reference
+        passive_ds_forces = passive_ds_forces_reference
         kinetic_energy, outside_range = kinetic_energy_reference, outside_range_reference
 
 
@@ -374,13 +474,21 @@ def compiled_kernel() -> Iterator[None]:
 
 @contextmanager
 def _kernel_in_use(compiled: bool) -> Iterator[None]:
-    global torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse
-    saved = torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse
+    global \
+        torque_rows, \
+        passive_ds_forces, \
+        settle_period, \
+        kinetic_energy, \
+        outside_range, \
+        _spd_inverse
+    saved = torque_rows, passive_ds_forces, settle_period, kinetic_energy, outside_range
+    saved_inverse = _spd_inverse
     use_compiled(compiled)
     try:
         yield
     finally:
-        torque_rows, settle_period, kinetic_energy, outside_range, _spd_inverse = saved
+        torque_rows, passive_ds_forces, settle_period, kinetic_energy, outside_range = saved
+        _spd_inverse = saved_inverse
 
 
 use_compiled(COMPILED)

@@ -300,3 +300,69 @@ def test_kinetic_energy_and_the_zone_test_reject_bad_sizes() -> None:
         _tick_kernel.kinetic_energy(np.eye(DOF - 1), np.zeros(DOF))
     with pytest.raises(ValueError):
         _tick_kernel.outside_range(np.zeros(DOF), np.zeros(DOF), np.zeros(DOF + 1))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    tank=st.booleans(),
+    given_damping=st.booleans(),
+    near_attractor=st.booleans(),
+)
+def test_passive_ds_forces_agree_with_the_reference_to_the_bit(
+    seed: int, tank: bool, given_damping: bool, near_attractor: bool
+) -> None:
+    """The law's scalar arithmetic is the same float operations in the same order in C and in
+    Python (no FMA contraction: -ffp-contract=off), so the two agree exactly."""
+    rng = np.random.default_rng(seed)
+    scale = 1e-3 if near_attractor else 0.3  # inside ε, where the damping blends to λ̄ I
+    velocity, f, f_c = (rng.normal(scale=s, size=3) for s in (0.3, scale, scale))
+    f_r = f - f_c
+    arguments = (
+        velocity,
+        f,
+        f_c,
+        f_r,
+        float(rng.uniform(0.0, 100.0)),
+        (float(rng.uniform(0.0, 50.0)), float(rng.uniform(-20.0, 50.0)), 0.01),
+        list(rng.normal(size=3)) if given_damping else None,
+        (
+            float(rng.choice([0.0, 0.05, 0.15, 1.0, 1.65, 1.85, 2.0])),
+            _CAPACITY_J,
+            _BAND_J,
+            FULL_SIDE_BAND_RATIO,
+            0.05,
+            1e-8,
+        )
+        if tank
+        else None,
+    )
+    compiled = _tick_kernel.passive_ds_forces(*arguments)
+    reference = tick_kernel.passive_ds_forces_reference(*arguments)
+    assert _same(compiled, reference)
+
+
+def _same(compiled: Any, reference: Any) -> bool:
+    """Equal value by value, sequences of floats compared as tuples."""
+    if isinstance(reference, (tuple, list)):
+        return len(compiled) == len(reference) and all(
+            _same(c, r) for c, r in zip(compiled, reference, strict=True)
+        )
+    return bool(compiled == reference)
+
+
+def test_passive_ds_forces_rejects_what_it_cannot_compute() -> None:
+    good = (np.zeros(3), np.ones(3), np.ones(3), np.zeros(3), 10.0, (1.0, 2.0, 0.01), None, None)
+    assert _tick_kernel.passive_ds_forces(*good)[2] == 0.0
+    for index, bad in (
+        (0, np.zeros(2)),
+        (1, np.zeros(3, dtype=np.float32)),
+        (4, "λ"),
+        (5, (1.0, 2.0)),
+        (6, (1.0, 2.0)),
+        (7, (1.0,) * 5),
+    ):
+        arguments = list(good)
+        arguments[index] = bad
+        with pytest.raises((TypeError, ValueError)):
+            _tick_kernel.passive_ds_forces(*arguments)
