@@ -264,10 +264,11 @@ class ControlLoop:
                 if self.mode == "running":
                     command = self.controller.compute(kin, q, dq, gravity_potential, time_s)
                     law_torque = command.torque
-                    # τᵀτ is finite exactly when every entry is: a finite torque is within
-                    # the torque bound, far from overflowing the squares (a third of the cost
-                    # of np.isfinite(τ).all()).
-                    if not math.isfinite(law_torque.dot(law_torque)):
+                    # A command the limits did not change met every bound, which no NaN or
+                    # infinity does (they take the limits' path, and come out clipped). Else:
+                    # τᵀτ is finite exactly when every entry is (a finite torque is within the
+                    # bound, far from overflowing the squares).
+                    if command.clipped and not math.isfinite(law_torque.dot(law_torque)):
                         raise FloatingPointError("non-finite joint torque")
             except Exception as err:  # any failure of the law or a change: hold, never crash
                 if not self._contain_faults:

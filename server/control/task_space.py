@@ -315,6 +315,7 @@ class TaskSpaceController(ABC):
         self._held: HeldTorques | None = None
         self._previous_q: FloatArray | None = None
         self._previous_torque: FloatArray | None = None
+        self._applied_torque: FloatArray | None = None  # the torque before the last command
         self.last_saturation_scale = 1.0
         self._settled_s: float | None = None
         # A switch is paid at the first settle after it, from the previous controller's tank
@@ -526,6 +527,7 @@ class TaskSpaceController(ABC):
             HeldTorques, (components, potential_with_gravity, forces.fill_gate, shares, clipping)
         )
         self._previous_q = q.copy()
+        self._applied_torque = self._previous_torque  # for a hold, should `applied` be NaN
         self._previous_torque = applied
         return tuple.__new__(Command, (applied, force, scale is None or scale < 1.0, command))
 
@@ -552,7 +554,13 @@ class TaskSpaceController(ABC):
         torque and torque-rate limits (its rate state kept current, for a resume)."""
         gravity = kin.gravity_torque
         command = gravity - damping_torque
-        previous = gravity if self._previous_torque is None else self._previous_torque
+        previous = self._previous_torque
+        if previous is not None and not math.isfinite(previous.dot(previous)):
+            # The law failed with a non-finite torque, which the loop never applied: the hold
+            # is rate-limited from the torque before it, not from a NaN it could never leave.
+            previous = self._applied_torque
+        if previous is None:
+            previous = gravity
         scale = saturation_scale(command, gravity, self._torque_bound, previous, self._rate_bound)
         if scale is None:
             torque = self._limit(command, previous)

@@ -366,3 +366,60 @@ def test_passive_ds_forces_rejects_what_it_cannot_compute() -> None:
         arguments[index] = bad
         with pytest.raises((TypeError, ValueError)):
             _tick_kernel.passive_ds_forces(*arguments)
+
+
+def _poison(controller: Any, robot: RobotModel, what: str) -> None:
+    """From now on, NaN in the DS law's conservative force, or in M⁻¹."""
+    nan = (float("nan"),) * 3
+    if what == "force":
+        law = controller._task_forces
+        controller._task_forces = lambda *args: law(*args)._replace(conservative=nan)
+    else:
+        compute = robot.compute
+
+        def poisoned(*args: Any) -> Any:
+            kin = compute(*args)
+            return kin._replace(mass_matrix_inverse=np.full_like(kin.mass_matrix, np.nan))
+
+        robot.compute = poisoned  # type: ignore[method-assign]
+
+
+@pytest.mark.parametrize("compiled", [True, False], ids=["compiled", "reference"])
+@pytest.mark.parametrize("poison", ["force", "mass_matrix"])
+def test_a_non_finite_torque_puts_the_loop_in_its_safe_hold(compiled: bool, poison: str) -> None:
+    """A NaN anywhere in the law (here the DS law's force, or M⁻¹) comes out as a clipped,
+    non-finite command, which the loop catches: the arm goes to its hold, rate-limited from the
+    torque it applied last, and the service runs on."""
+    from pds.protocol.task import TaskSpec
+    from pds.server.control.control_loop import ControlLoop
+    from pds.server.control.passive_ds import PassiveDSController
+    from pds.server.control.start_pose import start_configuration
+    from pds.sim_backend.mujoco_backend import MujocoBackend
+
+    task = TaskSpec.model_validate(
+        {
+            "name": "poisoned",
+            "ds": {"type": "linear", "A": (-np.eye(3)).tolist(), "attractor": [0.55, 0.0, 0.4]},
+            "start": {"position_m": [0.55, 0.15, 0.5]},
+        }
+    )
+    robot = RobotModel()
+    backend = MujocoBackend()
+    backend.reset(start_configuration(robot, task.start))
+    loop = ControlLoop(robot, task, 0.001)
+    controller = loop.controller
+    assert isinstance(controller, PassiveDSController)
+    torques: list[np.ndarray] = []
+    with tick_kernel.compiled_kernel() if compiled else tick_kernel.reference_kernel():
+        for k in range(30):
+            if k == 20:
+                _poison(controller, robot, poison)
+            record = loop.step(backend.read_state(), k * 0.001)
+            assert np.all(np.isfinite(record.torque))
+            if k > 0:  # the hold takes over within the rate bound of the torque applied last
+                assert np.max(np.abs(record.torque - torques[-1])) <= controller.rate_bound + 1e-9
+            torques.append(record.torque)
+            backend.write_torques(record.torque)
+            backend.step()
+    assert loop.mode == "fault"
+    assert loop.fault == "controller error: FloatingPointError: non-finite joint torque"
