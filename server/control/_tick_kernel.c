@@ -8,6 +8,7 @@
  *                 whether it meets the torque and torque-rate bounds;
  *   passive_ds_forces the passive-DS law's forces by role, its damping, z and the tank's gates;
  *   settle_period the energy of the last period from the held torques and the displacement;
+ *   quadratic_split a DS's split f_C = −P e, f_R = f − f_C and V_C = ½ eᵀ P e;
  *   kinetic_energy ½ q̇ᵀ M q̇;
  *   spd_inverse   M⁻¹ of the (symmetric positive definite) mass matrix, by Cholesky;
  *   outside_range whether any joint is outside [low, high] (in its joint-limit zone).
@@ -618,6 +619,44 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(quadratic_split_doc,
+             "quadratic_split(e, f, neg_p, f_c, f_r) -> float\n\n"
+             "See tick_kernel.quadratic_split.");
+
+static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 5) {
+        PyErr_Format(PyExc_TypeError, "quadratic_split: expected 5 arguments, got %zd", nargs);
+        return NULL;
+    }
+    Buffer buffers[5];
+    memset(buffers, 0, sizeof buffers);
+    PyObject *result = NULL;
+    Py_ssize_t n;
+    const double *e = joint_vector(args[0], &buffers[0], &n, "e");
+    if (e == NULL) goto done;
+    const double *f = float_buffer(args[1], &buffers[1], n, 0, "f");
+    if (f == NULL) goto done;
+    const double *neg_p = float_buffer(args[2], &buffers[2], n * n, 0, "neg_p");
+    if (neg_p == NULL) goto done;
+    double *f_c = float_buffer(args[3], &buffers[3], n, 1, "f_c");
+    if (f_c == NULL) goto done;
+    double *f_r = float_buffer(args[4], &buffers[4], n, 1, "f_r");
+    if (f_r == NULL) goto done;
+    double e_dot_f_c = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double sum = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++) sum += neg_p[i * n + k] * e[k];
+        f_c[i] = sum;
+        f_r[i] = f[i] - sum;
+        e_dot_f_c += e[i] * sum;
+    }
+    result = PyFloat_FromDouble(-0.5 * e_dot_f_c);
+done:
+    release(buffers, 5);
+    return result;
+}
+
 PyDoc_STRVAR(spd_inverse_doc,
              "spd_inverse(matrix, inverse) -> None\n\nSee tick_kernel.spd_inverse.");
 
@@ -725,6 +764,8 @@ static PyMethodDef methods[] = {
      kinetic_energy_doc},
     {"passive_ds_forces", (PyCFunction)(void (*)(void))passive_ds_forces, METH_FASTCALL,
      passive_ds_forces_doc},
+    {"quadratic_split", (PyCFunction)(void (*)(void))quadratic_split, METH_FASTCALL,
+     quadratic_split_doc},
     {"spd_inverse", (PyCFunction)(void (*)(void))spd_inverse, METH_FASTCALL, spd_inverse_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,
      outside_range_doc},

@@ -53,3 +53,6 @@ def passive_ds_forces(
     damping_force: Sequence[float] | None,
     tank: TankGating | None,
 ) -> tuple[tuple[object, ...], Sequence[float], float, float, float, float]: ...
+def quadratic_split(
+    e: FloatArray, f: FloatArray, neg_p: FloatArray, f_c: FloatArray, f_r: FloatArray
+) -> float: ...

@@ -25,6 +25,7 @@ from pds.protocol.ds import (
     PotentialSpec,
     QuadraticPotentialSpec,
 )
+from pds.server.control import tick_kernel
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
 
 __all__ = ["LinearDS", "QuadraticSplitDS", "as_vector", "resolve_potential"]
@@ -120,10 +121,10 @@ class QuadraticSplitDS(DynamicalSystem):
             # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
             # (whose __new__ is a Python function); once a tick, or more.
             return tuple.__new__(DSValue, (f, np.zeros_like(f), f.copy(), 0.0))
-        # `a.dot(b)`, the same product as `a @ b` to the bit: for 3-vectors the matmul ufunc's
-        # dispatch costs more than the product.
-        f_c = neg_p.dot(e)
-        return tuple.__new__(DSValue, (f, f_c, f - f_c, -0.5 * float(e.dot(f_c))))
+        f_c = np.empty(e.shape)
+        f_r = np.empty(e.shape)
+        potential = tick_kernel.quadratic_split(e, f, neg_p, f_c, f_r)  # compiled, or numpy
+        return tuple.__new__(DSValue, (f, f_c, f_r, potential))
 
 
 class LinearDS(QuadraticSplitDS):

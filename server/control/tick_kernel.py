@@ -14,6 +14,8 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
 - `settle_period`: the energy of the last period (energy_ledger.settle_period);
 - `spd_inverse`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding costs
   more than the arithmetic;
+- `quadratic_split`: a DS's split into f_C = −P e and f_R = f − f_C, and V_C (every DS here is a
+  ds_linear.QuadraticSplitDS);
 - `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
   numpy's calls cost ten times the arithmetic.
 
@@ -32,7 +34,7 @@ from __future__ import annotations
 import logging
 import math
 import struct
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from types import ModuleType
 from typing import NamedTuple, Protocol
@@ -393,6 +395,18 @@ def settle_period_reference(
     return energy.tank_change_J, energy.dissipated_J, energy.generated_J
 
 
+def quadratic_split_reference(
+    e: FloatArray, f: FloatArray, neg_p: FloatArray, f_c: FloatArray, f_r: FloatArray
+) -> float:
+    """f_C = −P e and f_R = f − f_C, written into `f_c` and `f_r` (N,) [m/s], for e = x − x*
+    (N,) [m], f = f(x) and `neg_p` = −P (N, N) [1/s]; returns V_C = ½ eᵀ P e [m²/s]."""
+    # `a.dot(b)`, the same product as `a @ b` to the bit: for 3-vectors the matmul ufunc's
+    # dispatch costs more than the product.
+    np.dot(neg_p, e, out=f_c)
+    np.subtract(f, f_c, out=f_r)
+    return -0.5 * float(e.dot(f_c))
+
+
 def kinetic_energy_reference(mass_matrix: FloatArray, dq: FloatArray) -> float:
     """½ q̇ᵀ M q̇ [J]."""
     # `dot`, the same products as `@` to the bit, at half the dispatch.
@@ -423,39 +437,42 @@ def spd_inverse(matrix: FloatArray) -> FloatArray | None:
 torque_rows = torque_rows_reference
 passive_ds_forces = passive_ds_forces_reference
 settle_period = settle_period_reference
-_spd_inverse = None
+quadratic_split = quadratic_split_reference
 kinetic_energy = kinetic_energy_reference
 outside_range = outside_range_reference
+_spd_inverse: Callable[[FloatArray, FloatArray], None] | None = None
+
+# Each switched name of this module, and its reference (None: pinocchio's, see spd_inverse).
+_REFERENCES: dict[str, object] = {
+    "torque_rows": torque_rows_reference,
+    "passive_ds_forces": passive_ds_forces_reference,
+    "settle_period": settle_period_reference,
+    "quadratic_split": quadratic_split_reference,
+    "kinetic_energy": kinetic_energy_reference,
+    "outside_range": outside_range_reference,
+    "_spd_inverse": None,
+}
 
 
 def use_compiled(compiled: bool = True) -> None:
-    """Make every controller use the compiled kernel (if installed) or the Python reference.
+    """Make every controller use the compiled kernel (if installed) or the Python reference:
+    the module's functions are rebound, so callers that look them up here (as every caller in
+    pds does, `tick_kernel.torque_rows(...)`) switch at once.
 
     Raises:
         RuntimeError: `compiled` asked for, and the extension is not installed.
     """
-    global \
-        torque_rows, \
-        passive_ds_forces, \
-        settle_period, \
-        kinetic_energy, \
-        outside_range, \
-        _spd_inverse
     if compiled and _tick_kernel is None:
         raise RuntimeError(
             "the compiled tick kernel is not installed (pds was built without a C compiler); "
             "reinstall pds with one (gcc or clang) to build it"
         )
-    if compiled and _tick_kernel is not None:
-        torque_rows, settle_period = _tick_kernel.torque_rows, _tick_kernel.settle_period
-        passive_ds_forces = _tick_kernel.passive_ds_forces
-        kinetic_energy, outside_range = _tick_kernel.kinetic_energy, _tick_kernel.outside_range
-        _spd_inverse = _tick_kernel.spd_inverse
-    else:
-        _spd_inverse = None
-        torque_rows, settle_period = torque_rows_reference, settle_period_reference
-        passive_ds_forces = passive_ds_forces_reference
-        kinetic_energy, outside_range = kinetic_energy_reference, outside_range_reference
+    globals().update(
+        {
+            name: getattr(_tick_kernel, name.lstrip("_")) if compiled else reference
+            for name, reference in _REFERENCES.items()
+        }
+    )
 
 
 @contextmanager
@@ -474,21 +491,13 @@ def compiled_kernel() -> Iterator[None]:
 
 @contextmanager
 def _kernel_in_use(compiled: bool) -> Iterator[None]:
-    global \
-        torque_rows, \
-        passive_ds_forces, \
-        settle_period, \
-        kinetic_energy, \
-        outside_range, \
-        _spd_inverse
-    saved = torque_rows, passive_ds_forces, settle_period, kinetic_energy, outside_range
-    saved_inverse = _spd_inverse
+    namespace = globals()
+    saved = {name: namespace[name] for name in _REFERENCES}
     use_compiled(compiled)
     try:
         yield
     finally:
-        torque_rows, passive_ds_forces, settle_period, kinetic_energy, outside_range = saved
-        _spd_inverse = saved_inverse
+        namespace.update(saved)
 
 
 use_compiled(COMPILED)

@@ -46,8 +46,9 @@ def test_lockstep_run_is_unchanged(name: str) -> None:
 
 
 # The run whose tank is in the band where β_R switches over ε_f ≈ 1e-8 m²/s² of z: any change
-# of rounding parts it from the reference within 1.5 s (measured with the kernel: 5.9e-3 N·m of
-# torque and 1.1e-5 rad at most; f2a7d25 re-recorded it once for the same reason).
+# of rounding parts it from the reference within 1.5 s, the switch landing a tick earlier or
+# later (measured with the kernel: 0.085 N·m of torque on 8 of 420 samples, the arm 6.9e-6 rad
+# at most; f2a7d25 re-recorded it once for the same reason). The bounds are 3 and 15 times those.
 _CHAOTIC_RUN = "modulated_obstacle-hand_spring"
 
 
@@ -66,7 +67,7 @@ def test_compiled_kernel_keeps_the_runs(name: str) -> None:
         result = run(name)
     # In the chaotic run the arm and its torque, which every other column follows.
     tolerances = (
-        {"q": 1e-4, "tau": 2e-2} if name == _CHAOTIC_RUN else dict.fromkeys(COMPARED_COLUMNS, 1e-9)
+        {"q": 1e-4, "tau": 0.25} if name == _CHAOTIC_RUN else dict.fromkeys(COMPARED_COLUMNS, 1e-9)
     )
     for column, atol in tolerances.items():
         expected = np.asarray(reference["samples"][column])

@@ -423,3 +423,19 @@ def test_a_non_finite_torque_puts_the_loop_in_its_safe_hold(compiled: bool, pois
             backend.step()
     assert loop.mode == "fault"
     assert loop.fault == "controller error: FloatingPointError: non-finite joint torque"
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dim=st.integers(1, 7))
+def test_quadratic_split_agrees_with_the_reference(seed: int, dim: int) -> None:
+    rng = np.random.default_rng(seed)
+    e, f = rng.normal(size=dim), rng.normal(size=dim)
+    neg_p = rng.normal(size=(dim, dim))
+    outputs = [np.full(dim, np.nan) for _ in range(4)]
+    potential = _tick_kernel.quadratic_split(e, f, neg_p, outputs[0], outputs[1])
+    expected = tick_kernel.quadratic_split_reference(e, f, neg_p, outputs[2], outputs[3])
+    assert potential == pytest.approx(expected, rel=1e-12, abs=1e-14)
+    np.testing.assert_allclose(outputs[0], outputs[2], rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(outputs[1], outputs[3], rtol=1e-12, atol=1e-14)
+    with pytest.raises(ValueError):
+        _tick_kernel.quadratic_split(e, f, neg_p[:-1] if dim > 1 else np.eye(2), *outputs[:2])
