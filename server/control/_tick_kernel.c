@@ -17,12 +17,13 @@
  * call whatever it computes, is most of the tick. Here the same arithmetic takes a few hundred
  * nanoseconds; the rounding differs from numpy's BLAS kernels in the last bits.
  *
- * Arrays arrive through the buffer protocol (float64, C-contiguous; outputs writable), so the
- * extension needs no numpy headers. Every size is checked against the joint count. Nothing is
- * allocated on the heap.
+ * Arrays are numpy arrays (float64, C-contiguous; outputs writable), read through numpy's C
+ * API. Every size is checked against the joint count. Nothing is allocated on the heap.
  */
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
+#define NPY_NO_DEPRECATED_API NPY_1_7_API_VERSION
+#include <numpy/arrayobject.h>
 #include <math.h>
 #include <string.h>
 
@@ -34,48 +35,41 @@
  * ROUTED, then a routed posture projection. */
 enum { CONSERVATIVE = 0, DISSIPATIVE = 1, TANK_DAMPING = 2, ACTIVE = 3, ROUTED = 4 };
 
-typedef struct {
-    Py_buffer view;
-    int held;
-} Buffer;
-
-static void release(Buffer *buffers, int count) {
-    for (int i = 0; i < count; i++) {
-        if (buffers[i].held) {
-            PyBuffer_Release(&buffers[i].view);
-            buffers[i].held = 0;
-        }
-    }
-}
-
-/* A float64 C-contiguous buffer of `length` values (any length when `length` < 0, which is
- * then stored in `*found`); `name` for the error. */
-static double *float_buffer(PyObject *obj, Buffer *buffer, Py_ssize_t length, int writable,
-                            const char *name) {
-    int flags = PyBUF_C_CONTIGUOUS | PyBUF_FORMAT | (writable ? PyBUF_WRITABLE : 0);
-    if (PyObject_GetBuffer(obj, &buffer->view, flags) < 0) {
+/* A float64 C-contiguous ndarray of `length` values (any length when `length` < 0), its data;
+ * `name` for the error. The numpy C API's direct checks: the buffer protocol's export of an
+ * ndarray (format string, shape and strides) costs more than the arithmetic here. */
+static double *float_array(PyObject *obj, Py_ssize_t length, int writable, const char *name) {
+    if (!PyArray_Check(obj)) {
+        PyErr_Format(PyExc_TypeError, "%s: expected a numpy array, got %s", name,
+                     Py_TYPE(obj)->tp_name);
         return NULL;
     }
-    buffer->held = 1;
-    const char *format = buffer->view.format;
-    if (buffer->view.itemsize != 8 || format == NULL ||
-        !(strcmp(format, "d") == 0 || strcmp(format, "<d") == 0 || strcmp(format, "=d") == 0)) {
+    PyArrayObject *array = (PyArrayObject *)obj;
+    if (PyArray_TYPE(array) != NPY_DOUBLE) {
         PyErr_Format(PyExc_TypeError, "%s: expected float64 values", name);
         return NULL;
     }
-    if (length >= 0 && buffer->view.len != length * 8) {
-        PyErr_Format(PyExc_ValueError, "%s: expected %zd values, got %zd", name, length,
-                     buffer->view.len / 8);
+    if (!PyArray_IS_C_CONTIGUOUS(array)) {
+        PyErr_Format(PyExc_ValueError, "%s: expected a C-contiguous array", name);
         return NULL;
     }
-    return (double *)buffer->view.buf;
+    if (writable && !PyArray_ISWRITEABLE(array)) {
+        PyErr_Format(PyExc_ValueError, "%s: the output array is read-only", name);
+        return NULL;
+    }
+    if (length >= 0 && PyArray_SIZE(array) != length) {
+        PyErr_Format(PyExc_ValueError, "%s: expected %zd values, got %zd", name, length,
+                     (Py_ssize_t)PyArray_SIZE(array));
+        return NULL;
+    }
+    return (double *)PyArray_DATA(array);
 }
 
 /* The joint count of a float64 vector: its length, within 1..MAX_DOF. */
-static double *joint_vector(PyObject *obj, Buffer *buffer, Py_ssize_t *n, const char *name) {
-    double *values = float_buffer(obj, buffer, -1, 0, name);
+static double *joint_array(PyObject *obj, Py_ssize_t *n, const char *name) {
+    double *values = float_array(obj, -1, 0, name);
     if (values == NULL) return NULL;
-    *n = buffer->view.len / 8;
+    *n = (Py_ssize_t)PyArray_SIZE((PyArrayObject *)obj);
     if (*n < 1 || *n > MAX_DOF) {
         PyErr_Format(PyExc_ValueError, "%s: expected 1 to %d values, got %zd", name, MAX_DOF, *n);
         return NULL;
@@ -190,8 +184,6 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
         PyErr_Format(PyExc_TypeError, "torque_rows: expected 16 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[12];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     Py_ssize_t n;
     double level = 0.0, capacity = 0.0, band = 0.0, ratio = 0.0, band_per_nm2 = 0.0,
@@ -235,29 +227,29 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
         return NULL;
     }
 
-    const double *dq = joint_vector(args[9], &buffers[0], &n, "dq");
+    const double *dq = joint_array(args[9], &n, "dq");
     if (dq == NULL) goto done;
     const double *posture_error = NULL;
     if (args[3] != Py_None) {
-        posture_error = float_buffer(args[3], &buffers[1], n, 0, "posture_error");
+        posture_error = float_array(args[3], n, 0, "posture_error");
         if (posture_error == NULL) goto done;
     }
     const double *zone_excess = NULL;
     if (args[4] != Py_None) {
-        zone_excess = float_buffer(args[4], &buffers[2], n, 0, "zone_excess");
+        zone_excess = float_array(args[4], n, 0, "zone_excess");
         if (zone_excess == NULL) goto done;
     }
-    const double *twist = float_buffer(args[5], &buffers[3], TASK_DIM, 0, "twist");
+    const double *twist = float_array(args[5], TASK_DIM, 0, "twist");
     if (twist == NULL) goto done;
-    const double *jacobian = float_buffer(args[6], &buffers[4], TASK_DIM * n, 0, "jacobian");
+    const double *jacobian = float_array(args[6], TASK_DIM * n, 0, "jacobian");
     if (jacobian == NULL) goto done;
-    const double *minv = float_buffer(args[7], &buffers[5], n * n, 0, "mass_matrix_inverse");
+    const double *minv = float_array(args[7], n * n, 0, "mass_matrix_inverse");
     if (minv == NULL) goto done;
-    const double *gravity = float_buffer(args[8], &buffers[6], n, 0, "gravity");
+    const double *gravity = float_array(args[8], n, 0, "gravity");
     if (gravity == NULL) goto done;
-    const double *previous = float_buffer(args[10], &buffers[7], n, 0, "previous_torque");
+    const double *previous = float_array(args[10], n, 0, "previous_torque");
     if (previous == NULL) goto done;
-    const double *bound = float_buffer(PyTuple_GET_ITEM(map, TORQUE_BOUND), &buffers[8], n, 0,
+    const double *bound = float_array(PyTuple_GET_ITEM(map, TORQUE_BOUND), n, 0,
                                        "torque_map.torque_bound");
     if (bound == NULL) goto done;
     if (gating != Py_None) {
@@ -275,11 +267,11 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
     /* The posture projection has a routed row of its own when a tank pays for it. */
     int routes_posture = gating != Py_None && posture_error != NULL && uses_nullspace;
     Py_ssize_t rows = wrench_rows + routes_posture;
-    double *components = float_buffer(args[13], &buffers[9], rows * n, 1, "components");
+    double *components = float_array(args[13], rows * n, 1, "components");
     if (components == NULL) goto done;
-    double *command = float_buffer(args[14], &buffers[10], n, 1, "command");
+    double *command = float_array(args[14], n, 1, "command");
     if (command == NULL) goto done;
-    double *force = float_buffer(args[15], &buffers[11], 3, 1, "force");
+    double *force = float_array(args[15], 3, 1, "force");
     if (force == NULL) goto done;
     double k_q = parameter[POSTURE_STIFFNESS], zone_k = parameter[ZONE_STIFFNESS];
     double zone_d = parameter[ZONE_DAMPING], d_null = parameter[NULLSPACE_DAMPING];
@@ -405,7 +397,6 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
     }
     result = Py_BuildValue("(Od)", meets ? Py_True : Py_False, share);
 done:
-    release(buffers, 12);
     return result;
 }
 
@@ -420,19 +411,17 @@ static PyObject *passive_ds_forces(PyObject *module, PyObject *const *args, Py_s
         PyErr_Format(PyExc_TypeError, "passive_ds_forces: expected 8 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[4];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     double lambda_1, damping_force[3];
     double parameters[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
     PyObject *damping = args[5], *given = args[6], *tank = args[7];
-    const double *v = float_buffer(args[0], &buffers[0], 3, 0, "velocity");
+    const double *v = float_array(args[0], 3, 0, "velocity");
     if (v == NULL) goto done;
-    const double *f = float_buffer(args[1], &buffers[1], 3, 0, "f");
+    const double *f = float_array(args[1], 3, 0, "f");
     if (f == NULL) goto done;
-    const double *f_c = float_buffer(args[2], &buffers[2], 3, 0, "f_c");
+    const double *f_c = float_array(args[2], 3, 0, "f_c");
     if (f_c == NULL) goto done;
-    const double *f_r = float_buffer(args[3], &buffers[3], 3, 0, "f_r");
+    const double *f_r = float_array(args[3], 3, 0, "f_r");
     if (f_r == NULL) goto done;
     if (as_double(args[4], &lambda_1, "lambda_1") < 0) goto done;
     if (tank != Py_None) {
@@ -491,7 +480,6 @@ static PyObject *passive_ds_forces(PyObject *module, PyObject *const *args, Py_s
                            damping_force[0], damping_force[1], damping_force[2], z, alpha,
                            beta_s, beta_r);
 done:
-    release(buffers, 4);
     return result;
 }
 
@@ -506,8 +494,6 @@ static PyObject *settle_period(PyObject *module, PyObject *const *args, Py_ssize
         PyErr_Format(PyExc_TypeError, "settle_period: expected 9 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[4];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     double potential_before, potential_after, fill_gate;
     PyObject *shares = args[6];
@@ -524,15 +510,15 @@ static PyObject *settle_period(PyObject *module, PyObject *const *args, Py_ssize
         return NULL;
     }
     Py_ssize_t n;
-    const double *q = joint_vector(args[1], &buffers[0], &n, "q");
+    const double *q = joint_array(args[1], &n, "q");
     if (q == NULL) goto done;
-    const double *components = float_buffer(args[0], &buffers[1], rows * n, 0, "components");
+    const double *components = float_array(args[0], rows * n, 0, "components");
     if (components == NULL) goto done;
-    const double *previous_q = float_buffer(args[2], &buffers[2], n, 0, "previous_q");
+    const double *previous_q = float_array(args[2], n, 0, "previous_q");
     if (previous_q == NULL) goto done;
     const double *clipping = NULL;
     if (args[7] != Py_None) {
-        clipping = float_buffer(args[7], &buffers[3], n, 0, "clipping");
+        clipping = float_array(args[7], n, 0, "clipping");
         if (clipping == NULL) goto done;
     }
     if (as_double(args[3], &potential_before, "potential_before_J") < 0 ||
@@ -586,7 +572,6 @@ static PyObject *settle_period(PyObject *module, PyObject *const *args, Py_ssize
     result = Py_BuildValue("(ddd)", stored - paid - spring_generation - active_work,
                            damping_dissipation - stored + other_dissipation + routed_loss, 0.0);
 done:
-    release(buffers, 4);
     return result;
 }
 
@@ -599,13 +584,11 @@ static PyObject *kinetic_energy(PyObject *module, PyObject *const *args, Py_ssiz
         PyErr_Format(PyExc_TypeError, "kinetic_energy: expected 2 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[2];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     Py_ssize_t n;
-    const double *dq = joint_vector(args[1], &buffers[0], &n, "dq");
+    const double *dq = joint_array(args[1], &n, "dq");
     if (dq == NULL) goto done;
-    const double *mass = float_buffer(args[0], &buffers[1], n * n, 0, "mass_matrix");
+    const double *mass = float_array(args[0], n * n, 0, "mass_matrix");
     if (mass == NULL) goto done;
     double sum = 0.0;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -615,7 +598,6 @@ static PyObject *kinetic_energy(PyObject *module, PyObject *const *args, Py_ssiz
     }
     result = PyFloat_FromDouble(0.5 * sum);
 done:
-    release(buffers, 2);
     return result;
 }
 
@@ -629,19 +611,17 @@ static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssi
         PyErr_Format(PyExc_TypeError, "quadratic_split: expected 5 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[5];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     Py_ssize_t n;
-    const double *e = joint_vector(args[0], &buffers[0], &n, "e");
+    const double *e = joint_array(args[0], &n, "e");
     if (e == NULL) goto done;
-    const double *f = float_buffer(args[1], &buffers[1], n, 0, "f");
+    const double *f = float_array(args[1], n, 0, "f");
     if (f == NULL) goto done;
-    const double *neg_p = float_buffer(args[2], &buffers[2], n * n, 0, "neg_p");
+    const double *neg_p = float_array(args[2], n * n, 0, "neg_p");
     if (neg_p == NULL) goto done;
-    double *f_c = float_buffer(args[3], &buffers[3], n, 1, "f_c");
+    double *f_c = float_array(args[3], n, 1, "f_c");
     if (f_c == NULL) goto done;
-    double *f_r = float_buffer(args[4], &buffers[4], n, 1, "f_r");
+    double *f_r = float_array(args[4], n, 1, "f_r");
     if (f_r == NULL) goto done;
     double e_dot_f_c = 0.0;
     for (Py_ssize_t i = 0; i < n; i++) {
@@ -653,7 +633,6 @@ static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssi
     }
     result = PyFloat_FromDouble(-0.5 * e_dot_f_c);
 done:
-    release(buffers, 5);
     return result;
 }
 
@@ -666,19 +645,18 @@ static PyObject *spd_inverse(PyObject *module, PyObject *const *args, Py_ssize_t
         PyErr_Format(PyExc_TypeError, "spd_inverse: expected 2 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[2];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
-    const double *a = float_buffer(args[0], &buffers[0], -1, 0, "matrix");
+    const double *a = float_array(args[0], -1, 0, "matrix");
     if (a == NULL) goto done;
+    Py_ssize_t size = (Py_ssize_t)PyArray_SIZE((PyArrayObject *)args[0]);
     Py_ssize_t n = 0;
-    while (n <= MAX_DOF && n * n * 8 < buffers[0].view.len) n++;
-    if (n < 1 || n > MAX_DOF || n * n * 8 != buffers[0].view.len) {
+    while (n <= MAX_DOF && n * n < size) n++;
+    if (n < 1 || n > MAX_DOF || n * n != size) {
         PyErr_Format(PyExc_ValueError, "matrix: expected a square matrix of 1 to %d rows",
                      MAX_DOF);
         goto done;
     }
-    double *inverse = float_buffer(args[1], &buffers[1], n * n, 1, "inverse");
+    double *inverse = float_array(args[1], n * n, 1, "inverse");
     if (inverse == NULL) goto done;
     /* A = L Lᵀ, then A⁻¹ = L⁻ᵀ L⁻¹, column by column of the identity. */
     double l[MAX_DOF][MAX_DOF];
@@ -722,7 +700,6 @@ static PyObject *spd_inverse(PyObject *module, PyObject *const *args, Py_ssize_t
     Py_INCREF(Py_None);
     result = Py_None;
 done:
-    release(buffers, 2);
     return result;
 }
 
@@ -735,15 +712,13 @@ static PyObject *outside_range(PyObject *module, PyObject *const *args, Py_ssize
         PyErr_Format(PyExc_TypeError, "outside_range: expected 3 arguments, got %zd", nargs);
         return NULL;
     }
-    Buffer buffers[3];
-    memset(buffers, 0, sizeof buffers);
     PyObject *result = NULL;
     Py_ssize_t n;
-    const double *q = joint_vector(args[0], &buffers[0], &n, "q");
+    const double *q = joint_array(args[0], &n, "q");
     if (q == NULL) goto done;
-    const double *low = float_buffer(args[1], &buffers[1], n, 0, "low");
+    const double *low = float_array(args[1], n, 0, "low");
     if (low == NULL) goto done;
-    const double *high = float_buffer(args[2], &buffers[2], n, 0, "high");
+    const double *high = float_array(args[2], n, 0, "high");
     if (high == NULL) goto done;
     int outside = 0;
     for (Py_ssize_t j = 0; j < n; j++) {
@@ -752,7 +727,6 @@ static PyObject *outside_range(PyObject *module, PyObject *const *args, Py_ssize
     result = outside ? Py_True : Py_False;
     Py_INCREF(result);
 done:
-    release(buffers, 3);
     return result;
 }
 
@@ -778,4 +752,7 @@ static struct PyModuleDef module_def = {
     NULL, NULL, NULL, NULL,
 };
 
-PyMODINIT_FUNC PyInit__tick_kernel(void) { return PyModule_Create(&module_def); }
+PyMODINIT_FUNC PyInit__tick_kernel(void) {
+    import_array();
+    return PyModule_Create(&module_def);
+}
