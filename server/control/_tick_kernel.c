@@ -10,7 +10,7 @@
  *   settle_period the energy of the last period from the held torques and the displacement;
  *   quadratic_split a DS's split f_C = −P e, f_R = f − f_C and V_C = ½ eᵀ P e;
  *   kinetic_energy ½ q̇ᵀ M q̇;
- *   spd_inverse   M⁻¹ of the (symmetric positive definite) mass matrix, by Cholesky;
+ *   inverse_and_twist M⁻¹ of the mass matrix, by Cholesky, and the twist J q̇;
  *   outside_range whether any joint is outside [low, high] (in its joint-limit zone).
  *
  * Why compiled: on these sizes (a 6 × 7 Jacobian, a 7 × 7 M⁻¹) numpy's dispatch, 0.5–1.5 µs a
@@ -175,15 +175,17 @@ enum { F_CONSERVATIVE = 0, F_TANK_DAMPING = 1, F_ROUTED = 3, F_DISSIPATIVE = 5, 
 PyDoc_STRVAR(torque_rows_doc,
              "torque_rows(forces, wall_offset, rotation_moment, posture_error, zone_excess,"
              " twist, jacobian, mass_matrix_inverse, gravity, dq, previous_torque,"
-             " posture_gating, torque_map, components, command, force)"
-             " -> (meets_bounds, posture_share)\n\nSee tick_kernel.torque_rows.");
+             " posture_gating, torque_map)"
+             " -> (meets_bounds, posture_share, components, command, force)\n\n"
+             "See tick_kernel.torque_rows.");
 
 static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 16) {
-        PyErr_Format(PyExc_TypeError, "torque_rows: expected 16 arguments, got %zd", nargs);
+    if (nargs != 13) {
+        PyErr_Format(PyExc_TypeError, "torque_rows: expected 13 arguments, got %zd", nargs);
         return NULL;
     }
+    PyObject *components_array = NULL, *command_array = NULL, *force_array = NULL;
     PyObject *result = NULL;
     Py_ssize_t n;
     double level = 0.0, capacity = 0.0, band = 0.0, ratio = 0.0, band_per_nm2 = 0.0,
@@ -267,12 +269,14 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
     /* The posture projection has a routed row of its own when a tank pays for it. */
     int routes_posture = gating != Py_None && posture_error != NULL && uses_nullspace;
     Py_ssize_t rows = wrench_rows + routes_posture;
-    double *components = float_array(args[13], rows * n, 1, "components");
-    if (components == NULL) goto done;
-    double *command = float_array(args[14], n, 1, "command");
-    if (command == NULL) goto done;
-    double *force = float_array(args[15], 3, 1, "force");
-    if (force == NULL) goto done;
+    npy_intp shape[2] = {rows, n}, length = n, three = 3;
+    components_array = PyArray_SimpleNew(2, shape, NPY_DOUBLE);
+    command_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    force_array = PyArray_SimpleNew(1, &three, NPY_DOUBLE);
+    if (components_array == NULL || command_array == NULL || force_array == NULL) goto done;
+    double *components = PyArray_DATA((PyArrayObject *)components_array);
+    double *command = PyArray_DATA((PyArrayObject *)command_array);
+    double *force = PyArray_DATA((PyArrayObject *)force_array);
     double k_q = parameter[POSTURE_STIFFNESS], zone_k = parameter[ZONE_STIFFNESS];
     double zone_d = parameter[ZONE_DAMPING], d_null = parameter[NULLSPACE_DAMPING];
     double rate = parameter[RATE_BOUND];
@@ -395,8 +399,13 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
             meets = 0;
         }
     }
-    result = Py_BuildValue("(Od)", meets ? Py_True : Py_False, share);
+    result = Py_BuildValue("(OdNNN)", meets ? Py_True : Py_False, share, components_array,
+                           command_array, force_array);
+    components_array = command_array = force_array = NULL; /* the result holds them now */
 done:
+    Py_XDECREF(components_array);
+    Py_XDECREF(command_array);
+    Py_XDECREF(force_array);
     return result;
 }
 
@@ -602,15 +611,16 @@ done:
 }
 
 PyDoc_STRVAR(quadratic_split_doc,
-             "quadratic_split(e, f, neg_p, f_c, f_r) -> float\n\n"
+             "quadratic_split(e, f, neg_p) -> (f_c, f_r, potential)\n\n"
              "See tick_kernel.quadratic_split.");
 
 static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 5) {
-        PyErr_Format(PyExc_TypeError, "quadratic_split: expected 5 arguments, got %zd", nargs);
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "quadratic_split: expected 3 arguments, got %zd", nargs);
         return NULL;
     }
+    PyObject *f_c_array = NULL, *f_r_array = NULL;
     PyObject *result = NULL;
     Py_ssize_t n;
     const double *e = joint_array(args[0], &n, "e");
@@ -619,10 +629,12 @@ static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssi
     if (f == NULL) goto done;
     const double *neg_p = float_array(args[2], n * n, 0, "neg_p");
     if (neg_p == NULL) goto done;
-    double *f_c = float_array(args[3], n, 1, "f_c");
-    if (f_c == NULL) goto done;
-    double *f_r = float_array(args[4], n, 1, "f_r");
-    if (f_r == NULL) goto done;
+    npy_intp length = n;
+    f_c_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    f_r_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    if (f_c_array == NULL || f_r_array == NULL) goto done;
+    double *f_c = PyArray_DATA((PyArrayObject *)f_c_array);
+    double *f_r = PyArray_DATA((PyArrayObject *)f_r_array);
     double e_dot_f_c = 0.0;
     for (Py_ssize_t i = 0; i < n; i++) {
         double sum = 0.0;
@@ -631,48 +643,54 @@ static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssi
         f_r[i] = f[i] - sum;
         e_dot_f_c += e[i] * sum;
     }
-    result = PyFloat_FromDouble(-0.5 * e_dot_f_c);
+    result = Py_BuildValue("(NNd)", f_c_array, f_r_array, -0.5 * e_dot_f_c);
+    f_c_array = f_r_array = NULL;
 done:
+    Py_XDECREF(f_c_array);
+    Py_XDECREF(f_r_array);
     return result;
 }
 
-PyDoc_STRVAR(spd_inverse_doc,
-             "spd_inverse(matrix, inverse) -> None\n\nSee tick_kernel.spd_inverse.");
+PyDoc_STRVAR(inverse_and_twist_doc,
+             "inverse_and_twist(mass_matrix, jacobian, dq) -> (M⁻¹, J q̇)\n\n"
+             "See tick_kernel.inverse_and_twist.");
 
-static PyObject *spd_inverse(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+static PyObject *inverse_and_twist(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 2) {
-        PyErr_Format(PyExc_TypeError, "spd_inverse: expected 2 arguments, got %zd", nargs);
+    if (nargs != 3) {
+        PyErr_Format(PyExc_TypeError, "inverse_and_twist: expected 3 arguments, got %zd", nargs);
         return NULL;
     }
-    PyObject *result = NULL;
-    const double *a = float_array(args[0], -1, 0, "matrix");
-    if (a == NULL) goto done;
-    Py_ssize_t size = (Py_ssize_t)PyArray_SIZE((PyArrayObject *)args[0]);
-    Py_ssize_t n = 0;
-    while (n <= MAX_DOF && n * n < size) n++;
-    if (n < 1 || n > MAX_DOF || n * n != size) {
-        PyErr_Format(PyExc_ValueError, "matrix: expected a square matrix of 1 to %d rows",
-                     MAX_DOF);
-        goto done;
+    PyObject *result = NULL, *inverse_array = NULL, *twist_array = NULL;
+    Py_ssize_t n;
+    const double *dq = joint_array(args[2], &n, "dq");
+    if (dq == NULL) return NULL;
+    const double *a = float_array(args[0], n * n, 0, "mass_matrix");
+    if (a == NULL) return NULL;
+    const double *jacobian = float_array(args[1], TASK_DIM * n, 0, "jacobian");
+    if (jacobian == NULL) return NULL;
+    npy_intp shape[2] = {n, n}, six = TASK_DIM;
+    inverse_array = PyArray_SimpleNew(2, shape, NPY_DOUBLE);
+    twist_array = PyArray_SimpleNew(1, &six, NPY_DOUBLE);
+    if (inverse_array == NULL || twist_array == NULL) goto done;
+    double *inverse = PyArray_DATA((PyArrayObject *)inverse_array);
+    double *twist = PyArray_DATA((PyArrayObject *)twist_array);
+    for (int i = 0; i < TASK_DIM; i++) {
+        double sum = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++) sum += jacobian[i * n + k] * dq[k];
+        twist[i] = sum;
     }
-    double *inverse = float_array(args[1], n * n, 1, "inverse");
-    if (inverse == NULL) goto done;
-    /* A = L Lᵀ, then A⁻¹ = L⁻ᵀ L⁻¹, column by column of the identity. */
+    /* M = L Lᵀ, then M⁻¹ = L⁻ᵀ L⁻¹, column by column of the identity. */
     double l[MAX_DOF][MAX_DOF];
-    for (Py_ssize_t i = 0; i < n; i++) {
+    int definite = 1;
+    for (Py_ssize_t i = 0; i < n && definite; i++) {
         for (Py_ssize_t j = 0; j <= i; j++) {
             double sum = a[i * n + j];
             for (Py_ssize_t k = 0; k < j; k++) sum -= l[i][k] * l[j][k];
             if (i == j) {
                 if (!(sum > 0.0)) {
-                    /* Not positive definite, or NaN: M⁻¹ is NaN, as the torque computed from
-                     * it will be, which the loop turns into its safe hold (never an error
-                     * here, where the state is read). */
-                    for (Py_ssize_t k = 0; k < n * n; k++) inverse[k] = NAN;
-                    Py_INCREF(Py_None);
-                    result = Py_None;
-                    goto done;
+                    definite = 0;
+                    break;
                 }
                 l[i][i] = sqrt(sum);
             } else {
@@ -680,26 +698,35 @@ static PyObject *spd_inverse(PyObject *module, PyObject *const *args, Py_ssize_t
             }
         }
     }
-    for (Py_ssize_t c = 0; c < n; c++) {
-        double y[MAX_DOF];
+    if (!definite) {
+        /* Not positive definite, or NaN: M⁻¹ is NaN, as the torque computed from it will be,
+         * which the loop turns into its safe hold (never an error here, where the state is
+         * read). */
+        for (Py_ssize_t k = 0; k < n * n; k++) inverse[k] = NAN;
+    } else {
+        for (Py_ssize_t c = 0; c < n; c++) {
+            double y[MAX_DOF];
+            for (Py_ssize_t i = 0; i < n; i++) {
+                double sum = i == c ? 1.0 : 0.0;
+                for (Py_ssize_t k = 0; k < i; k++) sum -= l[i][k] * y[k];
+                y[i] = sum / l[i][i];
+            }
+            for (Py_ssize_t i = n - 1; i >= 0; i--) {
+                double sum = y[i];
+                for (Py_ssize_t k = i + 1; k < n; k++) sum -= l[k][i] * inverse[k * n + c];
+                inverse[i * n + c] = sum / l[i][i];
+            }
+        }
+        /* Exactly symmetric, as pinocchio's mirrored M⁻¹ is: the upper triangle onto the
+         * lower. */
         for (Py_ssize_t i = 0; i < n; i++) {
-            double sum = i == c ? 1.0 : 0.0;
-            for (Py_ssize_t k = 0; k < i; k++) sum -= l[i][k] * y[k];
-            y[i] = sum / l[i][i];
-        }
-        for (Py_ssize_t i = n - 1; i >= 0; i--) {
-            double sum = y[i];
-            for (Py_ssize_t k = i + 1; k < n; k++) sum -= l[k][i] * inverse[k * n + c];
-            inverse[i * n + c] = sum / l[i][i];
+            for (Py_ssize_t j = 0; j < i; j++) inverse[i * n + j] = inverse[j * n + i];
         }
     }
-    /* Exactly symmetric, as pinocchio's mirrored M⁻¹ is: the upper triangle onto the lower. */
-    for (Py_ssize_t i = 0; i < n; i++) {
-        for (Py_ssize_t j = 0; j < i; j++) inverse[i * n + j] = inverse[j * n + i];
-    }
-    Py_INCREF(Py_None);
-    result = Py_None;
+    result = PyTuple_Pack(2, inverse_array, twist_array);
 done:
+    Py_XDECREF(inverse_array);
+    Py_XDECREF(twist_array);
     return result;
 }
 
@@ -740,7 +767,8 @@ static PyMethodDef methods[] = {
      passive_ds_forces_doc},
     {"quadratic_split", (PyCFunction)(void (*)(void))quadratic_split, METH_FASTCALL,
      quadratic_split_doc},
-    {"spd_inverse", (PyCFunction)(void (*)(void))spd_inverse, METH_FASTCALL, spd_inverse_doc},
+    {"inverse_and_twist", (PyCFunction)(void (*)(void))inverse_and_twist, METH_FASTCALL,
+     inverse_and_twist_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,
      outside_range_doc},
     {NULL, NULL, 0, NULL},

@@ -121,9 +121,7 @@ class QuadraticSplitDS(DynamicalSystem):
             # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
             # (whose __new__ is a Python function); once a tick, or more.
             return tuple.__new__(DSValue, (f, np.zeros_like(f), f.copy(), 0.0))
-        f_c = np.empty(e.shape)
-        f_r = np.empty(e.shape)
-        potential = tick_kernel.quadratic_split(e, f, neg_p, f_c, f_r)  # compiled, or numpy
+        f_c, f_r, potential = tick_kernel.quadratic_split(e, f, neg_p)  # compiled, or numpy
         return tuple.__new__(DSValue, (f, f_c, f_r, potential))
 
 

@@ -342,12 +342,14 @@ class RobotModel:
         placement = pin.updateFramePlacement(model, data, frame)
         jacobian = pin.getFrameJacobian(model, data, frame, _LWA)
         gravity = pin.computeGeneralizedGravity(model, data, q)
-        inverse = tick_kernel.spd_inverse(mass)  # by Cholesky, when the compiled kernel is in use
-        if inverse is None:
+        products = tick_kernel.inverse_and_twist  # None: the compiled kernel is not in use
+        if products is not None:
+            inverse, twist = products(mass, jacobian, dq)
+        else:
             inverse = pin.computeMinverse(model, data, q)
             if self._mirror_inverse:
                 self._mirror(inverse)
-        twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more at this size
+            twist = jacobian.dot(dq)  # `dot`: the matmul ufunc's dispatch costs more here
         # The pose as views of one fresh 4 × 4 array: `homogeneous` is a copy, unlike
         # `translation` and `rotation`, views into the SE3 object that must each be copied.
         pose = placement.homogeneous

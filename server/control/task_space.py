@@ -44,9 +44,6 @@ from pds.server.control.tank import FULL_SIDE_BAND_RATIO, TankParameters, update
 
 FloatArray = NDArray[np.float64]
 
-# Rows of the per-role wrench matrix mapped to torques in one product: the ledger's rows up to
-# the DS's routed term.
-_WRENCH_ROLES = ROUTED + 1
 
 # The torque-rate bound is kept while the tank can pay this share of its level for what meeting
 # it is predicted to cost over the period; beyond it the rate bound yields (see `compute`).
@@ -461,12 +458,8 @@ class TaskSpaceController(ABC):
         # command and its bounds in one call (tick_kernel: compiled, or its numpy reference).
         gravity = kin.gravity_torque
         previous = gravity if self._previous_torque is None else self._previous_torque
-        n = gravity.shape[0]
         routes_posture = self._routes_posture
-        components = np.empty((_WRENCH_ROLES + 1 if routes_posture else _WRENCH_ROLES, n))
-        command = np.empty(n)
-        force = np.empty(3)
-        meets_bounds, posture_share = tick_kernel.torque_rows(
+        meets_bounds, posture_share, components, command, force = tick_kernel.torque_rows(
             forces,
             wall_offset,
             rotation_moment,
@@ -480,9 +473,6 @@ class TaskSpaceController(ABC):
             previous,
             self._posture_gating() if routes_posture else None,
             self._torque_map,
-            components,
-            command,
-            force,
         )
         shares: tuple[float, ...] = (
             (forces.routed_share, posture_share) if routes_posture else (forces.routed_share,)

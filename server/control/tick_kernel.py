@@ -12,8 +12,8 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
 - `passive_ds_forces`: the passive-DS law's forces by role, with the damping's closed form and
   the tank's gates;
 - `settle_period`: the energy of the last period (energy_ledger.settle_period);
-- `spd_inverse`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding costs
-  more than the arithmetic;
+- `inverse_and_twist`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding
+  costs more than the arithmetic, and the twist J q̇;
 - `quadratic_split`: a DS's split into f_C = −P e and f_R = f − f_C, and V_C (every DS here is a
   ds_linear.QuadraticSplitDS);
 - `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
@@ -137,12 +137,8 @@ def torque_rows_reference(
     previous_torque: FloatArray,
     posture_gating: PostureGating | None,
     torque_map: TorqueMap,
-    components: FloatArray,
-    command: FloatArray,
-    force: FloatArray,
-) -> tuple[bool, float]:
-    """The ledger's rows, the command and the end-effector force of one tick, written into
-    `components`, `command` and `force`.
+) -> tuple[bool, float, FloatArray, FloatArray, FloatArray]:
+    """The ledger's rows, the command and the end-effector force of one tick.
 
     Each role's end-effector wrench, mapped to joint torques by Jᵀ into its row of the ledger:
     the law's forces by role (`forces`), the walls' spring −k(x − clip(x)) and the orientation
@@ -162,13 +158,13 @@ def torque_rows_reference(
         posture_gating: With a tank, what gates the posture projection (which then takes a
             row of its own, ROUTED + 1); None without a tank (the projection is active).
         torque_map: The controller's constants.
-        components: Out: the rows, (R, n), or (R + 1, n) with a routed posture projection.
-        command: Out: their sum, (n,) [N·m].
-        force: Out: the commanded end-effector force, the sum of the roles' forces (3,) [N].
 
     Returns:
         (whether the command meets the torque and torque-rate bounds, so that no scaling is
-        needed; β_s/β_R of the routed posture projection, 1 when there is none).
+        needed; β_s/β_R of the routed posture projection, 1 when there is none; the rows,
+        (R, n) in the ledger's order, or (R + 1, n) with a routed posture projection; the
+        command, their sum (n,) [N·m]; the commanded end-effector force, the sum of the roles'
+        forces (3,) [N]).
     """
     twist_values = twist.tolist()
     force_conservative = forces.conservative
@@ -215,13 +211,20 @@ def torque_rows_reference(
         forces.active,
         forces.routed,
     )
-    force[:] = (
-        c[0] + d[0] + t[0] + a[0] + r[0],
-        c[1] + d[1] + t[1] + a[1] + r[1],
-        c[2] + d[2] + t[2] + a[2] + r[2],
+    force = np.array(
+        (
+            c[0] + d[0] + t[0] + a[0] + r[0],
+            c[1] + d[1] + t[1] + a[1] + r[1],
+            c[2] + d[2] + t[2] + a[2] + r[2],
+        )
     )
 
     k_q = torque_map.posture_stiffness
+    nullspace_damping = torque_map.nullspace_damping
+    routes_posture = (
+        posture_gating is not None and posture_error is not None and nullspace_damping is not None
+    )
+    components = np.empty((_WRENCH_ROLES + routes_posture, dq.size))
     np.dot(wrenches, jacobian, out=components[:_WRENCH_ROLES])
     conservative_row = components[CONSERVATIVE]  # a view: += needs no write-back
     conservative_row += gravity
@@ -232,7 +235,6 @@ def torque_rows_reference(
         components[CONSERVATIVE] -= torque_map.zone_stiffness * zone_excess
         components[DISSIPATIVE] -= torque_map.zone_damping * np.where(zone_excess != 0.0, dq, 0.0)
     share = 1.0
-    nullspace_damping = torque_map.nullspace_damping
     if nullspace_damping is not None:
         # Dynamically consistent nullspace: J̄ᵀ = (J M⁻¹ Jᵀ)⁻¹ J M⁻¹, N = I − Jᵀ J̄ᵀ, and the
         # damping N D Nᵀ q̇ with D = d I. J̄ᵀ by one solve (not the inverse times J M⁻¹), and
@@ -266,9 +268,9 @@ def torque_rows_reference(
     # The rows' sum as 1ᵀ·components by OpenBLAS's gemv, at 40 % of the cost of np.add.reduce's
     # axis handling. Each multiply by 1 is exact, and the five rows of the usual ledger are added
     # in their order; a sixth, the routed posture, joins in the kernel's blocks of four.
-    np.dot(np.ones(components.shape[0]), components, out=command)
+    command = np.ones(components.shape[0]).dot(components)
     met = meets_bounds(command, torque_map.torque_bound, previous_torque, torque_map.rate_bound)
-    return met, share
+    return met, share, components, command, force
 
 
 DampingGains = tuple[float, float, float]
@@ -396,15 +398,14 @@ def settle_period_reference(
 
 
 def quadratic_split_reference(
-    e: FloatArray, f: FloatArray, neg_p: FloatArray, f_c: FloatArray, f_r: FloatArray
-) -> float:
-    """f_C = −P e and f_R = f − f_C, written into `f_c` and `f_r` (N,) [m/s], for e = x − x*
-    (N,) [m], f = f(x) and `neg_p` = −P (N, N) [1/s]; returns V_C = ½ eᵀ P e [m²/s]."""
+    e: FloatArray, f: FloatArray, neg_p: FloatArray
+) -> tuple[FloatArray, FloatArray, float]:
+    """(f_C = −P e, f_R = f − f_C (N,) [m/s], V_C = ½ eᵀ P e [m²/s]) for e = x − x* (N,) [m],
+    f = f(x) and `neg_p` = −P (N, N) [1/s]."""
     # `a.dot(b)`, the same product as `a @ b` to the bit: for 3-vectors the matmul ufunc's
     # dispatch costs more than the product.
-    np.dot(neg_p, e, out=f_c)
-    np.subtract(f, f_c, out=f_r)
-    return -0.5 * float(e.dot(f_c))
+    f_c = neg_p.dot(e)
+    return f_c, f - f_c, -0.5 * float(e.dot(f_c))
 
 
 def kinetic_energy_reference(mass_matrix: FloatArray, dq: FloatArray) -> float:
@@ -423,26 +424,20 @@ def outside_range_reference(q: FloatArray, low: FloatArray, high: FloatArray) ->
     return False
 
 
-def spd_inverse(matrix: FloatArray) -> FloatArray | None:
-    """M⁻¹ of a symmetric positive definite matrix by the compiled kernel, exactly symmetric
-    (NaN where M is not positive definite, or NaN); None when the kernel is not in use, for the
-    caller to take pinocchio's (RobotModel.compute)."""
-    if _spd_inverse is None:
-        return None
-    inverse = np.empty_like(matrix)
-    _spd_inverse(matrix, inverse)
-    return inverse
-
-
 torque_rows = torque_rows_reference
 passive_ds_forces = passive_ds_forces_reference
 settle_period = settle_period_reference
 quadratic_split = quadratic_split_reference
 kinetic_energy = kinetic_energy_reference
 outside_range = outside_range_reference
-_spd_inverse: Callable[[FloatArray, FloatArray], None] | None = None
+inverse_and_twist: Callable[[FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
+inverse_and_twist = None  # type: ignore[assignment]
+"""(M⁻¹ by Cholesky, exactly symmetric (NaN where M is not positive definite, or NaN); the
+twist J q̇) from (M, J, q̇), when the compiled kernel is in use; else None, and RobotModel.compute
+takes pinocchio's M⁻¹ (its O(n) algorithm, whose binding costs more than the arithmetic here)
+and numpy's J q̇."""
 
-# Each switched name of this module, and its reference (None: pinocchio's, see spd_inverse).
+# Each switched name of this module, and its reference (None: see inverse_and_twist).
 _REFERENCES: dict[str, object] = {
     "torque_rows": torque_rows_reference,
     "passive_ds_forces": passive_ds_forces_reference,
@@ -450,7 +445,7 @@ _REFERENCES: dict[str, object] = {
     "quadratic_split": quadratic_split_reference,
     "kinetic_energy": kinetic_energy_reference,
     "outside_range": outside_range_reference,
-    "_spd_inverse": None,
+    "inverse_and_twist": None,
 }
 
 
@@ -469,7 +464,7 @@ def use_compiled(compiled: bool = True) -> None:
         )
     globals().update(
         {
-            name: getattr(_tick_kernel, name.lstrip("_")) if compiled else reference
+            name: getattr(_tick_kernel, name) if compiled else reference
             for name, reference in _REFERENCES.items()
         }
     )

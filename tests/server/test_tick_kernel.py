@@ -35,7 +35,6 @@ if not tick_kernel.COMPILED:
 from pds.server.control import _tick_kernel  # only once it is known to be built
 
 DOF = 7
-_WRENCH_ROWS = ROUTED + 1
 _CAPACITY_J, _BAND_J = 2.0, 0.2
 
 
@@ -47,7 +46,6 @@ def _torque_rows_case(seed: int, **switches: bool) -> dict[str, Any]:
     mass = root @ root.T + 0.5 * np.eye(DOF)
     minv = np.linalg.inv(mass)
     minv = 0.5 * (minv + minv.T)
-    routed = switches["posture"] and switches["tank"]
     gravity = rng.normal(scale=20.0, size=DOF)
     zone = rng.normal(scale=0.05, size=DOF) * (rng.random(DOF) < 0.4)
 
@@ -92,9 +90,6 @@ def _torque_rows_case(seed: int, **switches: bool) -> dict[str, Any]:
             rate_bound=float(rng.uniform(1.0, 100.0)),
             torque_bound=np.full(DOF, 200.0),
         ),
-        "components": np.empty((_WRENCH_ROWS + routed, DOF)),
-        "command": np.empty(DOF),
-        "force": np.empty(3),
     }
 
 
@@ -106,13 +101,9 @@ def _with_map(case: dict[str, Any], **fields: Any) -> dict[str, Any]:
 def _call(
     function: Any, case: dict[str, Any]
 ) -> tuple[tuple[bool, float], np.ndarray, np.ndarray, np.ndarray]:
-    """`function` on fresh copies of the case's outputs: (its result, components, command,
-    force)."""
-    arguments = dict(case)
-    for output in ("components", "command", "force"):
-        arguments[output] = np.full_like(case[output], np.nan)
-    result = function(*arguments.values())
-    return result, arguments["components"], arguments["command"], arguments["force"]
+    """`function` on the case: ((meets, share), components, command, force)."""
+    meets, share, components, command, force = function(*case.values())
+    return (meets, share), components, command, force
 
 
 @settings(max_examples=300, deadline=None)
@@ -214,8 +205,8 @@ def test_settle_period_agrees_with_the_reference(
         ({"twist": np.zeros(5)}, ValueError),
         ({"torque_map": (1.0,) * 10}, TypeError),
         ({"posture_gating": (1.0, 2.0)}, TypeError),
-        ({"components": np.zeros((_WRENCH_ROWS, DOF)).view(np.int64)}, TypeError),
-        ({"command": np.zeros(DOF).copy()[::-1]}, (ValueError, BufferError)),
+        ({"previous_torque": np.zeros(DOF).copy()[::-1]}, ValueError),
+        ({"previous_torque": np.zeros(DOF).view(np.int64)}, TypeError),
         ({"gravity": [0.0] * DOF}, TypeError),
     ],
 )
@@ -224,13 +215,6 @@ def test_torque_rows_rejects_what_it_cannot_compute(change: dict[str, Any], erro
     or a read out of bounds."""
     case = dict(_torque_rows_case(5, nullspace=True, posture=True, zone=True, tank=True), **change)
     with pytest.raises(error):
-        _tick_kernel.torque_rows(*case.values())
-
-
-def test_read_only_outputs_are_refused() -> None:
-    case = _torque_rows_case(6, nullspace=True, posture=False, zone=False, tank=False)
-    case["command"].setflags(write=False)
-    with pytest.raises((ValueError, BufferError)):
         _tick_kernel.torque_rows(*case.values())
 
 
@@ -258,11 +242,11 @@ def test_a_non_positive_definite_task_inertia_is_an_error() -> None:
 
 @pytest.mark.parametrize("robot_name", ["iiwa14"])
 def test_the_robot_model_hands_the_kernel_c_ordered_arrays(robot_name: str) -> None:
-    """The kernel reads C-ordered buffers; pinocchio's bindings return them (a layout change
+    """The kernel reads C-ordered arrays; pinocchio's bindings return them (a layout change
     would be a fault at the first tick, so it is checked here)."""
     robot = RobotModel.for_robot(robot_name)
     kin = robot.compute(robot.home_q_rad, np.zeros(robot.dof))
-    for array in (kin.jacobian, kin.mass_matrix_inverse, kin.gravity_torque):
+    for array in (kin.jacobian, kin.mass_matrix, kin.gravity_torque):
         assert array.flags.c_contiguous and array.dtype == np.float64
 
 
@@ -431,11 +415,43 @@ def test_quadratic_split_agrees_with_the_reference(seed: int, dim: int) -> None:
     rng = np.random.default_rng(seed)
     e, f = rng.normal(size=dim), rng.normal(size=dim)
     neg_p = rng.normal(size=(dim, dim))
-    outputs = [np.full(dim, np.nan) for _ in range(4)]
-    potential = _tick_kernel.quadratic_split(e, f, neg_p, outputs[0], outputs[1])
-    expected = tick_kernel.quadratic_split_reference(e, f, neg_p, outputs[2], outputs[3])
-    assert potential == pytest.approx(expected, rel=1e-12, abs=1e-14)
-    np.testing.assert_allclose(outputs[0], outputs[2], rtol=1e-12, atol=1e-14)
-    np.testing.assert_allclose(outputs[1], outputs[3], rtol=1e-12, atol=1e-14)
+    f_c, f_r, potential = _tick_kernel.quadratic_split(e, f, neg_p)
+    f_c_ref, f_r_ref, potential_ref = tick_kernel.quadratic_split_reference(e, f, neg_p)
+    assert potential == pytest.approx(potential_ref, rel=1e-12, abs=1e-14)
+    np.testing.assert_allclose(f_c, f_c_ref, rtol=1e-12, atol=1e-14)
+    np.testing.assert_allclose(f_r, f_r_ref, rtol=1e-12, atol=1e-14)
     with pytest.raises(ValueError):
-        _tick_kernel.quadratic_split(e, f, neg_p[:-1] if dim > 1 else np.eye(2), *outputs[:2])
+        _tick_kernel.quadratic_split(e, f, neg_p[:-1] if dim > 1 else np.eye(2))
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1))
+def test_inverse_and_twist_agree_with_numpy(seed: int) -> None:
+    """M⁻¹ by Cholesky (exactly symmetric) and J q̇, against numpy's inverse and product; a
+    matrix that is not positive definite gives NaN, which the loop's hold catches."""
+    rng = np.random.default_rng(seed)
+    root = rng.normal(size=(DOF, DOF))
+    mass = root @ root.T + 0.1 * np.eye(DOF)
+    jacobian, dq = rng.normal(size=(6, DOF)), rng.normal(size=DOF)
+    inverse, twist = _tick_kernel.inverse_and_twist(mass, jacobian, dq)
+    np.testing.assert_allclose(inverse @ mass, np.eye(DOF), atol=1e-8 * np.linalg.cond(mass))
+    np.testing.assert_array_equal(inverse, inverse.T)
+    np.testing.assert_allclose(twist, jacobian @ dq, rtol=1e-12, atol=1e-12)
+    inverse, _ = _tick_kernel.inverse_and_twist(-mass, jacobian, dq)
+    assert np.all(np.isnan(inverse))
+
+
+def test_the_robot_model_uses_the_kernel_when_it_is_in_use() -> None:
+    """The same kinematics either way, to rounding: M⁻¹ by the kernel's Cholesky or by
+    pinocchio's algorithm."""
+    robot = RobotModel()
+    q = robot.home_q_rad + 0.1
+    dq = np.linspace(-0.5, 0.5, robot.dof)
+    with tick_kernel.compiled_kernel():
+        compiled = robot.compute(q, dq)
+    with tick_kernel.reference_kernel():
+        reference = robot.compute(q, dq)
+    np.testing.assert_allclose(
+        compiled.mass_matrix_inverse, reference.mass_matrix_inverse, rtol=1e-9, atol=1e-12
+    )
+    np.testing.assert_allclose(compiled.twist, reference.twist, rtol=1e-12, atol=1e-15)
