@@ -9,6 +9,7 @@
  *   passive_ds_forces the passive-DS law's forces by role, its damping, z and the tank's gates;
  *   settle_period the energy of the last period from the held torques and the displacement;
  *   quadratic_split a DS's split f_C = −P e, f_R = f − f_C and V_C = ½ eᵀ P e;
+ *   linear_split  the same for a linear DS, f = A e included;
  *   kinetic_energy ½ q̇ᵀ M q̇;
  *   inverse_and_twist M⁻¹ of the mass matrix, by Cholesky, and the twist J q̇;
  *   outside_range whether any joint is outside [low, high] (in its joint-limit zone).
@@ -651,6 +652,64 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(linear_split_doc,
+             "linear_split(x, attractor, a, neg_p) -> (f, f_c, f_r, potential)\n\n"
+             "See tick_kernel.linear_split.");
+
+static PyObject *linear_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 4) {
+        PyErr_Format(PyExc_TypeError, "linear_split: expected 4 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *result = NULL, *f_array = NULL, *f_c_array = NULL, *f_r_array = NULL;
+    Py_ssize_t n;
+    const double *attractor = joint_array(args[1], &n, "attractor");
+    if (attractor == NULL) return NULL;
+    const double *a = float_array(args[2], n * n, 0, "a");
+    if (a == NULL) return NULL;
+    const double *neg_p = float_array(args[3], n * n, 0, "neg_p");
+    if (neg_p == NULL) return NULL;
+    /* x may be a strided view (the end-effector point is a column of the pose). */
+    if (!PyArray_Check(args[0]) || PyArray_TYPE((PyArrayObject *)args[0]) != NPY_DOUBLE ||
+        PyArray_NDIM((PyArrayObject *)args[0]) != 1 ||
+        PyArray_DIM((PyArrayObject *)args[0], 0) != n) {
+        PyErr_Format(PyExc_TypeError, "x: expected a float64 vector of %zd values", n);
+        return NULL;
+    }
+    const char *x_data = PyArray_BYTES((PyArrayObject *)args[0]);
+    npy_intp x_stride = PyArray_STRIDE((PyArrayObject *)args[0], 0);
+    npy_intp length = n;
+    f_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    f_c_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    f_r_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    if (f_array == NULL || f_c_array == NULL || f_r_array == NULL) goto done;
+    double *f = PyArray_DATA((PyArrayObject *)f_array);
+    double *f_c = PyArray_DATA((PyArrayObject *)f_c_array);
+    double *f_r = PyArray_DATA((PyArrayObject *)f_r_array);
+    double e[MAX_DOF];
+    for (Py_ssize_t i = 0; i < n; i++) e[i] = *(const double *)(x_data + i * x_stride) - attractor[i];
+    double e_dot_f_c = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double flow = 0.0, conservative = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++) {
+            flow += a[i * n + k] * e[k];
+            conservative += neg_p[i * n + k] * e[k];
+        }
+        f[i] = flow;
+        f_c[i] = conservative;
+        f_r[i] = flow - conservative;
+        e_dot_f_c += e[i] * conservative;
+    }
+    result = Py_BuildValue("(NNNd)", f_array, f_c_array, f_r_array, -0.5 * e_dot_f_c);
+    f_array = f_c_array = f_r_array = NULL;
+done:
+    Py_XDECREF(f_array);
+    Py_XDECREF(f_c_array);
+    Py_XDECREF(f_r_array);
+    return result;
+}
+
 PyDoc_STRVAR(inverse_and_twist_doc,
              "inverse_and_twist(mass_matrix, jacobian, dq) -> (M⁻¹, J q̇)\n\n"
              "See tick_kernel.inverse_and_twist.");
@@ -767,6 +826,8 @@ static PyMethodDef methods[] = {
      passive_ds_forces_doc},
     {"quadratic_split", (PyCFunction)(void (*)(void))quadratic_split, METH_FASTCALL,
      quadratic_split_doc},
+    {"linear_split", (PyCFunction)(void (*)(void))linear_split, METH_FASTCALL,
+     linear_split_doc},
     {"inverse_and_twist", (PyCFunction)(void (*)(void))inverse_and_twist, METH_FASTCALL,
      inverse_and_twist_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,

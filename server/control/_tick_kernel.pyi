@@ -55,3 +55,6 @@ def passive_ds_forces(
 def quadratic_split(
     e: FloatArray, f: FloatArray, neg_p: FloatArray
 ) -> tuple[FloatArray, FloatArray, float]: ...
+def linear_split(
+    x: FloatArray, attractor: FloatArray, a: FloatArray, neg_p: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, float]: ...

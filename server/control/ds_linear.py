@@ -67,6 +67,9 @@ def resolve_potential(potential: PotentialSpec, jacobian: FloatArray) -> FloatAr
     return -j_sym
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 class QuadraticSplitDS(DynamicalSystem):
     """A DS with attractor x* whose conservative part comes from a quadratic potential.
 
@@ -168,6 +171,22 @@ class LinearDS(QuadraticSplitDS):
     def flow(self, x: FloatArray, e: FloatArray) -> FloatArray:
         """f = A e [m/s]."""
         return self._a.dot(e)
+
+    def velocity(self, x: FloatArray) -> FloatArray:
+        """f(x) [m/s], as `evaluate` computes it (to the bit: the kernel's sums round unlike
+        numpy's)."""
+        if self._neg_p is None or type(x) is not np.ndarray or x.dtype is not _FLOAT64:
+            return super().velocity(x)
+        return self.evaluate(x).f
+
+    def evaluate(self, x: FloatArray) -> DSValue:
+        """f, f_C, f_R and V_C at `x` (see QuadraticSplitDS), in one call of the tick's kernel
+        when x is a float64 array (the tick's is)."""
+        neg_p = self._neg_p
+        if neg_p is None or type(x) is not np.ndarray or x.dtype is not _FLOAT64:
+            return super().evaluate(x)
+        # tuple.__new__: see QuadraticSplitDS.evaluate.
+        return tuple.__new__(DSValue, tick_kernel.linear_split(x, self._attractor, self._a, neg_p))
 
     def jacobian_at_attractor(self) -> FloatArray:
         """J = A [1/s]."""

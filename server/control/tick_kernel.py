@@ -15,7 +15,7 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
 - `inverse_and_twist`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding
   costs more than the arithmetic, and the twist J q̇;
 - `quadratic_split`: a DS's split into f_C = −P e and f_R = f − f_C, and V_C (every DS here is a
-  ds_linear.QuadraticSplitDS);
+  ds_linear.QuadraticSplitDS), and `linear_split`, a linear DS's whole evaluation;
 - `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
   numpy's calls cost ten times the arithmetic.
 
@@ -408,6 +408,17 @@ def quadratic_split_reference(
     return f_c, f - f_c, -0.5 * float(e.dot(f_c))
 
 
+def linear_split_reference(
+    x: FloatArray, attractor: FloatArray, a: FloatArray, neg_p: FloatArray
+) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+    """(f = A e, f_C = −P e, f_R = f − f_C (N,) [m/s], V_C = ½ eᵀ P e [m²/s]) at x (N,) [m],
+    e = x − x*: a linear DS's evaluation (ds_linear.LinearDS)."""
+    e = x - attractor
+    f = a.dot(e)
+    f_c, f_r, potential = quadratic_split_reference(e, f, neg_p)
+    return f, f_c, f_r, potential
+
+
 def kinetic_energy_reference(mass_matrix: FloatArray, dq: FloatArray) -> float:
     """½ q̇ᵀ M q̇ [J]."""
     # `dot`, the same products as `@` to the bit, at half the dispatch.
@@ -428,6 +439,7 @@ torque_rows = torque_rows_reference
 passive_ds_forces = passive_ds_forces_reference
 settle_period = settle_period_reference
 quadratic_split = quadratic_split_reference
+linear_split = linear_split_reference
 kinetic_energy = kinetic_energy_reference
 outside_range = outside_range_reference
 inverse_and_twist: Callable[[FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
@@ -443,6 +455,7 @@ _REFERENCES: dict[str, object] = {
     "passive_ds_forces": passive_ds_forces_reference,
     "settle_period": settle_period_reference,
     "quadratic_split": quadratic_split_reference,
+    "linear_split": linear_split_reference,
     "kinetic_energy": kinetic_energy_reference,
     "outside_range": outside_range_reference,
     "inverse_and_twist": None,

@@ -455,3 +455,24 @@ def test_the_robot_model_uses_the_kernel_when_it_is_in_use() -> None:
         compiled.mass_matrix_inverse, reference.mass_matrix_inverse, rtol=1e-9, atol=1e-12
     )
     np.testing.assert_allclose(compiled.twist, reference.twist, rtol=1e-12, atol=1e-15)
+
+
+@settings(max_examples=200, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), dim=st.integers(1, 7))
+def test_linear_split_agrees_with_the_reference(seed: int, dim: int) -> None:
+    """x as the tick passes it, a strided column of the pose, or contiguous."""
+    rng = np.random.default_rng(seed)
+    pose = rng.normal(size=(dim + 1, dim + 1))
+    x = pose[:dim, dim]  # strided
+    attractor, a, neg_p = (
+        rng.normal(size=dim),
+        rng.normal(size=(dim, dim)),
+        rng.normal(size=(dim, dim)),
+    )
+    compiled = _tick_kernel.linear_split(x, attractor, a, neg_p)
+    reference = tick_kernel.linear_split_reference(x, attractor, a, neg_p)
+    for got, expected in zip(compiled, reference, strict=True):
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-14)
+    assert _tick_kernel.linear_split(x.copy(), attractor, a, neg_p)[3] == compiled[3]
+    with pytest.raises(TypeError):
+        _tick_kernel.linear_split(x.astype(np.float32), attractor, a, neg_p)
