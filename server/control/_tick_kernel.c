@@ -12,7 +12,9 @@
  *   linear_split  the same for a linear DS, f = A e included;
  *   kinetic_energy ½ q̇ᵀ M q̇;
  *   inverse_and_twist M⁻¹ of the mass matrix, by Cholesky, and the twist J q̇;
- *   outside_range whether any joint is outside [low, high] (in its joint-limit zone).
+ *   outside_range whether any joint is outside [low, high] (in its joint-limit zone);
+ *   pack_row      a lockstep tick's log row from its pieces (numpy's concatenate converts each
+ *                 piece to an array first, a microsecond for the row's seventeen).
  *
  * Why compiled: on these sizes (a 6 × 7 Jacobian, a 7 × 7 M⁻¹) numpy's dispatch, 0.5–1.5 µs a
  * call whatever it computes, is most of the tick. Here the same arithmetic takes a few hundred
@@ -816,6 +818,72 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(pack_row_doc,
+             "pack_row(row, *pieces) -> None\n\nSee tick_kernel.pack_row.");
+
+/* Append `piece` (a float, a tuple of floats or a float64 vector of any stride) to `out` at
+ * `*at`, within `length`; -1 on a bad piece or an overflow. */
+static int append_piece(PyObject *piece, double *out, Py_ssize_t length, Py_ssize_t *at) {
+    if (PyFloat_Check(piece)) {
+        if (*at >= length) goto overflow;
+        out[(*at)++] = PyFloat_AS_DOUBLE(piece);
+        return 0;
+    }
+    if (PyTuple_Check(piece)) {
+        Py_ssize_t count = PyTuple_GET_SIZE(piece);
+        if (*at + count > length) goto overflow;
+        for (Py_ssize_t i = 0; i < count; i++) {
+            if (as_double(PyTuple_GET_ITEM(piece, i), &out[*at], "pack_row: a tuple's item") < 0) {
+                return -1;
+            }
+            (*at)++;
+        }
+        return 0;
+    }
+    if (PyArray_Check(piece) && PyArray_TYPE((PyArrayObject *)piece) == NPY_DOUBLE &&
+        PyArray_NDIM((PyArrayObject *)piece) == 1) {
+        PyArrayObject *array = (PyArrayObject *)piece;
+        Py_ssize_t count = PyArray_DIM(array, 0);
+        npy_intp stride = PyArray_STRIDE(array, 0);
+        const char *data = PyArray_BYTES(array);
+        if (*at + count > length) goto overflow;
+        for (Py_ssize_t i = 0; i < count; i++) out[(*at)++] = *(const double *)(data + i * stride);
+        return 0;
+    }
+    if (PyNumber_Check(piece)) { /* an int, a numpy scalar */
+        if (*at >= length) goto overflow;
+        return as_double(piece, &out[(*at)++], "pack_row: a piece");
+    }
+    PyErr_Format(PyExc_TypeError,
+                 "pack_row: a piece must be a float, a tuple of floats or a float64 vector, "
+                 "got %s", Py_TYPE(piece)->tp_name);
+    return -1;
+overflow:
+    PyErr_Format(PyExc_ValueError, "pack_row: the pieces hold more than the row's %zd values",
+                 length);
+    return -1;
+}
+
+static PyObject *pack_row(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs < 1) {
+        PyErr_SetString(PyExc_TypeError, "pack_row: expected the row and its pieces");
+        return NULL;
+    }
+    double *row = float_array(args[0], -1, 1, "row");
+    if (row == NULL) return NULL;
+    Py_ssize_t length = (Py_ssize_t)PyArray_SIZE((PyArrayObject *)args[0]), at = 0;
+    for (Py_ssize_t i = 1; i < nargs; i++) {
+        if (append_piece(args[i], row, length, &at) < 0) return NULL;
+    }
+    if (at != length) {
+        PyErr_Format(PyExc_ValueError, "pack_row: the pieces hold %zd values, the row %zd", at,
+                     length);
+        return NULL;
+    }
+    Py_RETURN_NONE;
+}
+
 static PyMethodDef methods[] = {
     {"torque_rows", (PyCFunction)(void (*)(void))torque_rows, METH_FASTCALL, torque_rows_doc},
     {"settle_period", (PyCFunction)(void (*)(void))settle_period, METH_FASTCALL,
@@ -832,6 +900,7 @@ static PyMethodDef methods[] = {
      inverse_and_twist_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,
      outside_range_doc},
+    {"pack_row", (PyCFunction)(void (*)(void))pack_row, METH_FASTCALL, pack_row_doc},
     {NULL, NULL, 0, NULL},
 };
 

@@ -16,6 +16,7 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
   costs more than the arithmetic, and the twist J q̇;
 - `quadratic_split`: a DS's split into f_C = −P e and f_R = f − f_C, and V_C (every DS here is a
   ds_linear.QuadraticSplitDS), and `linear_split`, a linear DS's whole evaluation;
+- `pack_row`: a lockstep tick's log row from its pieces;
 - `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
   numpy's calls cost ten times the arithmetic.
 
@@ -435,6 +436,14 @@ def outside_range_reference(q: FloatArray, low: FloatArray, high: FloatArray) ->
     return False
 
 
+def pack_row_reference(row: FloatArray, *pieces: float | Sequence[float] | FloatArray) -> None:
+    """Write `pieces` (floats, tuples of floats, float64 vectors), one after the other, into
+    the float64 vector `row`, which they must fill exactly (a lockstep tick's log row)."""
+    np.concatenate(
+        [np.atleast_1d(np.asarray(piece, dtype=np.float64)) for piece in pieces], out=row
+    )
+
+
 torque_rows = torque_rows_reference
 passive_ds_forces = passive_ds_forces_reference
 settle_period = settle_period_reference
@@ -442,6 +451,7 @@ quadratic_split = quadratic_split_reference
 linear_split = linear_split_reference
 kinetic_energy = kinetic_energy_reference
 outside_range = outside_range_reference
+pack_row = pack_row_reference
 inverse_and_twist: Callable[[FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
 inverse_and_twist = None  # type: ignore[assignment]
 """(M⁻¹ by Cholesky, exactly symmetric (NaN where M is not positive definite, or NaN); the
@@ -458,6 +468,7 @@ _REFERENCES: dict[str, object] = {
     "linear_split": linear_split_reference,
     "kinetic_energy": kinetic_energy_reference,
     "outside_range": outside_range_reference,
+    "pack_row": pack_row_reference,
     "inverse_and_twist": None,
 }
 

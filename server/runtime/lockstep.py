@@ -21,6 +21,7 @@ from pds.protocol.commands import SWITCH_WAIT_S
 from pds.protocol.force_profile import ForceProfile
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.task import TaskSpec
+from pds.server.control import tick_kernel
 from pds.server.control.baseline_impedance import BaselineImpedanceController
 from pds.server.control.change_queue import ChangeQueue
 from pds.server.control.control_loop import Change, ControlLoop
@@ -410,27 +411,26 @@ def run_lockstep(
 
         dissipative = controller.dissipative_torque
         routed = controller.routed_posture or no_routing
-        np.concatenate(
-            (
-                (time_s,),
-                state.q,
-                state.dq,
-                record.controller_torque,
-                external,
-                kin.position,
-                kin.linear_velocity,
-                command.force,
-                wrench[:3],
-                record.sample,
-                command.unlimited,
-                no_torque if record.virtual_torque is None else record.virtual_torque,
-                (controller.last_saturation_scale,),
-                no_torque if dissipative is None else dissipative,
-                routed[0],
-                (routed[1],),
-                record.ds_velocity,
-            ),
-            out=tick_rows[k],
+        # One call writes the row (tick_kernel: compiled, or numpy's concatenate).
+        tick_kernel.pack_row(
+            tick_rows[k],
+            time_s,
+            state.q,
+            state.dq,
+            record.controller_torque,
+            external,
+            kin.position,
+            kin.linear_velocity,
+            command.force,
+            wrench[:3],
+            record.sample,
+            command.unlimited,
+            no_torque if record.virtual_torque is None else record.virtual_torque,
+            controller.last_saturation_scale,
+            no_torque if dissipative is None else dissipative,
+            routed[0],
+            routed[1],
+            record.ds_velocity,
         )
         rotations[k] = kin.rotation
         if isinstance(controller, PassiveDSController):

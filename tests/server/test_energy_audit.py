@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from pds.server.control import passive_ds, task_space
+from pds.server.control import task_space, tick_kernel
 from pds.server.control.energy_audit import EnergyAudit
 from pds.server.control.tank import TankGates, TankStep
 from pds.server.control.task_space import EnergyState
@@ -83,7 +83,9 @@ def test_a_tank_that_is_not_clamped_nor_gated_fails_the_verdict(
     simulate: Simulate, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The issue's experiment: with the clamp in tank.py removed and β forced to 1, the tank
-    went to −44 J and the run still reported `passive: true`. The verdict now catches it."""
+    went to −44 J and the run still reported `passive: true`. The verdict now catches it. (The
+    gates are broken in the tick's Python reference, which a test can patch; the compiled
+    kernel computes the same gates, tests/server/test_tick_kernel.py.)"""
     honest = simulate(_rotational_task(), seconds=4.0)
     assert honest.summary["passive"], honest.summary["verdict_reasons"]
 
@@ -94,8 +96,9 @@ def test_a_tank_that_is_not_clamped_nor_gated_fails_the_verdict(
         return TankGates(alpha=1.0, beta_s=1.0, beta_r=1.0)
 
     monkeypatch.setattr(task_space, "update_level", unclamped)
-    monkeypatch.setattr(passive_ds, "flow_gates", always_open)
-    broken = simulate(_rotational_task(), seconds=4.0)
+    monkeypatch.setattr(tick_kernel, "flow_gates", always_open)
+    with tick_kernel.reference_kernel():
+        broken = simulate(_rotational_task(), seconds=4.0)
     summary = broken.summary
     assert summary["tank_min_J"] < 0.0
     assert not summary["passive"]

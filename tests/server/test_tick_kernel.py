@@ -476,3 +476,31 @@ def test_linear_split_agrees_with_the_reference(seed: int, dim: int) -> None:
     assert _tick_kernel.linear_split(x.copy(), attractor, a, neg_p)[3] == compiled[3]
     with pytest.raises(TypeError):
         _tick_kernel.linear_split(x.astype(np.float32), attractor, a, neg_p)
+
+
+def test_pack_row_writes_what_concatenate_writes() -> None:
+    rng = np.random.default_rng(11)
+    pose = rng.normal(size=(4, 4))
+    pieces = (
+        0.25,
+        rng.normal(size=7),
+        pose[:3, 3],
+        (1.0, 2.0),
+        np.float64(3.5),
+        4,
+        rng.normal(size=0),
+    )
+    compiled, reference = np.full(15, np.nan), np.full(15, np.nan)
+    _tick_kernel.pack_row(compiled, *pieces)
+    tick_kernel.pack_row_reference(reference, *pieces)
+    np.testing.assert_array_equal(compiled, reference)
+    for bad in (
+        (np.zeros(14),),
+        (np.zeros(16),),
+        ("text", np.zeros(14)),
+        (np.zeros(15, dtype=np.int64),),
+    ):
+        with pytest.raises((TypeError, ValueError)):
+            _tick_kernel.pack_row(np.zeros(15), *bad)
+    with pytest.raises(ValueError):
+        _tick_kernel.pack_row(np.zeros((15, 1))[::2], np.zeros(8))  # a strided row
