@@ -10,6 +10,7 @@
  *   settle_period the energy of the last period from the held torques and the displacement;
  *   quadratic_split a DS's split f_C = −P e, f_R = f − f_C and V_C = ½ eᵀ P e;
  *   linear_split  the same for a linear DS, f = A e included;
+ *   lpv_split     the same for an LPV-DS, its Gaussian gates and f = Σ γ_k A_k e included;
  *   kinetic_energy ½ q̇ᵀ M q̇;
  *   inverse_and_twist M⁻¹ of the mass matrix, by Cholesky, and the twist J q̇;
  *   outside_range whether any joint is outside [low, high] (in its joint-limit zone);
@@ -712,6 +713,108 @@ done:
     return result;
 }
 
+PyDoc_STRVAR(lpv_split_doc,
+             "lpv_split(x, attractor, gate_weights, a_stack, neg_p) -> (f, f_c, f_r, potential)\n\n"
+             "See tick_kernel.lpv_split.");
+
+#define MAX_COMPONENTS 64
+#define MAX_FEATURES (MAX_DOF + MAX_DOF * (MAX_DOF + 1) / 2 + 1)
+
+static PyObject *lpv_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (nargs != 5) {
+        PyErr_Format(PyExc_TypeError, "lpv_split: expected 5 arguments, got %zd", nargs);
+        return NULL;
+    }
+    PyObject *result = NULL, *f_array = NULL, *f_c_array = NULL, *f_r_array = NULL;
+    Py_ssize_t n;
+    const double *attractor = joint_array(args[1], &n, "attractor");
+    if (attractor == NULL) return NULL;
+    Py_ssize_t features = n + n * (n + 1) / 2 + 1;
+    const double *gate = float_array(args[2], -1, 0, "gate_weights");
+    if (gate == NULL) return NULL;
+    Py_ssize_t size = (Py_ssize_t)PyArray_SIZE((PyArrayObject *)args[2]);
+    Py_ssize_t components = size / features;
+    if (components < 1 || components > MAX_COMPONENTS || components * features != size) {
+        PyErr_Format(PyExc_ValueError, "gate_weights: expected 1 to %d rows of %zd values",
+                     MAX_COMPONENTS, features);
+        return NULL;
+    }
+    const double *a_stack = float_array(args[3], components * n * n, 0, "a_stack");
+    if (a_stack == NULL) return NULL;
+    const double *neg_p = float_array(args[4], n * n, 0, "neg_p");
+    if (neg_p == NULL) return NULL;
+    if (!PyArray_Check(args[0]) || PyArray_TYPE((PyArrayObject *)args[0]) != NPY_DOUBLE ||
+        PyArray_NDIM((PyArrayObject *)args[0]) != 1 ||
+        PyArray_DIM((PyArrayObject *)args[0], 0) != n) {
+        PyErr_Format(PyExc_TypeError, "x: expected a float64 vector of %zd values", n);
+        return NULL;
+    }
+    const char *x_data = PyArray_BYTES((PyArrayObject *)args[0]);
+    npy_intp x_stride = PyArray_STRIDE((PyArrayObject *)args[0], 0);
+    npy_intp length = n;
+    f_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    f_c_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    f_r_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+    if (f_array == NULL || f_c_array == NULL || f_r_array == NULL) goto done;
+    double *f = PyArray_DATA((PyArrayObject *)f_array);
+    double *f_c = PyArray_DATA((PyArrayObject *)f_c_array);
+    double *f_r = PyArray_DATA((PyArrayObject *)f_r_array);
+
+    double e[MAX_DOF], phi[MAX_FEATURES], weight[MAX_COMPONENTS];
+    for (Py_ssize_t i = 0; i < n; i++) e[i] = *(const double *)(x_data + i * x_stride) - attractor[i];
+    /* φ(e) = [e; (e_i e_j)_{i≤j}; 1] (ds_lpv.GaussianGate). */
+    Py_ssize_t at = 0;
+    for (Py_ssize_t i = 0; i < n; i++) phi[at++] = e[i];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (Py_ssize_t j = i; j < n; j++) phi[at++] = e[i] * e[j];
+    }
+    phi[at] = 1.0;
+    /* ℓ_k = w_kᵀ φ; γ_k ∝ exp(ℓ_k − max ℓ), non-finite ℓ_k weigh 0, none finite: uniform. */
+    double peak = -INFINITY;
+    for (Py_ssize_t k = 0; k < components; k++) {
+        double sum = 0.0;
+        for (Py_ssize_t p = 0; p < features; p++) sum += gate[k * features + p] * phi[p];
+        weight[k] = sum;
+        if (isfinite(sum) && sum > peak) peak = sum;
+    }
+    double total = 0.0;
+    for (Py_ssize_t k = 0; k < components; k++) {
+        if (!isfinite(peak)) {
+            weight[k] = 1.0;
+        } else {
+            weight[k] = isfinite(weight[k]) ? exp(weight[k] - peak) : 0.0;
+        }
+        total += weight[k];
+    }
+    /* f = Σ_k γ_k A_k e. */
+    for (Py_ssize_t i = 0; i < n; i++) f[i] = 0.0;
+    for (Py_ssize_t k = 0; k < components; k++) {
+        const double *a = a_stack + k * n * n;
+        for (Py_ssize_t i = 0; i < n; i++) {
+            double row = 0.0;
+            for (Py_ssize_t j = 0; j < n; j++) row += a[i * n + j] * e[j];
+            f[i] += weight[k] * row;
+        }
+    }
+    double e_dot_f_c = 0.0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        f[i] /= total;
+        double conservative = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++) conservative += neg_p[i * n + k] * e[k];
+        f_c[i] = conservative;
+        f_r[i] = f[i] - conservative;
+        e_dot_f_c += e[i] * conservative;
+    }
+    result = Py_BuildValue("(NNNd)", f_array, f_c_array, f_r_array, -0.5 * e_dot_f_c);
+    f_array = f_c_array = f_r_array = NULL;
+done:
+    Py_XDECREF(f_array);
+    Py_XDECREF(f_c_array);
+    Py_XDECREF(f_r_array);
+    return result;
+}
+
 PyDoc_STRVAR(inverse_and_twist_doc,
              "inverse_and_twist(mass_matrix, jacobian, dq) -> (M⁻¹, J q̇)\n\n"
              "See tick_kernel.inverse_and_twist.");
@@ -896,6 +999,7 @@ static PyMethodDef methods[] = {
      quadratic_split_doc},
     {"linear_split", (PyCFunction)(void (*)(void))linear_split, METH_FASTCALL,
      linear_split_doc},
+    {"lpv_split", (PyCFunction)(void (*)(void))lpv_split, METH_FASTCALL, lpv_split_doc},
     {"inverse_and_twist", (PyCFunction)(void (*)(void))inverse_and_twist, METH_FASTCALL,
      inverse_and_twist_doc},
     {"outside_range", (PyCFunction)(void (*)(void))outside_range, METH_FASTCALL,

@@ -59,3 +59,10 @@ def linear_split(
     x: FloatArray, attractor: FloatArray, a: FloatArray, neg_p: FloatArray
 ) -> tuple[FloatArray, FloatArray, FloatArray, float]: ...
 def pack_row(row: FloatArray, *pieces: float | Sequence[float] | FloatArray) -> None: ...
+def lpv_split(
+    x: FloatArray,
+    attractor: FloatArray,
+    gate_weights: FloatArray,
+    a_stack: FloatArray,
+    neg_p: FloatArray,
+) -> tuple[FloatArray, FloatArray, FloatArray, float]: ...

@@ -15,7 +15,8 @@ Two steps of the tick are therefore done in one compiled call each, by the C ext
 - `inverse_and_twist`: M⁻¹ by Cholesky, in place of pinocchio's O(n) algorithm, whose binding
   costs more than the arithmetic, and the twist J q̇;
 - `quadratic_split`: a DS's split into f_C = −P e and f_R = f − f_C, and V_C (every DS here is a
-  ds_linear.QuadraticSplitDS), and `linear_split`, a linear DS's whole evaluation;
+  ds_linear.QuadraticSplitDS), and `linear_split` and `lpv_split`, a linear DS's and an
+  LPV-DS's whole evaluation;
 - `pack_row`: a lockstep tick's log row from its pieces;
 - `kinetic_energy` (½ q̇ᵀ M q̇) and `outside_range` (is a joint in its limit zone?), for which
   numpy's calls cost ten times the arithmetic.
@@ -452,6 +453,10 @@ linear_split = linear_split_reference
 kinetic_energy = kinetic_energy_reference
 outside_range = outside_range_reference
 pack_row = pack_row_reference
+lpv_split: Callable[..., tuple[FloatArray, FloatArray, FloatArray, float]] | None = None
+"""An LPV-DS's evaluation (f, f_C, f_R, V_C) from (x, x*, the gate's weights, the stacked A_k,
+−P), when the compiled kernel is in use; else None, and ds_lpv.LPVDS evaluates in numpy (its
+Python code is the reference)."""
 inverse_and_twist: Callable[[FloatArray, FloatArray, FloatArray], tuple[FloatArray, FloatArray]]
 inverse_and_twist = None  # type: ignore[assignment]
 """(M⁻¹ by Cholesky, exactly symmetric (NaN where M is not positive definite, or NaN); the
@@ -470,6 +475,7 @@ _REFERENCES: dict[str, object] = {
     "outside_range": outside_range_reference,
     "pack_row": pack_row_reference,
     "inverse_and_twist": None,
+    "lpv_split": None,
 }
 
 

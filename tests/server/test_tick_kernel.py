@@ -504,3 +504,37 @@ def test_pack_row_writes_what_concatenate_writes() -> None:
             _tick_kernel.pack_row(np.zeros(15), *bad)
     with pytest.raises(ValueError):
         _tick_kernel.pack_row(np.zeros((15, 1))[::2], np.zeros(8))  # a strided row
+
+
+@settings(max_examples=100, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), components=st.integers(1, 8), dim=st.integers(2, 3))
+def test_an_lpv_ds_evaluates_alike_with_the_kernel_and_without(
+    seed: int, components: int, dim: int
+) -> None:
+    """The kernel's LPV-DS (its Gaussian gates, f = Σ γ_k A_k e and the split) against the
+    DS's own numpy code, near the components and far from them (where the gates underflow)."""
+    from pds.server.control.ds_lpv import LPVDS
+
+    rng = np.random.default_rng(seed)
+    roots = rng.normal(scale=0.1, size=(components, dim, dim))
+    ds = LPVDS(
+        priors=rng.uniform(0.1, 1.0, size=components),
+        means=rng.normal(scale=0.2, size=(components, dim)),
+        covariances=roots @ roots.transpose(0, 2, 1) + 1e-3 * np.eye(dim),
+        A=np.array(
+            [-np.eye(dim) + 0.5 * (m - m.T) for m in rng.normal(size=(components, dim, dim))]
+        ),
+        attractor=rng.normal(scale=0.1, size=dim),
+    )
+    for scale in (0.1, 0.5, 50.0):
+        pose = rng.normal(scale=scale, size=(dim + 1, dim + 1))
+        x = pose[:dim, dim]  # strided, as the tick's end-effector point
+        with tick_kernel.compiled_kernel():
+            compiled = ds.evaluate(x)
+            assert np.array_equal(ds.velocity(x), compiled.f)
+        with tick_kernel.reference_kernel():
+            reference = ds.evaluate(x)
+        for got, expected in zip(compiled, reference, strict=True):
+            np.testing.assert_allclose(got, expected, rtol=1e-9, atol=1e-12)
+    with pytest.raises(ValueError):
+        _tick_kernel.lpv_split(x, ds.attractor, np.zeros(7), np.zeros(dim * dim), np.eye(dim))
