@@ -81,6 +81,13 @@ static double *joint_array(PyObject *obj, Py_ssize_t *n, const char *name) {
     return values;
 }
 
+/* Whether `nargs` is not `expected` (then with the TypeError set). */
+static int wrong_arguments(const char *function, Py_ssize_t nargs, Py_ssize_t expected) {
+    if (nargs == expected) return 0;
+    PyErr_Format(PyExc_TypeError, "%s: expected %zd arguments, got %zd", function, expected, nargs);
+    return 1;
+}
+
 static int as_double(PyObject *obj, double *out, const char *name) {
     *out = PyFloat_AsDouble(obj);
     if (*out == -1.0 && PyErr_Occurred()) {
@@ -122,36 +129,39 @@ static void flow_gates(double z, double s, double capacity, double band, double 
     *beta_r = a * b_r;
 }
 
-/* Solve A X = B in place of B for a symmetric positive definite 6 × 6 A (Cholesky), B 6 × n.
- * Returns -1 when A is not positive definite. A NaN passes through to X, as in numpy. */
-static int solve_spd6(double a[TASK_DIM][TASK_DIM], double *b, int n) {
-    double l[TASK_DIM][TASK_DIM];
-    for (int i = 0; i < TASK_DIM; i++) {
-        for (int j = 0; j <= i; j++) {
-            double sum = a[i][j];
-            for (int k = 0; k < j; k++) sum -= l[i][k] * l[j][k];
+/* The Cholesky factor L of a symmetric positive definite n × n A (row-major, A = L Lᵀ, lower
+ * triangle of `l` filled). Returns 0; -1 when A is not positive definite; -2 when it holds a
+ * NaN. */
+static int cholesky(const double *a, Py_ssize_t n, double l[MAX_DOF][MAX_DOF]) {
+    for (Py_ssize_t i = 0; i < n; i++) {
+        for (Py_ssize_t j = 0; j <= i; j++) {
+            double sum = a[i * n + j];
+            for (Py_ssize_t k = 0; k < j; k++) sum -= l[i][k] * l[j][k];
             if (i == j) {
-                if (sum <= 0.0) return -1;
+                if (!(sum > 0.0)) return isnan(sum) ? -2 : -1;
                 l[i][i] = sqrt(sum);
             } else {
                 l[i][j] = sum / l[j][j];
             }
         }
     }
-    for (int c = 0; c < n; c++) {
-        double y[TASK_DIM];
-        for (int i = 0; i < TASK_DIM; i++) {
-            double sum = b[i * n + c];
-            for (int k = 0; k < i; k++) sum -= l[i][k] * y[k];
-            y[i] = sum / l[i][i];
-        }
-        for (int i = TASK_DIM - 1; i >= 0; i--) {
-            double sum = y[i];
-            for (int k = i + 1; k < TASK_DIM; k++) sum -= l[k][i] * b[k * n + c];
-            b[i * n + c] = sum / l[i][i];
-        }
-    }
     return 0;
+}
+
+/* Solve L Lᵀ x = b for one column of b (`b[i * stride]`, i < n), in place. */
+static void cholesky_solve(double l[MAX_DOF][MAX_DOF], Py_ssize_t n, double *b,
+                           Py_ssize_t stride) {
+    double y[MAX_DOF];
+    for (Py_ssize_t i = 0; i < n; i++) {
+        double sum = b[i * stride];
+        for (Py_ssize_t k = 0; k < i; k++) sum -= l[i][k] * y[k];
+        y[i] = sum / l[i][i];
+    }
+    for (Py_ssize_t i = n - 1; i >= 0; i--) {
+        double sum = y[i];
+        for (Py_ssize_t k = i + 1; k < n; k++) sum -= l[k][i] * b[k * stride];
+        b[i * stride] = sum / l[i][i];
+    }
 }
 
 /* Three floats of a tuple or list (a law's force, a moment, an offset). */
@@ -185,10 +195,7 @@ PyDoc_STRVAR(torque_rows_doc,
 
 static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 13) {
-        PyErr_Format(PyExc_TypeError, "torque_rows: expected 13 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (wrong_arguments("torque_rows", nargs, 13)) return NULL;
     PyObject *components_array = NULL, *command_array = NULL, *force_array = NULL;
     PyObject *result = NULL;
     Py_ssize_t n;
@@ -340,10 +347,19 @@ static PyObject *torque_rows(PyObject *module, PyObject *const *args, Py_ssize_t
             }
             task[i][i] += 1e-6;
         }
-        if (solve_spd6(task, j_minv, (int)n) < 0) {
+        double l[MAX_DOF][MAX_DOF];
+        int factored = cholesky(&task[0][0], TASK_DIM, l);
+        if (factored == -1) {
             PyErr_SetString(PyExc_FloatingPointError,
                             "the task-space inertia is not positive definite");
             goto done;
+        }
+        for (Py_ssize_t c = 0; c < n; c++) {
+            if (factored == 0) {
+                cholesky_solve(l, TASK_DIM, j_minv + c, n);
+            } else { /* a NaN: it reaches the torque, which the loop checks, as numpy's would */
+                for (int r = 0; r < TASK_DIM; r++) j_minv[r * n + c] = NAN;
+            }
         }
         double *jbar_t = j_minv; /* solved in place: J̄ᵀ, 6 × n */
         double nullspace_t[MAX_DOF * MAX_DOF];
@@ -420,10 +436,7 @@ PyDoc_STRVAR(passive_ds_forces_doc,
 
 static PyObject *passive_ds_forces(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 8) {
-        PyErr_Format(PyExc_TypeError, "passive_ds_forces: expected 8 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (wrong_arguments("passive_ds_forces", nargs, 8)) return NULL;
     PyObject *result = NULL;
     double lambda_1, damping_force[3];
     double parameters[6] = {0.0, 0.0, 0.0, 0.0, 0.0, 0.0};
@@ -503,10 +516,7 @@ PyDoc_STRVAR(settle_period_doc,
 
 static PyObject *settle_period(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 9) {
-        PyErr_Format(PyExc_TypeError, "settle_period: expected 9 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (wrong_arguments("settle_period", nargs, 9)) return NULL;
     PyObject *result = NULL;
     double potential_before, potential_after, fill_gate;
     PyObject *shares = args[6];
@@ -593,10 +603,7 @@ PyDoc_STRVAR(kinetic_energy_doc,
 
 static PyObject *kinetic_energy(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 2) {
-        PyErr_Format(PyExc_TypeError, "kinetic_energy: expected 2 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (wrong_arguments("kinetic_energy", nargs, 2)) return NULL;
     PyObject *result = NULL;
     Py_ssize_t n;
     const double *dq = joint_array(args[1], &n, "dq");
@@ -614,31 +621,40 @@ done:
     return result;
 }
 
-PyDoc_STRVAR(quadratic_split_doc,
-             "quadratic_split(e, f, neg_p) -> (f_c, f_r, potential)\n\n"
-             "See tick_kernel.quadratic_split.");
+/* The pieces of a DS's evaluation, shared by the splits below. */
 
-static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
-    (void)module;
-    if (nargs != 3) {
-        PyErr_Format(PyExc_TypeError, "quadratic_split: expected 3 arguments, got %zd", nargs);
-        return NULL;
+/* e = x − x*: x a float64 vector of n values, of any stride (the tick passes the end-effector
+ * point, a column of the pose). */
+static int error_vector(PyObject *x, const double *attractor, Py_ssize_t n, double e[MAX_DOF]) {
+    if (!PyArray_Check(x) || PyArray_TYPE((PyArrayObject *)x) != NPY_DOUBLE ||
+        PyArray_NDIM((PyArrayObject *)x) != 1 || PyArray_DIM((PyArrayObject *)x, 0) != n) {
+        PyErr_Format(PyExc_TypeError, "x: expected a float64 vector of %zd values", n);
+        return -1;
     }
-    PyObject *f_c_array = NULL, *f_r_array = NULL;
-    PyObject *result = NULL;
-    Py_ssize_t n;
-    const double *e = joint_array(args[0], &n, "e");
-    if (e == NULL) goto done;
-    const double *f = float_array(args[1], n, 0, "f");
-    if (f == NULL) goto done;
-    const double *neg_p = float_array(args[2], n * n, 0, "neg_p");
-    if (neg_p == NULL) goto done;
+    const char *data = PyArray_BYTES((PyArrayObject *)x);
+    npy_intp stride = PyArray_STRIDE((PyArrayObject *)x, 0);
+    for (Py_ssize_t i = 0; i < n; i++) e[i] = *(const double *)(data + i * stride) - attractor[i];
+    return 0;
+}
+
+/* `count` new float64 vectors of n values into `arrays` (-1, all NULL, when out of memory). */
+static int new_vectors(Py_ssize_t n, int count, PyObject **arrays) {
     npy_intp length = n;
-    f_c_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    f_r_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    if (f_c_array == NULL || f_r_array == NULL) goto done;
-    double *f_c = PyArray_DATA((PyArrayObject *)f_c_array);
-    double *f_r = PyArray_DATA((PyArrayObject *)f_r_array);
+    for (int i = 0; i < count; i++) {
+        arrays[i] = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
+        if (arrays[i] == NULL) {
+            for (int j = 0; j < i; j++) Py_CLEAR(arrays[j]);
+            return -1;
+        }
+    }
+    return 0;
+}
+
+static double *data_of(PyObject *array) { return PyArray_DATA((PyArrayObject *)array); }
+
+/* f_C = −P e and f_R = f − f_C into `f_c` and `f_r`; returns V_C = ½ eᵀ P e. */
+static double split(const double *e, const double *f, const double *neg_p, Py_ssize_t n,
+                    double *f_c, double *f_r) {
     double e_dot_f_c = 0.0;
     for (Py_ssize_t i = 0; i < n; i++) {
         double sum = 0.0;
@@ -647,12 +663,31 @@ static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssi
         f_r[i] = f[i] - sum;
         e_dot_f_c += e[i] * sum;
     }
-    result = Py_BuildValue("(NNd)", f_c_array, f_r_array, -0.5 * e_dot_f_c);
-    f_c_array = f_r_array = NULL;
-done:
-    Py_XDECREF(f_c_array);
-    Py_XDECREF(f_r_array);
-    return result;
+    return -0.5 * e_dot_f_c;
+}
+
+/* (f, f_c, f_r, potential) from the three new vectors, whose references it takes. */
+static PyObject *ds_value(PyObject **arrays, double potential) {
+    return Py_BuildValue("(NNNd)", arrays[0], arrays[1], arrays[2], potential);
+}
+
+PyDoc_STRVAR(quadratic_split_doc,
+             "quadratic_split(e, f, neg_p) -> (f_c, f_r, potential)\n\n"
+             "See tick_kernel.quadratic_split.");
+
+static PyObject *quadratic_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
+    (void)module;
+    if (wrong_arguments("quadratic_split", nargs, 3)) return NULL;
+    Py_ssize_t n;
+    PyObject *arrays[2];
+    const double *e = joint_array(args[0], &n, "e");
+    if (e == NULL) return NULL;
+    const double *f = float_array(args[1], n, 0, "f");
+    if (f == NULL) return NULL;
+    const double *neg_p = float_array(args[2], n * n, 0, "neg_p");
+    if (neg_p == NULL || new_vectors(n, 2, arrays) < 0) return NULL;
+    double potential = split(e, f, neg_p, n, data_of(arrays[0]), data_of(arrays[1]));
+    return Py_BuildValue("(NNd)", arrays[0], arrays[1], potential);
 }
 
 PyDoc_STRVAR(linear_split_doc,
@@ -661,56 +696,24 @@ PyDoc_STRVAR(linear_split_doc,
 
 static PyObject *linear_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 4) {
-        PyErr_Format(PyExc_TypeError, "linear_split: expected 4 arguments, got %zd", nargs);
-        return NULL;
-    }
-    PyObject *result = NULL, *f_array = NULL, *f_c_array = NULL, *f_r_array = NULL;
+    if (wrong_arguments("linear_split", nargs, 4)) return NULL;
     Py_ssize_t n;
+    double e[MAX_DOF];
+    PyObject *arrays[3];
     const double *attractor = joint_array(args[1], &n, "attractor");
     if (attractor == NULL) return NULL;
     const double *a = float_array(args[2], n * n, 0, "a");
     if (a == NULL) return NULL;
     const double *neg_p = float_array(args[3], n * n, 0, "neg_p");
-    if (neg_p == NULL) return NULL;
-    /* x may be a strided view (the end-effector point is a column of the pose). */
-    if (!PyArray_Check(args[0]) || PyArray_TYPE((PyArrayObject *)args[0]) != NPY_DOUBLE ||
-        PyArray_NDIM((PyArrayObject *)args[0]) != 1 ||
-        PyArray_DIM((PyArrayObject *)args[0], 0) != n) {
-        PyErr_Format(PyExc_TypeError, "x: expected a float64 vector of %zd values", n);
-        return NULL;
-    }
-    const char *x_data = PyArray_BYTES((PyArrayObject *)args[0]);
-    npy_intp x_stride = PyArray_STRIDE((PyArrayObject *)args[0], 0);
-    npy_intp length = n;
-    f_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    f_c_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    f_r_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    if (f_array == NULL || f_c_array == NULL || f_r_array == NULL) goto done;
-    double *f = PyArray_DATA((PyArrayObject *)f_array);
-    double *f_c = PyArray_DATA((PyArrayObject *)f_c_array);
-    double *f_r = PyArray_DATA((PyArrayObject *)f_r_array);
-    double e[MAX_DOF];
-    for (Py_ssize_t i = 0; i < n; i++) e[i] = *(const double *)(x_data + i * x_stride) - attractor[i];
-    double e_dot_f_c = 0.0;
+    if (neg_p == NULL || error_vector(args[0], attractor, n, e) < 0) return NULL;
+    if (new_vectors(n, 3, arrays) < 0) return NULL;
+    double *f = data_of(arrays[0]);
     for (Py_ssize_t i = 0; i < n; i++) {
-        double flow = 0.0, conservative = 0.0;
-        for (Py_ssize_t k = 0; k < n; k++) {
-            flow += a[i * n + k] * e[k];
-            conservative += neg_p[i * n + k] * e[k];
-        }
-        f[i] = flow;
-        f_c[i] = conservative;
-        f_r[i] = flow - conservative;
-        e_dot_f_c += e[i] * conservative;
+        double sum = 0.0;
+        for (Py_ssize_t k = 0; k < n; k++) sum += a[i * n + k] * e[k];
+        f[i] = sum;
     }
-    result = Py_BuildValue("(NNNd)", f_array, f_c_array, f_r_array, -0.5 * e_dot_f_c);
-    f_array = f_c_array = f_r_array = NULL;
-done:
-    Py_XDECREF(f_array);
-    Py_XDECREF(f_c_array);
-    Py_XDECREF(f_r_array);
-    return result;
+    return ds_value(arrays, split(e, f, neg_p, n, data_of(arrays[1]), data_of(arrays[2])));
 }
 
 PyDoc_STRVAR(lpv_split_doc,
@@ -722,12 +725,10 @@ PyDoc_STRVAR(lpv_split_doc,
 
 static PyObject *lpv_split(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 5) {
-        PyErr_Format(PyExc_TypeError, "lpv_split: expected 5 arguments, got %zd", nargs);
-        return NULL;
-    }
-    PyObject *result = NULL, *f_array = NULL, *f_c_array = NULL, *f_r_array = NULL;
+    if (wrong_arguments("lpv_split", nargs, 5)) return NULL;
     Py_ssize_t n;
+    double e[MAX_DOF], phi[MAX_FEATURES], weight[MAX_COMPONENTS];
+    PyObject *arrays[3];
     const double *attractor = joint_array(args[1], &n, "attractor");
     if (attractor == NULL) return NULL;
     Py_ssize_t features = n + n * (n + 1) / 2 + 1;
@@ -743,26 +744,10 @@ static PyObject *lpv_split(PyObject *module, PyObject *const *args, Py_ssize_t n
     const double *a_stack = float_array(args[3], components * n * n, 0, "a_stack");
     if (a_stack == NULL) return NULL;
     const double *neg_p = float_array(args[4], n * n, 0, "neg_p");
-    if (neg_p == NULL) return NULL;
-    if (!PyArray_Check(args[0]) || PyArray_TYPE((PyArrayObject *)args[0]) != NPY_DOUBLE ||
-        PyArray_NDIM((PyArrayObject *)args[0]) != 1 ||
-        PyArray_DIM((PyArrayObject *)args[0], 0) != n) {
-        PyErr_Format(PyExc_TypeError, "x: expected a float64 vector of %zd values", n);
-        return NULL;
-    }
-    const char *x_data = PyArray_BYTES((PyArrayObject *)args[0]);
-    npy_intp x_stride = PyArray_STRIDE((PyArrayObject *)args[0], 0);
-    npy_intp length = n;
-    f_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    f_c_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    f_r_array = PyArray_SimpleNew(1, &length, NPY_DOUBLE);
-    if (f_array == NULL || f_c_array == NULL || f_r_array == NULL) goto done;
-    double *f = PyArray_DATA((PyArrayObject *)f_array);
-    double *f_c = PyArray_DATA((PyArrayObject *)f_c_array);
-    double *f_r = PyArray_DATA((PyArrayObject *)f_r_array);
+    if (neg_p == NULL || error_vector(args[0], attractor, n, e) < 0) return NULL;
+    if (new_vectors(n, 3, arrays) < 0) return NULL;
+    double *f = data_of(arrays[0]);
 
-    double e[MAX_DOF], phi[MAX_FEATURES], weight[MAX_COMPONENTS];
-    for (Py_ssize_t i = 0; i < n; i++) e[i] = *(const double *)(x_data + i * x_stride) - attractor[i];
     /* φ(e) = [e; (e_i e_j)_{i≤j}; 1] (ds_lpv.GaussianGate). */
     Py_ssize_t at = 0;
     for (Py_ssize_t i = 0; i < n; i++) phi[at++] = e[i];
@@ -797,22 +782,8 @@ static PyObject *lpv_split(PyObject *module, PyObject *const *args, Py_ssize_t n
             f[i] += weight[k] * row;
         }
     }
-    double e_dot_f_c = 0.0;
-    for (Py_ssize_t i = 0; i < n; i++) {
-        f[i] /= total;
-        double conservative = 0.0;
-        for (Py_ssize_t k = 0; k < n; k++) conservative += neg_p[i * n + k] * e[k];
-        f_c[i] = conservative;
-        f_r[i] = f[i] - conservative;
-        e_dot_f_c += e[i] * conservative;
-    }
-    result = Py_BuildValue("(NNNd)", f_array, f_c_array, f_r_array, -0.5 * e_dot_f_c);
-    f_array = f_c_array = f_r_array = NULL;
-done:
-    Py_XDECREF(f_array);
-    Py_XDECREF(f_c_array);
-    Py_XDECREF(f_r_array);
-    return result;
+    for (Py_ssize_t i = 0; i < n; i++) f[i] /= total;
+    return ds_value(arrays, split(e, f, neg_p, n, data_of(arrays[1]), data_of(arrays[2])));
 }
 
 PyDoc_STRVAR(inverse_and_twist_doc,
@@ -821,10 +792,7 @@ PyDoc_STRVAR(inverse_and_twist_doc,
 
 static PyObject *inverse_and_twist(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 3) {
-        PyErr_Format(PyExc_TypeError, "inverse_and_twist: expected 3 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (wrong_arguments("inverse_and_twist", nargs, 3)) return NULL;
     PyObject *result = NULL, *inverse_array = NULL, *twist_array = NULL;
     Py_ssize_t n;
     const double *dq = joint_array(args[2], &n, "dq");
@@ -846,40 +814,15 @@ static PyObject *inverse_and_twist(PyObject *module, PyObject *const *args, Py_s
     }
     /* M = L Lᵀ, then M⁻¹ = L⁻ᵀ L⁻¹, column by column of the identity. */
     double l[MAX_DOF][MAX_DOF];
-    int definite = 1;
-    for (Py_ssize_t i = 0; i < n && definite; i++) {
-        for (Py_ssize_t j = 0; j <= i; j++) {
-            double sum = a[i * n + j];
-            for (Py_ssize_t k = 0; k < j; k++) sum -= l[i][k] * l[j][k];
-            if (i == j) {
-                if (!(sum > 0.0)) {
-                    definite = 0;
-                    break;
-                }
-                l[i][i] = sqrt(sum);
-            } else {
-                l[i][j] = sum / l[j][j];
-            }
-        }
-    }
-    if (!definite) {
+    if (cholesky(a, n, l) < 0) {
         /* Not positive definite, or NaN: M⁻¹ is NaN, as the torque computed from it will be,
          * which the loop turns into its safe hold (never an error here, where the state is
          * read). */
         for (Py_ssize_t k = 0; k < n * n; k++) inverse[k] = NAN;
     } else {
         for (Py_ssize_t c = 0; c < n; c++) {
-            double y[MAX_DOF];
-            for (Py_ssize_t i = 0; i < n; i++) {
-                double sum = i == c ? 1.0 : 0.0;
-                for (Py_ssize_t k = 0; k < i; k++) sum -= l[i][k] * y[k];
-                y[i] = sum / l[i][i];
-            }
-            for (Py_ssize_t i = n - 1; i >= 0; i--) {
-                double sum = y[i];
-                for (Py_ssize_t k = i + 1; k < n; k++) sum -= l[k][i] * inverse[k * n + c];
-                inverse[i * n + c] = sum / l[i][i];
-            }
+            for (Py_ssize_t i = 0; i < n; i++) inverse[i * n + c] = i == c ? 1.0 : 0.0;
+            cholesky_solve(l, n, inverse + c, n);
         }
         /* Exactly symmetric, as pinocchio's mirrored M⁻¹ is: the upper triangle onto the
          * lower. */
@@ -899,10 +842,7 @@ PyDoc_STRVAR(outside_range_doc,
 
 static PyObject *outside_range(PyObject *module, PyObject *const *args, Py_ssize_t nargs) {
     (void)module;
-    if (nargs != 3) {
-        PyErr_Format(PyExc_TypeError, "outside_range: expected 3 arguments, got %zd", nargs);
-        return NULL;
-    }
+    if (wrong_arguments("outside_range", nargs, 3)) return NULL;
     PyObject *result = NULL;
     Py_ssize_t n;
     const double *q = joint_array(args[0], &n, "q");

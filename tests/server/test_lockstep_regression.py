@@ -47,8 +47,8 @@ def test_lockstep_run_is_unchanged(name: str) -> None:
 
 # The run whose tank is in the band where β_R switches over ε_f ≈ 1e-8 m²/s² of z: any change
 # of rounding parts it from the reference within 1.5 s, the switch landing a tick earlier or
-# later (measured with the kernel: 0.085 N·m of torque on 8 of 420 samples, the arm 6.9e-6 rad
-# at most; f2a7d25 re-recorded it once for the same reason). The bounds are 3 and 15 times those.
+# later (measured with the final kernel: 0.14 N·m of torque, the arm 3.2e-6 rad at most; 0.085
+# N·m and 6.9e-6 rad with an earlier one; f2a7d25 re-recorded it once for the same reason).
 _CHAOTIC_RUN = "modulated_obstacle-hand_spring"
 
 
