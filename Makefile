@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed
 .PHONY: up run test lint tools bench lock clean
 
 # The C file too: an editable install builds the tick kernel in place, once.
-$(STAMP): pyproject.toml requirements.lock server/control/_tick_kernel.c
+$(STAMP): pyproject.toml setup.py requirements.lock server/control/_tick_kernel.c
 	$(PYTHON) -m venv $(VENV)
 	$(BIN)/pip install --quiet --upgrade pip
 	$(BIN)/pip install --quiet -r requirements.lock

@@ -34,7 +34,8 @@ COPY pyproject.toml requirements.lock ./
 COPY docker/runtime_requirements.py docker/
 RUN python docker/runtime_requirements.py pyproject.toml "${PDS_EXTRAS}" > runtime-requirements.txt \
     && /opt/venv/bin/pip install -c requirements.lock -r runtime-requirements.txt
-COPY README.md ./
+# setup.py builds the tick's compiled kernel (server/control/_tick_kernel.c).
+COPY README.md setup.py ./
 COPY protocol protocol
 COPY server server
 COPY sim_backend sim_backend

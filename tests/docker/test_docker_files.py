@@ -158,6 +158,24 @@ def dockerfile_problems(text: str) -> list[str]:
         problems.append("the runtime stage has no HEALTHCHECK")
     if ("ENTRYPOINT", '["pds"]') not in runtime:
         problems.append('the runtime stage\'s ENTRYPOINT is not ["pds"]')
+    for stage in stages:
+        # The stage that installs pds from its source has what the build reads: the project
+        # file, and setup.py, which builds the compiled tick kernel.
+        installs = any(
+            instruction == "RUN" and re.search(r"pip install [^&]*--no-deps \.(\s|$)", arguments)
+            for instruction, arguments in stage
+        )
+        copied = {
+            word
+            for instruction, arguments in stage
+            if instruction in ("COPY", "ADD")
+            for word in arguments.split()[:-1]
+        }
+        problems += [
+            f"the stage that installs pds does not copy {name}"
+            for name in ("pyproject.toml", "setup.py")
+            if installs and name not in copied
+        ]
     for instruction, arguments in instructions:
         if instruction in ("COPY", "ADD"):
             sources = [w for w in arguments.split()[:-1] if not w.startswith("--")]
@@ -189,6 +207,7 @@ def test_the_dockerfile_keeps_the_images_rules() -> None:
         (("ENV PATH=", "ENV PDS_API_TOKEN=abc PATH="), "baked into the image"),
         (("python:3.11.18-slim-bookworm AS runtime", "python:3.11-slim AS runtime"), "pinned"),
         (("python:3.11.18-slim-bookworm AS runtime", "python:3.11.9-slim-bookworm"), "two bases"),
+        (("COPY README.md setup.py ./", "COPY README.md ./"), "does not copy setup.py"),
     ],
 )
 def test_the_dockerfiles_rules_catch_a_broken_copy(change: tuple[str, str], problem: str) -> None:
@@ -262,6 +281,8 @@ def test_the_build_context_has_what_the_dockerfile_copies_and_no_credentials() -
         ".venv/bin/python",
         "runs/demo/run.parquet",
         "protocol/__pycache__/transport.cpython-311.pyc",
+        # The kernel an editable install built in the work tree, for its own Python.
+        "server/control/_tick_kernel.cpython-311-x86_64-linux-gnu.so",
     ):
         assert not in_build_context(private), private
 
