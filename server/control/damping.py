@@ -25,6 +25,20 @@ from pds.server.control.smooth_step import smooth_step
 FloatArray = NDArray[np.float64]
 
 
+def closed_form_gains(
+    closed_form: tuple[float, float, float], speed_squared: float, flow_dot_velocity: float
+) -> tuple[float, float]:
+    """(λ̄, c) such that −D(f) ẋ = −λ̄ ẋ − c f for an isotropic D given as (λ̄, λ_1 − λ̄ [N·s/m],
+    ε [m/s]), from ‖f‖² [m²/s²] and fᵀẋ [m²/s²]: c = (λ_1 − λ̄) w fᵀẋ / ‖f‖², w = S(‖f‖/ε)."""
+    rest, along_excess, epsilon = closed_form
+    relative_speed = math.sqrt(speed_squared) / epsilon
+    # S(r) = 1 for r ≥ 1: the call is spared away from the attractor.
+    weight = 1.0 if relative_speed >= 1.0 else smooth_step(relative_speed)
+    if weight == 0.0:
+        return rest, 0.0
+    return rest, along_excess * weight * flow_dot_velocity / speed_squared
+
+
 class DampingMatrix:
     """Builds D(f) tick by tick.
 
@@ -103,14 +117,9 @@ class DampingMatrix:
         scalars so that the control tick can apply it to a 3-vector of Python floats, several
         times faster than numpy's per-operation overhead at that size.
         """
-        if not self._isotropic:
+        if self.closed_form is None:
             return None
-        relative_speed = math.sqrt(speed_squared) / self._epsilon
-        # S(r) = 1 for r ≥ 1: the call is spared away from the attractor.
-        weight = 1.0 if relative_speed >= 1.0 else smooth_step(relative_speed)
-        if weight == 0.0:
-            return self._rest, 0.0
-        return self._rest, self._along_excess * weight * flow_dot_velocity / speed_squared
+        return closed_form_gains(self.closed_form, speed_squared, flow_dot_velocity)
 
     def _rotated_basis_matrix(self, e1: FloatArray) -> FloatArray:
         """Q Λ Qᵀ with Q from Gram–Schmidt of [e_1, previous e_2..e_N]."""

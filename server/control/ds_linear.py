@@ -112,20 +112,43 @@ class QuadraticSplitDS(DynamicalSystem):
         """J = ∂f/∂x at x*, shape (N, N) [1/s]."""
 
     def velocity(self, x: FloatArray) -> FloatArray:
-        """f(x) [m/s] without the split; `x` shape (N,) [m]."""
+        """f(x) [m/s] without the split; `x` shape (N,) [m]. Where the tick's kernel evaluates
+        the DS whole, its f (to the bit: the kernel's sums round unlike numpy's)."""
+        whole = self._whole_evaluation(x)
+        if whole is not None:
+            return whole[0]
         return self.flow(x, x - self._attractor)
 
     def evaluate(self, x: FloatArray) -> DSValue:
         """f, f_C = −P e, f_R = f − f_C and V_C = ½ eᵀ P e at `x`, shape (N,) [m]."""
+        whole = self._whole_evaluation(x)
+        if whole is not None:
+            # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
+            # (whose __new__ is a Python function); once a tick, or more.
+            return tuple.__new__(DSValue, whole)
         e = x - self._attractor
         f = self.flow(x, e)
         neg_p = self._neg_p
         if neg_p is None:
-            # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
-            # (whose __new__ is a Python function); once a tick, or more.
             return tuple.__new__(DSValue, (f, np.zeros_like(f), f.copy(), 0.0))
         f_c, f_r, potential = tick_kernel.quadratic_split(e, f, neg_p)  # compiled, or numpy
         return tuple.__new__(DSValue, (f, f_c, f_r, potential))
+
+    def _whole_evaluation(
+        self, x: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float] | None:
+        """(f, f_C, f_R, V_C) at x in one call of the tick's kernel, for a float64 array x (the
+        tick's is) and a split; None otherwise, or where the subclass has no such call."""
+        neg_p = self._neg_p
+        if neg_p is None or type(x) is not np.ndarray or x.dtype is not _FLOAT64:
+            return None
+        return self._evaluate_whole(x, neg_p)
+
+    def _evaluate_whole(
+        self, x: FloatArray, neg_p: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float] | None:
+        """What a subclass whose flow the kernel computes returns for `_whole_evaluation`."""
+        return None
 
 
 class LinearDS(QuadraticSplitDS):
@@ -172,21 +195,10 @@ class LinearDS(QuadraticSplitDS):
         """f = A e [m/s]."""
         return self._a.dot(e)
 
-    def velocity(self, x: FloatArray) -> FloatArray:
-        """f(x) [m/s], as `evaluate` computes it (to the bit: the kernel's sums round unlike
-        numpy's)."""
-        if self._neg_p is None or type(x) is not np.ndarray or x.dtype is not _FLOAT64:
-            return super().velocity(x)
-        return self.evaluate(x).f
-
-    def evaluate(self, x: FloatArray) -> DSValue:
-        """f, f_C, f_R and V_C at `x` (see QuadraticSplitDS), in one call of the tick's kernel
-        when x is a float64 array (the tick's is)."""
-        neg_p = self._neg_p
-        if neg_p is None or type(x) is not np.ndarray or x.dtype is not _FLOAT64:
-            return super().evaluate(x)
-        # tuple.__new__: see QuadraticSplitDS.evaluate.
-        return tuple.__new__(DSValue, tick_kernel.linear_split(x, self._attractor, self._a, neg_p))
+    def _evaluate_whole(
+        self, x: FloatArray, neg_p: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float]:
+        return tick_kernel.linear_split(x, self._attractor, self._a, neg_p)
 
     def jacobian_at_attractor(self) -> FloatArray:
         """J = A [1/s]."""

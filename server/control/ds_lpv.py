@@ -20,9 +20,7 @@ from numpy.typing import ArrayLike
 from pds.protocol.ds import AutoPotentialSpec, LPVDSSpec, PotentialSpec
 from pds.server.control import tick_kernel
 from pds.server.control.ds_linear import QuadraticSplitDS, as_vector
-from pds.server.control.dynamical_system import DSValue, FloatArray
-
-_FLOAT64 = np.dtype(np.float64)
+from pds.server.control.dynamical_system import FloatArray
 
 __all__ = ["LPVDS", "GaussianGate"]
 
@@ -178,29 +176,14 @@ class LPVDS(QuadraticSplitDS):
         """The mixture weights γ(e), e = x − x*."""
         return self._gate
 
-    def evaluate(self, x: FloatArray) -> DSValue:
-        """f, f_C, f_R and V_C at `x` (see QuadraticSplitDS), in one call of the tick's kernel
-        when it is in use and x is a float64 array (the tick's is)."""
+    def _evaluate_whole(
+        self, x: FloatArray, neg_p: FloatArray
+    ) -> tuple[FloatArray, FloatArray, FloatArray, float] | None:
+        # None without the compiled kernel: then this DS's own numpy code evaluates it.
         compiled = tick_kernel.lpv_split
-        neg_p = self._neg_p
-        if (
-            compiled is None
-            or neg_p is None
-            or type(x) is not np.ndarray
-            or x.dtype is not _FLOAT64
-        ):
-            return super().evaluate(x)
-        # tuple.__new__: see QuadraticSplitDS.evaluate.
-        return tuple.__new__(
-            DSValue, compiled(x, self._attractor, self._gate.feature_weights, self._a_stack, neg_p)
-        )
-
-    def velocity(self, x: FloatArray) -> FloatArray:
-        """f(x) [m/s], as `evaluate` computes it (to the bit: the kernel's sums round unlike
-        numpy's)."""
-        if tick_kernel.lpv_split is None or self._neg_p is None or type(x) is not np.ndarray:
-            return super().velocity(x)
-        return self.evaluate(x).f
+        if compiled is None:
+            return None
+        return compiled(x, self._attractor, self._gate.feature_weights, self._a_stack, neg_p)
 
     def flow(self, x: FloatArray, e: FloatArray) -> FloatArray:
         """f = Σ_k γ_k (A_k e) [m/s]."""

@@ -45,9 +45,9 @@ import numpy as np
 from numpy.linalg import _umath_linalg
 from numpy.typing import NDArray
 
+from pds.server.control.damping import closed_form_gains
 from pds.server.control.energy_ledger import ACTIVE, CONSERVATIVE, DISSIPATIVE, ROUTED, HeldTorques
 from pds.server.control.energy_ledger import settle_period as _settle_held
-from pds.server.control.smooth_step import smooth_step
 from pds.server.control.tank import TankParameters, flow_gates
 
 _tick_kernel: ModuleType | None
@@ -322,15 +322,8 @@ def passive_ds_forces_reference(
     if damping_force is None:
         if damping is None:
             raise ValueError("passive_ds_forces: give the damping's closed form or its force")
-        rest, along_excess, epsilon = damping
-        speed_squared = fx * fx + fy * fy + fz * fz
-        relative_speed = math.sqrt(speed_squared) / epsilon
-        # S(r) = 1 for r ≥ 1: the call is spared away from the attractor.
-        weight = 1.0 if relative_speed >= 1.0 else smooth_step(relative_speed)
-        along = (
-            0.0
-            if weight == 0.0
-            else along_excess * weight * (fx * vx + fy * vy + fz * vz) / speed_squared
+        rest, along = closed_form_gains(
+            damping, fx * fx + fy * fy + fz * fz, fx * vx + fy * vy + fz * vz
         )
         damping_force = (-rest * vx - along * fx, -rest * vy - along * fy, -rest * vz - along * fz)
     z = vx * rx + vy * ry + vz * rz
