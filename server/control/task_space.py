@@ -181,8 +181,11 @@ def saturation_scale(
     if np.any(still & ((low > 0.0) | (high < 0.0))):
         return None  # a joint with nothing to scale is outside its limits
     moving = ~still
-    ratio_low = low[moving] / excess[moving]
-    ratio_high = high[moving] / excess[moving]
+    # An excess of a few ulps (subnormal) makes ±inf ratios, which the min and max below take
+    # as they should: such a joint bounds nothing, or (both ends beyond it) cannot be met.
+    with np.errstate(over="ignore"):
+        ratio_low = low[moving] / excess[moving]
+        ratio_high = high[moving] / excess[moving]
     # For a negative excess the interval's ends swap.
     lower = float(np.max(np.minimum(ratio_low, ratio_high), initial=0.0))
     upper = float(np.min(np.maximum(ratio_low, ratio_high), initial=1.0))
