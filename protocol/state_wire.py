@@ -143,7 +143,8 @@ class WireError(ValueError):
 
     Attributes:
         reason: A short label for counters: "malformed", "version" (another wire version),
-            "non_finite" or "bad_tag".
+            "non_finite" or "bad_tag"; the bridge's also "truncated", "peer_without_auth"
+            and "peer_with_auth" (protocol/bridge_wire.py).
     """
 
     def __init__(self, detail: str, reason: str = "malformed") -> None:

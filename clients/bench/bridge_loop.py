@@ -4,9 +4,11 @@ processes on loopback, against the same task on the in-process MuJoCo backend.
 Runs `linear_conservative` (examples/tasks) for `seconds` of controller time:
 
 - **in process**: lockstep, the controller and MuJoCo in one loop (the reference path);
-- **bridged, perfect link**: `pds controller --backend bridge` and `pds fake-robot`;
-- **bridged, 0.2 ms ± 0.1 ms each way, 1 % loss**: the same, the link made worse by the driver
-  (application layer; docs/bridge.md).
+- **bridged, perfect link**: `pds controller --backend bridge` and `pds fake-robot`, the bridge
+  authenticated (an HMAC on every datagram), and the same with `--no-bridge-auth` on both
+  sides: what the HMAC costs the loop;
+- **bridged, 0.2 ms ± 0.1 ms each way, 1 % loss**: authenticated, the link made worse by the
+  driver (application layer; docs/bridge.md).
 
 Figures per row: the bridge's round trip as the driver measures it (its state sent → the
 command that answers it taken) p50/p99/p99.9/max [µs]; the controller's time from a state's
@@ -28,7 +30,7 @@ import signal
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -45,6 +47,7 @@ from pds.clients.launcher import (
     stop_all,
 )
 from pds.clients.robot_link import RobotLink
+from pds.protocol.bridge_key import write_bridge_key
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.state_wire import StateFrame
 from pds.protocol.task import load_task
@@ -92,13 +95,24 @@ def bridged_pair(
     watchdog_ms: int = 5,
     stale_ms: float = 5.0,
     robot_model: str = "iiwa14",
+    bridge_auth: bool = True,
+    before_driver: Callable[[tuple[str, int]], None] | None = None,
 ) -> Iterator[BridgedPair]:
     """`pds controller --backend bridge` and `pds fake-robot` on loopback, both at `task`'s
     start, both under SCHED_FIFO where permitted, with the driver's watchdog and the
-    controller's stale limit as given, until the block ends (the tests' pair too)."""
-    bridge = f"127.0.0.1:{free_udp_port()}"
+    controller's stale limit as given, the bridge authenticated with a key made in `folder`
+    (or both with --no-bridge-auth), until the block ends (the tests' pair too).
+    `before_driver` is called with the controller's bridge address once it waits for its
+    driver, before the driver starts."""
+    port = free_udp_port()
+    bridge = f"127.0.0.1:{port}"
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     model = ("--robot-model", robot_model)
+    auth = (
+        ("--bridge-key", str(write_bridge_key(folder / "bridge.key", replace=True)))
+        if bridge_auth
+        else ("--no-bridge-auth",)
+    )
     controller = launch(
         "pds controller",
         pds_command(
@@ -119,6 +133,7 @@ def bridged_pair(
             "--timing-out",
             str(folder / "controller.json"),
             *model,
+            *auth,
             *REALTIME,
         ),
     )
@@ -126,6 +141,8 @@ def bridged_pair(
     link: RobotLink | None = None
     try:
         controller.wait_for_line("waiting for the robot's driver")
+        if before_driver is not None:
+            before_driver(("127.0.0.1", port))
         driver = launch(
             "pds fake-robot",
             pds_command(
@@ -139,6 +156,7 @@ def bridged_pair(
                 "--report",
                 str(folder / "driver.json"),
                 *model,
+                *auth,
                 *REALTIME,
                 *driver_args,
             ),
@@ -231,9 +249,9 @@ def _kill_the_driver_once(folder: Path, stale_ms: float, **pair: Any) -> KillMea
 
 
 def _bridged_run(
-    seconds: float, folder: Path, reference: np.ndarray, *driver_args: str
+    seconds: float, folder: Path, reference: np.ndarray, *driver_args: str, bridge_auth: bool
 ) -> dict[str, Any]:
-    with bridged_pair(folder, *driver_args) as pair:
+    with bridged_pair(folder, *driver_args, bridge_auth=bridge_auth) as pair:
         frames = []
         for frame in pair.link.states(keep=10_000):
             frames.append(frame)
@@ -255,6 +273,7 @@ def _bridged_run(
         "rtt_max_us": trip.get("max"),
         "controller_p50_us": compute.get("p50"),
         "controller_p99_us": compute.get("p99"),
+        "late_commands": driver_report["late_commands"],
         "late_share": round(driver_report["late_commands"] / periods, 4),
         "watchdog_trips": len(driver_report["watchdog_trips"]),
         "driver_lateness_p99_us": driver_report["pacing"].get("lateness_p99_us"),
@@ -328,13 +347,15 @@ def run_bridge_loop_benchmark(
         }
     ]
     with tempfile.TemporaryDirectory(prefix="pds-bench-bridge-") as scratch:
-        for name, driver_args in (
-            ("bridged, perfect link", ()),
-            ("bridged, 0.2 ± 0.1 ms, 1 % loss", IMPAIRED),
+        for name, driver_args, bridge_auth in (
+            ("bridged, perfect link, authenticated", (), True),
+            ("bridged, perfect link, --no-bridge-auth", (), False),
+            ("bridged, 0.2 ± 0.1 ms, 1 % loss, authenticated", IMPAIRED, True),
         ):
             folder = Path(scratch) / str(len(rows))
             folder.mkdir()
-            rows.append({"run": name} | _bridged_run(seconds, folder, reference, *driver_args))
+            found = _bridged_run(seconds, folder, reference, *driver_args, bridge_auth=bridge_auth)
+            rows.append({"run": name} | found)
         kills = _kills(Path(scratch), kill_repeats)
     # The machine's floor in the same run: the pacer alone, no work between ticks. On a shared
     # VM it stalls for milliseconds on its own (the hypervisor takes the core away), and a
@@ -351,9 +372,12 @@ def run_bridge_loop_benchmark(
         section = section_heading("bridge-loop", report) + (
             f"`{TASK.name}` for {seconds:g} s of controller time: in process (lockstep), and "
             "`pds controller --backend bridge` driving `pds fake-robot` on loopback, with a "
-            "perfect link and with a worse one (`clients/bench/bridge_loop.py`). Round trip: "
-            "the driver's state sent → the command that answers it taken; deviation: the "
-            "bridged path against the in-process one at the same tick (50 Hz frames).\n\n"
+            "perfect link (authenticated, and with --no-bridge-auth) and with a worse one "
+            "(`clients/bench/bridge_loop.py`). Round trip: the driver's state sent → the "
+            "command that answers it taken; controller: a state's arrival → its command sent; "
+            "late: commands too late for the driver's period (its answer window, 0.7 ms: the "
+            "controller's deadline); deviation: the bridged path against the in-process one at "
+            "the same tick (50 Hz frames).\n\n"
             + markdown_table(table)
             + f"\nKill one side (SIGKILL), {kill_repeats} times each, watchdog and stale limit "
             "5 ms: the driver's watchdog held "
@@ -367,6 +391,84 @@ def run_bridge_loop_benchmark(
             f"lateness p99 {floor.get('lateness_p99_us')} µs, p99.9 "
             f"{floor.get('lateness_p999_us')} µs, max {floor.get('lateness_max_us')} µs, "
             f"{floor['resyncs']} ticks more than a period late.\n"
+        )
+        with record.open("a") as stream:
+            stream.write(section)
+    return report
+
+
+AUTH_PAIRS = 3
+"""Pairs of runs of `pds bench bridge-auth`."""
+AUTH_FIGURES = (
+    "rtt_p50_us",
+    "rtt_p99_us",
+    "controller_p50_us",
+    "controller_p99_us",
+    "late_commands",
+    "late_share",
+    "watchdog_trips",
+    "stale_ticks",
+)
+
+
+def run_bridge_auth_benchmark(
+    seconds: float = 10.0, record: Path | None = None, pairs: int = AUTH_PAIRS
+) -> dict[str, Any]:
+    """What the bridge's HMAC costs the 1 kHz loop: the perfect-link run of `pds bench
+    bridge-loop`, authenticated and with --no-bridge-auth, `seconds` each, alternated `pairs`
+    times (which goes first alternating too: a shared machine's load drifts); each run's
+    figures, per mode their medians, and the median of the pairs' differences. The appended
+    section is `record`'s."""
+    task = load_task(TASK)
+    local = run_lockstep(task, PerturbationFile(), seconds, MujocoBackend(), RobotModel())
+    reference = local.log.data["ee_position"]
+    rows: list[dict[str, Any]] = []
+    by_pair: list[dict[bool, dict[str, Any]]] = []
+    with tempfile.TemporaryDirectory(prefix="pds-bench-bridge-auth-") as scratch:
+        for pair in range(pairs):
+            by_pair.append({})
+            for bridge_auth in (True, False) if pair % 2 == 0 else (False, True):
+                mode = "authenticated" if bridge_auth else "--no-bridge-auth"
+                folder = Path(scratch) / f"{pair}-{mode}"
+                folder.mkdir()
+                found = _bridged_run(seconds, folder, reference, bridge_auth=bridge_auth)
+                rows.append({"run": f"{pair + 1}, {mode}"} | found)
+                by_pair[pair][bridge_auth] = found
+    medians = [
+        {"mode": mode}
+        | {
+            figure: round(float(np.median([row[figure] for row in runs])), 4)
+            for figure in AUTH_FIGURES
+        }
+        for mode in ("authenticated", "--no-bridge-auth")
+        if (runs := [row for row in rows if row["run"].endswith(mode)])
+    ]
+    # Each pair's two runs came one after the other: their difference is what the load's drift
+    # disturbs least.
+    medians.append(
+        {"mode": "authenticated − --no-bridge-auth, median of the pairs"}
+        | {
+            figure: round(
+                float(np.median([two[True][figure] - two[False][figure] for two in by_pair])), 4
+            )
+            for figure in AUTH_FIGURES
+        }
+    )
+    table = [{key: row[key] for key in ("run", *AUTH_FIGURES)} for row in rows]
+    report = rows_report(seconds, table, medians=medians)
+    if record is not None:
+        section = section_heading("bridge-auth", report) + (
+            f"What the bridge's HMAC costs the loop (`clients/bench/bridge_loop.py`): "
+            f"`{TASK.name}` for {seconds:g} s, `pds controller --backend bridge` driving `pds "
+            "fake-robot` on loopback over a perfect link, authenticated (an HMAC-SHA256 sealed "
+            "and checked on every datagram, both ways) and with --no-bridge-auth on both sides, "
+            f"alternated {pairs} times. Round trip: the driver's state sent → the command that "
+            "answers it taken; controller: a state's arrival → its command sent; late: commands "
+            "too late for the driver's period (its answer window, 0.7 ms: the controller's "
+            "deadline).\n\n"
+            + markdown_table(table)
+            + "\nMedians per mode:\n\n"
+            + markdown_table(medians)
         )
         with record.open("a") as stream:
             stream.write(section)

@@ -1,10 +1,15 @@
 """`BridgeBackend`: the controller's end of the bridge (docs/bridge.md): a real arm, or
 `pds fake-robot`, driven by a driver process over UDP.
 
-The backend listens on one UDP port. The first hello names the driver (its address, joints,
-period, watchdog and limits); from then on the driver's states pace the controller: each
-`read_state` waits for the next state, and each `write_torques` answers it with a command at
-once. What it watches, and reports as a reason to hold (`hold_reason`):
+The backend listens on one UDP port. With a key, it opens only datagrams whose tag is right
+(`BridgeEndpoint`); everything else is counted and dropped, and changes nothing. It follows one
+driver boot: the first fresh hello names it (its address, boot nonce, joints, period, watchdog
+and limits). A hello is fresh when its trailer echoes this controller's boot; one that does
+not is answered with a challenge (to its sender only, carrying nothing), and the driver says
+hello again. From then on the driver's states pace the controller: each `read_state` waits for
+the next state, and each `write_torques` answers it with a command at once. A datagram whose
+sequence is not newer than the last one taken from that boot is dropped (a replay, or
+overtaken on the way). What it watches, and reports as a reason to hold (`hold_reason`):
 
 - **stale state**: no state for `stale_after_s`; until one comes, `read_state` returns the last
   state again once a period, so the controller goes on ticking (answering, publishing, holding);
@@ -13,11 +18,13 @@ once. What it watches, and reports as a reason to hold (`hold_reason`):
   waiting is used and the older ones are counted as skipped;
 - **the driver holding** after it had applied our commands (its watchdog fired: our commands
   do not reach it), a **fault** the driver reports (a power cut, a reflex), or a **restart**
-  (a new hello from the driver, for `RESTART_HOLD_S`).
+  (a fresh hello from a new boot of the driver, for `RESTART_HOLD_S`).
 
 The controller's side of the limits: every command is clipped to the driver's torque limits
-and moves by at most its torque-rate limit × period from the last command sent. A hello that
-changes the joints, period or limits under a running controller is a `BackendError` (a fault).
+and moves by at most its torque-rate limit × period from the last command sent. A fresh,
+authenticated hello that changes the joints, period or limits under a running controller is a
+`BackendError` (a fault); without a key no hello can be authenticated, and such a hello is
+only counted.
 """
 
 from __future__ import annotations
@@ -32,10 +39,12 @@ import numpy as np
 
 from pds.protocol.bridge_wire import (
     FAULT_CODES,
+    BridgeDatagram,
+    BridgeEndpoint,
     Command,
     DriverHello,
     DriverState,
-    decode_bridge,
+    encode_challenge,
     encode_command,
 )
 from pds.protocol.state_wire import WireError
@@ -49,6 +58,18 @@ RESTART_HOLD_S = 0.1
 """After the driver restarts, a reason to hold for this long [s] (the node latches it)."""
 LATENCY_SAMPLES = 100_000
 """State-to-command and round-trip samples kept for the report."""
+CHALLENGE_INTERVAL_S = 0.01
+"""At most one challenge this often [s]: a driver needs one, a flood of replays gets no more."""
+RETIRED_BOOTS = 64
+"""Driver boots left behind that are remembered, and never followed again (their replays)."""
+AUTH_MISMATCH = {
+    "rejected_peer_without_auth": "they carry no tag: the driver runs with --no-bridge-auth, "
+    "this controller with a key (give both the same --bridge-key, or both --no-bridge-auth)",
+    "rejected_peer_with_auth": "they are tagged: the driver has a bridge key, this controller "
+    "runs with --no-bridge-auth (give both the same --bridge-key, or both --no-bridge-auth)",
+    "rejected_bad_tag": "their tag is wrong: the driver has another key, or they are forged",
+}
+"""Refusals that mean the two sides do not agree on the key, and what to do."""
 
 
 class BridgeBackend(Backend):
@@ -56,6 +77,8 @@ class BridgeBackend(Backend):
 
     Args:
         listen: The (host, port) to listen on (port 0: any free one; see `address`).
+        key: The bridge's pre-shared key (`protocol.bridge_key`); None: no authentication,
+            on a trusted bench only (then anyone who can send to the port can drive).
         stale_after_s: Hold after this long without a state [s].
         clock: Monotonic clock [ns] (the driver's messages carry its own).
     """
@@ -67,9 +90,12 @@ class BridgeBackend(Backend):
     def __init__(
         self,
         listen: tuple[str, int],
+        *,
+        key: bytes | None,
         stale_after_s: float = STALE_AFTER_S,
         clock: Callable[[], int] = time.monotonic_ns,
     ) -> None:
+        self._end = BridgeEndpoint("controller", key)
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.bind(listen)
@@ -81,18 +107,25 @@ class BridgeBackend(Backend):
         self._stale_after_ns = round(stale_after_s * 1e9)
         self.hello: DriverHello | None = None
         self._driver: tuple[str, int] | None = None
+        self._driver_boot = 0
+        self._driver_sequence = 0
+        """The last datagram sequence taken from the driver's boot."""
+        self._retired_boots: deque[int] = deque(maxlen=RETIRED_BOOTS)
+        self._last_challenge_ns: int | None = None
         self._state: DriverState | None = None
         self._state_ns = 0
         self._restarted_ns: int | None = None
-        self._hello_since_state = False
+        self._new_boot = False
+        """A restarted driver's boot was taken, and its first state is still to come."""
         self._fresh = False
         self._command_sequence = 0
         self._last_sent: FloatArray | None = None
         self._step_limits = np.zeros(0)
         self.counters: Counter[str] = Counter()
         """states, missing, skipped, out_of_order, stale_ticks, commands, clipped_torque,
-        clipped_rate, restarts, before_hello (states that came before the driver's hello),
-        and rejects by reason."""
+        clipped_rate, restarts, challenges (sent), before_hello (authenticated states that came
+        before the driver's fresh hello), and rejects by reason (`rejected_<reason>`; see
+        docs/bridge.md)."""
         self.max_rate_Nm_per_s = 0.0
         """The largest |Δτ|/period between two commands sent, on any joint [N·m/s]."""
         self._compute_ns: deque[int] = deque(maxlen=LATENCY_SAMPLES)
@@ -105,21 +138,42 @@ class BridgeBackend(Backend):
         host, port = self._socket.getsockname()[:2]
         return str(host), int(port)
 
-    def connect(self, timeout_s: float) -> DriverHello:
-        """Wait for a driver's hello and its first state; the hello. BackendError if none
-        comes within `timeout_s`."""
+    @property
+    def authenticated(self) -> bool:
+        """Whether it takes only datagrams tagged with its key."""
+        return self._end.authenticated
+
+    def connect(self, timeout_s: float, say: Callable[[str], None] | None = None) -> DriverHello:
+        """Wait for a driver's fresh hello and its first state; the hello. BackendError if none
+        comes within `timeout_s`, saying which datagrams it refused if the sides do not agree
+        on the key; `say` is told so as soon as the first such datagram comes."""
         deadline = self._clock() + round(timeout_s * 1e9)
+        said: set[str] = set()
         while self._state is None:
             now = self._clock()
             if now >= deadline:
                 raise BackendError(
                     f"bridge: no driver said hello on {self.address[0]}:{self.address[1]} "
-                    f"within {timeout_s:g} s"
+                    f"within {timeout_s:g} s{self._mismatch(said or set(AUTH_MISMATCH))}"
                 )
             self._wait_readable(min(deadline - now, 100_000_000))
             self._take_datagrams(self._clock())
+            if say is not None:
+                for reason in AUTH_MISMATCH.keys() - said:
+                    if self.counters[reason]:
+                        said.add(reason)
+                        say(f"bridge: refusing datagrams{self._mismatch({reason})}")
         assert self.hello is not None
         return self.hello
+
+    def _mismatch(self, reasons: set[str]) -> str:
+        """What the refusals for `reasons` so far say, as a clause ("" without any)."""
+        found = [
+            f"{self.counters[reason]} datagrams refused: {AUTH_MISMATCH[reason]}"
+            for reason in AUTH_MISMATCH
+            if reason in reasons and self.counters[reason]
+        ]
+        return "".join(f"; {clause}" for clause in found)
 
     def close(self) -> None:
         self._socket.close()
@@ -190,8 +244,9 @@ class BridgeBackend(Backend):
         assert state is not None and self._driver is not None
         now = self._clock()
         command = Command(self._command_sequence, now, state.sequence, False, bounded)
+        datagram = self._end.seal(encode_command(command), self._driver_boot)
         try:
-            self._socket.sendto(encode_command(command), self._driver)
+            self._socket.sendto(datagram, self._driver)
         except OSError:
             self.counters["send_failed"] += 1  # the driver is gone: its watchdog holds
         self.counters["commands"] += 1
@@ -233,6 +288,7 @@ class BridgeBackend(Backend):
         report: dict[str, object] = {
             "driver": None if self._driver is None else f"{self._driver[0]}:{self._driver[1]}",
             "model": None if self.hello is None else self.hello.model,
+            "authenticated": self.authenticated,
             "counters": dict(self.counters),
             "max_rate_Nm_per_s": round(self.max_rate_Nm_per_s, 3),
         }
@@ -260,48 +316,104 @@ class BridgeBackend(Backend):
     def _take_datagrams(self, now_ns: int) -> None:
         """Read every datagram waiting; keep the newest state."""
         states = 0
-        for datagram, address in waiting_datagrams(self._socket):
+        counters = self.counters
+        for raw, address in waiting_datagrams(self._socket):
             try:
-                message = decode_bridge(datagram)
+                datagram = self._end.open(raw)
             except WireError as err:
-                self.counters[f"rejected_{err.reason}"] += 1
+                counters[f"rejected_{err.reason}"] += 1
                 continue
+            message = datagram.message
             if isinstance(message, DriverHello):
-                self._take_hello(message, address, now_ns)
+                self._take_hello(message, datagram, address, now_ns)
             elif not isinstance(message, DriverState):
-                self.counters["rejected_not_a_state"] += 1
-            elif self._driver is None:
-                self.counters["before_hello"] += 1  # the driver's states come before its hello
-            elif address != self._driver:
-                self.counters["rejected_stranger"] += 1
-            else:
+                counters["rejected_not_a_state"] += 1
+            elif self._from_the_driver(datagram, address, now_ns):
                 states += self._take_state(message, now_ns)
         if states > 1:
-            self.counters["skipped"] += states - 1  # the controller fell behind: newest used
+            counters["skipped"] += states - 1  # the controller fell behind: newest used
 
-    def _take_hello(self, hello: DriverHello, address: tuple[str, int], now_ns: int) -> None:
+    def _from_the_driver(
+        self, datagram: BridgeDatagram, address: tuple[str, int], now_ns: int
+    ) -> bool:
+        """Whether `datagram` (opened) comes from the driver boot followed, newer than the
+        last one taken from it; if so, it is the last one taken."""
+        counters = self.counters
+        if datagram.boot != self._driver_boot or address != self._driver:
+            if self._driver is None:
+                counters["before_hello"] += 1  # the driver's states come before its hello
+            else:
+                counters["rejected_other_driver"] += 1
+            # A driver that is not followed yet (the first one, or one that restarted and
+            # whose hello was lost) is told to say hello: a challenge, which carries nothing.
+            if datagram.boot not in self._retired_boots:
+                self._challenge(address, datagram.boot, now_ns)
+            return False
+        if datagram.sequence <= self._driver_sequence:
+            counters["rejected_old_sequence"] += 1
+            return False
+        if datagram.peer_boot != self._end.boot:
+            counters["rejected_stale_echo"] += 1
+            return False
+        self._driver_sequence = datagram.sequence
+        return True
+
+    def _challenge(self, address: tuple[str, int], boot: int, now_ns: int) -> None:
+        last = self._last_challenge_ns
+        if last is not None and now_ns - last < CHALLENGE_INTERVAL_S * 1e9:
+            return
+        self._last_challenge_ns = now_ns
+        self.counters["challenges"] += 1
+        try:
+            self._socket.sendto(self._end.seal(encode_challenge(), boot), address)
+        except OSError:
+            self.counters["send_failed"] += 1
+
+    def _take_hello(
+        self, hello: DriverHello, datagram: BridgeDatagram, address: tuple[str, int], now_ns: int
+    ) -> None:
+        counters = self.counters
+        if datagram.boot in self._retired_boots:
+            counters["rejected_retired_boot"] += 1  # a driver boot left behind: a replay
+            return
+        followed = datagram.boot == self._driver_boot
+        if followed and address != self._driver:
+            counters["rejected_other_driver"] += 1
+            return
+        if followed and datagram.sequence <= self._driver_sequence:
+            counters["rejected_old_sequence"] += 1
+            return
+        if datagram.peer_boot != self._end.boot:
+            self._challenge(address, datagram.boot, now_ns)  # not fresh: say it again
+            return
         known = self.hello
-        if known is None:
-            self.hello, self._driver = hello, address
-            self._step_limits = hello.torque_rate_limits * hello.period_us * 1e-6
-            return
-        live = self._state is not None and now_ns - self._state_ns < self._stale_after_ns
-        if address != self._driver and live:
-            self.counters["rejected_stranger"] += 1  # another driver while ours is alive
-            return
-        same = (
-            hello.dof == known.dof
-            and hello.period_us == known.period_us
-            and np.array_equal(hello.torque_limits, known.torque_limits)
-            and np.array_equal(hello.torque_rate_limits, known.torque_rate_limits)
-        )
-        if not same:
+        if followed:
+            self._driver_sequence = datagram.sequence
+        elif known is not None:
+            live = self._state is not None and now_ns - self._state_ns < self._stale_after_ns
+            if address != self._driver and live:
+                counters["rejected_second_driver"] += 1  # another driver while ours is alive
+                return
+        if known is not None and not _same_robot(hello, known):
+            if not self._end.authenticated:
+                # Without a key anyone can say this: a fault would be theirs to cause.
+                counters["rejected_changed_robot"] += 1
+                return
             raise BackendError(
                 "bridge: the driver said hello again with other joints, period or limits; "
                 "restart the controller for the new robot"
             )
-        self.hello, self._driver = hello, address
-        self._hello_since_state = True
+        if datagram.boot != self._driver_boot:
+            if known is not None:
+                counters["restarts"] += 1
+                self._restarted_ns = now_ns
+                self._new_boot = True
+                self._retired_boots.append(self._driver_boot)
+            self._driver_boot = datagram.boot
+            self._driver_sequence = datagram.sequence
+            self._driver = address
+            self._step_limits = hello.torque_rate_limits * hello.period_us * 1e-6
+        self.hello = hello
 
     def _take_state(self, state: DriverState, now_ns: int) -> bool:
         """Use `state` if it is newer than the last; whether it was used."""
@@ -312,16 +424,13 @@ class BridgeBackend(Backend):
             counters["rejected_wrong_joints"] += 1
             return False
         last = self._state
-        if last is not None and state.sequence <= last.sequence:
-            if not self._hello_since_state:
-                counters["out_of_order"] += 1
-                return False
-            # A hello, then a sequence that starts again: the driver restarted.
-            counters["restarts"] += 1
-            self._restarted_ns = now_ns
+        if self._new_boot:
+            self._new_boot = False  # a restarted driver's sequence starts again
+        elif last is not None and state.sequence <= last.sequence:
+            counters["out_of_order"] += 1
+            return False
         elif last is not None and state.sequence > last.sequence + 1:
             counters["missing"] += state.sequence - last.sequence - 1
-        self._hello_since_state = False
         counters["states"] += 1
         applied_ns = state.applied_command_time_ns
         if applied_ns and (last is None or state.applied_command != last.applied_command):
@@ -331,6 +440,16 @@ class BridgeBackend(Backend):
         self._state = state
         self._state_ns = now_ns
         return True
+
+
+def _same_robot(hello: DriverHello, known: DriverHello) -> bool:
+    """Whether `hello` describes the robot of `known`: its joints, period and limits."""
+    return (
+        hello.dof == known.dof
+        and hello.period_us == known.period_us
+        and np.array_equal(hello.torque_limits, known.torque_limits)
+        and np.array_equal(hello.torque_rate_limits, known.torque_rate_limits)
+    )
 
 
 def parse_endpoint(text: str) -> tuple[str, int]:

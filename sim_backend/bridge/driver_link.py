@@ -5,7 +5,14 @@ The driver is told the controller's address, as a KUKA FRI controller is told it
 it sends its hello at start and every `HELLO_INTERVAL_S` until commands come, and a state every
 period whatever happens, so the two can start in any order and a restarted controller is picked
 up at once. Datagrams from any other address are dropped and counted, as are those that do not
-decode.
+open (`BridgeEndpoint`: with a key, a tag that is not right).
+
+It follows one controller boot at a time. A controller boot is followed from its challenge
+that echoes this driver's boot (a controller that heard this run's hello), unless it is one
+left behind before (`RETIRED_BOOTS`: its replays); the driver then says hello again at once,
+echoing it, and tells `on_new_controller` (whose command sequence starts again). A command is
+taken only from the followed boot, newer than the last datagram taken from it, and echoing
+this driver's boot.
 
 For tests, the link can make the network worse on purpose, in the application layer (these
 machines have no `tc netem`): seeded delay, jitter and loss in each direction
@@ -18,15 +25,16 @@ import math
 import select
 import socket
 import time
-from collections import Counter
+from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from pds.protocol.bridge_wire import (
+    BridgeEndpoint,
+    Challenge,
     Command,
     DriverHello,
     DriverState,
-    decode_bridge,
     encode_hello,
     encode_state,
 )
@@ -36,6 +44,8 @@ from pds.sim_backend.bridge.udp import waiting_datagrams
 
 HELLO_INTERVAL_S = 0.1
 """How often a driver that hears no commands says hello [s]."""
+RETIRED_BOOTS = 64
+"""Controller boots left behind that are remembered, and never followed again."""
 
 
 @dataclass(frozen=True)
@@ -65,24 +75,39 @@ class DriverLink:
     Args:
         controller: The controller's (host, port).
         hello: What the driver says of itself.
+        key: The bridge's pre-shared key (`protocol.bridge_key`); None: no authentication,
+            on a trusted bench only (then anyone who can send from the controller's address
+            can drive).
         bind_host: The interface to send from.
         faults: What the link does on purpose (None: nothing).
         clock: Monotonic clock [s].
+        on_new_controller: Called when it follows a new controller boot (before that boot's
+            first command): `DriverSafety.follow_new_controller`.
     """
 
     def __init__(
         self,
         controller: tuple[str, int],
         hello: DriverHello,
+        *,
+        key: bytes | None,
         bind_host: str = "127.0.0.1",
         faults: LinkFaults | None = None,
         clock: Callable[[], float] = time.monotonic,
+        on_new_controller: Callable[[], None] = lambda: None,
     ) -> None:
+        self._end = BridgeEndpoint("driver", key)
         self._peer = socket.getaddrinfo(*controller, socket.AF_INET, socket.SOCK_DGRAM)[0][4][:2]
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self._socket.bind((bind_host, 0))
         self._socket.setblocking(False)
         self._hello = encode_hello(hello)
+        self._controller_boot = 0
+        self._controller_sequence = 0
+        """The last datagram sequence taken from the followed controller boot."""
+        self._retired: deque[int] = deque(maxlen=RETIRED_BOOTS)
+        self._hello_due = False
+        self._on_new_controller = on_new_controller
         self._faults = faults
         self._clock = clock
         self._origin_s = clock()
@@ -99,7 +124,14 @@ class DriverLink:
         self.stalled = 0
         """Datagrams the stall swallowed, both directions."""
         self.dropped: Counter[str] = Counter()
-        """Datagrams refused, by reason."""
+        """Datagrams refused, by reason (docs/bridge.md)."""
+        self.controllers = 0
+        """Controller boots followed (a restarted controller is one more)."""
+
+    @property
+    def authenticated(self) -> bool:
+        """Whether it tags its datagrams and takes only tagged ones."""
+        return self._end.authenticated
 
     @property
     def address(self) -> tuple[str, int]:
@@ -111,15 +143,18 @@ class DriverLink:
         self._socket.close()
 
     def say_hello(self, now_s: float, unanswered: bool) -> None:
-        """Send the hello at the first call, and every `HELLO_INTERVAL_S` while `unanswered`."""
-        if now_s - self._last_hello_s >= HELLO_INTERVAL_S and (
+        """Send the hello at the first call, at once after a new controller's challenge, and
+        every `HELLO_INTERVAL_S` while `unanswered`."""
+        due = now_s - self._last_hello_s >= HELLO_INTERVAL_S and (
             unanswered or self._last_hello_s == -math.inf
-        ):
+        )
+        if due or self._hello_due:
             self._last_hello_s = now_s
-            self._send(self._hello, now_s)
+            self._hello_due = False
+            self._send(self._end.seal(self._hello, self._controller_boot), now_s)
 
     def send_state(self, state: DriverState, now_s: float) -> None:
-        self._send(encode_state(state), now_s)
+        self._send(self._end.seal(encode_state(state), self._controller_boot), now_s)
 
     def receive(self, deadline_s: float, wanted: Callable[[Command], bool]) -> list[Command]:
         """The commands that arrive until one is `wanted` or `deadline_s` [s, the clock's] has
@@ -184,24 +219,63 @@ class DriverLink:
             arrived.extend(self._incoming.receive(now_s))
         return arrived
 
-    def _decode(self, datagram: bytes) -> Command | None:
+    def _decode(self, raw: bytes) -> Command | None:
+        """The command in `raw`, if it is one to take (see the module docstring)."""
+        dropped = self.dropped
         try:
-            message = decode_bridge(datagram)
+            datagram = self._end.open(raw)
         except WireError as err:
-            self.dropped[err.reason] += 1
+            dropped[err.reason] += 1
+            return None
+        message = datagram.message
+        if isinstance(message, Challenge):
+            self._take_challenge(datagram.boot, datagram.peer_boot, datagram.sequence)
             return None
         if not isinstance(message, Command):
-            self.dropped["not_a_command"] += 1
+            dropped["not_a_command"] += 1
             return None
-        return message
+        if datagram.boot != self._controller_boot:
+            dropped["other_controller"] += 1
+        elif datagram.sequence <= self._controller_sequence:
+            dropped["old_sequence"] += 1
+        elif datagram.peer_boot != self._end.boot:
+            dropped["stale_echo"] += 1  # for this driver's previous run
+        else:
+            self._controller_sequence = datagram.sequence
+            return message
+        return None
+
+    def _take_challenge(self, boot: int, peer_boot: int, sequence: int) -> None:
+        dropped = self.dropped
+        if peer_boot != self._end.boot:
+            dropped["stale_challenge"] += 1  # to this driver's previous run: late, or a replay
+        elif boot == self._controller_boot:
+            # The followed controller lost the fresh hello: again (its challenges are spaced).
+            if sequence <= self._controller_sequence:
+                dropped["old_sequence"] += 1
+            else:
+                self._controller_sequence = sequence
+                self._hello_due = True
+        elif boot in self._retired:
+            dropped["retired_controller"] += 1  # a controller boot left behind: a replay
+        else:
+            if self._controller_boot:
+                self._retired.append(self._controller_boot)
+            self._controller_boot = boot
+            self._controller_sequence = sequence
+            self._hello_due = True
+            self.controllers += 1
+            self._on_new_controller()
 
     def report(self) -> dict[str, object]:
         """What the link did so far."""
         report: dict[str, object] = {
+            "authenticated": self.authenticated,
             "sent": self.sent,
             "received": self.received,
             "stalled": self.stalled,
             "dropped": dict(self.dropped),
+            "controllers": self.controllers,
         }
         if self._outgoing is not None and self._incoming is not None:
             report["impairment_out"] = self._outgoing.link.report().as_dict()

@@ -5,7 +5,8 @@ A driver calls `DriverSafety.offer` with each command it receives and `DriverSaf
 once a period, and writes what `torque` returns. The rules, which no controller can override:
 
 - **Order.** A command whose sequence is not newer than the last one taken is dropped (a late
-  datagram overtaken by a newer one) and counted.
+  datagram overtaken by a newer one) and counted. A restarted controller's sequence starts
+  again: the link says so (`follow_new_controller`), and its first command is newer.
 - **Watchdog.** With no command for `watchdog_ms`, the driver holds: its own hold law (gravity
   compensation and joint damping on a simulated arm; damping only on an arm that compensates
   gravity itself). A command with the hold flag holds too, and so does a fault. A fresh command
@@ -97,6 +98,8 @@ class DriverSafety:
         self.fault = 0
         """The fault code the driver reports (0: none); a fault holds for good."""
         self._command: Command | None = None
+        self._order_after = 0
+        """Commands not newer than this sequence are dropped."""
         self._command_ns = 0
         self._silent = True
         self._started_ns: int | None = None
@@ -114,13 +117,20 @@ class DriverSafety:
         if command.torque.shape != (self.dof,):
             self.counters.dropped["wrong_joints"] += 1
             return False
-        if self._command is not None and command.sequence <= self._command.sequence:
+        if command.sequence <= self._order_after:
             self.counters.dropped["out_of_order"] += 1
             return False
         self._command = command
+        self._order_after = command.sequence
         self._command_ns = now_ns
         self.counters.taken += 1
         return True
+
+    def follow_new_controller(self) -> None:
+        """The link follows another controller boot (a restarted controller), whose command
+        sequence starts again: order its commands afresh. The last command taken stays the
+        one in force (the watchdog goes on timing it)."""
+        self._order_after = 0
 
     def set_fault(self, code: int) -> None:
         """A fault (a power cut, a reflex): the driver holds from now on and reports `code`."""

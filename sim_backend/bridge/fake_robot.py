@@ -60,6 +60,7 @@ class FakeRobotOptions:
 
     Attributes:
         controller: The controller's bridge address (host, port).
+        bridge_key: The bridge's pre-shared key (None: no authentication, a trusted bench).
         start_q: Joint positions to start from [rad].
         bind_host: The interface to send from.
         watchdog_ms: Hold after this long without a command [ms].
@@ -72,6 +73,7 @@ class FakeRobotOptions:
     """
 
     controller: tuple[str, int]
+    bridge_key: bytes | None
     start_q: FloatArray
     bind_host: str = "127.0.0.1"
     watchdog_ms: int = 5
@@ -128,7 +130,14 @@ def run_fake_robot(
     safety = DriverSafety(
         backend.dof, period_s, options.watchdog_ms / 1e3, torque_limits, rate_limits, gravity.hold
     )
-    link = DriverLink(options.controller, hello, options.bind_host, options.faults)
+    link = DriverLink(
+        options.controller,
+        hello,
+        key=options.bridge_key,
+        bind_host=options.bind_host,
+        faults=options.faults,
+        on_new_controller=safety.follow_new_controller,
+    )
     # No spin before each deadline: the driver would hold a core the controller beside it on
     # the same machine needs (a real driver has its own); its periods start ~0.1 ms late.
     pacer = TickPacer(period_s, spin_s=0.0)
@@ -143,7 +152,8 @@ def run_fake_robot(
     answers = 0
     print(
         f"pds fake-robot: {model_name} ({backend.dof} joints) at {link.address[0]}:"
-        f"{link.address[1]}, states to {options.controller[0]}:{options.controller[1]}",
+        f"{link.address[1]}, states to {options.controller[0]}:{options.controller[1]} "
+        + ("(authenticated)" if link.authenticated else "(NOT authenticated: --no-bridge-auth)"),
         flush=True,
     )
     pacer.start()

@@ -211,6 +211,7 @@ class FrankaDriverOptions:
 
     Attributes:
         controller: The controller's bridge address (host, port).
+        bridge_key: The bridge's pre-shared key (None: no authentication, a trusted bench).
         bind_host: The interface to send from (any: the controller often runs on another
             machine than the robot's real-time one).
         watchdog_ms: Hold after this long without a command [ms].
@@ -223,6 +224,7 @@ class FrankaDriverOptions:
     """
 
     controller: tuple[str, int]
+    bridge_key: bytes | None
     bind_host: str = "0.0.0.0"
     watchdog_ms: int = 5
     recover: bool = False
@@ -356,7 +358,13 @@ class _FrankaDriver:
         self.safety = DriverSafety(
             DOF, PERIOD_S, options.watchdog_ms / 1e3, TORQUE_LIMITS_NM, rate_limits, _hold
         )
-        self.link = DriverLink(options.controller, hello, options.bind_host)
+        self.link = DriverLink(
+            options.controller,
+            hello,
+            key=options.bridge_key,
+            bind_host=options.bind_host,
+            on_new_controller=self.safety.follow_new_controller,
+        )
         self.sequence = 0
         self.applied: Command | None = None
         self.late_commands = 0
@@ -600,7 +608,12 @@ def run_franka_driver(
     host, port = driver.link.address
     print(
         f"pds franka-driver: {MODEL_NAME} at {robot_ip}, from {host}:{port}, states to "
-        f"{options.controller[0]}:{options.controller[1]} (untested on hardware)",
+        f"{options.controller[0]}:{options.controller[1]} (untested on hardware; "
+        + (
+            "authenticated)"
+            if driver.link.authenticated
+            else "NOT authenticated: --no-bridge-auth)"
+        ),
         flush=True,
     )
     try:

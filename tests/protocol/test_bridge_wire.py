@@ -1,8 +1,11 @@
-"""The bridge protocol's messages: they round-trip, decode with struct alone as documented, and
-anything else is refused with a precise error (and fuzzed)."""
+"""The bridge protocol's messages and datagrams: they round-trip, decode and verify with struct
+and hmac alone as documented, and anything else is refused with a precise error (and fuzzed:
+without the key nothing is ever accepted)."""
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import struct
 
 import numpy as np
@@ -12,17 +15,24 @@ from hypothesis import strategies as st
 
 from pds.protocol.bridge_wire import (
     COMMAND,
+    HELLO,
     STATE,
+    TRAILER_SIZE,
+    BridgeEndpoint,
+    Challenge,
     Command,
     DriverHello,
     DriverState,
     decode_bridge,
+    encode_challenge,
     encode_command,
     encode_hello,
     encode_state,
     message_size,
 )
 from pds.protocol.state_wire import WireError
+
+KEY = bytes(range(32))
 
 Q = np.linspace(-1.0, 1.0, 7)
 
@@ -72,7 +82,7 @@ def test_a_command_decodes_with_struct_alone_as_documented() -> None:
     magic, version, kind, flags, dof, sequence, sent_ns, state_sequence = struct.unpack_from(
         "<4sHBBH6xQQQ", message
     )
-    assert (magic, version, kind, flags, dof) == (b"PDSB", 1, 3, 1, 7)
+    assert (magic, version, kind, flags, dof) == (b"PDSB", 2, 3, 1, 7)
     assert (sequence, sent_ns, state_sequence) == (7, 99, 6)
     assert struct.unpack_from("<7d", message, 40) == tuple(np.arange(7.0))
 
@@ -82,13 +92,13 @@ def test_a_command_decodes_with_struct_alone_as_documented() -> None:
     [
         (b"", "shorter than its header"),
         (b"XXXX" + encode_state(_state())[4:], "magic"),
-        (encode_state(_state())[:4] + b"\x02\x00" + encode_state(_state())[6:], "version 2"),
+        (encode_state(_state())[:4] + b"\x01\x00" + encode_state(_state())[6:], "version 1"),
         (encode_state(_state())[:-1], "bytes, expected"),
         (encode_state(_state(q=np.full(7, np.inf))), "non-finite"),
         (encode_state(_state(tau_measured=np.full(7, np.inf))), "infinite torque"),
         (encode_command(Command(1, 1, 1, False, np.full(7, np.nan))), "non-finite torque"),
         (encode_state(_state())[:6] + b"\x09" + encode_state(_state())[7:], "kind 9"),
-        (encode_state(_state())[:7] + b"\x80" + encode_state(_state())[8:], "unknown flags"),
+        (encode_state(_state())[:7] + b"\x40" + encode_state(_state())[8:], "unknown flags"),
         (encode_state(_state())[:10] + b"\x05\x00" + encode_state(_state())[12:], "disagree"),
         (encode_hello(DriverHello(7, 0, 1000, np.ones(7), np.ones(7), "x")), "watchdog 0 ms"),
         (encode_hello(DriverHello(7, 5, 50, np.ones(7), np.ones(7), "x")), "period 50 µs"),
@@ -139,3 +149,144 @@ def test_a_flipped_byte_is_refused_or_changes_only_a_value(
     except WireError:
         return
     assert type(decoded) is type(decode_bridge(message))
+
+
+# Datagrams: the trailer and its tag.
+
+
+def _pair(key: bytes | None = KEY) -> tuple[BridgeEndpoint, BridgeEndpoint]:
+    return BridgeEndpoint("driver", key), BridgeEndpoint("controller", key)
+
+
+def test_a_datagram_verifies_with_hmac_and_struct_alone_as_documented() -> None:
+    """docs/bridge.md: the tag is the first 16 bytes of HMAC-SHA256(key, label ‖ every byte
+    before it), the trailer three uint64 (boot, peer boot, sequence), flags bit 7 set."""
+    controller = BridgeEndpoint("controller", KEY, boot=0x1122334455667788)
+    message = encode_command(Command(7, 99, 6, True, np.arange(7.0)))
+    datagram = controller.seal(message, peer_boot=42)
+    assert len(datagram) == len(message) + TRAILER_SIZE == 40 + 8 * 7 + 40
+    tag = hmac.new(KEY, b"PDSB/2 controller to driver" + datagram[:-16], hashlib.sha256)
+    assert datagram[-16:] == tag.digest()[:16]
+    assert struct.unpack_from("<QQQ", datagram, len(message)) == (0x1122334455667788, 42, 1)
+    assert datagram[7] == 0x80 | 1 and datagram[:7] == message[:7]
+    assert datagram[8:-40] == message[8:]
+
+
+def test_datagrams_round_trip_with_their_trailer_and_each_seal_is_the_next_sequence() -> None:
+    driver, controller = _pair()
+    state = _state(holding=True)
+    first = controller.open(driver.seal(encode_state(state), controller.boot))
+    second = controller.open(
+        driver.seal(encode_hello(DriverHello(7, 5, 1000, Q + 2, Q + 2, "x")), 0)
+    )
+    assert isinstance(first.message, DriverState) and first.message.holding
+    assert (first.boot, first.peer_boot, first.sequence) == (driver.boot, controller.boot, 1)
+    assert isinstance(second.message, DriverHello) and second.sequence == 2
+    challenge = driver.open(controller.seal(encode_challenge(), driver.boot))
+    assert challenge.message == Challenge() and challenge.peer_boot == driver.boot
+    assert len(encode_challenge()) == 16
+
+
+def test_without_a_key_the_trailer_is_there_and_the_tag_is_zero() -> None:
+    driver, controller = _pair(None)
+    datagram = driver.seal(encode_state(_state()), 0)
+    assert datagram[-16:] == bytes(16) and not datagram[7] & 0x80
+    assert isinstance(controller.open(datagram).message, DriverState)
+
+
+def _forged(datagram: bytes, index: int) -> bytes:
+    return datagram[:index] + bytes([datagram[index] ^ 0x01]) + datagram[index + 1 :]
+
+
+@pytest.mark.parametrize(
+    ("make", "reason"),
+    [
+        # A byte changed anywhere, the tag included: another tag.
+        (lambda d, c: _forged(d, 60), "bad_tag"),
+        (lambda d, c: _forged(d, len(d) - 1), "bad_tag"),
+        (lambda d, c: _forged(d, len(d) - 30), "bad_tag"),
+        # Sealed with another key.
+        (
+            lambda d, c: BridgeEndpoint("driver", b"k" * 32).seal(encode_state(_state()), 0),
+            "bad_tag",
+        ),
+        # A controller's datagram fed back to a controller: the other direction's label.
+        (lambda d, c: c.seal(encode_state(_state()), 0), "bad_tag"),
+        (lambda d, c: d[:-1], "truncated"),
+        (lambda d, c: d[:-TRAILER_SIZE], "truncated"),
+        (lambda d, c: d[:9], "truncated"),
+        (lambda d, c: d + b"\0", "malformed"),
+        (
+            lambda d, c: BridgeEndpoint("driver", None).seal(encode_state(_state()), 0),
+            "peer_without_auth",
+        ),
+    ],
+)
+def test_a_datagram_not_sealed_with_the_key_for_this_direction_is_refused(
+    make: object, reason: str
+) -> None:
+    driver, controller = _pair()
+    datagram = driver.seal(encode_state(_state()), controller.boot)
+    assert controller.open(datagram).sequence == 1
+    bad = make(datagram, controller)  # type: ignore[operator]
+    with pytest.raises(WireError) as refused:
+        controller.open(bad)
+    assert refused.value.reason == reason, refused.value
+
+
+def test_a_side_without_a_key_refuses_tagged_datagrams_saying_so() -> None:
+    driver, _ = _pair()
+    with pytest.raises(WireError, match="no bridge key") as refused:
+        BridgeEndpoint("controller", None).open(driver.seal(encode_state(_state()), 0))
+    assert refused.value.reason == "peer_with_auth"
+
+
+def test_a_key_shorter_than_16_bytes_is_refused() -> None:
+    with pytest.raises(ValueError, match="at least 16"):
+        BridgeEndpoint("driver", b"short")
+
+
+@settings(max_examples=1000, deadline=None)
+@given(st.binary(max_size=600))
+def test_noise_is_never_accepted_by_a_side_with_a_key(noise: bytes) -> None:
+    with pytest.raises(WireError):
+        BridgeEndpoint("controller", KEY).open(noise)
+
+
+@settings(max_examples=500, deadline=None)
+@given(
+    st.sampled_from(
+        [
+            encode_state(_state()),
+            encode_hello(DriverHello(7, 5, 1000, Q + 2, Q + 2, "iiwa14")),
+            encode_command(Command(3, 4, 2, False, Q)),
+            encode_challenge(),
+        ]
+    ),
+    st.integers(0, 1000),
+    st.integers(1, 255),
+    st.integers(0, 40),
+)
+def test_a_sealed_datagram_changed_anywhere_is_never_accepted(
+    message: bytes, index: int, mask: int, cut: int
+) -> None:
+    """Any byte flipped, or the datagram cut short: refused with the protocol's error only."""
+    driver, controller = _pair()
+    sealer, opener = (driver, controller) if message[6] in (HELLO, STATE) else (controller, driver)
+    datagram = sealer.seal(message, opener.boot)
+    assert opener.open(datagram).sequence == 1
+    index %= len(datagram)
+    flipped = datagram[:index] + bytes([datagram[index] ^ mask]) + datagram[index + 1 :]
+    for bad in (flipped, datagram[: len(datagram) - 1 - cut]):
+        with pytest.raises(WireError):
+            opener.open(bad)
+
+
+@settings(max_examples=500, deadline=None)
+@given(st.binary(max_size=600))
+def test_noise_is_refused_or_decodes_to_something_valid_without_a_key(noise: bytes) -> None:
+    try:
+        datagram = BridgeEndpoint("controller", None).open(noise)
+    except WireError:
+        return
+    assert datagram.boot > 0 and datagram.sequence > 0

@@ -67,6 +67,19 @@ def test_a_command_not_newer_than_the_last_is_dropped() -> None:
     assert safety.counters.dropped == {"out_of_order": 2, "wrong_joints": 1}
 
 
+def test_a_new_controllers_commands_are_ordered_afresh() -> None:
+    """A restarted controller's sequence starts again: once the link follows it, its first
+    command is taken, and order holds among its own."""
+    safety = _safety()
+    assert safety.offer(_command(500, GRAVITY), 0)
+    assert not safety.offer(_command(1, GRAVITY), PERIOD_NS)
+    safety.follow_new_controller()
+    assert safety.offer(_command(1, GRAVITY), 2 * PERIOD_NS)
+    assert not safety.offer(_command(1, GRAVITY), 3 * PERIOD_NS)
+    assert safety.last_command is not None and safety.last_command.sequence == 1
+    assert safety.counters.dropped["out_of_order"] == 2
+
+
 def test_a_command_that_jumps_is_spread_over_periods_at_the_rate_limit() -> None:
     safety = _safety()
     safety.torque(0, ZERO, ZERO)

@@ -32,10 +32,11 @@ import numpy as np
 import pytest
 
 from pds.protocol.bridge_wire import (
+    BridgeEndpoint,
     Command,
     DriverHello,
     DriverState,
-    decode_bridge,
+    encode_challenge,
     encode_command,
 )
 from pds.sim_backend.bridge import franka_driver
@@ -63,6 +64,7 @@ RELAXED_WATCHDOG_MS = 50
 descheduled for longer than 5 ms."""
 STEP_NM = 1.0
 """Franka's rate limit per 1 ms period [N·m]."""
+KEY = b"franka-test-key-" * 2
 
 _SPEC = importlib.util.find_spec("pylibfranka")
 STUBS = (
@@ -93,10 +95,11 @@ class Received:
 
 @dataclass
 class ScriptedController:
-    """The controller played by the test, on loopback: it reads the driver's hello and states
-    and answers each state it is told to with a command (test_bridge_backend.py's
-    ScriptedDriver, reversed). Its torque is the robot's gravity at the state plus `TAU_TASK`,
-    as a controller whose model is the robot's would send."""
+    """The controller played by the test, on loopback: it challenges the driver's first hello,
+    reads the fresh one and the states, and from then on answers each state it is told to with
+    a command (test_bridge_backend.py's ScriptedDriver, reversed), sealed with `KEY`. Its
+    torque is the robot's gravity at the state plus `TAU_TASK`, as a controller whose model is
+    the robot's would send."""
 
     gravity: Callable[[np.ndarray], np.ndarray]
     task: np.ndarray = field(default_factory=lambda: TAU_TASK.copy())
@@ -108,6 +111,8 @@ class ScriptedController:
     sent_ns: list[int] = field(default_factory=list)
 
     def __post_init__(self) -> None:
+        self.end = BridgeEndpoint("controller", KEY)
+        self._driver_boot = 0
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.socket.bind(("127.0.0.1", 0))
         self.socket.settimeout(0.02)
@@ -133,13 +138,18 @@ class ScriptedController:
                 datagram, sender = self.socket.recvfrom(2048)
             except TimeoutError:
                 continue
-            message = decode_bridge(datagram)
+            opened = self.end.open(datagram)
+            message = opened.message
             if isinstance(message, DriverHello):
-                self.hellos.append(message)
+                if opened.peer_boot != self.end.boot:
+                    self.socket.sendto(self.end.seal(encode_challenge(), opened.boot), sender)
+                else:
+                    self._driver_boot = opened.boot
+                    self.hellos.append(message)
                 continue
             assert isinstance(message, DriverState)
             self.states.append(Received(message, time.monotonic_ns()))
-            if message.fault or not self.answer(message):
+            if not self.hellos or message.fault or not self.answer(message):
                 continue
             answered = waiting if self.one_behind else message
             waiting = message
@@ -151,7 +161,7 @@ class ScriptedController:
         torque = self.gravity(state.q) + self.task
         now = time.monotonic_ns()
         command = Command(self._sequence, now, state.sequence, False, torque)
-        self.socket.sendto(encode_command(command), driver)
+        self.socket.sendto(self.end.seal(encode_command(command), self._driver_boot), driver)
         self.sent_ns.append(now)
 
 
@@ -186,7 +196,10 @@ def _drive(
     scripted = ScriptedController(controller.pop("gravity", arm.gravity), **controller)
     try:
         options = FrankaDriverOptions(
-            controller=scripted.address, bind_host="127.0.0.1", watchdog_ms=watchdog_ms
+            controller=scripted.address,
+            bridge_key=KEY,
+            bind_host="127.0.0.1",
+            watchdog_ms=watchdog_ms,
         )
         report = run_franka_driver("192.0.2.1", options, arm.stop, franka=arm.module())
         time.sleep(0.02)  # the last datagrams on their way
@@ -435,7 +448,9 @@ def test_the_first_torque_is_within_the_rate_limit_of_zero_even_if_a_command_cam
     franka = arm.module()
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
         sink.bind(("127.0.0.1", 0))
-        options = FrankaDriverOptions(controller=sink.getsockname()[:2], bind_host="127.0.0.1")
+        options = FrankaDriverOptions(
+            controller=sink.getsockname()[:2], bridge_key=KEY, bind_host="127.0.0.1"
+        )
         robot, model, _ = franka_driver.connect(franka, "192.0.2.1", options)
         driver = franka_driver._FrankaDriver(franka, robot, model, options)
         try:
@@ -536,7 +551,7 @@ def _start(arm: ScriptedArm, **options: Any) -> dict[str, Any]:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
         sink.bind(("127.0.0.1", 0))
         driver_options = FrankaDriverOptions(
-            controller=sink.getsockname()[:2], bind_host="127.0.0.1", **options
+            controller=sink.getsockname()[:2], bridge_key=KEY, bind_host="127.0.0.1", **options
         )
         return run_franka_driver("192.0.2.1", driver_options, arm.stop, franka=arm.module())
 
@@ -584,6 +599,7 @@ def test_the_command_line_without_pylibfranka_names_the_extra() -> None:
         "192.0.2.1",
         "--controller",
         "127.0.0.1:7600",
+        "--no-bridge-auth",
         prelude="sys.modules['pylibfranka'] = None  # as if not installed",
     )
     assert result.returncode == 2, result.stderr
@@ -605,6 +621,7 @@ def test_the_command_line_with_pylibfranka_reports_a_robot_it_cannot_reach() -> 
         "--controller",
         "127.0.0.1:7600",
         "--no-realtime",
+        "--no-bridge-auth",
     )
     assert result.returncode == 1, result.stderr
     assert "Connection to FCI refused" in result.stderr
