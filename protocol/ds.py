@@ -49,6 +49,10 @@ from pds.protocol.errors import (
 )
 
 __all__ = [
+    "MAX_COMPONENTS",
+    "MAX_DS_DIMENSION",
+    "MAX_MODULATED_NESTING",
+    "MAX_MODULATIONS",
     "AutoPotentialSpec",
     "DSFileError",
     "DSSpec",
@@ -67,11 +71,38 @@ __all__ = [
     "parse_ds_spec",
 ]
 
+MAX_DS_DIMENSION = 3
+"""Largest state dimension N of a DS. A pds DS moves the end effector's position, so a task
+takes only N = 3 (`TaskSpec`); smaller N are for 1-D and 2-D studies of the models."""
+MAX_COMPONENTS = 64
+"""Most Gaussian components K of an LPV-DS or SEDS model: as many as the compiled tick kernel
+evaluates (`MAX_COMPONENTS` in server/control/_tick_kernel.c). The public models have 3 to 11,
+and the LPV-DS learners (PC-GMM) seldom make more than 20."""
+MAX_MODULATIONS = 16
+"""Most modulations of a modulated DS, its nested bases' included. Each one costs 7-10 µs of
+the 1 ms tick (numpy, `ds_modulated.py`, measured on 2 Xeon cores), so 16 take about 150 µs."""
+MAX_MODULATED_NESTING = 4
+"""Most modulated DS inside one another (a modulated base of a modulated DS…)."""
+
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 """A finite JSON number (ints accepted, strings/booleans/NaN/±inf rejected)."""
-Vector = Annotated[list[FiniteFloat], Field(min_length=1)]
-Matrix = Annotated[list[list[FiniteFloat]], Field(min_length=1)]
-MatrixStack = Annotated[list[list[list[FiniteFloat]]], Field(min_length=1)]
+Vector = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_DS_DIMENSION)]
+"""A point or vector of the DS's space: N ≤ `MAX_DS_DIMENSION` entries."""
+Matrix = Annotated[list[Vector], Field(min_length=1, max_length=MAX_DS_DIMENSION)]
+"""An N×N matrix, N ≤ `MAX_DS_DIMENSION`."""
+Priors = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_COMPONENTS)]
+"""Mixture weights π_k, one per component: K ≤ `MAX_COMPONENTS`."""
+ComponentVectors = Annotated[list[Vector], Field(min_length=1, max_length=MAX_COMPONENTS)]
+"""One N-vector per component (K×N)."""
+MatrixStack = Annotated[list[Matrix], Field(min_length=1, max_length=MAX_COMPONENTS)]
+"""One N×N matrix per component (K×N×N)."""
+PhaseVector = Annotated[list[FiniteFloat], Field(min_length=1, max_length=2 * MAX_DS_DIMENSION)]
+"""A vector of SEDS's phase space [x; ẋ]: 2N entries."""
+PhaseMatrix = Annotated[list[PhaseVector], Field(min_length=1, max_length=2 * MAX_DS_DIMENSION)]
+PhaseVectors = Annotated[list[PhaseVector], Field(min_length=1, max_length=MAX_COMPONENTS)]
+"""One phase-space vector per component (K×2N)."""
+PhaseMatrixStack = Annotated[list[PhaseMatrix], Field(min_length=1, max_length=MAX_COMPONENTS)]
+"""One 2N×2N matrix per component (K×2N×2N)."""
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 
 _SYMMETRY_RTOL = 1e-8
@@ -389,8 +420,8 @@ class LPVDSSpec(_Spec):
     """
 
     type: Literal["lpv"] = "lpv"
-    priors: Vector
-    means: Matrix
+    priors: Priors
+    means: ComponentVectors
     covariances: MatrixStack
     A: MatrixStack
     attractor: Vector
@@ -490,9 +521,9 @@ class SEDSSpec(_Spec):
     """
 
     type: Literal["seds"] = "seds"
-    priors: Vector
-    means: Matrix
-    covariances: MatrixStack
+    priors: Priors
+    means: PhaseVectors
+    covariances: PhaseMatrixStack
     attractor: Vector
     potential: PotentialSpec = Field(default_factory=AutoPotentialSpec)
 
@@ -679,7 +710,10 @@ class EllipsoidObstacleSpec(_Spec):
 
     type: Literal["ellipsoid_obstacle"] = "ellipsoid_obstacle"
     center: Vector
-    semi_axes: Annotated[list[Annotated[FiniteFloat, Field(gt=0.0)]], Field(min_length=1)]
+    semi_axes: Annotated[
+        list[Annotated[FiniteFloat, Field(gt=0.0)]],
+        Field(min_length=1, max_length=MAX_DS_DIMENSION),
+    ]
     rho: Annotated[FiniteFloat, Field(ge=1.0)] = 1.0
 
     @model_validator(mode="after")
@@ -714,11 +748,24 @@ class ModulatedDSSpec(_Spec):
 
     type: Literal["modulated"] = "modulated"
     base: DSSpec
-    modulations: list[ModulationSpec] = Field(default_factory=list)
+    modulations: Annotated[list[ModulationSpec], Field(max_length=MAX_MODULATIONS)] = Field(
+        default_factory=list
+    )
     potential: PotentialSpec = Field(default_factory=AutoPotentialSpec)
 
     @model_validator(mode="after")
     def _check(self) -> ModulatedDSSpec:
+        if self.nesting > MAX_MODULATED_NESTING:
+            raise ValueError(
+                f"base: expected at most {MAX_MODULATED_NESTING} modulated DS inside one "
+                f"another, got {self.nesting}"
+            )
+        if self.total_modulations > MAX_MODULATIONS:
+            raise ValueError(
+                f"modulations: expected at most {MAX_MODULATIONS} modulations in all (the "
+                f"nested bases' included: each costs the 1 ms tick 7-10 µs), got "
+                f"{self.total_modulations}"
+            )
         n, target = self.dim, self.attractor
         for i, mod in enumerate(self.modulations):
             name = f"modulations.{i}"
@@ -749,6 +796,19 @@ class ModulatedDSSpec(_Spec):
     def dim(self) -> int:
         """State dimension N (the base's)."""
         return self.base.dim
+
+    @property
+    def nesting(self) -> int:
+        """How many modulated DS this one is, counting itself and its modulated bases."""
+        base = self.base
+        return 1 + (base.nesting if isinstance(base, ModulatedDSSpec) else 0)
+
+    @property
+    def total_modulations(self) -> int:
+        """Its modulations and those of its modulated bases."""
+        base = self.base
+        inner = base.total_modulations if isinstance(base, ModulatedDSSpec) else 0
+        return len(self.modulations) + inner
 
     @property
     def attractor(self) -> list[float]:

@@ -23,16 +23,30 @@ from pydantic import (
     model_validator,
 )
 
-from pds.protocol.ds import DSSpec, LPVDSSpec, PotentialSpec, SEDSSpec, load_ds_spec
+from pds.protocol.ds import (
+    MAX_DS_DIMENSION,
+    DSSpec,
+    LPVDSSpec,
+    PotentialSpec,
+    SEDSSpec,
+    load_ds_spec,
+)
 from pds.protocol.errors import SpecError, spec_error_from_validation
 
 TASK_FORMAT_VERSION = 1
+MAX_JOINTS = 16
+"""Most joints a task may give values for (torque bounds, a posture, a start configuration):
+the arms pds drives have 7, and the bridge to a robot driver carries at most 16
+(`bridge_wire.MAX_JOINTS`)."""
 
 # Strict: JSON numbers only (no "1.5" strings, no booleans), never NaN or ±inf.
 FiniteFloat = Annotated[float, Field(strict=True, allow_inf_nan=False)]
 NonNegative = Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=False)]
 Positive = Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)]
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+Lambdas = Annotated[list[NonNegative], Field(min_length=1, max_length=MAX_DS_DIMENSION)]
+"""λ_1..λ_N [N·s/m], one per direction of the DS's space, or one value for all."""
+JointValues = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_JOINTS)]
 
 
 def _check_quaternion(values: list[float], name: str) -> None:
@@ -113,7 +127,7 @@ class PostureSpec(_Spec):
         "the task costs tank energy whenever the task moves (see docs/control.md)",
     )
     damping_Nms_per_rad: NonNegative = Field(2.0, description="Nullspace damping [N·m·s/rad]")
-    target_q_rad: Annotated[list[FiniteFloat], Field(min_length=1)] | None = Field(
+    target_q_rad: JointValues | None = Field(
         None, description="Posture [rad], one per joint; default: the start configuration"
     )
 
@@ -156,7 +170,7 @@ class JointLimitZoneSpec(_Spec):
 class LimitsSpec(_Spec):
     """Safety limits enforced by every controller."""
 
-    joint_torque_Nm: list[Positive] | None = Field(
+    joint_torque_Nm: Annotated[list[Positive], Field(max_length=MAX_JOINTS)] | None = Field(
         None, description="Per-joint torque bound [N·m]; default: the robot model's limits"
     )
     torque_rate_Nm_per_s: Positive = Field(
@@ -176,7 +190,7 @@ class GainPointSpec(_Spec):
     """One breakpoint of a gain schedule."""
 
     at: NonNegative = Field(description="Value of the schedule's variable here ([s] or [m])")
-    lambdas_Ns_per_m: Annotated[list[NonNegative], Field(min_length=1)] = Field(
+    lambdas_Ns_per_m: Lambdas = Field(
         description="λ_1..λ_N [N·s/m] at this point (one value for all)"
     )
 
@@ -212,9 +226,8 @@ class PassiveDSControllerSpec(_Spec):
     """The passive-DS controller of Kronander & Billard (paper eq. 8)."""
 
     type: Literal["passive_ds"] = "passive_ds"
-    lambdas_Ns_per_m: list[NonNegative] = Field(
+    lambdas_Ns_per_m: Lambdas = Field(
         default_factory=lambda: [20.0, 200.0, 200.0],
-        min_length=1,
         description="Damping eigenvalues λ_1 (along f) … λ_N (orthogonal) [N·s/m]",
     )
     flow_speed_epsilon_m_per_s: Positive = Field(
@@ -261,7 +274,7 @@ ControllerSpec = Annotated[
 class StartSpec(_Spec):
     """Where a run starts: a joint configuration, or an end-effector position solved by IK."""
 
-    q_rad: list[FiniteFloat] | None = Field(None, description="Start configuration [rad]")
+    q_rad: JointValues | None = Field(None, description="Start configuration [rad]")
     position_m: Vector3 | None = Field(
         None, description="Start end-effector position [m], reached by IK from the home posture"
     )
@@ -334,6 +347,17 @@ class TaskSpec(_Spec):
                     f"controller.schedule.points: give {dim} lambdas per point or one for all"
                 )
         return self
+
+
+class TaskSubmission(_Spec):
+    """A task as a client submits it to be stored (`POST /v1/tasks`): the task and, optionally,
+    a display name. The REST API's `TaskCreate` and `TaskUpdate` are this model; the API's task
+    checkers validate bodies with it, outside the API's process."""
+
+    name: Annotated[str, Field(min_length=1, max_length=200)] | None = Field(
+        None, description="Display name of the stored task; default: the spec's own name"
+    )
+    spec: TaskSpec = Field(description="The task, as in a task file (see docs/task-files.md)")
 
 
 def read_structured_file(path: Path | str) -> Any:

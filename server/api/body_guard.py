@@ -11,12 +11,16 @@ In this order:
    `bounded_json.MAX_JSON_DEPTH` (the controller's own rules).
    Python's `json` accepts the first four, and FastAPI's 422 would then echo the value, which
    its JSON response cannot encode (a 500); a `[[[[…` bomb makes it raise RecursionError.
+   A task body is the exception: a task checker, a process of its own, applies these rules
+   with the schema (`routes.tasks`), so that 8 MiB of JSON never costs the event loop a parse.
 
 A plain ASGI middleware, not Starlette's `BaseHTTPMiddleware` (which reads the body first). The
 body, at most `max_body_bytes`, is then replayed to the app, which parses it again.
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 from fastapi import HTTPException, status
 from starlette.datastructures import Headers
@@ -31,11 +35,22 @@ GUARDED_METHODS = frozenset({"POST", "PUT", "PATCH", "DELETE"})
 
 
 class BodyGuard:
-    """Token, size and strict-JSON checks of every mutating request, before the app runs."""
+    """Token, size and strict-JSON checks of every mutating request, before the app runs.
 
-    def __init__(self, app: ASGIApp, settings: Settings) -> None:
+    Args:
+        checked_elsewhere: Whether the body of a request (method, path) is parsed by a task
+            checker, which applies the strict-JSON rules itself.
+    """
+
+    def __init__(
+        self,
+        app: ASGIApp,
+        settings: Settings,
+        checked_elsewhere: Callable[[str, str], bool] = lambda _method, _path: False,
+    ) -> None:
         self._app = app
         self._settings = settings
+        self._checked_elsewhere = checked_elsewhere
 
     async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
         if scope["type"] != "http" or scope["method"] not in GUARDED_METHODS:
@@ -49,7 +64,9 @@ class BodyGuard:
             )
             if body is None:
                 return  # the client left before sending all of it: nobody to answer
-            if _parsed_as_json(headers.get("content-type", "")):
+            if _parsed_as_json(headers.get("content-type", "")) and not self._checked_elsewhere(
+                scope["method"], scope["path"]
+            ):
                 _check_strict_json(body, self._settings.max_body_bytes)
         except HTTPException as err:
             # Closing the connection stops the server reading (and dropping) an unread rest of

@@ -14,12 +14,14 @@ from fastapi.staticfiles import StaticFiles
 from pds.server.api.body_guard import BodyGuard
 from pds.server.api.deps import Services
 from pds.server.api.gateway import ZenohGateway
+from pds.server.api.latest_status import StatusCache
 from pds.server.api.metrics import ApiMetrics, MetricsMiddleware
 from pds.server.api.pulses import PulsePlayer
 from pds.server.api.routes import health, live, network, perturbations, robots, tasks, teleop
 from pds.server.api.settings import Settings
+from pds.server.api.state_streams import StateStreams
 from pds.server.api.store import TaskStore
-from pds.server.api.task_checks import TaskChecker
+from pds.server.api.task_checks import TaskCheckPool
 from pds.web import DASHBOARD_DIR
 
 DESCRIPTION = """\
@@ -44,7 +46,9 @@ def create_app(settings: Settings) -> FastAPI:
         settings.zenoh_tls,
     )
     pulses = PulsePlayer()
-    checker = TaskChecker()
+    checker = TaskCheckPool(max_body_bytes=settings.max_body_bytes)
+    metrics = ApiMetrics()
+    streams = StateStreams(metrics)
 
     @asynccontextmanager
     async def lifespan(_app: FastAPI) -> AsyncIterator[None]:
@@ -52,7 +56,10 @@ def create_app(settings: Settings) -> FastAPI:
         await anyio.to_thread.run_sync(store.open)
         await anyio.to_thread.run_sync(gateway.open)
         try:
-            yield
+            async with anyio.create_task_group() as group:
+                group.start_soon(streams.serve)
+                yield
+                group.cancel_scope.cancel()
         finally:
             await pulses.close()
             await anyio.to_thread.run_sync(gateway.close)
@@ -64,10 +71,18 @@ def create_app(settings: Settings) -> FastAPI:
         version=version("pds"),
         lifespan=lifespan,
     )
-    metrics = ApiMetrics()
-    app.state.services = Services(settings, store, gateway, metrics, pulses, checker)
+    app.state.services = Services(
+        settings,
+        store,
+        gateway,
+        metrics,
+        pulses,
+        checker,
+        StatusCache(settings.status_max_age_s, settings.max_robots),
+        streams,
+    )
     # The last added runs first: metrics count the guard's refusals too.
-    app.add_middleware(BodyGuard, settings=settings)
+    app.add_middleware(BodyGuard, settings=settings, checked_elsewhere=tasks.checks_its_body)
     app.add_middleware(MetricsMiddleware, metrics=metrics)
     for module in (health, tasks, robots, live, perturbations, network, teleop):
         app.include_router(module.router)

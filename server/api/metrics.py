@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 
-from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Histogram
+from prometheus_client import CONTENT_TYPE_LATEST, CollectorRegistry, Counter, Gauge, Histogram
 from prometheus_client.exposition import generate_latest
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
@@ -40,6 +40,16 @@ class ApiMetrics:
             "Controller queries without a usable answer, by verb and kind "
             "(unreachable, timeout, invalid_reply, unsupported_verb)",
             ["verb", "kind"],
+            registry=self.registry,
+        )
+        self.stream_subscribers = Gauge(
+            "pds_api_stream_subscribers",
+            "WebSockets subscribed to a robot's state stream now",
+            registry=self.registry,
+        )
+        self.stream_dropped = Counter(
+            "pds_api_stream_dropped_messages",
+            "State-stream messages dropped from the queue of a subscriber too slow to take them",
             registry=self.registry,
         )
 

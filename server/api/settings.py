@@ -78,6 +78,11 @@ class Settings(BaseModel):
         description="How long a controller query may take [s]; a task switch may wait up to "
         "5 s in the controller until the tank can pay for it",
     )
+    status_max_age_s: Annotated[float, Field(ge=0.0, le=10.0)] = Field(
+        0.1,
+        description="How long one status answer serves every reader of the status and energy "
+        "routes [s] (0: a query per read; queries out at once are shared anyway)",
+    )
     meshcat_url: str | None = Field(
         None,
         description="URL of the meshcat view `pds viz` serves, shown in the dashboard (None: "

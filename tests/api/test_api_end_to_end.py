@@ -123,8 +123,12 @@ def test_a_perturbation_session_pushes_the_arm_over_zenoh(
         publisher.undeclare()
         pusher.close()
 
-    sessions = api.get(f"/v1/robots/{ROBOT}/status").json()["sessions"]
-    assert [(s["label"], s["messages"] > 0) for s in sessions] == [("e2e", True)]
+    # The status the API serves is at most 100 ms old (one query serves every reader).
+    def counted() -> bool:
+        sessions = api.get(f"/v1/robots/{ROBOT}/status").json()["sessions"]
+        return [(s["label"], s["messages"] > 0) for s in sessions] == [("e2e", True)]
+
+    _eventually(counted, "the session's messages in the status", timeout_s=2.0)
     owned = api.get(f"{path}/{session}", headers={SESSION_KEY_HEADER: key}).json()
     assert owned["messages"] > 0 and owned["label"] == "e2e"
     assert owned["remaining_J"] == pytest.approx(20.0 - owned["work_J"])

@@ -13,7 +13,7 @@ from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
 from pds.protocol.commands import ControllerEvent
 from pds.protocol.task import parse_task
 from pds.server.api.deps import get_gateway
-from pds.server.api.routes.live import stream_message
+from pds.server.api.state_streams import stream_message
 from tests.api.conftest import MakeApp
 from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
 

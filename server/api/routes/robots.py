@@ -2,6 +2,13 @@
 
 Every controller call goes through `ControllerDep`, which turns an absent controller into 503
 and a refusal into 409 (the rule is in `deps`).
+
+The reads ask the controller nothing per request. The state and the energies come from the
+newest frame of the robot's state stream, which the API receives anyway (50 Hz); the status,
+and the verdict the energy route adds (the worst residual since the start, which no frame
+carries), from `StatusCache`: one query shared by every reader for 100 ms, and refreshed by the
+reply of every control request. Only the control routes (task, gains, hold, resume) and the
+active task (`live.py`) query the controller each time: they change it, or need its copy.
 """
 
 from __future__ import annotations
@@ -21,6 +28,7 @@ from pds.server.api.deps import (
     ControllerDep,
     GatewayDep,
     MetricsDep,
+    StatusesDep,
     StoreDep,
 )
 from pds.server.api.schemas import (
@@ -37,10 +45,13 @@ _MUTATION_ERRORS = {**AUTH_ERRORS, **CONTROLLER_ERRORS}
 
 
 @router.get("", responses=UNAVAILABLE)
-async def list_robots(gateway: GatewayDep, metrics: MetricsDep) -> RobotsPublic:
+async def list_robots(
+    gateway: GatewayDep, metrics: MetricsDep, statuses: StatusesDep
+) -> RobotsPublic:
     """Robots whose controllers are alive now (their Zenoh liveliness tokens), with what each
     drives: its backend (MuJoCo or a bridge to a driver), its model, whether it is simulated,
-    and its mode (asked of each controller at once; null for one that does not answer)."""
+    and its mode (their cached statuses, asked of each controller at once when older than
+    100 ms; null for one that does not answer)."""
     try:
         robots = await gateway.robots()
     except LinkError as err:
@@ -50,11 +61,10 @@ async def list_robots(gateway: GatewayDep, metrics: MetricsDep) -> RobotsPublic:
 
     async def summarise(robot: str) -> None:
         try:
-            reply = await gateway.query(robot, "status", None)
+            found: ControllerStatus | None = await statuses.status(gateway, robot)
         except LinkError as err:
             metrics.gateway_errors.labels("status", err.kind).inc()
-            reply = None
-        found = None if reply is None else reply.status
+            found = None
         summaries[robot] = RobotSummary(
             robot=robot,
             backend=None if found is None else found.backend,
@@ -72,8 +82,10 @@ async def list_robots(gateway: GatewayDep, metrics: MetricsDep) -> RobotsPublic:
 
 @router.get("/{robot}/status", responses=CONTROLLER_ERRORS)
 async def read_status(controller: ControllerDep) -> ControllerStatus:
-    """The controller's status: mode, task, tank, passivity residual, sessions."""
-    return await controller.request("status")
+    """The controller's status: mode, task, tank, passivity residual, sessions; at most 100 ms
+    old (one query serves every reader meanwhile), and never older than the reply of a change
+    made through this API."""
+    return await controller.status()
 
 
 @router.put("/{robot}/task", dependencies=[Authorized], responses={**_MUTATION_ERRORS, **NOT_FOUND})
@@ -121,7 +133,7 @@ async def read_energy(controller: ControllerDep) -> EnergyPublic:
     largest rise of the residual over any interval against the tolerance, the tank's bounds
     and its deficit."""
     received = controller.latest_frame()
-    controller_status = await controller.request("status")
+    controller_status = await controller.status()
     frame = received.frame
     return EnergyPublic(
         robot=controller.robot,

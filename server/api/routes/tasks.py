@@ -1,33 +1,114 @@
 """Stored tasks: create, list, read, replace, delete.
 
-Plain `def` routes: FastAPI runs them in its thread pool, so neither SQLite nor the model-sanity
-checks (made in a child process, `task_checks`) block the event loop.
+The event loop never parses, validates or checks a task body. `CheckedTaskRoute` hands the
+body's bytes to a task checker (`task_checks.TaskCheckPool`, worker processes): strict JSON,
+the schema with its bounds, and the model-sanity warnings, under a time limit. Only a body the
+checker accepted reaches the route, as the task it parsed; the API rebuilds its typed model in
+a worker thread, a bounded cost since the schema bounds the task (about 4 ms for the largest).
+SQLite runs in the thread pool too.
 """
 
 from __future__ import annotations
 
-from typing import Annotated
+from collections.abc import Callable, Coroutine
+from typing import Annotated, Any
 
-from fastapi import APIRouter, HTTPException, Query, status
+import anyio.to_thread
+from fastapi import APIRouter, HTTPException, Query, Request, Response, status
+from fastapi.concurrency import run_in_threadpool
+from fastapi.responses import JSONResponse
+from fastapi.routing import APIRoute
 
+from pds.protocol.task import TaskSpec
 from pds.server.api.deps import AUTH_ERRORS, NOT_FOUND, Authorized, CheckerDep, StoreDep
 from pds.server.api.schemas import TaskCreate, TaskPublic, TasksPublic, TaskUpdate
 from pds.server.api.store import StoredTask
-from pds.server.api.task_checks import TaskChecker
+from pds.server.api.task_checks import TaskCheckError, TaskCheckPool, TaskCheckTimeoutError
 
-router = APIRouter(prefix="/v1/tasks", tags=["tasks"])
+_WARNINGS = "task_warnings"
+"""Where `CheckedTaskRoute` leaves the checker's warnings for the route (`request.state`)."""
 
 
-def _public(task: StoredTask, checker: TaskChecker | None) -> TaskPublic:
-    """The reply for `task`, with its model-sanity warnings unless `checker` is None."""
+class _CheckedRequest(Request):
+    """The request as FastAPI's handler sees it once checked: its body is the parsed task."""
+
+    def __init__(self, request: Request, body: bytes, document: dict[str, Any]) -> None:
+        super().__init__(request.scope, request.receive)
+        self._checked_body = body
+        self._checked_document = document
+
+    async def body(self) -> bytes:
+        return self._checked_body
+
+    async def json(self) -> Any:
+        # The spec is a model already: FastAPI's validation of the body keeps it as it is.
+        return self._checked_document
+
+
+class CheckedTaskRoute(APIRoute):
+    """A route whose body is checked by a task checker before FastAPI reads it (routes
+    without a body are left as they are). OpenAPI still documents the body's model."""
+
+    def get_route_handler(self) -> Callable[[Request], Coroutine[Any, Any, Response]]:
+        handler = super().get_route_handler()
+        if self.body_field is None:
+            return handler
+
+        async def checked(request: Request) -> Response:
+            checker: TaskCheckPool = request.app.state.services.checker
+            body = await request.body()
+            try:
+                answer = await checker.check_body(body)
+            except TaskCheckTimeoutError as err:
+                return JSONResponse(
+                    {"detail": f"spec: {err}"}, status.HTTP_422_UNPROCESSABLE_CONTENT
+                )
+            except TaskCheckError as err:
+                return JSONResponse({"detail": str(err)}, status.HTTP_503_SERVICE_UNAVAILABLE)
+            if not answer["ok"]:
+                return JSONResponse(
+                    {"detail": answer["detail"]}, status.HTTP_422_UNPROCESSABLE_CONTENT
+                )
+            spec = await anyio.to_thread.run_sync(TaskSpec.model_validate, answer["spec"])
+            warnings = [str(warning) for warning in answer["warnings"]]
+            checker.remember(spec, warnings)
+            setattr(request.state, _WARNINGS, warnings)
+            return await handler(
+                _CheckedRequest(request, body, {"name": answer["name"], "spec": spec})
+            )
+
+        return checked
+
+
+router = APIRouter(prefix="/v1/tasks", tags=["tasks"], route_class=CheckedTaskRoute)
+
+
+def checks_its_body(method: str, path: str) -> bool:
+    """Whether a request goes to a route whose body a task checker parses (for `BodyGuard`,
+    which leaves the strict-JSON rules to the checker)."""
+    return any(
+        isinstance(route, CheckedTaskRoute)
+        and route.body_field is not None
+        and method in (route.methods or ())
+        and route.path_regex.fullmatch(path) is not None
+        for route in router.routes
+    )
+
+
+def _public(task: StoredTask, warnings: list[str]) -> TaskPublic:
     return TaskPublic(
         id=task.id,
         name=task.name,
         spec=task.spec,
         created_at=task.created_at,
         updated_at=task.updated_at,
-        warnings=checker.warnings(task.spec) if checker is not None else [],
+        warnings=warnings,
     )
+
+
+def _checked_warnings(request: Request) -> list[str]:
+    warnings: list[str] = getattr(request.state, _WARNINGS)
+    return warnings
 
 
 def _not_found(task_id: str) -> HTTPException:
@@ -40,10 +121,11 @@ def _not_found(task_id: str) -> HTTPException:
     dependencies=[Authorized],
     responses=AUTH_ERRORS,
 )
-def create_task(body: TaskCreate, store: StoreDep, checker: CheckerDep) -> TaskPublic:
+async def create_task(body: TaskCreate, request: Request, store: StoreDep) -> TaskPublic:
     """Store a validated task; it can then be sent to any robot. Implausible figures of its DS
     (a model saved in mm) come back as `warnings`, and the task is stored all the same."""
-    return _public(store.create(body.name or body.spec.name, body.spec), checker)
+    task = await run_in_threadpool(store.create, body.name or body.spec.name, body.spec)
+    return _public(task, _checked_warnings(request))
 
 
 @router.get("")
@@ -55,26 +137,26 @@ def list_tasks(
     """Stored tasks in creation order, one page."""
     tasks, count = store.page(skip, limit)
     # Unchecked: a page of 1000 learned models would take seconds to check.
-    return TasksPublic(data=[_public(task, None) for task in tasks], count=count)
+    return TasksPublic(data=[_public(task, []) for task in tasks], count=count)
 
 
 @router.get("/{task_id}", responses=NOT_FOUND)
-def read_task(task_id: str, store: StoreDep, checker: CheckerDep) -> TaskPublic:
-    task = store.get(task_id)
+async def read_task(task_id: str, store: StoreDep, checker: CheckerDep) -> TaskPublic:
+    task = await run_in_threadpool(store.get, task_id)
     if task is None:
         raise _not_found(task_id)
-    return _public(task, checker)
+    return _public(task, await checker.warnings(task.spec))
 
 
 @router.put("/{task_id}", dependencies=[Authorized], responses={**AUTH_ERRORS, **NOT_FOUND})
-def replace_task(
-    task_id: str, body: TaskUpdate, store: StoreDep, checker: CheckerDep
+async def replace_task(
+    task_id: str, body: TaskUpdate, request: Request, store: StoreDep
 ) -> TaskPublic:
     """Replace a task's name and spec (robots running it keep their copy)."""
-    task = store.update(task_id, body.name or body.spec.name, body.spec)
+    task = await run_in_threadpool(store.update, task_id, body.name or body.spec.name, body.spec)
     if task is None:
         raise _not_found(task_id)
-    return _public(task, checker)
+    return _public(task, _checked_warnings(request))
 
 
 @router.delete(
