@@ -16,7 +16,9 @@ What it forwards (`keys.RELAY_*`), payloads and attachments unchanged:
   queries; liveliness tokens, mirrored at once (not impaired), so that fleet discovery works;
 - upstream: wrench and teleop puts; control and `active_task` queries.
 
-Each direction has its own seeded `LinkImpairment` (downstream `seed`, upstream `seed + 1`).
+Each direction has its own seeded `LinkImpairment` (downstream `seed`, upstream `seed + 1`),
+whose streams are the keys: by default each key keeps its order, and `reorder` lets jitter
+swap messages of one key.
 Zenoh's callbacks never block: they ask the link when the message arrives and push it into the
 direction's heap; one sender thread per direction sleeps until the next arrival and puts. A
 query is delayed on the way up and each of its replies on the way down; a lost query, or one
@@ -136,17 +138,17 @@ class RelayDirection:
             self._link.spec = spec
             self._delays_since_change_s.clear()
 
-    def offer(self, size: int, action: Callable[[], None]) -> float | None:
-        """A message of `size` bytes offered now: `action` (which sends it on) is scheduled at
-        the arrival time the link gives it. The arrival [s, monotonic], or None if the link
-        dropped it or too much is in flight. Never blocks for long: callable from Zenoh's
-        callbacks."""
+    def offer(self, size: int, action: Callable[[], None], stream: str) -> float | None:
+        """A message of `size` bytes offered now on `stream` (its key): `action` (which sends it
+        on) is scheduled at the arrival time the link gives it. The arrival [s, monotonic], or
+        None if the link dropped it or too much is in flight. Never blocks for long: callable
+        from Zenoh's callbacks."""
         with self._ready:
             now = time.monotonic()  # under the lock: Zenoh's threads offer in this order
             if self._messages >= MAX_IN_FLIGHT or self._bytes + size > MAX_BYTES_IN_FLIGHT:
                 self._overflow += 1
                 return None
-            arrival = self._link.arrival_s(now)
+            arrival = self._link.arrival_s(now, stream)
             if arrival is None:
                 return None
             self._messages += 1
@@ -384,7 +386,7 @@ class Relay:
             def send() -> None:
                 to.put(key, payload, **options)
 
-            direction.offer(len(payload), send)
+            direction.offer(len(payload), send, key)
 
         return forward
 
@@ -450,11 +452,12 @@ class Relay:
                 self._end_query(forwarded, time.monotonic())
                 raise
 
-        if self.directions["upstream"].offer(len(body or b""), ask) is None:
+        if self.directions["upstream"].offer(len(body or b""), ask, key) is None:
             self._end_query(forwarded, now + QUERY_HOLD_S)
 
     def _on_reply(self, forwarded: _ForwardedQuery, reply: zenoh.Reply) -> None:
         query = forwarded.query
+        stream = str(query.key_expr)  # the replies to one key's queries, as one stream
         sample = reply.ok
         if sample is not None:
             key = str(sample.key_expr)
@@ -473,7 +476,7 @@ class Relay:
             def send() -> None:
                 query.reply_err(payload)
 
-        arrival = self.directions["downstream"].offer(len(payload), send)
+        arrival = self.directions["downstream"].offer(len(payload), send, stream)
         with forwarded.lock:
             if arrival is None:
                 forwarded.lost += 1

@@ -25,7 +25,9 @@
 #   PDS_IMAGE       the image's name (pds:local)
 #
 # Credentials never enter the image: each part gets its own role's file from ./secrets/ (made
-# by `pds credentials docker/secrets`), mounted read-only at /run/secrets/.
+# by `pds credentials docker/secrets --robot arm1`, with a --robot for each robot you run),
+# mounted read-only at /run/secrets/. Each robot's controller has its own,
+# controller-<robot>.json, which the router grants that robot's keys only.
 
 x-pds: &pds
   image: ${PDS_IMAGE:-pds:local}
@@ -81,11 +83,9 @@ services:
       - --timing-out
       - /runs/${PDS_ROBOT:-arm1}-timing.json
     secrets:
-      - source: controller
-        target: controller.json
-      # Today's controller.json names the dictionary (pds credentials writes it so, and a
-      # controller refuses to start without it); drop this once controllers behind the router
-      # no longer check their peers themselves.
+      # The controller's credentials file names the dictionary (pds credentials writes it so,
+      # and a controller refuses to start without it); drop this once controllers behind the
+      # router no longer check their peers themselves.
       - source: dictionary
         target: dictionary.txt
       # For the healthcheck only: the observer may read state and nothing more.
@@ -93,6 +93,16 @@ services:
         target: observer.json
     volumes:
       - runs:/runs
+      # The robot's own controller credentials (controller-<robot>.json), which the router
+      # grants that robot's keys only. A read-only bind mount rather than a secret: a robot of
+      # docker-compose.robots.yml extends this service, and compose merges volumes by their
+      # path in the container (the robot's file replaces this one) but docker-compose 1.29
+      # merges secrets by name (this robot's would be added to every other robot's).
+      # The long syntax: a missing file is an error, not an empty folder made in its place.
+      - type: bind
+        source: ./secrets/controller-${PDS_ROBOT:-arm1}.json
+        target: /run/secrets/controller.json
+        read_only: true
     # No depends_on: it retries until the router is there, and compose cannot extend a service
     # that has one (docker-compose.robots.yml extends this one, a controller per robot).
     # Healthy when one of its state frames reaches the router and comes back to a reader:
@@ -205,15 +215,14 @@ volumes:
   # `docker compose run --rm controller sim ... --out /runs/NAME`.
   runs: {}
 
-# Files, one per role, that `pds credentials docker/secrets` makes beside this file. Compose
-# mounts them as they are (a bind mount keeps their owner and mode 0600): PDS_UID must own them.
+# Files, one per role, that `pds credentials docker/secrets --robot arm1` makes beside this
+# file (the controllers' are mounted as volumes, above). Compose mounts them as they are (a bind
+# mount keeps their owner and mode 0600): PDS_UID must own them.
 secrets:
   dictionary:
     file: ./secrets/dictionary.txt
   router:
     file: ./secrets/router.json
-  controller:
-    file: ./secrets/controller.json
   operator:
     file: ./secrets/operator.json
   observer:

@@ -5,15 +5,23 @@ or that it never does:
 
     arrival = sent + max(0, delay + jitter · n),   n ~ N(0, 1),   dropped with probability `loss`
 
-With `reorder` off, a message never arrives before one sent earlier (arrival is raised to the
-latest arrival so far, as on one TCP stream); with it on, jitter lets later messages overtake
-earlier ones, as UDP does. Everything is drawn from one seeded generator, so the same seed and
-the same sequence of send times give the same fate to every message.
+A link carries streams (the relay's are its keys). With `reorder` off, the default, a stream
+keeps its order, as real links mostly do (one TCP connection, or a path that does not change):
+a message never arrives before one sent earlier on the same stream, its arrival raised to the
+stream's latest so far,
 
-It also counts what it did (`ImpairmentReport`): sent, delivered, dropped, reordered, and the
-delivered messages' delay percentiles. `DelayLine` puts it in front of an in-memory queue, for
-simulations that need a delayed link without a network; the `pds relay` process puts it
-between two Zenoh sessions. Pure (numpy only, no I/O), so that both use the same model.
+    arrival_k = max(sent_k + max(0, delay + jitter · n_k), arrival_(k-1) of its stream),
+
+so that jitter bunches messages up instead of swapping them. With it on, jitter lets later
+messages overtake earlier ones, as UDP over changing paths may. Everything is drawn from one
+seeded generator, so the same seed and the same sequence of send times give the same fate to
+every message.
+
+It also counts what it did (`ImpairmentReport`): sent, delivered, dropped, reordered (messages
+that overtook an earlier one of their stream), and the delivered messages' delay percentiles.
+`DelayLine` puts it in front of an in-memory queue, for simulations that need a delayed link
+without a network; the `pds relay` process puts it between two Zenoh sessions. Pure (numpy
+only, no I/O), so that both use the same model.
 """
 
 from __future__ import annotations
@@ -21,6 +29,7 @@ from __future__ import annotations
 import heapq
 import math
 from collections import deque
+from collections.abc import Hashable
 from dataclasses import dataclass
 from typing import Generic, NamedTuple, TypeVar
 
@@ -35,6 +44,9 @@ MAX_DELAY_S = 10.0
 
 DELAY_WINDOW = 20_000
 """Delivered messages whose delays the percentiles are taken over (the most recent)."""
+STREAMS_KEPT = 1024
+"""Streams whose latest arrival a link remembers before it forgets those whose latest arrival
+has passed (which constrain no later message: an arrival is never before its sending)."""
 
 
 class ImpairmentSpec(NamedTuple):
@@ -44,13 +56,14 @@ class ImpairmentSpec(NamedTuple):
         delay_s: Mean one-way delay [s], 0 ≤ delay ≤ `MAX_DELAY_S`.
         jitter_s: Standard deviation of the delay [s] (normal, the result clipped at 0).
         loss: Probability that a message is dropped, in [0, 1].
-        reorder: Whether a message may arrive before one sent earlier.
+        reorder: Whether a message may arrive before one sent earlier on its stream (off: each
+            stream keeps its order, jitter only bunches messages up).
     """
 
     delay_s: float = 0.0
     jitter_s: float = 0.0
     loss: float = 0.0
-    reorder: bool = True
+    reorder: bool = False
 
     def checked(self) -> ImpairmentSpec:
         """This spec, or ValueError saying which value is out of range and what is accepted."""
@@ -78,7 +91,7 @@ class ImpairmentReport:
         sent: Messages offered to the link.
         delivered: Messages given an arrival time.
         dropped: Messages lost.
-        reordered: Delivered messages that arrive before one sent earlier.
+        reordered: Delivered messages that arrive before one sent earlier on their stream.
         delay_p50_ms, delay_p95_ms, delay_p99_ms, delay_max_ms: Percentiles of the one-way
             delay [ms]; None before anything was delivered.
     """
@@ -107,7 +120,9 @@ class LinkImpairment:
     def __init__(self, spec: ImpairmentSpec, seed: int = 0) -> None:
         self._spec = spec.checked()
         self._random = np.random.default_rng(seed)
-        self._latest_arrival_s = -math.inf
+        self._latest_arrival_s: dict[Hashable, float] = {}
+        """Per stream, the latest arrival given so far [s]."""
+        self._streams_after_forgetting = 0
         self._sent = 0
         self._dropped = 0
         self._reordered = 0
@@ -124,8 +139,9 @@ class LinkImpairment:
         arrival times)."""
         self._spec = spec.checked()
 
-    def arrival_s(self, sent_s: float) -> float | None:
-        """When a message sent at `sent_s` [s] arrives, or None if it is dropped."""
+    def arrival_s(self, sent_s: float, stream: Hashable = None) -> float | None:
+        """When a message sent at `sent_s` [s] on `stream` arrives, or None if it is dropped.
+        Send times are non-decreasing; each stream keeps its order unless the spec reorders."""
         spec = self._spec
         self._sent += 1
         # Both draws are made for every message, whatever the spec, so that changing the loss
@@ -136,16 +152,28 @@ class LinkImpairment:
             self._dropped += 1
             return None
         arrival = sent_s + max(0.0, spec.delay_s + spec.jitter_s * spread)
-        if arrival < self._latest_arrival_s:
+        latest = self._latest_arrival_s.get(stream, -math.inf)
+        if arrival < latest:
             if spec.reorder:
                 self._reordered += 1
             else:
-                arrival = self._latest_arrival_s
+                arrival = latest
         else:
-            self._latest_arrival_s = arrival
+            self._remember(stream, arrival, sent_s)
         self._delivered += 1
         self._delays_s.append(arrival - sent_s)
         return arrival
+
+    def _remember(self, stream: Hashable, arrival_s: float, now_s: float) -> None:
+        latest = self._latest_arrival_s
+        latest[stream] = arrival_s
+        # Bounded by the messages in flight: a stream whose latest arrival has passed holds
+        # back nothing. Forgotten in sweeps that at least double the table, so each costs O(1)
+        # per message.
+        if len(latest) > max(STREAMS_KEPT, 2 * self._streams_after_forgetting):
+            for passed in [key for key, at in latest.items() if at <= now_s]:
+                del latest[passed]
+            self._streams_after_forgetting = len(latest)
 
     def report(self) -> ImpairmentReport:
         p50: float | None = None
@@ -181,9 +209,9 @@ class DelayLine(Generic[T]):
         self._in_flight: list[tuple[float, int, T]] = []
         self._order = 0  # ties in arrival time keep the sending order
 
-    def send(self, sent_s: float, item: T) -> bool:
-        """Offer `item` at time `sent_s` [s]; False if the link drops it."""
-        arrival = self.link.arrival_s(sent_s)
+    def send(self, sent_s: float, item: T, stream: Hashable = None) -> bool:
+        """Offer `item` at time `sent_s` [s] on `stream`; False if the link drops it."""
+        arrival = self.link.arrival_s(sent_s, stream)
         if arrival is None:
             return False
         heapq.heappush(self._in_flight, (arrival, self._order, item))

@@ -18,7 +18,12 @@ from pds.clients.launcher import ChildProcess, free_port, launch, pds_command
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.robots import PANDA
 from pds.protocol.task import TaskSpec
-from pds.protocol.transport import ZenohCredentials, write_credentials
+from pds.protocol.transport import (
+    ZenohCredentials,
+    controller_user,
+    credentials_in,
+    write_credentials,
+)
 from pds.server.control.robot_model import RobotModel
 from pds.server.runtime.lockstep import RunResult, run_lockstep
 from pds.sim_backend.mujoco_backend import MujocoBackend
@@ -70,13 +75,28 @@ def simulate(robot: RobotModel) -> Simulate:
 
 
 Credentials = dict[str, Path]
-"""Zenoh role → its credentials file (`protocol.transport.write_credentials`)."""
+"""Zenoh user (a role, or a robot's controller, `controller-<robot>`) → its credentials file
+(`protocol.transport.write_credentials`)."""
 
 
 @pytest.fixture(scope="session")
 def credentials(tmp_path_factory: pytest.TempPathFactory) -> Credentials:
-    """One deployment's Zenoh credentials for the whole test session."""
-    return write_credentials(tmp_path_factory.mktemp("deployment") / "zenoh")
+    """One deployment's Zenoh credentials for the whole test session; robot arm1's controller
+    among them, and the controllers of other robots added as tests run them
+    (`controller_credentials`)."""
+    return write_credentials(tmp_path_factory.mktemp("deployment") / "zenoh", ["arm1"])
+
+
+def controller_credentials(credentials: Credentials, robot: str) -> Path:
+    """`robot`'s controller's credentials file, added to the deployment if it had none (a
+    process started before that reads the dictionary as it was: the mesh's controllers need
+    not know each other)."""
+    user = controller_user(robot)
+    if user not in credentials:
+        updated = credentials_in(credentials["operator"].parent, [robot])
+        assert updated is not None
+        credentials.update(updated)
+    return credentials[user]
 
 
 def as_role(credentials: Credentials, role: str) -> ZenohCredentials:
@@ -85,10 +105,19 @@ def as_role(credentials: Credentials, role: str) -> ZenohCredentials:
 
 def zenoh_args(credentials: Credentials | None, role: str) -> list[str]:
     """The command-line flags that make a `pds` verb join Zenoh as `role` (or without
-    authentication, when `credentials` is None)."""
+    authentication, when `credentials` is None); a robot's controller joins as
+    `controller_user(robot)`."""
     if credentials is None:
         return ["--no-zenoh-auth"]
     return ["--zenoh-credentials", str(credentials[role])]
+
+
+def controller_args(credentials: Credentials | None, robot: str) -> list[str]:
+    """The flags that make `pds controller --robot ROBOT` join Zenoh as that robot's controller
+    (or without authentication, when `credentials` is None)."""
+    if credentials is None:
+        return ["--no-zenoh-auth"]
+    return ["--zenoh-credentials", str(controller_credentials(credentials, robot))]
 
 
 @contextlib.contextmanager
@@ -110,7 +139,7 @@ def running_controller(
             *(() if task is None else ("--task", str(task))),
             "--listen",
             endpoint,
-            *zenoh_args(credentials, "controller"),
+            *controller_args(credentials, robot),
             *extra,
         ),
     )

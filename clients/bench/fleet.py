@@ -51,6 +51,7 @@ from pds.clients.bench.loop import (
 from pds.clients.bench.router import cpu_seconds
 from pds.clients.bench.tick import markdown_table, rows_report, section_heading
 from pds.clients.launcher import READY_TIMEOUT_S, free_port, pds_command
+from pds.protocol.transport import controller_user
 from pds.sim_backend.pacing import scheduled_start
 
 COUNTS = (1, 2, 4, 8)
@@ -97,7 +98,7 @@ def _fleet_run(
                 controller_args(
                     endpoint, OPEN_ENDED_S, timing, robot=robot, behind_router=via_router
                 ),
-                "controller",
+                controller_user(robot),
             )
             for robot, endpoint, timing in zip(robots, endpoints, timings, strict=True)
         ]
@@ -175,7 +176,8 @@ def _runs(
     env["PDS_API_TOKEN"] = secrets.token_urlsafe(32)
     with tempfile.TemporaryDirectory(prefix="pds-bench-fleet-") as folder:
         work = Path(folder)
-        env = with_credentials(env, work)
+        robots = [f"{ROBOT_PREFIX}{k}" for k in range(max(counts))]
+        env = with_credentials(env, work, robots)
         bare = floor(seconds, env, work)
         runs = [[_fleet_run(count, seconds, env, work, way) for way in ways] for count in counts]
     return bare, runs

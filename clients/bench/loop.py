@@ -42,7 +42,7 @@ import sys
 import tempfile
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any, cast
 
@@ -61,11 +61,14 @@ from pds.protocol.transport import (
     ZENOH_MODES,
     ZenohCredentials,
     ZenohMode,
+    controller_user,
     write_credentials,
 )
 from pds.sim_backend.pacing import realtime_permitted, run_bare, scheduled_start
 
 ROBOT = "bench"
+CONTROLLER_ROLE = controller_user(ROBOT)
+"""The Zenoh user `ROBOT`'s controller joins as (its own credentials, as every robot's)."""
 LOAD_REQUESTS_PER_S = 200.0
 LOAD_THREADS = 4
 SUBSCRIBERS = 3
@@ -95,10 +98,13 @@ CREDENTIALS_DIR_ENV = "PDS_BENCH_CREDENTIALS_DIR"
 """Where a benchmark run keeps its deployment's Zenoh credentials (`with_credentials`)."""
 
 
-def with_credentials(env: dict[str, str], work: Path) -> dict[str, str]:
-    """`env` with a deployment's Zenoh credentials made in `work`: the benchmarks measure the
-    service as `pds up` runs it, authenticated and under access control."""
-    write_credentials(work / "zenoh")
+def with_credentials(
+    env: dict[str, str], work: Path, robots: Iterable[str] = (ROBOT,)
+) -> dict[str, str]:
+    """`env` with a deployment's Zenoh credentials made in `work`, a controller's for each of
+    `robots`: the benchmarks measure the service as `pds up` runs it, authenticated and under
+    access control."""
+    write_credentials(work / "zenoh", robots)
     return {**env, CREDENTIALS_DIR_ENV: str(work / "zenoh")}
 
 
@@ -430,7 +436,7 @@ def _force(env: dict[str, str], work: Path) -> dict[str, Any]:
     with scenario(env) as processes:
         # Long enough for the probe; stopped with SIGTERM once it is done.
         controller = processes.start(
-            "the force controller", controller_args(endpoint, 600, timing_path), "controller"
+            "the force controller", controller_args(endpoint, 600, timing_path), CONTROLLER_ROLE
         )
         controller.wait_for_line("running")
         probe = processes.start(
@@ -447,7 +453,7 @@ def _idle(seconds: float, env: dict[str, str], work: Path) -> dict[str, Any]:
     timing_path = work / "idle_timing.json"
     with scenario(env) as processes:
         controller = processes.start(
-            "the idle controller", controller_args(endpoint, seconds, timing_path), "controller"
+            "the idle controller", controller_args(endpoint, seconds, timing_path), CONTROLLER_ROLE
         )
         controller.wait_for_line("running")
         controller.wait_for_exit(seconds + READY_TIMEOUT_S)
@@ -482,7 +488,7 @@ def _loaded(
         controller = processes.start(
             f"the {tag} controller",
             controller_args(endpoint, seconds, timing_path, realtime_priority),
-            "controller",
+            CONTROLLER_ROLE,
         )
         controller.wait_for_line("running")
         api.wait_for_http(f"http://127.0.0.1:{port}/v1/robots/{ROBOT}/status")
@@ -544,7 +550,7 @@ def _rest(env: dict[str, str], work: Path) -> dict[str, Any]:
         api.wait_for_http(f"http://127.0.0.1:{port}/healthz")
         # Long enough for the measurements; stopped with SIGTERM once they are done.
         controller = processes.start(
-            "the REST controller", controller_args(endpoint, 600, timing_path), "controller"
+            "the REST controller", controller_args(endpoint, 600, timing_path), CONTROLLER_ROLE
         )
         controller.wait_for_line("running")
         api.wait_for_http(f"http://127.0.0.1:{port}/v1/robots/{ROBOT}/status")

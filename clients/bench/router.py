@@ -34,10 +34,11 @@ import zenoh
 from pds.clients.bench.relay import FRAME_BYTES, QUERIES, SETTLE_S, STATE_RATE_HZ, _Latencies
 from pds.clients.launcher import free_port, launch, pds_command
 from pds.clients.zenoh_session import open_session
-from pds.protocol.transport import ZenohCredentials, write_credentials
+from pds.protocol.transport import ZenohCredentials, controller_user, write_credentials
 
-STATE_KEY = "pds/bench/state"
-STATUS_KEY = "pds/bench/control/status"
+ROBOT = "bench"
+STATE_KEY = f"pds/{ROBOT}/state"
+STATUS_KEY = f"pds/{ROBOT}/control/status"
 
 
 def _percentiles_us(values_s: list[float]) -> dict[str, float]:
@@ -83,7 +84,7 @@ def run_router_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
     if seconds < 2.0:
         raise RuntimeError(f"--seconds: expected at least 2 s, got {seconds:g}")
     folder = tempfile.TemporaryDirectory(prefix="pds-bench-router-")
-    files = write_credentials(Path(folder.name) / "zenoh")
+    files = write_credentials(Path(folder.name) / "zenoh", [ROBOT])
     role = {name: ZenohCredentials.load(file) for name, file in files.items()}
     router_endpoint = f"tcp/127.0.0.1:{free_port()}"
     mesh_endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -103,8 +104,8 @@ def run_router_benchmark(seconds: float, record: Path | None) -> dict[str, Any]:
             return sessions[-1]
 
         controllers = [
-            join([mesh_endpoint], [], role["controller"]),
-            join([], [router_endpoint], role["controller"], mode="client"),
+            join([mesh_endpoint], [], role[controller_user(ROBOT)]),
+            join([], [router_endpoint], role[controller_user(ROBOT)], mode="client"),
         ]
         observe = role["observer"]
         paths = {

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from pds.clients.bench.loop import (
+    CONTROLLER_ROLE,
     CREDENTIALS_DIR_ENV,
     ROBOT,
     Processes,
@@ -275,7 +276,7 @@ def _start(processes: Processes, endpoint: str, port: int, work: Path) -> dict[s
     controller = processes.start(
         "the controller",
         pds_command("controller", "--robot", ROBOT, "--listen", endpoint),
-        "controller",
+        CONTROLLER_ROLE,
     )
     controller.wait_for_line("running")
     viz_port = free_port()

@@ -29,6 +29,7 @@ from pathlib import Path
 from typing import Any
 
 from pds.clients.bench.loop import (
+    CONTROLLER_ROLE,
     PACING_FIGURES,
     REALTIME_PRIORITY,
     ROBOT,
@@ -72,7 +73,7 @@ def _run(
         controller = processes.start(
             f"the {tag} controller",
             controller_args(endpoint, seconds, timing_path, realtime_priority),
-            "controller",
+            CONTROLLER_ROLE,
         )
         controller.wait_for_line("running")
         browser_report: dict[str, Any] = {}

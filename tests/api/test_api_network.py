@@ -69,7 +69,7 @@ def test_the_network_route_reads_and_sets_the_relays_impairment(
         "delay_s": 0.15,
         "jitter_s": 0.01,
         "loss": 0.0,
-        "reorder": True,
+        "reorder": False,
     }
     assert changed.json()["downstream"]["spec"]["delay_s"] == 0.02
     # Through the relay, the controller still answers, and now 170 ms later at the least.

@@ -132,7 +132,7 @@ def test_a_3dof_master_and_slave_coordinate_over_a_delayed_lossy_channel() -> No
     )
     slave_end = WaveSlave(settings_)
     slave = HapticDevice(mass=2.0, damping=0.0, period_s=PERIOD, position=np.full(3, 0.3))
-    spec = ImpairmentSpec(delay_s=0.15, jitter_s=0.03, loss=0.1)
+    spec = ImpairmentSpec(delay_s=0.15, jitter_s=0.03, loss=0.1, reorder=True)
     forward: DelayLine[bytes] = DelayLine(spec, 7)
     backward: DelayLine[bytes] = DelayLine(spec, 8)
     for k in range(10_000):

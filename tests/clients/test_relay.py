@@ -39,7 +39,7 @@ from tests.conftest import (
 
 ROBOT = "arm1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
-PERFECT = NetworkUpdate(direction="both", delay_s=0.0, jitter_s=0.0, loss=0.0, reorder=True)
+PERFECT = NetworkUpdate(direction="both", delay_s=0.0, jitter_s=0.0, loss=0.0, reorder=False)
 
 
 @pytest.fixture(scope="module")
@@ -397,7 +397,7 @@ def test_a_teleoperation_session_works_through_the_relay_under_access_control(
     robot = "teleop1"
     with (
         running_controller(robot, None, credentials) as (controller, _process),
-        running_relay(controller, credentials, "--delay-ms", "25", "--no-reorder") as (relay, _r),
+        running_relay(controller, credentials, "--delay-ms", "25") as (relay, _r),
         RobotLink.connect(robot, [relay], as_role(credentials, "perturber")) as link,
     ):
         report = run_teleop(

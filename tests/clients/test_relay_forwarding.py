@@ -135,6 +135,31 @@ def test_replies_and_errors_come_back_and_a_lost_query_times_out(
     assert status.rejects.get("bad_key", 0) >= 1
 
 
+def test_by_default_jitter_keeps_each_keys_order_and_reorders_nothing(
+    bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
+) -> None:
+    """The default (`reorder` off): delay = max(its own draw, the previous message's arrival on
+    its key), so each key's messages arrive in the order they were sent, jitter or not; two
+    keys do not hold each other back."""
+    controller, client, _relay = bench
+    inbox = _Inbox()
+    subscriber = client.declare_subscriber(f"pds/{ROBOT}/state/**", inbox)
+    assert ask_relay(client, NetworkUpdate(delay_s=0.05, jitter_s=0.02)).ok
+    time.sleep(0.3)
+    streams = (keys.state(ROBOT), keys.state_decimated(ROBOT))
+    for index in range(300):
+        controller.put(streams[index % 2], index.to_bytes(4, "little"))
+        time.sleep(0.001)
+    received = inbox.wait_for(300)
+    subscriber.undeclare()
+    for key in streams:
+        order = [int.from_bytes(p, "little") for k, p, _att in received if k == key]
+        assert order == sorted(order) and len(order) == 150  # every one, in order
+    status = ask_relay(client).status
+    assert status is not None and status.downstream.spec.reorder is False
+    assert status.downstream.report.reordered == 0
+
+
 def test_reordering_is_reported_when_jitter_lets_messages_overtake(
     bench: tuple[zenoh.Session, zenoh.Session, ChildProcess],
 ) -> None:

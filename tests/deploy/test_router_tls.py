@@ -15,9 +15,13 @@ import pytest
 from pds.clients.launcher import free_port, launch, pds_command
 from pds.clients.zenoh_session import ConnectError, open_session
 from pds.protocol.transport import ZenohCredentials, ZenohTls
-from tests.conftest import Credentials, as_role, run_pds
+from tests.conftest import Credentials, as_role, controller_credentials, run_pds
 
 pytestmark = pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
+
+ROBOT = "tlsarm"
+CONTROLLER = f"controller-{ROBOT}"
+"""The Zenoh user (and, bound to certificates, the common name) of `ROBOT`'s controller."""
 
 
 def _openssl(*args: str, cwd: Path) -> None:
@@ -58,7 +62,7 @@ def pki(tmp_path_factory: pytest.TempPathFactory) -> Path:
     _certificate(folder, "router", "ca", "DNS:router,DNS:localhost,IP:127.0.0.1")
     _certificate(folder, "client", "ca", "DNS:client")
     # Named by role, for a router that binds roles to certificates' common names.
-    for role in ("controller", "observer"):
+    for role in (CONTROLLER, "observer"):
         _certificate(folder, role, "ca", f"DNS:{role}")
     return folder
 
@@ -70,6 +74,7 @@ def tls_router(
     """A `pds router` on a tls/ loopback endpoint (with mutual TLS when the test is
     parametrized with True, and roles bound to certificates with "bind"): its endpoint."""
     mutual = getattr(request, "param", False)
+    controller_credentials(credentials, ROBOT)  # in the dictionary before the router reads it
     endpoint = f"tls/127.0.0.1:{free_port()}"
     tls = ["--zenoh-tls-cert", str(pki / "router.pem"), "--zenoh-tls-key", str(pki / "router.key")]
     if mutual:
@@ -96,24 +101,24 @@ def _delivered(
     tls: ZenohTls,
     credentials: Credentials,
     subscriber_tls: ZenohTls | None = None,
+    robot: str = ROBOT,
 ) -> int:
-    """Samples a publisher (the controller's role) gets through the router to a subscriber
-    (the observer's), both clients with `tls` (the subscriber with `subscriber_tls` if
-    given)."""
+    """Samples a publisher (`ROBOT`'s controller) gets through the router to a subscriber (the
+    observer), on `robot`'s state key, both clients with `tls` (the subscriber with
+    `subscriber_tls` if given)."""
     got: list[bytes] = []
+    key = f"pds/{robot}/state"
     publisher = open_session(
-        [], [endpoint], as_role(credentials, "controller"), mode="client", tls=tls
+        [], [endpoint], as_role(credentials, CONTROLLER), mode="client", tls=tls
     )
     subscriber = open_session(
         [], [endpoint], as_role(credentials, "observer"), mode="client", tls=subscriber_tls or tls
     )
     try:
-        subscriber.declare_subscriber(
-            "pds/tlsarm/state", lambda s: got.append(s.payload.to_bytes())
-        )
+        subscriber.declare_subscriber(key, lambda s: got.append(s.payload.to_bytes()))
         time.sleep(0.5)
         for _ in range(10):
-            publisher.put("pds/tlsarm/state", b"frame")
+            publisher.put(key, b"frame")
             time.sleep(0.01)
         time.sleep(0.5)
     finally:
@@ -171,15 +176,16 @@ def test_a_router_binding_roles_to_certificates_grants_a_role_only_with_its_cert
     tls_router: str, pki: Path, credentials: Credentials
 ) -> None:
     """`--zenoh-tls-bind-roles`: the controller's password with the controller's certificate
-    publishes state; the same password with the observer's certificate (a leaked password on
-    another host) publishes nothing, and a certificate of the CA named otherwise grants
-    nothing either."""
+    publishes its robot's state, and no other robot's; the same password with the observer's
+    certificate (a leaked password on another host) publishes nothing, and a certificate of
+    the CA named otherwise grants nothing either."""
 
     def role_tls(name: str) -> ZenohTls:
         return ZenohTls(pki / "ca.pem", pki / f"{name}.pem", pki / f"{name}.key")
 
     observer = role_tls("observer")
-    assert _delivered(tls_router, role_tls("controller"), credentials, observer) == 10
+    assert _delivered(tls_router, role_tls(CONTROLLER), credentials, observer) == 10
+    assert _delivered(tls_router, role_tls(CONTROLLER), credentials, observer, "arm1") == 0
     assert _delivered(tls_router, observer, credentials, observer) == 0
     assert _delivered(tls_router, role_tls("client"), credentials, observer) == 0
 

@@ -274,7 +274,7 @@ def test_the_build_context_has_what_the_dockerfile_copies_and_no_credentials() -
         assert in_build_context(source), source
     assert in_build_context("protocol/transport.py")
     for private in (
-        "docker/secrets/controller.json",
+        "docker/secrets/controller-arm1.json",
         "docker/secrets/dictionary.txt",
         "docker/.env",
         ".pds/zenoh/operator.json",
@@ -290,7 +290,7 @@ def test_the_build_context_has_what_the_dockerfile_copies_and_no_credentials() -
 def test_the_context_check_catches_a_dockerignore_that_lets_secrets_in() -> None:
     """As `!docker/` at the end of .dockerignore would."""
     patterns = [*_ignore_patterns(), (True, re.compile("docker$"))]
-    assert in_build_context("docker/secrets/controller.json", patterns)
+    assert in_build_context("docker/secrets/controller-arm1.json", patterns)
 
 
 # --- the image's pieces -------------------------------------------------------------------
@@ -632,7 +632,7 @@ def test_the_parse_check_fails_a_flag_that_does_not_exist() -> None:
 
 
 ROLES = {"router": "router", "api": "operator", "viz": "observer", "perturb": "perturber"}
-"""Each service's Zenoh role; every controller's is `controller`."""
+"""Each service's Zenoh role; every controller's is `controller`, with its robot's own file."""
 
 
 def _role(name: str) -> str:
@@ -640,14 +640,26 @@ def _role(name: str) -> str:
 
 
 def _mounted(service: dict[str, Any]) -> dict[str, str]:
-    """Target file under /run/secrets → secret name."""
-    return {s["target"] if "target" in s else s["source"]: s["source"] for s in service["secrets"]}
+    """Target file under /run/secrets → secret name, or the host file of a bind mount there."""
+    mounted = {
+        s["target"] if "target" in s else s["source"]: s["source"] for s in service["secrets"]
+    }
+    for volume in service.get("volumes", []):
+        if isinstance(volume, dict) and volume["target"].startswith("/run/secrets/"):
+            mounted[volume["target"].removeprefix("/run/secrets/")] = volume["source"]
+    return mounted
+
+
+def _bind_mounts(service: dict[str, Any]) -> list[dict[str, Any]]:
+    return [v for v in service.get("volumes", []) if isinstance(v, dict) and v["type"] == "bind"]
 
 
 def credential_problems(model: dict[str, Any]) -> list[str]:
-    """Each part joins Zenoh as its own role, with a file that is a secret it mounts; the
-    dictionary (every password) goes to the router and the controllers only; secrets come
-    from files beside the compose file; no service sets a credential in its environment."""
+    """Each part joins Zenoh as its own role, with a file that is a secret it mounts (a
+    controller: its own robot's credentials, `controller-<robot>.json`, and no other robot's);
+    the dictionary (every password) goes to the router and the controllers only; secrets and
+    credential mounts come from files beside the compose file, read-only; no service sets a
+    credential in its environment."""
     problems = []
     for name, service in model["services"].items():
         command = [str(w) for w in service["command"]]
@@ -665,6 +677,17 @@ def credential_problems(model: dict[str, Any]) -> list[str]:
                 problems.append(f"{name}: {file} is not a secret it mounts")
         if "dictionary" in mounted.values() and _role(name) not in ("router", "controller"):
             problems.append(f"{name}: mounts the dictionary (every role's password)")
+        robot = _flag(command, "--robot") if command[0] == "controller" else None
+        own = f"controller-{robot}.json"
+        for mount in _bind_mounts(service):
+            source = Path(mount["source"])
+            if source.parent == DOCKER / "secrets":
+                if not mount.get("read_only"):
+                    problems.append(f"{name}: {source} is mounted writable")
+                if source.name.startswith("controller-") and source.name != own:
+                    problems.append(f"{name}: mounts {source.name}, not its robot's {own}")
+        if robot is not None and mounted.get("controller.json") != str(DOCKER / "secrets" / own):
+            problems.append(f"{name}: joins without its robot's own credentials, {own}")
         for variable, value in (service.get("environment") or {}).items():
             if value is not None and _CREDENTIAL_WORDS.search(variable):
                 problems.append(f"{name}: {variable} set in the compose file")
@@ -686,12 +709,20 @@ def test_the_credential_check_catches_a_wrong_role_a_missing_secret_and_a_leak()
     services["viz"]["secrets"] = []
     services["api"]["secrets"].append({"source": "dictionary", "target": "dictionary.txt"})
     services["api"]["environment"] = {"PDS_API_TOKEN": "written-in-the-file"}
+    # A robot's block that still mounts arm1's credentials, as extending a service whose file
+    # were a secret would do under docker-compose 1.29.
+    arm1 = next(v for v in services["controller"]["volumes"] if isinstance(v, dict))
+    services["controller-arm2"]["volumes"] = [
+        v for v in services["controller-arm2"]["volumes"] if not isinstance(v, dict)
+    ] + [arm1]
     problems = "\n".join(credential_problems(model))
     for expected in (
         "perturb: joins as ['/run/secrets/operator.json']",
         "viz: /run/secrets/observer.json is not a secret it mounts",
         "api: mounts the dictionary",
         "api: PDS_API_TOKEN set",
+        "controller-arm2: mounts controller-arm1.json, not its robot's controller-arm2.json",
+        "controller-arm2: joins without its robot's own credentials",
     ):
         assert expected in problems, problems
 
@@ -756,7 +787,11 @@ def test_files_named_in_commands_are_in_the_image_or_on_a_volume() -> None:
         for file in filter(None, read):
             assert (REPO_ROOT / file).is_file(), f"{name}: {file}"
             assert in_build_context(file), f"{name}: {file}"
-        mounts = {v.split(":")[1]: v.split(":")[0] for v in service.get("volumes", [])}
+        mounts = {
+            v.split(":")[1]: v.split(":")[0]
+            for v in service.get("volumes", [])
+            if isinstance(v, str)
+        }
         for written in filter(None, [_flag(command, "--db"), _flag(command, "--timing-out")]):
             folder = str(Path(written).parent)
             assert mounts.get(folder) in model["volumes"], f"{name}: {written} on no volume"

@@ -46,7 +46,8 @@ def test_the_relays_keys_cannot_be_a_robots() -> None:
 
 
 def test_the_relays_rules_are_the_controllers_plus_its_own_keys() -> None:
-    controller, relay = access_control_config(), relay_access_control_config()
+    robots = ["arm1", "arm2"]
+    controller, relay = access_control_config(robots), relay_access_control_config(robots)
     assert relay["default_permission"] == "deny"
     assert controller["rules"] == relay["rules"][: len(controller["rules"])]
     policies = {tuple(p["subjects"]): p["rules"] for p in relay["policies"]}

@@ -20,7 +20,7 @@ import pytest
 
 from pds.clients.bench.viz import CHROMIUM_ARGS
 from pds.clients.launcher import free_port, launch, pds_command
-from tests.conftest import REPO_ROOT
+from tests.conftest import REPO_ROOT, run_pds
 from tests.web.teleop_pad import start_and_drag
 
 playwright_api = pytest.importorskip("playwright.sync_api")
@@ -254,6 +254,9 @@ def test_a_push_button_moves_the_robot(page: Any, deployment: Deployment) -> Non
 
 
 def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deployment) -> None:
+    # A robot started by hand joins with its own controller credentials, added to the set.
+    added = run_pds("credentials", str(deployment.credentials), "--robot", "arm2")
+    assert added.returncode == 0, added.stderr
     second = launch(
         "the second controller",
         pds_command(
@@ -267,7 +270,7 @@ def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deploy
             "--listen",
             deployment.second_robot,
             "--zenoh-credentials",
-            str(deployment.credentials / "controller.json"),
+            str(deployment.credentials / "controller-arm2.json"),
         ),
     )
     try:

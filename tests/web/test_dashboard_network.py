@@ -120,7 +120,7 @@ def test_the_network_panel_simulates_150_ms_and_shows_the_live_report(page: Any,
             "delay_s": 0.15,
             "jitter_s": 0.01,
             "loss": 0.05,
-            "reorder": True,
+            "reorder": False,
         }
     assert _cell(page, "set", 1) == "150 ± 10 ms, 5 % loss"
     # The report follows: frames delayed by the new spec push the p99 above 150 ms, and the
@@ -132,7 +132,10 @@ def test_the_network_panel_simulates_150_ms_and_shows_the_live_report(page: Any,
     )
     p50 = float(_cell(page, "delay p50", 1).removesuffix(" ms"))
     p99 = float(_cell(page, "delay p99", 1).removesuffix(" ms"))
-    assert 140.0 <= p50 <= 160.0 and p99 >= p50, (p50, p99)  # 150 ± 10 ms asked
+    # 150 ± 10 ms asked, with each stream's order kept (the default): a frame never overtakes
+    # an earlier one, so it waits for it, and the median rises above 150 ms by about the
+    # jitter (docs/network.md: about 12 ms at 10 ms).
+    assert 145.0 <= p50 <= 150.0 + 2 * 10.0 and p99 >= p50, (p50, p99)
     assert int(_cell(page, "dropped", 1)) > 0
     ARTIFACTS.mkdir(exist_ok=True)
     page.locator("#network").screenshot(path=str(ARTIFACTS / "dashboard-network.png"))

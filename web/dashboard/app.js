@@ -518,7 +518,7 @@ function showNetwork(network) {
       const direction = columns[index];
       const { spec, report } = direction;
       const values = {
-        spec: `${Math.round(spec.delay_s * 1000)} ± ${Math.round(spec.jitter_s * 1000)} ms, ${+(spec.loss * 100).toFixed(2)} % loss`,
+        spec: `${Math.round(spec.delay_s * 1000)} ± ${Math.round(spec.jitter_s * 1000)} ms, ${+(spec.loss * 100).toFixed(2)} % loss${spec.reorder ? ", reordering" : ""}`,
         delivered: `${report.delivered} / ${report.sent}`,
         dropped: String(report.dropped),
         reordered: String(report.reordered),
@@ -541,10 +541,10 @@ async function pollNetwork() {
   setTimeout(pollNetwork, NETWORK_POLL_MS);
 }
 
-async function setNetwork(delayMs, jitterMs, lossPercent) {
-  const body = { direction: "both", delay_s: delayMs / 1000, jitter_s: jitterMs / 1000, loss: lossPercent / 100 };
+async function setNetwork(delayMs, jitterMs, lossPercent, reorder) {
+  const body = { direction: "both", delay_s: delayMs / 1000, jitter_s: jitterMs / 1000, loss: lossPercent / 100, reorder };
   showNetwork(await api("PUT", "/v1/network", body, { auth: true }));
-  return `network: ${delayMs} ± ${jitterMs} ms, ${lossPercent} % loss, each way`;
+  return `network: ${delayMs} ± ${jitterMs} ms, ${lossPercent} % loss${reorder ? ", reordering" : ""}, each way`;
 }
 
 async function start() {
@@ -580,10 +580,15 @@ async function start() {
   $("gains").addEventListener("click", () => attempt("gains-message", sendGains));
   $("network-apply").addEventListener("click", () =>
     attempt("network-message", () =>
-      setNetwork(Number($("network-delay").value), Number($("network-jitter").value), Number($("network-loss").value)),
+      setNetwork(
+        Number($("network-delay").value),
+        Number($("network-jitter").value),
+        Number($("network-loss").value),
+        $("network-reorder").checked,
+      ),
     ),
   );
-  $("network-clear").addEventListener("click", () => attempt("network-message", () => setNetwork(0, 0, 0)));
+  $("network-clear").addEventListener("click", () => attempt("network-message", () => setNetwork(0, 0, 0, false)));
   $("task-form").addEventListener("submit", (event) => {
     event.preventDefault();
     submitTask(false);
