@@ -22,7 +22,7 @@ if TYPE_CHECKING:
     from pds.protocol.transport import ZenohCredentials, ZenohMode, ZenohTls
     from pds.server.control.robot_model import RobotModel
     from pds.server.experiments.plate_insertion import Location
-    from pds.sim_backend.backend import Backend
+    from pds.sim_backend.backend import Backend, FloatArray
 
 EXIT_RUN_FAILED = 1
 EXIT_BAD_INPUT = 2
@@ -160,6 +160,46 @@ def _zenoh_credentials(args: argparse.Namespace) -> ZenohCredentials | None:
     return ZenohCredentials.load(path)
 
 
+def _bridge_key(args: argparse.Namespace) -> bytes | None:
+    """The bridge's key: --bridge-key, else the file $PDS_BRIDGE_KEY_FILE names; None with
+    --no-bridge-auth (after a warning). BridgeKeyError (a ValueError) when neither is given,
+    or the file cannot be used."""
+    from pds.protocol.bridge_key import (
+        BRIDGE_KEY_ENV,
+        BridgeKeyError,
+        load_bridge_key,
+        readable_by_others,
+    )
+
+    if args.no_bridge_auth:
+        if args.bridge_key:
+            raise BridgeKeyError("--bridge-key and --no-bridge-auth: give one of them")
+        print(
+            f"pds {args.verb}: warning: the bridge is NOT authenticated (--no-bridge-auth): "
+            "whoever can send to its UDP port can drive the arm or stop the controller. The "
+            "other side must run with --no-bridge-auth too. Use this only on a trusted, "
+            "isolated bench.",
+            file=sys.stderr,
+            flush=True,
+        )
+        return None
+    path = args.bridge_key or os.environ.get(BRIDGE_KEY_ENV)
+    if not path:
+        raise BridgeKeyError(
+            f"no bridge key: give --bridge-key FILE or set {BRIDGE_KEY_ENV} (pds bridge-key "
+            "FILE makes one; pds up --fake-robot keeps one in .pds/bridge/key), the same on "
+            "both sides, or --no-bridge-auth on both sides on a trusted bench"
+        )
+    key = load_bridge_key(path)
+    if readable_by_others(path):
+        print(
+            f"pds {args.verb}: warning: bridge key {path} can be read by others: chmod 600 it",
+            file=sys.stderr,
+            flush=True,
+        )
+    return key
+
+
 def _zenoh_link(
     args: argparse.Namespace, default: ZenohMode = "peer"
 ) -> tuple[ZenohMode, ZenohTls | None]:
@@ -207,6 +247,33 @@ def _stop_on_signals() -> threading.Event:
     return stop
 
 
+_BOUND_FLAGS = (
+    ("--bound-force", "max_force_N", "N", "the sessions' summed force [N]"),
+    ("--bound-torque", "max_torque_Nm", "NM", "their summed torque [N·m]"),
+    ("--bound-energy-window", "energy_window_s", "S", "the energy budgets' window [s]"),
+    ("--bound-energy", "energy_per_window_J", "J", "the robot's energy per window [J]"),
+    (
+        "--bound-identity-energy",
+        "identity_energy_per_window_J",
+        "J",
+        "one identity's energy per window [J]",
+    ),
+    ("--bound-opens-per-minute", "session_opens_per_minute", "N", "opens per identity a minute"),
+    ("--bound-session-ttl", "max_session_ttl_s", "S", "the longest session lifetime [s]"),
+)
+"""`pds controller`'s (and `pds up`'s) flags that lower the robot's `InteractionBounds`."""
+
+
+def _bound_flags(args: argparse.Namespace) -> list[str]:
+    """The bounds flags given, to pass on to a controller."""
+    flags = []
+    for flag, field, _metavar, _what in _BOUND_FLAGS:
+        value = getattr(args, f"bound_{field}")
+        if value is not None:
+            flags += [flag, repr(value)]
+    return flags
+
+
 def _controller(args: argparse.Namespace) -> int:
     from pds.protocol.errors import SpecError
     from pds.protocol.keys import check_robot_id
@@ -235,6 +302,8 @@ def _controller(args: argparse.Namespace) -> int:
             "--zenoh-mode client: a controller behind a router connects to it (--connect "
             "ENDPOINT) and listens on nothing (drop --listen)"
         )
+    if credentials is not None and (mismatch := _not_this_controller(credentials.user, args.robot)):
+        return _fail(f"--zenoh-credentials: {mismatch}")
     if credentials is not None and credentials.dictionary_file is None:
         return _fail(
             f"--zenoh-credentials: user {credentials.user!r} has no dictionary_file: a "
@@ -243,6 +312,12 @@ def _controller(args: argparse.Namespace) -> int:
         )
     if args.realtime_priority is not None and not 1 <= args.realtime_priority <= 99:
         return _fail(f"--realtime-priority: expected 1 to 99, got {args.realtime_priority}")
+    try:
+        bounds = robot.profile.interaction.lowered(
+            **{field: getattr(args, f"bound_{field}") for _f, field, _m, _w in _BOUND_FLAGS}
+        )
+    except ValueError as err:
+        return _fail(f"--bound-*: {err}")
 
     from pds.clients.zenoh_session import ConnectError, open_session, wait_for_session
     from pds.server.service.main import ControllerOptions, run_controller
@@ -251,15 +326,33 @@ def _controller(args: argparse.Namespace) -> int:
     bridged = args.backend == "bridge"
     if bridged and args.lockstep:
         return _fail("--lockstep: a bridged robot sets the pace (drop --lockstep)")
+    if bridged and (args.initial_q or args.initial_dq):
+        return _fail("--initial-q: a bridged robot starts where it is (drop --initial-q/-dq)")
+    try:
+        initial_q, initial_dq = _initial_state(args, robot)
+    except ValueError as err:
+        return _fail(str(err))
+    start_note = args.start_note
+    if start_note is not None and not bridged:
+        # What a client sees of the simulated arm across a restart: a continuation or a jump.
+        start_note += (
+            "; the simulation resumed from the arm's last published state"
+            if initial_q is not None
+            else "; the simulation was reset to the task's start pose (no last state to resume "
+            "from)"
+        )
     options = ControllerOptions(
         lockstep=args.lockstep,
         # A real arm does not start a motion nobody asked for: without a task, it holds.
         start_held=args.start_held or (bridged and not args.task),
-        start_note=args.start_note,
+        start_note=start_note,
         seconds=args.seconds,
         realtime_priority=args.realtime_priority,
         timing_out=Path(args.timing_out) if args.timing_out else None,
         task_source=args.task,
+        bounds=bounds,
+        initial_q=initial_q,
+        initial_dq=initial_dq,
     )
     backend: Backend
     if bridged:
@@ -287,6 +380,61 @@ def _controller(args: argparse.Namespace) -> int:
         session.close()
 
 
+def _initial_state(
+    args: argparse.Namespace, robot: RobotModel
+) -> tuple[FloatArray | None, FloatArray | None]:
+    """--initial-q [rad] (clipped into the joint ranges: a published state may lie a hair past
+    a limit, which MuJoCo's soft limits allow) and --initial-dq [rad/s]; ValueError saying which
+    is wrong."""
+    import numpy as np
+
+    def joints(flag: str, text: str) -> FloatArray:
+        try:
+            values = np.array([float(v) for v in text.split(",")])
+        except ValueError:
+            raise ValueError(f"{flag}: expected {robot.dof} comma-separated numbers") from None
+        if values.size != robot.dof or not np.isfinite(values).all():
+            raise ValueError(
+                f"{flag}: expected {robot.dof} finite comma-separated numbers, got {text!r}"
+            )
+        return values
+
+    if args.initial_dq and not args.initial_q:
+        raise ValueError("--initial-dq: give --initial-q too")
+    if not args.initial_q:
+        return None, None
+    q = np.clip(joints("--initial-q", args.initial_q), robot.q_min, robot.q_max)
+    dq = joints("--initial-dq", args.initial_dq) if args.initial_dq else None
+    return q, dq
+
+
+def _not_this_controller(user: str, robot: str) -> str | None:
+    """Why a controller of `robot` may not run as Zenoh `user`, or None if it may: each robot's
+    controller has credentials of its own, which the access rules grant that robot's keys
+    only (docs/security.md)."""
+    from pds.protocol.transport import SHARED_CONTROLLER_USER, controller_user, robot_of_controller
+
+    own = controller_user(robot)
+    if user == own:
+        return None
+    make = f"pds credentials DIR --robot {robot} makes it, DIR/{own}.json"
+    if user == SHARED_CONTROLLER_USER:
+        return (
+            f"user {user!r} is the controller credential older deployments shared between "
+            "robots (it could speak for every robot); the access rules grant it nothing. Robot "
+            f"{robot!r}'s controller runs as {own!r}: {make}"
+        )
+    other = robot_of_controller(user)
+    if other is not None:
+        return (
+            f"these are robot {other!r}'s controller credentials (user {user!r}), which speak for "
+            f"{other!r} only; robot {robot!r}'s controller runs as {own!r}: {make}"
+        )
+    return (
+        f"user {user!r} is not a controller's; robot {robot!r}'s controller runs as {own!r}: {make}"
+    )
+
+
 def _bridge_backend(args: argparse.Namespace, robot: RobotModel) -> Backend:
     """The bridge backend, connected to its driver; the robot model's torque limits lowered to
     the driver's. ValueError or BackendError saying what is wrong."""
@@ -298,11 +446,16 @@ def _bridge_backend(args: argparse.Namespace, robot: RobotModel) -> Backend:
     if args.bridge_stale_ms <= 0:
         raise ValueError(f"--bridge-stale-ms: expected > 0, got {args.bridge_stale_ms:g}")
     listen = parse_endpoint(args.bridge_listen)
-    backend = BridgeBackend(listen, stale_after_s=args.bridge_stale_ms / 1e3)
+    key = _bridge_key(args)
+    backend = BridgeBackend(listen, key=key, stale_after_s=args.bridge_stale_ms / 1e3)
     host, port = backend.address
-    print(f"pds controller: waiting for the robot's driver on udp {host}:{port}", flush=True)
+    authenticated = "authenticated" if key is not None else "NOT authenticated"
+    print(
+        f"pds controller: waiting for the robot's driver on udp {host}:{port} ({authenticated})",
+        flush=True,
+    )
     try:
-        hello = backend.connect(args.bridge_connect_timeout_s)
+        hello = backend.connect(args.bridge_connect_timeout_s, say=_say("controller"))
         if hello.dof != robot.dof:
             raise ValueError(
                 f"the driver drives {hello.dof} joints; the controller's model has {robot.dof}"
@@ -328,14 +481,15 @@ def _bridge_backend(args: argparse.Namespace, robot: RobotModel) -> Backend:
     return backend
 
 
-def _driver_link(args: argparse.Namespace) -> tuple[str, int]:
-    """A driver verb's controller address, its watchdog checked; ValueError saying which."""
+def _driver_link(args: argparse.Namespace) -> tuple[tuple[str, int], bytes | None]:
+    """A driver verb's controller address, its watchdog checked, and the bridge's key;
+    ValueError saying which is wrong."""
     from pds.sim_backend.bridge.controller_link import parse_endpoint
 
     controller = parse_endpoint(args.controller)
     if not 1 <= args.watchdog_ms <= 1000:
         raise ValueError(f"--watchdog-ms: expected 1 to 1000, got {args.watchdog_ms}")
-    return controller
+    return controller, _bridge_key(args)
 
 
 def _fake_robot(args: argparse.Namespace) -> int:
@@ -345,7 +499,7 @@ def _fake_robot(args: argparse.Namespace) -> int:
     from pds.sim_backend.bridge.driver_link import LinkFaults
 
     try:
-        controller = _driver_link(args)
+        controller, key = _driver_link(args)
         task = load_task(args.task) if args.task else None
         if not (math.isfinite(args.torque_rate_limit) and args.torque_rate_limit > 0):
             raise ValueError(f"--torque-rate-limit: expected > 0, got {args.torque_rate_limit}")
@@ -370,6 +524,7 @@ def _fake_robot(args: argparse.Namespace) -> int:
     robot = RobotModel.for_robot(args.robot_model)
     options = FakeRobotOptions(
         controller=controller,
+        bridge_key=key,
         start_q=start_configuration(robot, (task or _home_task(robot)).start),
         bind_host=args.bind,
         watchdog_ms=args.watchdog_ms,
@@ -388,7 +543,7 @@ def _fake_robot(args: argparse.Namespace) -> int:
 def _franka_driver(args: argparse.Namespace) -> int:
 
     try:
-        controller = _driver_link(args)
+        controller, key = _driver_link(args)
         if args.seconds is not None and not args.seconds > 0:
             raise ValueError(f"--seconds: expected > 0, got {args.seconds:g}")
     except ValueError as err:
@@ -407,6 +562,7 @@ def _franka_driver(args: argparse.Namespace) -> int:
         return _fail(str(err))
     options = FrankaDriverOptions(
         controller=controller,
+        bridge_key=key,
         bind_host=args.bind,
         watchdog_ms=args.watchdog_ms,
         recover=args.recover,
@@ -464,6 +620,7 @@ def _api(args: argparse.Namespace) -> int:
     import uvicorn
 
     from pds.server.api.main import create_app
+    from pds.server.api.ws_frames import WEBSOCKET_MAX_FRAME_BYTES
 
     host = f"[{settings.host}]" if ":" in settings.host else settings.host
     print(
@@ -473,7 +630,18 @@ def _api(args: argparse.Namespace) -> int:
     )
     if generated:
         print(f"pds api: token (set {TOKEN_ENV} to choose one): {settings.token}", flush=True)
-    uvicorn.run(create_app(settings), host=settings.host, port=settings.port)
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        access_log=args.access_log,
+        # A compressed stream costs a compression per message and socket (the compressor's
+        # state is the socket's own); a state message is 1.5 kB, 25 a second, on a LAN.
+        ws_per_message_deflate=False,
+        # Larger frames are refused by the server before they are buffered (1009); the
+        # routes refuse theirs above 4 KiB with an error message first (ws_frames).
+        ws_max_size=WEBSOCKET_MAX_FRAME_BYTES,
+    )
     return 0
 
 
@@ -638,15 +806,70 @@ def _teleop(args: argparse.Namespace) -> int:
     return 0
 
 
+def _make_bridge_key(args: argparse.Namespace) -> int:
+    from pds.protocol.bridge_key import BridgeKeyError, write_bridge_key
+
+    try:
+        path = write_bridge_key(args.file, replace=args.force)
+    except (BridgeKeyError, OSError) as err:
+        return _fail(str(err))
+    print(f"{path} (give it to both sides: --bridge-key {path})")
+    return 0
+
+
 def _credentials(args: argparse.Namespace) -> int:
-    from pds.protocol.transport import credentials_in, write_credentials
+    from pds.protocol.keys import check_robot_id
+    from pds.protocol.transport import (
+        SHARED_CONTROLLER_FILE,
+        controller_user,
+        credentials_in,
+        write_credentials,
+    )
 
     folder = Path(args.folder)
-    if credentials_in(folder) is not None and not args.force:
-        return _fail(f"{folder}: credentials are already there (--force makes new ones)")
-    files = write_credentials(folder)
-    for role, file in files.items():
-        print(f"{role:11s} {file}")
+    try:
+        robots = [check_robot_id(robot) for robot in args.robot]
+    except ValueError as err:
+        return _fail(f"--robot: {err}")
+    shared = folder / SHARED_CONTROLLER_FILE
+    had_shared = shared.exists()
+    existing = None if args.force else credentials_in(folder)
+    if had_shared and not shared.exists():
+        print(
+            f"pds credentials: removed {shared}, the controller credential that older "
+            "deployments shared between robots (it could speak for every robot): each robot's "
+            "controller runs with its own, controller-ROBOT.json (--robot ROBOT adds one)",
+            file=sys.stderr,
+        )
+    if not robots:
+        if existing is not None:
+            return _fail(
+                f"{folder}: credentials are already there (--robot ROBOT adds a robot's "
+                "controller; --force makes new ones)"
+            )
+        return _fail(
+            "--robot ROBOT: name each robot whose controller the deployment runs (repeatable, "
+            "e.g. --robot arm1 --robot arm2): each robot's controller gets credentials of its "
+            "own, which speak for that robot only"
+        )
+    if existing is None:
+        files = write_credentials(folder, robots)
+    else:
+        added = [robot for robot in robots if controller_user(robot) not in existing]
+        updated = credentials_in(folder, robots)
+        if updated is None:
+            return _fail(f"{folder}: the credentials there could not be read back")
+        files = updated
+        if added:
+            print(
+                f"pds credentials: added the controllers of {', '.join(added)} to {folder} (a "
+                "running pds router reads the dictionary when it starts: restart it to admit "
+                "them)",
+                file=sys.stderr,
+            )
+    width = max(map(len, files))
+    for user, file in files.items():
+        print(f"{user:{width}s} {file}")
     return 0
 
 
@@ -679,6 +902,8 @@ def _up(args: argparse.Namespace) -> int:
             network=network,
             relay_port=args.relay_port,
             fake_robot_port=args.fake_robot_port if args.fake_robot else None,
+            bridge_auth=not args.no_bridge_auth,
+            controller_flags=tuple(_bound_flags(args)),
         )
     )
 
@@ -686,10 +911,10 @@ def _up(args: argparse.Namespace) -> int:
 def _up_network(args: argparse.Namespace) -> ImpairmentSpec | None:
     """The relay's first impairment for `pds up`, or None without a relay; ValueError."""
     given = (args.network_delay_ms, args.network_jitter_ms, args.network_loss)
-    if not args.relay and all(value is None for value in given):
+    if not args.relay and not args.network_reorder and all(value is None for value in given):
         return None
     delay, jitter, loss = (0.0 if value is None else value for value in given)
-    return _impairment_from_flags(delay, jitter, loss, True, "--network-")
+    return _impairment_from_flags(delay, jitter, loss, args.network_reorder, "--network-")
 
 
 def _impairment_from_flags(
@@ -785,9 +1010,7 @@ def _relay(args: argparse.Namespace) -> int:
     if dictionary is not None and not dictionary.is_file():
         return _fail(f"--dictionary: {dictionary} does not exist")
     try:
-        spec = _impairment_from_flags(
-            args.delay_ms, args.jitter_ms, args.loss, not args.no_reorder, "--"
-        )
+        spec = _impairment_from_flags(args.delay_ms, args.jitter_ms, args.loss, args.reorder, "--")
     except ValueError as err:
         return _fail(str(err))
     if not args.report_every >= 0:
@@ -867,6 +1090,18 @@ def _router(args: argparse.Namespace) -> int:
             "credentials file, router.json of pds credentials)"
         )
     dictionary = None if credentials is None else credentials.dictionary_file
+    if dictionary is not None:
+        from pds.protocol.transport import SHARED_CONTROLLER_USER, dictionary_users
+
+        if SHARED_CONTROLLER_USER in dictionary_users(dictionary):
+            print(
+                f"pds router: warning: {dictionary} has the user {SHARED_CONTROLLER_USER!r}, the "
+                "controller credential older deployments shared between robots: the rules grant "
+                "it nothing. Give each robot's controller its own (pds credentials DIR --robot "
+                "ROBOT)",
+                file=sys.stderr,
+                flush=True,
+            )
     if any(e.startswith("tls/") for e in args.listen) and (tls is None or tls.certificate is None):
         return _fail("--listen tls/…: the router needs --zenoh-tls-cert FILE and --zenoh-tls-key")
     from pds.protocol.transport import router_session_config
@@ -887,11 +1122,16 @@ def _router(args: argparse.Namespace) -> int:
         router = zenoh.open(zenoh_config(config))
     except (zenoh.ZError, CredentialsError) as err:
         return _fail(f"--listen: cannot listen on {', '.join(args.listen)} ({err})")
-    checked = (
-        "every session authenticated against the dictionary, access-controlled"
-        if dictionary is not None
-        else "open to anyone (trusted bench)"
-    )
+    if dictionary is not None:
+        from pds.protocol.transport import controller_robots
+
+        robots = ", ".join(controller_robots(dictionary)) or "none"
+        checked = (
+            "every session authenticated against the dictionary, access-controlled; "
+            f"controllers of {robots}"
+        )
+    else:
+        checked = "open to anyone (trusted bench)"
     mutual = " with client certificates" if tls is not None and tls.root_ca is not None else ""
     if args.zenoh_tls_bind_roles:
         mutual += ", roles bound to their common names"
@@ -907,6 +1147,13 @@ def _router(args: argparse.Namespace) -> int:
 
 _BENCHMARKS = {
     # kind: (module, runner, help, what --seconds means)
+    "api": (
+        "pds.clients.bench.api",
+        "run_api_benchmark",
+        "N REST clients and N state-stream subscribers on the API beside a controller: "
+        "throughput, latency, stream rate, errors, recovery",
+        "length of each level of load [s] (default 20)",
+    ),
     "tick": (
         "pds.clients.bench.tick",
         "run_tick_benchmark",
@@ -949,6 +1196,12 @@ _BENCHMARKS = {
         "the controller driving pds fake-robot over the bridge, against in-process MuJoCo",
         "controller time per run [s]",
     ),
+    "bridge-auth": (
+        "pds.clients.bench.bridge_loop",
+        "run_bridge_auth_benchmark",
+        "what the bridge's HMAC costs the loop: authenticated and --no-bridge-auth, alternated",
+        "controller time per run [s]",
+    ),
     "fleet": (
         "pds.clients.bench.fleet",
         "run_fleet_benchmark",
@@ -987,6 +1240,32 @@ def _bench(args: argparse.Namespace) -> int:
         return _fail(str(err))
     print(json.dumps(report, indent=2))
     return 0
+
+
+def _bench_api(args: argparse.Namespace) -> int:
+    from pds.clients.bench.api import run_api_benchmark, table
+
+    try:
+        levels = [int(n) for n in args.clients.split(",")]
+    except ValueError:
+        return _fail(f"--clients: expected numbers separated by commas, got {args.clients!r}")
+    if not levels or min(levels) < 1 or not args.seconds > 0:
+        return _fail("--clients: expected counts ≥ 1; --seconds: expected a positive length")
+    try:
+        report = run_api_benchmark(
+            seconds=args.seconds,
+            record=None if args.no_record else Path(args.record),
+            levels=levels,
+            url=args.url,
+            token=args.token or os.environ.get("PDS_API_TOKEN"),
+            out=Path(args.out),
+        )
+    except RuntimeError as err:
+        return _fail(str(err))
+    print(table(report), end="")
+    print(json.dumps({k: report[k] for k in ("errors", "targets_met")}, indent=2))
+    print(f"pds bench api: figures in {args.out}", file=sys.stderr)
+    return EXIT_RUN_FAILED if report["errors"] else 0
 
 
 def _soak(args: argparse.Namespace) -> int:
@@ -1170,6 +1449,18 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="join Zenoh without authentication or access control: a trusted bench only",
     )
+    bridge_auth_options = argparse.ArgumentParser(add_help=False)
+    bridge_auth_options.add_argument(
+        "--bridge-key",
+        metavar="FILE",
+        help="the bridge's pre-shared key, the same file on both sides (default: the file "
+        "$PDS_BRIDGE_KEY_FILE names; pds bridge-key FILE makes one; docs/bridge.md)",
+    )
+    bridge_auth_options.add_argument(
+        "--no-bridge-auth",
+        action="store_true",
+        help="the bridge without authentication, on both sides: a trusted bench only",
+    )
     zenoh_options = argparse.ArgumentParser(add_help=False, parents=[zenoh_auth_options])
     zenoh_options.add_argument(
         "--zenoh-mode",
@@ -1199,6 +1490,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="its private key (PEM; default $PDS_ZENOH_TLS_KEY)",
     )
 
+    bounds_options = argparse.ArgumentParser(add_help=False)
+    bounds = bounds_options.add_argument_group(
+        "the robot's bounds over all perturbation sessions together (docs/security.md); each "
+        "may only lower the robot profile's"
+    )
+    for flag, field, metavar, what in _BOUND_FLAGS:
+        bounds.add_argument(flag, dest=f"bound_{field}", type=float, metavar=metavar, help=what)
+
     friction_options = argparse.ArgumentParser(add_help=False)
     friction_options.add_argument(
         "--joint-friction",
@@ -1226,7 +1525,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     controller = verbs.add_parser(
         "controller",
-        parents=[zenoh_options, tls_options, robot_model_options, friction_options],
+        parents=[
+            zenoh_options,
+            tls_options,
+            robot_model_options,
+            friction_options,
+            bridge_auth_options,
+            bounds_options,
+        ],
         help="run one robot's 1 kHz controller as a Zenoh node (MuJoCo backend)",
     )
     controller.add_argument("--robot", required=True, help="robot id (A-Z a-z 0-9 _ -)")
@@ -1257,6 +1563,17 @@ def build_parser() -> argparse.ArgumentParser:
     )
     controller.add_argument(
         "--start-note", help="why it starts (shown in its status and first event)"
+    )
+    controller.add_argument(
+        "--initial-q",
+        metavar="Q1,…,QN",
+        help="start the simulated arm at these joint positions [rad] instead of the task's "
+        "start pose (pds up gives a restarted controller its last published state)",
+    )
+    controller.add_argument(
+        "--initial-dq",
+        metavar="DQ1,…,DQN",
+        help="with --initial-q: and these joint velocities [rad/s] (default 0)",
     )
     controller.add_argument(
         "--backend",
@@ -1291,7 +1608,7 @@ def build_parser() -> argparse.ArgumentParser:
     driver_options.add_argument("--report", help="write the driver's report (JSON) here at exit")
     fake_robot = verbs.add_parser(
         "fake-robot",
-        parents=[robot_model_options, driver_options],
+        parents=[robot_model_options, driver_options, bridge_auth_options],
         help="the reference robot driver: MuJoCo's arm behind the bridge protocol, with its "
         "watchdog and limits, and a network made worse on purpose (docs/bridge.md)",
     )
@@ -1338,7 +1655,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     franka_driver = verbs.add_parser(
         "franka-driver",
-        parents=[driver_options],
+        parents=[driver_options, bridge_auth_options],
         help="a Franka arm (Panda) behind the bridge protocol, through pylibfranka (the extra "
         "pds[franka]); untested on hardware (docs/drivers.md)",
     )
@@ -1403,6 +1720,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-body-bytes",
         type=int,
         help="largest request body in bytes; larger ones are refused with 413 (default 8 MiB)",
+    )
+    api.add_argument(
+        "--access-log",
+        action="store_true",
+        help="log every request (off by default: under load the log costs the event loop a "
+        "tenth of its time; /metrics counts the requests)",
     )
     api.set_defaults(handler=_api)
 
@@ -1484,7 +1807,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     up = verbs.add_parser(
         "up",
-        parents=[robot_model_options],
+        parents=[robot_model_options, bounds_options],
         help="start a local deployment: controller (MuJoCo), visualiser, REST API and dashboard; "
         "Ctrl-C stops it",
     )
@@ -1541,6 +1864,12 @@ def build_parser() -> argparse.ArgumentParser:
         "--network-loss", type=float, help="start the relay with this loss probability (0-1)"
     )
     up.add_argument(
+        "--network-reorder",
+        action="store_true",
+        help="start the relay letting jitter reorder the messages of a key (default: each key "
+        "keeps its order)",
+    )
+    up.add_argument(
         "--fake-robot",
         action="store_true",
         help="the controller drives pds fake-robot over the bridge protocol, as it would a real "
@@ -1551,6 +1880,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=int,
         default=7600,
         help="--fake-robot: the bridge's UDP port (default 7600)",
+    )
+    up.add_argument(
+        "--no-bridge-auth",
+        action="store_true",
+        help="--fake-robot: the bridge without authentication (by default pds up keeps a key "
+        "in STATE_DIR/bridge/key and gives it to both sides): a trusted bench only",
     )
     up.set_defaults(handler=_up)
 
@@ -1584,7 +1919,11 @@ def build_parser() -> argparse.ArgumentParser:
     relay.add_argument("--jitter-ms", type=float, default=0.0, help="delay std. dev. [ms] (0)")
     relay.add_argument("--loss", type=float, default=0.0, help="drop probability, 0-1 (0)")
     relay.add_argument(
-        "--no-reorder", action="store_true", help="never let a message overtake an earlier one"
+        "--reorder",
+        action=argparse.BooleanOptionalAction,
+        default=False,
+        help="let jitter deliver a message before one sent earlier on its key, as UDP over "
+        "changing paths may (default: off, each key keeps its order, as on one TCP stream)",
     )
     relay.add_argument(
         "--seed", type=int, default=0, help="seed (downstream SEED, upstream SEED+1; default 0)"
@@ -1615,17 +1954,34 @@ def build_parser() -> argparse.ArgumentParser:
         "--zenoh-tls-bind-roles",
         action="store_true",
         help="under mutual TLS: grant a role only to a client whose certificate's common name "
-        "is the role's name (controller, operator, observer, perturber), besides its password; "
+        "is the role's name (controller-ROBOT, operator, observer, perturber), besides its "
+        "password; "
         "clients without one, tcp/ links among them, are granted nothing",
     )
     router.set_defaults(handler=_router)
 
+    bridge_key = verbs.add_parser(
+        "bridge-key",
+        help="make a pre-shared key for the bridge (docs/bridge.md): 32 random bytes as hex, "
+        "mode 0600; give it to the controller and its driver (--bridge-key FILE)",
+    )
+    bridge_key.add_argument("file", help="where to write it")
+    bridge_key.add_argument("--force", action="store_true", help="replace an existing key")
+    bridge_key.set_defaults(handler=_make_bridge_key)
+
     credentials = verbs.add_parser(
         "credentials",
-        help="make a deployment's Zenoh credentials: a password per role, the dictionary and "
-        "a credentials file per role (mode 0600)",
+        help="make a deployment's Zenoh credentials: a password per role and per robot's "
+        "controller, the dictionary and a credentials file for each (mode 0600)",
     )
     credentials.add_argument("folder", help="where to write them (created, mode 0700)")
+    credentials.add_argument(
+        "--robot",
+        action="append",
+        default=[],
+        help="a robot whose controller gets credentials of its own, controller-ROBOT.json, "
+        "granted that robot's keys only (repeatable; on an existing set, adds it)",
+    )
     credentials.add_argument("--force", action="store_true", help="replace existing ones")
     credentials.set_defaults(handler=_credentials)
 
@@ -1749,6 +2105,26 @@ def build_parser() -> argparse.ArgumentParser:
         )
         benchmark.add_argument("--no-record", action="store_true", help="print only")
         benchmark.set_defaults(handler=_bench)
+    api_bench = bench_kind.choices["api"]
+    api_bench.add_argument(
+        "--clients",
+        default="10,50,200",
+        help="the levels of load: N REST clients and N stream subscribers each (10,50,200)",
+    )
+    api_bench.add_argument(
+        "--url", help="the API to load (default: start a pds up of its own, and stop it)"
+    )
+    api_bench.add_argument(
+        "--token",
+        help="the API's token, to store the tasks the reads list (default $PDS_API_TOKEN; a "
+        "pds up of its own makes one)",
+    )
+    api_bench.add_argument(
+        "--out",
+        default="runs/bench-api.json",
+        help="JSON file of the figures (runs/bench-api.json)",
+    )
+    api_bench.set_defaults(handler=_bench_api, seconds=20.0)
     return parser
 
 

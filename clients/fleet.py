@@ -61,6 +61,11 @@ MAX_ROBOTS = 1000
 """Most robots whose frames and events are kept: made-up robot ids cost bounded memory."""
 
 
+def identity_of(credentials: ZenohCredentials | None) -> str:
+    """The identity a client asks the session verb as: its Zenoh user, `anonymous` without."""
+    return keys.ANONYMOUS_IDENTITY if credentials is None else credentials.user
+
+
 class LinkError(RuntimeError):
     """A controller that could not be reached, or no usable answer; `str(err)` says which.
 
@@ -184,6 +189,8 @@ class Fleet:
         on_liveliness: Called in Zenoh's thread with (robot, alive) when a robot's liveliness
             token appears or goes.
         owns_session: Close the session with the fleet.
+        identity: Who the session verb asks as: the session's Zenoh user (the access rules
+            let it ask only as itself), `anonymous` without credentials.
     """
 
     def __init__(
@@ -195,8 +202,10 @@ class Fleet:
         on_frame: FrameListener | None = None,
         on_liveliness: LivelinessListener | None = None,
         owns_session: bool = False,
+        identity: str = keys.ANONYMOUS_IDENTITY,
     ) -> None:
         self.session = session
+        self.identity = identity
         self.timeout_s = timeout_s
         self._max_robots = max_robots
         self._on_frame_listener = on_frame
@@ -234,6 +243,7 @@ class Fleet:
             session = open_session([], endpoints, credentials, client=client, mode=mode, tls=tls)
         except ConnectError as err:
             raise RobotUnreachableError(str(err)) from err
+        options.setdefault("identity", identity_of(credentials))
         return cls(session, owns_session=True, **options)
 
     def close(self) -> None:
@@ -286,11 +296,19 @@ class Fleet:
 
     # -- queries ----------------------------------------------------------------------------
 
-    def request(self, robot: str, verb: str, body: dict[str, Any] | None = None) -> ControlReply:
+    def request(
+        self,
+        robot: str,
+        verb: str,
+        body: dict[str, Any] | None = None,
+        identity: str | None = None,
+    ) -> ControlReply:
         """The controller's reply to `verb` with `body` (JSON); ControllerRefusedError if it
-        answered ok=false, another LinkError without a usable answer."""
+        answered ok=false, another LinkError without a usable answer. The session verb asks as
+        `identity` (default: the fleet's; another only where the access rules allow it, as
+        they allow the operator)."""
         try:
-            key = keys.control(robot, verb)
+            key = keys.control(robot, verb, identity or self.identity)
         except ValueError as err:
             raise UnsupportedVerbError(str(err)) from err
         payload = None if body is None else json.dumps(body).encode()

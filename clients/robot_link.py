@@ -32,6 +32,7 @@ from pds.clients.fleet import (
     LinkError,
     RobotUnreachableError,
     WireVersionError,
+    identity_of,
     query,
 )
 from pds.clients.zenoh_session import ConnectError, open_session
@@ -44,6 +45,7 @@ from pds.protocol.commands import (
     SessionLimits,
     SessionStatus,
 )
+from pds.protocol.sealing import KeyOpener, SealError, session_proof
 from pds.protocol.state_wire import (
     StateFrame,
     WireError,
@@ -124,7 +126,10 @@ class PerturbationSession:
         self._link.request("session", self._owner_request("close"))
 
     def _owner_request(self, action: str) -> dict[str, str]:
-        return {"action": action, "session": self.grant.session, "key": self.grant.key}
+        """The owner's request: the key proven, never sent (`session_proof`)."""
+        grant = self.grant
+        proof = session_proof(grant.key, action, self._link.robot, grant.session)
+        return {"action": action, "session": grant.session, "proof": proof}
 
     def __enter__(self) -> PerturbationSession:
         return self
@@ -141,10 +146,18 @@ class PerturbationSession:
 class RobotLink:
     """One robot's controller, reached over an open Zenoh session."""
 
-    def __init__(self, robot: str, session: zenoh.Session, owns_session: bool = False) -> None:
+    def __init__(
+        self,
+        robot: str,
+        session: zenoh.Session,
+        owns_session: bool = False,
+        identity: str = keys.ANONYMOUS_IDENTITY,
+    ) -> None:
         self.robot = keys.check_robot_id(robot)
         self.session = session
         self._owns_session = owns_session
+        self.identity = identity
+        """Who the session verb asks as (the session's Zenoh user)."""
 
     @classmethod
     def connect(
@@ -165,7 +178,7 @@ class RobotLink:
             session = open_session([], endpoints, credentials, client=True, mode=mode, tls=tls)
         except ConnectError as err:
             raise RobotUnreachableError(str(err)) from err
-        link = cls(robot, session, owns_session=True)
+        link = cls(robot, session, owns_session=True, identity=identity_of(credentials))
         try:
             link.check_wire_version(timeout_s)
         except LinkError:
@@ -215,7 +228,7 @@ class RobotLink:
             self.session,
             self.robot,
             verb,
-            keys.control(self.robot, verb),
+            keys.control(self.robot, verb, self.identity),
             ControlReply.model_validate_json,
             payload,
             QUERY_TIMEOUT_S,
@@ -247,14 +260,20 @@ class RobotLink:
         self, limits: SessionLimits | None = None, label: str = ""
     ) -> PerturbationSession:
         """Open a perturbation session that this client owns."""
+        opener = KeyOpener()
         body = {
             "action": "open",
             "limits": (limits or SessionLimits()).model_dump(),
             "label": label,
+            "seal_to": opener.public_key,
         }
-        grant = self.request("session", body).grant
-        if grant is None:
+        sealed = self.request("session", body).grant
+        if sealed is None:
             raise InvalidReplyError("session: the controller accepted the open but sent no grant")
+        try:
+            grant = sealed.open(opener, self.robot)
+        except SealError as err:
+            raise InvalidReplyError(f"session: {err}") from err
         return PerturbationSession(self, grant)
 
     # -- streams ------------------------------------------------------------------------------

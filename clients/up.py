@@ -1,11 +1,15 @@
 """`pds up`: the whole local deployment as processes: a controller with the MuJoCo backend (or,
 with `--fake-robot`, driving `pds fake-robot` over the bridge, as it would a real arm), the
 meshcat visualiser and the REST API (which serves the dashboard), joined over Zenoh on loopback,
-with Zenoh authentication and access control on.
+with Zenoh authentication and access control on (and the bridge to the fake robot
+authenticated with a key of its own).
 
 It prints the URLs, the API token and where the Zenoh credentials are, then supervises: a part
 that exits is reported and restarted with backoff (a controller into a safe hold: it waits for
-a resume), while the others stay up. Ctrl-C or SIGTERM stops everything.
+a resume), while the others stay up. A restarted simulated controller resumes from the last
+state frame it published, which `pds up` keeps (`LastState`), so that its clients see the arm
+where it was instead of a jump back to the task's start pose. Ctrl-C or SIGTERM stops
+everything.
 """
 
 from __future__ import annotations
@@ -17,13 +21,26 @@ import signal
 import sys
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from pds.clients.launcher import ChildProcess, LaunchError, launch, pds_command, stop_all
+from pds.protocol.bridge_key import kept_bridge_key
 from pds.protocol.link_impairment import ImpairmentSpec
 from pds.protocol.robots import DEFAULT_ROBOT
-from pds.protocol.transport import credentials_in, write_credentials
+from pds.protocol.transport import (
+    SHARED_CONTROLLER_FILE,
+    controller_user,
+    credentials_in,
+    write_credentials,
+)
+
+if TYPE_CHECKING:
+    import zenoh
+
+    from pds.protocol.state_wire import StateFrame
 
 DEFAULT_REALTIME_PRIORITY = 80
 """On a small machine the dashboard's browser and the visualiser compete with the loop for the
@@ -50,6 +67,8 @@ class _Part:
     ready_marker: str
     restart_args: list[str] = field(default_factory=list)
     """Added to `args` on a restart (a controller starts held)."""
+    restart_state: Callable[[], list[str]] | None = None
+    """Called on a restart for more arguments (a simulated controller's last state)."""
     process: ChildProcess | None = None
     started_s: float = 0.0
     restarts: int = 0
@@ -65,6 +84,8 @@ class _Part:
                 f"(restart {self.restarts})"
             )
             args += [*self.restart_args, *(["--start-note", note] if self.restart_args else [])]
+            if self.restart_state is not None:
+                args += self.restart_state()
         # The parts' errors go straight to the terminal.
         self.process = launch(f"pds {args[0]}", pds_command(*args), env, stderr_to_terminal=True)
         self.started_s = time.monotonic()
@@ -102,20 +123,131 @@ class Deployment:
     fake_robot_port: int | None = None
     """With a port, the controller drives `pds fake-robot` over the bridge on this UDP port
     (docs/bridge.md), as it would a real arm's driver; None: MuJoCo in the controller."""
+    bridge_auth: bool = True
+    """With the fake robot: the bridge authenticated with the key kept in the state folder
+    (`protocol.bridge_key.UP_KEY_FILE`, made on first use), given to both sides; False: a
+    trusted bench (with a warning from each)."""
+    controller_flags: tuple[str, ...] = ()
+    """More flags for the controller (the bounds flags, `--bound-*`, that lower the robot's)."""
 
 
 def _zenoh_flags(deployment: Deployment) -> tuple[dict[str, list[str]], str]:
-    """Per role, the flags that make a part join Zenoh; and what to say about it."""
+    """Per role ("controller" for the robot's own), the flags that make a part join Zenoh;
+    and what to say about it."""
     if not deployment.zenoh_auth:
         flags = {role: ["--no-zenoh-auth"] for role in ("controller", "operator", "observer")}
         return flags, "OFF (--no-zenoh-auth): a trusted bench only"
     folder = deployment.state_dir / "zenoh"
-    files = credentials_in(folder) or write_credentials(folder)
+    robots = [deployment.robot]
+    shared = folder / SHARED_CONTROLLER_FILE
+    if shared.exists():
+        print(
+            f"pds up: {shared} was the controller credential that older deployments shared "
+            "between robots (it could speak for every robot): replaced by "
+            f"{controller_user(deployment.robot)}.json, the robot's own (a controller started "
+            f"by hand takes its own too: pds credentials {folder} --robot ROBOT)",
+            flush=True,
+        )
+    files = credentials_in(folder, robots) or write_credentials(folder, robots)
     flags = {role: ["--zenoh-credentials", str(file)] for role, file in files.items()}
+    flags["controller"] = flags[controller_user(deployment.robot)]
     return flags, (
         f"authenticated, access-controlled; credentials in {folder}/ (clients: "
         f"--zenoh-credentials {files['perturber']} or {files['operator']})"
     )
+
+
+class LastState:
+    """The last state frame a robot's controller published, kept while it runs so that a
+    restarted simulated controller resumes there (`pds controller --initial-q/--initial-dq`):
+    without it the arm would restart at the task's start pose, and its clients would see the
+    end effector jump (0.32 m, from examples/tasks/linear_conservative.yaml's attractor back to
+    its start; resumed, 0.1–0.2 mm: tests/clients/test_up.py).
+
+    A Zenoh peer of the controller's endpoint (reconnecting when it restarts), as the observer;
+    the frames go to a ring of one in Zenoh's own threads, and only the one at hand when the
+    controller exits is decoded.
+
+    Args:
+        robot: The robot's id.
+        endpoint: The controller's endpoint (its own, not a relay's: the state as it was).
+        credentials: The observer's credentials file; None without authentication.
+    """
+
+    def __init__(self, robot: str, endpoint: str, credentials: Path | None) -> None:
+        import zenoh
+
+        from pds.clients.zenoh_session import open_session
+        from pds.protocol.keys import state
+        from pds.protocol.transport import ZenohCredentials
+
+        self.robot = robot
+        who = None if credentials is None else ZenohCredentials.load(credentials)
+        self._session = open_session([], [endpoint], who)
+        self._frames: zenoh.Subscriber[zenoh.handlers.Handler[zenoh.Sample]] = (
+            self._session.declare_subscriber(state(robot), zenoh.handlers.RingChannel(1))
+        )
+        self._last: bytes | None = None
+
+    def frame(self) -> StateFrame | None:
+        """The last state frame seen (`protocol.state_wire.StateFrame`), or None."""
+        from pds.protocol.state_wire import WireError, decode_state
+
+        while (sample := self._frames.try_recv()) is not None:
+            self._last = sample.payload.to_bytes()
+        if self._last is None:
+            return None
+        try:
+            return decode_state(self._last)
+        except WireError:
+            return None
+
+    def resume_args(self) -> list[str]:
+        """The controller's flags that resume the simulation from the last frame seen (none if
+        it never published one: it then starts from the task's start pose, and says so)."""
+        frame = self.frame()
+        if frame is None:
+            print(
+                f"pds up: robot {self.robot!r}: no state of it was seen, its simulation restarts "
+                "from the task's start pose",
+                flush=True,
+            )
+            return []
+        print(
+            f"pds up: robot {self.robot!r}: its simulation resumes from its last published "
+            f"state (tick {frame.sequence}, end effector at "
+            f"{', '.join(f'{v:.3f}' for v in frame.ee_position)} m)",
+            flush=True,
+        )
+        return [
+            f"--initial-q={','.join(repr(float(v)) for v in frame.q)}",
+            f"--initial-dq={','.join(repr(float(v)) for v in frame.dq)}",
+        ]
+
+    def close(self) -> None:
+        self._session.close()
+
+
+def _bridge_flags(deployment: Deployment) -> tuple[list[str], str]:
+    """The flags that give both ends of the bridge its key; and what to say about it."""
+    if not deployment.bridge_auth:
+        return ["--no-bridge-auth"], "NOT authenticated (--no-bridge-auth): a trusted bench only"
+    key = kept_bridge_key(deployment.state_dir)
+    return ["--bridge-key", str(key)], f"authenticated (HMAC-SHA256), key in {key}"
+
+
+def _private_state_dir(folder: Path) -> None:
+    """Make the state folder 0700 if it is missing, and warn if it is open to others: the task
+    database, the credentials and the bridge's key live in it. An existing folder's mode is
+    the user's to change (it may be one that holds more than pds's state)."""
+    folder.mkdir(mode=0o700, parents=True, exist_ok=True)
+    if folder.stat().st_mode & 0o077:
+        print(
+            f"pds up: warning: the state folder {folder} can be entered by other users: chmod "
+            "700 it (its database and credentials files are 0600 in any case)",
+            file=sys.stderr,
+            flush=True,
+        )
 
 
 def run_up(deployment: Deployment) -> int:
@@ -125,19 +257,22 @@ def run_up(deployment: Deployment) -> int:
     controllers = [endpoint, *deployment.also_connect]
     relay = _relay_part(deployment, controllers)
     connect = controllers if relay is None else [f"tcp/127.0.0.1:{deployment.relay_port}"]
+    _private_state_dir(deployment.state_dir)
     env = dict(os.environ)
     token = env.get("PDS_API_TOKEN") or secrets.token_urlsafe(32)
     env["PDS_API_TOKEN"] = token
     zenoh, zenoh_line = _zenoh_flags(deployment)
     controller_args = ["controller", "--robot", robot, "--listen", endpoint, *zenoh["controller"]]
-    controller_args += ["--robot-model", deployment.robot_model]
+    controller_args += ["--robot-model", deployment.robot_model, *deployment.controller_flags]
     if deployment.task is not None:
         controller_args += ["--task", str(deployment.task)]
     driver = None
+    bridge_line = ""
     if deployment.fake_robot_port is not None:
         bridge = f"127.0.0.1:{deployment.fake_robot_port}"
-        controller_args += ["--backend", "bridge", "--bridge-listen", bridge]
-        driver_args = ["fake-robot", "--controller", bridge]
+        bridge_auth, bridge_line = _bridge_flags(deployment)
+        controller_args += ["--backend", "bridge", "--bridge-listen", bridge, *bridge_auth]
+        driver_args = ["fake-robot", "--controller", bridge, *bridge_auth]
         driver_args += ["--robot-model", deployment.robot_model]
         if deployment.task is not None:
             driver_args += ["--task", str(deployment.task)]
@@ -165,7 +300,13 @@ def run_up(deployment: Deployment) -> int:
     api_args += [arg for e in connect for arg in ("--connect", e)] + zenoh["operator"]
     viz_url = None
     parts = [] if driver is None else [driver]
-    parts.append(_Part("controller", controller_args, "running", restart_args=["--start-held"]))
+    last_state = None
+    if driver is None:  # a driver keeps its arm's state itself across a controller's restart
+        observer = deployment.state_dir / "zenoh" / "observer.json"
+        last_state = LastState(robot, endpoint, observer if deployment.zenoh_auth else None)
+    controller = _Part("controller", controller_args, "running", restart_args=["--start-held"])
+    controller.restart_state = None if last_state is None else last_state.resume_args
+    parts.append(controller)
     if relay is not None:
         parts.append(relay)
     if deployment.viz_port is not None:
@@ -192,7 +333,8 @@ def run_up(deployment: Deployment) -> int:
         backend = (
             "MuJoCo in the controller"
             if deployment.fake_robot_port is None
-            else f"pds fake-robot over the bridge (udp 127.0.0.1:{deployment.fake_robot_port})"
+            else f"pds fake-robot over the bridge (udp 127.0.0.1:{deployment.fake_robot_port}), "
+            f"{bridge_line}"
         )
         print(
             f"pds up: robot {robot!r} ({deployment.robot_model}) on Zenoh {endpoint}, loop under "
@@ -217,6 +359,8 @@ def run_up(deployment: Deployment) -> int:
         return 1
     finally:
         stop_all(p.process for p in reversed(parts) if p.process is not None)
+        if last_state is not None:
+            last_state.close()
         print("pds up: stopped", flush=True)
 
 
@@ -258,7 +402,7 @@ def _relay_part(deployment: Deployment, controllers: list[str]) -> _Part | None:
     args = ["relay", "--listen", f"tcp/127.0.0.1:{deployment.relay_port}", "--report-every", "60"]
     args += [arg for e in controllers for arg in ("--connect", e)]
     args += ["--delay-ms", f"{1e3 * spec.delay_s:g}", "--jitter-ms", f"{1e3 * spec.jitter_s:g}"]
-    args += ["--loss", f"{spec.loss:g}", *([] if spec.reorder else ["--no-reorder"])]
+    args += ["--loss", f"{spec.loss:g}", *(["--reorder"] if spec.reorder else [])]
     if deployment.zenoh_auth:
         folder = deployment.state_dir / "zenoh"
         args += ["--zenoh-credentials", str(folder / "operator.json")]
@@ -273,6 +417,7 @@ def _relay_line(deployment: Deployment, endpoint: str) -> str:
     assert spec is not None
     return (
         f"pds up: relay      {endpoint}: delay {1e3 * spec.delay_s:g} ms, jitter "
-        f"{1e3 * spec.jitter_s:g} ms, loss {spec.loss:g} each way (the API and the visualiser "
-        "connect through it; so may other clients; the dashboard's Network panel changes it)\n"
+        f"{1e3 * spec.jitter_s:g} ms, loss {spec.loss:g}{', reordering' if spec.reorder else ''} "
+        "each way (the API and the visualiser connect through it; so may other clients; the "
+        "dashboard's Network panel changes it)\n"
     )

@@ -7,18 +7,26 @@ Every body is parsed within bounds before the models see it (`parse_request`): a
 `MAX_REQUEST_BYTES[verb]` bytes, `MAX_JSON_DEPTH` levels of nesting, finite numbers only.
 
 Perturbation sessions are capabilities. The controller makes the session's id and a secret
-`key` and returns them only to the opener (`SessionGrant`); closing, inspecting or feeding the
-session needs the key (wrench messages carry an HMAC tag made with it, see `state_wire`).
-Nothing another client sees, the status included, carries an id or a key.
+`key` and returns them only to the opener, the key sealed to the opener's one-time public key
+(`SealedSessionGrant`, `pds.protocol.sealing`); closing, inspecting or feeding the session
+needs the key (wrench messages carry an HMAC tag made with it, see `state_wire`). Nothing
+another client sees, the status included, carries a key, and only the operator's list an id.
 """
 
 from __future__ import annotations
 
 from typing import Annotated, Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from pds.protocol.bounded_json import MAX_JSON_DEPTH, BoundedJSONError, loads_bounded
+from pds.protocol.sealing import (
+    PUBLIC_KEY_PATTERN,
+    KeyOpener,
+    check_public_key,
+    seal_key,
+    session_proof,
+)
 from pds.protocol.task import GainScheduleSpec, TaskSpec
 
 COMMAND_VERSION: Literal[2] = 2
@@ -56,6 +64,10 @@ MAX_REQUEST_BYTES = {
 """Largest body accepted per verb [bytes]. A task carries its whole DS model: the public LPV-DS
 models make tasks of a few KB, a 100-Gaussian model about 50 KB; 8 MiB matches the REST API's
 body limit."""
+
+
+MAX_SESSION_TTL_S = 3600.0
+"""The longest session lifetime any robot grants [s]: a session is not a standing right."""
 
 
 class _Message(BaseModel):
@@ -102,8 +114,12 @@ class SessionLimits(_Message):
         description="Positive work the session may do on the robot [J]: a hard bound, the "
         "applied wrench is scaled within the tick so that the work never exceeds it",
     )
-    ttl_s: Annotated[float, Field(strict=True, gt=0.0, le=86400.0, allow_inf_nan=False)] = Field(
-        600.0, description="The session closes itself this long after opening [s]"
+    ttl_s: Annotated[
+        float, Field(strict=True, gt=0.0, le=MAX_SESSION_TTL_S, allow_inf_nan=False)
+    ] = Field(
+        600.0,
+        description="The session closes itself this long after opening [s]; a robot may cut it "
+        "to its own maximum (the grant's limits say what it got)",
     )
     passivity: Literal["off", "observe", "enforce"] = Field(
         "off",
@@ -123,13 +139,38 @@ class SessionLimits(_Message):
     )
 
 
+SealKey = Annotated[
+    str,
+    Field(
+        pattern=PUBLIC_KEY_PATTERN,
+        description="An X25519 public key, 32 bytes base64url (pds.protocol.sealing)",
+    ),
+    AfterValidator(check_public_key),
+]
+
+
 class OpenSession(_Message):
-    """Open a perturbation session. The reply's `grant` holds its id and key (to its opener
-    only); forces may then be put on `grant.wrench_key`, signed with the key."""
+    """Open a perturbation session. The reply's `grant` holds its id and its key sealed to
+    `seal_to` (the opener's one-time public key: only the opener reads the key); forces may
+    then be put on `grant.wrench_key`, signed with the key."""
 
     action: Literal["open"] = "open"
     limits: SessionLimits = Field(default_factory=SessionLimits)
     label: SessionLabel = ""
+    seal_to: SealKey = Field(
+        description="The opener's one-time X25519 public key: the session key comes back "
+        "sealed to it, so that nothing on the way can read it"
+    )
+
+
+SessionProof = Annotated[
+    str,
+    Field(
+        pattern=SESSION_KEY_PATTERN,
+        description="HMAC-SHA256 of the action, robot and session with the session's key "
+        "(pds.protocol.sealing.session_proof): the key proven, never sent",
+    ),
+]
 
 
 class CloseSession(_Message):
@@ -137,7 +178,11 @@ class CloseSession(_Message):
 
     action: Literal["close"] = "close"
     session: SessionId
-    key: SessionKey
+    proof: SessionProof
+
+    @classmethod
+    def proving(cls, key: str, robot: str, session: str) -> CloseSession:
+        return cls(session=session, proof=session_proof(key, "close", robot, session))
 
 
 class InspectSession(_Message):
@@ -145,11 +190,30 @@ class InspectSession(_Message):
 
     action: Literal["inspect"] = "inspect"
     session: SessionId
-    key: SessionKey
+    proof: SessionProof
+
+    @classmethod
+    def proving(cls, key: str, robot: str, session: str) -> InspectSession:
+        return cls(session=session, proof=session_proof(key, "inspect", robot, session))
+
+
+class ListSessions(_Message):
+    """Every open session of the robot, with its id (the operator identity only): the reply's
+    `sessions`."""
+
+    action: Literal["list"] = "list"
+
+
+class RevokeSession(_Message):
+    """Close any session by its id, without its key (the operator identity only)."""
+
+    action: Literal["revoke"] = "revoke"
+    session: SessionId
 
 
 SessionRequest = Annotated[
-    OpenSession | CloseSession | InspectSession, Field(discriminator="action")
+    OpenSession | CloseSession | InspectSession | ListSessions | RevokeSession,
+    Field(discriminator="action"),
 ]
 
 
@@ -168,7 +232,7 @@ class GainsUpdate(_Message):
     lambdas_Ns_per_m: (
         Annotated[
             list[Annotated[float, Field(strict=True, ge=0.0, allow_inf_nan=False)]],
-            Field(min_length=1),
+            Field(min_length=1, max_length=3),
         ]
         | None
     ) = Field(None, description="λ_1..λ_N [N·s/m], or one value for all")
@@ -207,6 +271,9 @@ class SessionStatus(_Message):
     """One session as anyone may see it: no id, no key."""
 
     label: str
+    identity: str = Field(
+        "", description="Who opened it: a Zenoh user, or `rest` (the API's clients)"
+    )
     limits: SessionLimits
     messages: int
     rejected: int
@@ -235,6 +302,41 @@ class SessionStatus(_Message):
     teleop: TeleopStatus | None = Field(None, description="A teleoperation session's channel")
 
 
+class SessionEntry(_Message):
+    """One session as the operator sees it: its id too (never its key)."""
+
+    session: SessionId
+    status: SessionStatus
+
+
+class InteractionStatus(_Message):
+    """What the robot's sessions together are doing, against the robot's bounds
+    (docs/security.md, "Bounds per robot")."""
+
+    max_force_N: float = Field(description="Bound on the norm of the sessions' summed force [N]")
+    max_torque_Nm: float = Field(description="Bound on the norm of their summed torque [N m]")
+    energy_window_s: float = Field(description="The energy budgets' rolling window [s]")
+    energy_per_window_J: float = Field(description="The robot's budget per window [J]")
+    identity_energy_per_window_J: float = Field(description="Each identity's budget [J]")
+    session_opens_per_minute: float
+    max_session_ttl_s: float
+    window_energy_J: float = Field(
+        description="Positive work of the summed wrench over the last window [J]"
+    )
+    identity_window_energy_J: dict[str, float] = Field(
+        default_factory=dict, description="The same per identity [J]"
+    )
+    force_limited_ticks: int = Field(
+        0, description="Ticks in which the summed force or torque was scaled to its bound"
+    )
+    energy_limited_ticks: int = Field(
+        0, description="Ticks in which the robot's window budget scaled the sessions"
+    )
+    identity_limited_ticks: int = Field(
+        0, description="Ticks in which an identity's window budget scaled its sessions"
+    )
+
+
 class SessionGrant(_Message):
     """What the opener of a session gets, and nobody else: the capability to use it."""
 
@@ -250,6 +352,41 @@ class SessionGrant(_Message):
     label: str
     limits: SessionLimits
     expires_in_s: float
+
+
+class SealedSessionKey(_Message):
+    """A session key sealed to its opener (`pds.protocol.sealing`)."""
+
+    sender: SealKey = Field(description="The controller's one-time X25519 public key")
+    sealed: Annotated[str, Field(pattern=r"^[A-Za-z0-9_-]{1,200}$")] = Field(
+        description="The key, ChaCha20-Poly1305 with its tag, base64url"
+    )
+
+
+class SealedSessionGrant(_Message):
+    """What the opener of a session gets over the network: the grant, its key sealed."""
+
+    session: SessionId
+    sealed_key: SealedSessionKey
+    wrench_key: str = Field(description="Zenoh key to put the session's wrench messages on")
+    teleop_master_key: str | None = None
+    teleop_slave_key: str | None = None
+    label: str
+    limits: SessionLimits
+    expires_in_s: float
+
+    @classmethod
+    def seal(cls, grant: SessionGrant, seal_to: str, robot: str) -> SealedSessionGrant:
+        """`grant` with its key sealed to `seal_to` for that session of `robot`."""
+        sender, sealed = seal_key(grant.key, seal_to, robot, grant.session)
+        fields = grant.model_dump(exclude={"key"})
+        return cls(**fields, sealed_key=SealedSessionKey(sender=sender, sealed=sealed))
+
+    def open(self, opener: KeyOpener, robot: str) -> SessionGrant:
+        """The grant, its key opened with the `opener` whose public key asked for it;
+        `pds.protocol.sealing.SealError` if it was not sealed to it."""
+        key = opener.open(self.sealed_key.sender, self.sealed_key.sealed, robot, self.session)
+        return SessionGrant(**self.model_dump(exclude={"sealed_key"}), key=key)
 
 
 class ControllerEvent(BaseModel):
@@ -338,12 +475,15 @@ class ControllerStatus(_Message):
         default_factory=dict,
         description="Rejected inputs by reason: oversized, too_deep, not_json, non_finite, "
         "invalid, refused (not now: holding, fault, another change pending), inbox_full, "
-        "session_cap, bad_key, unknown_session, malformed, malformed_key, bad_tag, "
-        "stale_sequence, over_limit, budget_spent, energy_missing, energy_decreased, "
-        "internal_error",
+        "session_cap, rate_limited, not_operator, bad_key, unknown_session, malformed, "
+        "malformed_key, bad_tag, stale_sequence, over_limit, budget_spent, energy_missing, "
+        "energy_decreased, internal_error",
     )
     deadline_misses: int
     sessions: list[SessionStatus]
+    interaction: InteractionStatus | None = Field(
+        None, description="The sessions together, against the robot's bounds"
+    )
     pending_change: str | None = Field(
         None, description="A task switch or gain change waiting for the tank, if any"
     )
@@ -365,11 +505,16 @@ class ControlReply(_Message):
     ok: bool
     detail: str | None = None
     status: ControllerStatus | None = None
-    grant: SessionGrant | None = Field(
-        None, description="For an accepted session open only: the session's capability"
+    grant: SealedSessionGrant | None = Field(
+        None,
+        description="For an accepted session open only: the session's capability, its key "
+        "sealed to the opener",
     )
     session: SessionStatus | None = Field(
         None, description="For an accepted session inspect only: that session's status"
+    )
+    sessions: list[SessionEntry] | None = Field(
+        None, description="For an operator's session list only: every open session"
     )
 
 

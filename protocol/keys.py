@@ -4,7 +4,9 @@ pds/<robot>/alive               liveliness token of a running controller
 pds/<robot>/state               state frame every tick (binary, see state_wire)
 pds/<robot>/state/viz           the same frames decimated for visualisers
 pds/<robot>/events              events (task switch, limit hit, fault), JSON
-pds/<robot>/control/<verb>      queryables: status, hold, resume, task, session
+pds/<robot>/control/<verb>      queryables: status, hold, resume, task, gains
+pds/<robot>/control/session/<identity>   the session verb, asked as that identity (the Zenoh
+                                user; the access rules let each user ask only as itself)
 pds/<robot>/wrench/<session>    virtual human forces of one perturbation session (binary)
 pds/<robot>/teleop/<session>/master   a teleoperation session's master packets (binary)
 pds/<robot>/teleop/<session>/slave    the robot's packets back to that master (binary)
@@ -21,6 +23,14 @@ PREFIX = "pds"
 ROBOT_ID_PATTERN = re.compile(r"^[A-Za-z0-9_-]{1,64}\Z")
 SESSION_ID_PATTERN = ROBOT_ID_PATTERN
 CONTROL_VERBS = ("status", "hold", "resume", "task", "gains", "session")
+IDENTITY_PATTERN = ROBOT_ID_PATTERN
+"""An identity (a Zenoh user name, or `REST_IDENTITY`) as a key chunk."""
+OPERATOR_IDENTITY = "operator"
+"""The identity that may list and revoke every session, and takes the slot kept for it."""
+REST_IDENTITY = "rest"
+"""The identity of the sessions the API opens for its REST clients."""
+ANONYMOUS_IDENTITY = "anonymous"
+"""The identity a client without credentials asks as (a trusted bench: unchecked there)."""
 
 ALL_ALIVE = f"{PREFIX}/*/alive"
 
@@ -53,10 +63,37 @@ def active_task(robot: str) -> str:
     return f"{PREFIX}/{check_robot_id(robot)}/active_task"
 
 
-def control(robot: str, verb: str) -> str:
+def control(robot: str, verb: str, identity: str | None = None) -> str:
+    """The key of a control verb; the `session` verb's carries the asking `identity`."""
     if verb not in CONTROL_VERBS:
         raise ValueError(f"control verb: expected one of {', '.join(CONTROL_VERBS)}, got {verb!r}")
-    return f"{PREFIX}/{check_robot_id(robot)}/control/{verb}"
+    base = f"{PREFIX}/{check_robot_id(robot)}/control/{verb}"
+    if verb != "session":
+        return base
+    if identity is None or not IDENTITY_PATTERN.fullmatch(identity):
+        raise ValueError(
+            f"the session verb is asked as an identity (1-64 characters from A-Z a-z 0-9 _ -), "
+            f"got {identity!r}"
+        )
+    return f"{base}/{identity}"
+
+
+def session_control_all(robot: str) -> str:
+    """The session verb's queryable: every identity's key."""
+    return f"{PREFIX}/{check_robot_id(robot)}/control/session/*"
+
+
+def identity_of(key: str) -> str | None:
+    """The identity in a `pds/<robot>/control/session/<identity>` key, or None."""
+    parts = key.split("/")
+    if (
+        len(parts) == 5
+        and parts[0] == PREFIX
+        and parts[2:4] == ["control", "session"]
+        and IDENTITY_PATTERN.fullmatch(parts[4])
+    ):
+        return parts[4]
+    return None
 
 
 def _check_session_id(session: str) -> str:
@@ -141,7 +178,11 @@ each direction's exactly, as the access rules grant them: a subscription to `tel
 broader than the operator's grant, and a controller refuses it."""
 RELAY_UPSTREAM_PUTS = (f"{PREFIX}/*/wrench/*", f"{PREFIX}/*/teleop/*/master")
 """What `pds relay` takes from its clients and puts to the controllers."""
-RELAY_QUERIES = (f"{PREFIX}/*/control/*", f"{PREFIX}/*/active_task")
+RELAY_QUERIES = (
+    f"{PREFIX}/*/control/*",
+    f"{PREFIX}/*/control/session/*",
+    f"{PREFIX}/*/active_task",
+)
 """Queries `pds relay` takes from its clients and asks the controllers; replies go back."""
 RELAY_LIVELINESS = ALL_ALIVE
 """Liveliness tokens `pds relay` mirrors from the controllers to its clients."""
@@ -154,5 +195,7 @@ def relayed_query(key: str) -> bool:
     if robot_of(key) is None:
         return False
     if len(parts) == 4 and parts[2] == "control":
-        return parts[3] in CONTROL_VERBS
+        return parts[3] in CONTROL_VERBS and parts[3] != "session"
+    if len(parts) == 5 and parts[2] == "control":
+        return identity_of(key) is not None
     return len(parts) == 3 and parts[2] == "active_task"

@@ -71,6 +71,99 @@ class JointFriction:
             raise ValueError(f"joint friction: figures must be finite and ≥ 0, got {figures}")
 
 
+@dataclass(frozen=True)
+class InteractionBounds:
+    """What all of a robot's perturbation sessions together may do to it (docs/security.md,
+    "Bounds per robot"): however many sessions are open, and whoever opened them.
+
+    Attributes:
+        max_force_N: The largest norm of the sum of the sessions' forces on the end effector
+            [N]; a larger sum scales every session's wrench by the same factor.
+        max_torque_Nm: The same for the sum of their torques [N·m].
+        energy_window_s: The rolling window of the energy budgets [s].
+        energy_per_window_J: The most positive work the sessions' summed wrench may do on the
+            robot in any window of `energy_window_s` [J].
+        identity_energy_per_window_J: The most one identity's sessions together may do in any
+            such window [J] (an identity is the Zenoh user that opened them, or the API's
+            REST clients).
+        session_opens_per_minute: How many sessions one identity may open per minute (a token
+            bucket of as many opens, refilled at that rate).
+        max_session_ttl_s: The longest lifetime a session gets [s]; a longer `ttl_s` is cut.
+    """
+
+    max_force_N: float
+    max_torque_Nm: float
+    energy_window_s: float = 10.0
+    energy_per_window_J: float = 200.0
+    identity_energy_per_window_J: float = 100.0
+    session_opens_per_minute: float = 12.0
+    max_session_ttl_s: float = 3600.0
+
+    def __post_init__(self) -> None:
+        for name, value in self._figures().items():
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"interaction bounds: {name} must be finite and > 0, got {value}")
+        if self.identity_energy_per_window_J > self.energy_per_window_J:
+            raise ValueError(
+                "interaction bounds: identity_energy_per_window_J "
+                f"({self.identity_energy_per_window_J:g} J) above energy_per_window_J "
+                f"({self.energy_per_window_J:g} J): one identity cannot have more than the robot"
+            )
+
+    def _figures(self) -> dict[str, float]:
+        return {name: getattr(self, name) for name in self.__dataclass_fields__}
+
+    def lowered(self, **changes: float | None) -> InteractionBounds:
+        """These bounds tightened (a None change keeps a bound); ValueError for one that would
+        widen them, or for a name that is not a bound. An operator may tighten a robot's
+        bounds, never widen them.
+
+        The window may be changed either way, as long as every window of the robot's length
+        still gets no more energy than before: a shorter window W' < W needs budgets of at most
+        E / ⌈W/W'⌉ (⌈W/W'⌉ windows of W' cover one of W), a longer one budgets of at most E. An
+        energy budget lowered beneath the identity's lowers the identity's with it.
+        """
+        figures = self._figures()
+        unknown = sorted(set(changes) - set(figures))
+        if unknown:
+            raise ValueError(
+                f"interaction bounds: no bound {unknown[0]!r}; there are: {', '.join(figures)}"
+            )
+        given = {name: value for name, value in changes.items() if value is not None}
+        window = given.pop("energy_window_s", self.energy_window_s)
+        if not (math.isfinite(window) and window > 0.0):
+            raise ValueError(f"interaction bounds: energy_window_s must be > 0, got {window}")
+        windows_per_robot_window = math.ceil(self.energy_window_s / window - 1e-9)
+        energy_names = ("energy_per_window_J", "identity_energy_per_window_J")
+        for name, value in given.items():
+            ceiling = figures[name]
+            if name in energy_names:
+                ceiling /= windows_per_robot_window
+            if not value <= ceiling:
+                why = (
+                    f" (a {window:g} s window: the robot's {figures[name]:g} J over "
+                    f"{windows_per_robot_window} windows)"
+                    if name in energy_names and windows_per_robot_window > 1
+                    else ""
+                )
+                raise ValueError(
+                    f"interaction bounds: {name} may only be lowered, to at most "
+                    f"{ceiling:g}{why}; got {value:g}"
+                )
+        for name in energy_names:
+            if name not in given and windows_per_robot_window > 1:
+                given[name] = figures[name] / windows_per_robot_window
+        figures.update(given, energy_window_s=window)
+        if (
+            "identity_energy_per_window_J" not in changes
+            or changes["identity_energy_per_window_J"] is None
+        ):
+            figures["identity_energy_per_window_J"] = min(
+                figures["identity_energy_per_window_J"], figures["energy_per_window_J"]
+            )
+        return InteractionBounds(**figures)
+
+
 _GAZ_2019_PHI1_NM = (0.54615, 0.87224, 0.64068, 1.2794, 0.83904, 0.30301, 0.56489)
 """φ_1 of each joint's identified friction model, τ_f = φ_1/(1 + e^(−φ_2 (q̇ + φ_3))) −
 φ_1/(1 + e^(−φ_2 φ_3)) [N·m], in Gaz et al. (below), as their code publishes it
@@ -128,6 +221,7 @@ class RobotProfile:
             its own (`armature`).
         joint_friction: The published joint friction the simulated arm takes when asked to
             (`--joint-friction`); the description file has none. None: no figures.
+        interaction: What all perturbation sessions together may do to the robot.
     """
 
     name: str
@@ -144,6 +238,7 @@ class RobotProfile:
     mesh_folder: str | None = None
     armature_kg_m2: tuple[float, ...] | None = None
     joint_friction: JointFriction | None = None
+    interaction: InteractionBounds = InteractionBounds(max_force_N=100.0, max_torque_Nm=10.0)
 
     def description_path(self) -> Path:
         """The installed description file.
@@ -197,6 +292,9 @@ IIWA14 = RobotProfile(
     # No identified friction of the LWR 4+ or the iiwa is published with every joint's figures
     # (docs/robots.md, "Joint friction"): the closest published arm's, the Panda's, unscaled.
     joint_friction=GAZ_2019_PANDA_FRICTION,
+    # 140 N: ISO/TS 15066's quasi-static contact limit for the hand and fingers, the lowest
+    # of the body regions a person pushes an arm with; 30 N·m, a tenth of the base joints'.
+    interaction=InteractionBounds(max_force_N=140.0, max_torque_Nm=30.0),
 )
 
 PANDA = RobotProfile(
@@ -223,6 +321,14 @@ PANDA = RobotProfile(
     # plant is the published model as it stands (docs/robots.md).
     armature_kg_m2=(0.0,) * 7,
     joint_friction=GAZ_2019_PANDA_FRICTION,
+    # A lighter arm (3 kg payload, 12 N·m wrist joints) than the iiwa: 100 N, 10 N·m, and half
+    # its energy per window.
+    interaction=InteractionBounds(
+        max_force_N=100.0,
+        max_torque_Nm=10.0,
+        energy_per_window_J=100.0,
+        identity_energy_per_window_J=50.0,
+    ),
 )
 
 ROBOTS: dict[str, RobotProfile] = {profile.name: profile for profile in (IIWA14, PANDA)}

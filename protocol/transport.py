@@ -20,8 +20,9 @@ machines). Two topologies (docs/deploy.md):
   controller is given the deployment's dictionary file and refuses every peer not in it: an
   unauthenticated session is never established.
 - **Access control.** A controller also applies `access_control_config()`: everything is
-  denied unless the peer's user may do it. Only `controller` may publish state, events and
-  liveliness on a robot's keys and answer its queries; only `operator` (the API) and
+  denied unless the peer's user may do it. Each robot's controller is a user of its own,
+  `controller-<robot>` (`controller_user`), and only it may publish state, events and
+  liveliness on `pds/<robot>/…` and answer that robot's queries; only `operator` (the API) and
   `perturber` may put forces, drive a teleoperation session and open sessions; `observer`
   only reads. As no process links to
   anything but the controllers it is given, what the API and the visualiser receive comes
@@ -37,8 +38,11 @@ or the router's endpoint (while it restarts, say) is not checked by those connec
 
 The credentials of a role are a JSON file, `{"user": ..., "password": ..., "dictionary_file":
 ...}` (the last for controllers and the router only), written by `write_credentials` (`pds
-credentials` and `pds up`): mode 0600 in a 0700 folder. Lightweight: no zenoh, simulator or
-model imports.
+credentials` and `pds up`): mode 0600 in a 0700 folder, one `controller-<robot>.json` per robot.
+The rules for the controllers are made from the dictionary's `controller-<robot>` users
+(`controller_robots`), so every process that applies them (controllers, the router, the relay)
+grants each robot's controller that robot's keys and nothing else. Lightweight: no zenoh,
+simulator or model imports.
 """
 
 from __future__ import annotations
@@ -46,20 +50,36 @@ from __future__ import annotations
 import json
 import os
 import secrets
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal, get_args
 
-from pds.protocol.keys import PREFIX, RELAY_CONFIG, RELAY_PREFIX, RELAY_STATUS
+from pds.protocol.keys import (
+    PREFIX,
+    RELAY_CONFIG,
+    RELAY_PREFIX,
+    RELAY_STATUS,
+    ROBOT_ID_PATTERN,
+    check_robot_id,
+)
 
-ROLES = ("controller", "operator", "observer", "perturber", "router")
-"""Zenoh users of a deployment: the controllers; the API (and trusted operator tools); the
-visualiser and state readers; remote perturbation clients; the router (which is connected to,
-and connects to nothing: its user and password are there for a second router to link in, which
-the access-control rules do not grant anything yet)."""
-LISTENER_ROLES = ("controller", "router")
-"""Roles whose processes are connected to, and so verify their peers (they get the dictionary
-file and apply the access-control rules)."""
+ROLES = ("operator", "observer", "perturber", "router")
+"""Zenoh users every deployment has, besides one controller per robot (`controller_user`): the
+API (and trusted operator tools); the visualiser and state readers; remote perturbation
+clients; the router (which is connected to, and connects to nothing: its user and password are
+there for a second router to link in, which the access-control rules do not grant anything
+yet)."""
+CONTROLLER_USER_PREFIX = "controller-"
+"""A robot's controller is the Zenoh user `controller-<robot>`: no other role's name has the
+prefix, and a robot id (`keys.ROBOT_ID_PATTERN`) never has a colon, which the dictionary's
+`user:password` lines could not hold."""
+SHARED_CONTROLLER_USER = "controller"
+"""The one controller user that deployments made before per-robot credentials shared: it could
+speak for every robot, so the rules grant it nothing, a controller refuses to run as it, and
+`credentials_in` retires its file (`SHARED_CONTROLLER_FILE`) and its line of the dictionary."""
+SHARED_CONTROLLER_FILE = f"{SHARED_CONTROLLER_USER}.json"
+DICTIONARY_FILE = "dictionary.txt"
 CREDENTIALS_ENV = "PDS_ZENOH_CREDENTIALS"
 """Environment variable naming a credentials file, for every `pds` verb that joins Zenoh."""
 ZenohMode = Literal["peer", "client"]
@@ -94,7 +114,8 @@ class ZenohCredentials:
     """Who a process is on Zenoh.
 
     Attributes:
-        user: One of `ROLES` for the files `write_credentials` makes.
+        user: One of `ROLES`, or a robot's controller (`controller_user`), for the files
+            `write_credentials` makes.
         password: Its password.
         dictionary_file: The deployment's `user:password` file. With it (a controller), the
             process refuses peers not in it and applies the access-control rules; without it,
@@ -132,51 +153,127 @@ class ZenohCredentials:
         return cls(data["user"], data["password"], dictionary)
 
 
-def write_credentials(folder: str | os.PathLike[str]) -> dict[str, Path]:
-    """Make a deployment's credentials in `folder` (created 0700): a random password per role,
-    the dictionary, and a credentials file per role (0600). Returns role → file."""
+def controller_user(robot: str) -> str:
+    """The Zenoh user of `robot`'s controller; ValueError if `robot` is not a valid robot id."""
+    return CONTROLLER_USER_PREFIX + check_robot_id(robot)
+
+
+def robot_of_controller(user: str) -> str | None:
+    """The robot whose controller `user` is, or None (another role, or the shared controller
+    user of older deployments)."""
+    robot = user.removeprefix(CONTROLLER_USER_PREFIX)
+    if robot == user or not ROBOT_ID_PATTERN.fullmatch(robot):
+        return None
+    return robot
+
+
+def dictionary_users(dictionary_file: str | os.PathLike[str]) -> list[str]:
+    """The users of a dictionary file (`user:password` lines), in its order; CredentialsError
+    if it cannot be read."""
+    path = Path(dictionary_file)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError as err:
+        raise CredentialsError(f"{path}: cannot read ({err.strerror})") from err
+    return [line.split(":", 1)[0] for line in lines if ":" in line]
+
+
+def controller_robots(dictionary_file: str | os.PathLike[str]) -> tuple[str, ...]:
+    """The robots whose controllers the dictionary has users for, sorted: whose keys the
+    access-control rules grant to their controllers."""
+    robots = {robot_of_controller(user) for user in dictionary_users(dictionary_file)}
+    return tuple(sorted(robot for robot in robots if robot is not None))
+
+
+def write_credentials(folder: str | os.PathLike[str], robots: Iterable[str]) -> dict[str, Path]:
+    """Make a deployment's credentials in `folder` (created 0700): a random password per role
+    and per robot's controller, the dictionary, and a credentials file for each (0600),
+    replacing any there. Returns user → file (`ROLES`, and `controller_user(robot)` for each of
+    `robots`)."""
     folder = Path(folder)
+    robots = [check_robot_id(robot) for robot in robots]
     folder.mkdir(parents=True, exist_ok=True)
     folder.chmod(0o700)
-    passwords = {role: secrets.token_urlsafe(24) for role in ROLES}
-    dictionary = folder / "dictionary.txt"
-    _write_private(dictionary, "".join(f"{role}:{passwords[role]}\n" for role in ROLES))
+    users = [*ROLES, *dict.fromkeys(controller_user(robot) for robot in robots)]
+    # The replaced set's controllers, which the new dictionary would not know.
+    (folder / SHARED_CONTROLLER_FILE).unlink(missing_ok=True)
+    for stale in folder.glob(f"{CONTROLLER_USER_PREFIX}*.json"):
+        if stale.stem not in users:
+            stale.unlink()
+    passwords = {user: secrets.token_urlsafe(24) for user in users}
+    dictionary = folder / DICTIONARY_FILE
+    _write_private(dictionary, "".join(f"{user}:{passwords[user]}\n" for user in users))
     files = {}
-    for role in ROLES:
-        data: dict[str, str] = {"user": role, "password": passwords[role]}
-        if role in LISTENER_ROLES:
-            data["dictionary_file"] = dictionary.name
-        files[role] = folder / f"{role}.json"
-        _write_private(files[role], json.dumps(data, indent=2) + "\n")
+    for user in users:
+        files[user] = _write_role(folder, user, passwords[user])
     return files
 
 
-def credentials_in(folder: str | os.PathLike[str]) -> dict[str, Path] | None:
-    """The credentials files `write_credentials` made in `folder`, if all are there and load.
+def credentials_in(
+    folder: str | os.PathLike[str], robots: Iterable[str] = ()
+) -> dict[str, Path] | None:
+    """The credentials files `write_credentials` made in `folder`, if all are there and load,
+    with a controller's added for each of `robots` that has none yet (the others' passwords
+    stay as they were); None if the folder has no usable set. Returns user → file: `ROLES`
+    and every robot's controller the dictionary has.
 
-    A folder made before the router had a role gets the router's file (and its line in the
-    dictionary) added, so that its other passwords stay as they were."""
+    A folder of an older deployment is brought up to date, its other passwords kept: it gets
+    the router's file if it had none, and its shared controller credential
+    (`SHARED_CONTROLLER_FILE`) is removed with its line of the dictionary."""
     folder = Path(folder)
+    dictionary = folder / DICTIONARY_FILE
     files = {role: folder / f"{role}.json" for role in ROLES}
+    wanted = [controller_user(robot) for robot in robots]
+    if not dictionary.is_file():
+        return None
     try:
+        users = dictionary_users(dictionary)
         for role, file in files.items():
             if role == "router" and not file.exists():
-                _add_router_role(folder)
+                _add_user(folder, "router")
             ZenohCredentials.load(file)
+        if SHARED_CONTROLLER_USER in users or (folder / SHARED_CONTROLLER_FILE).exists():
+            _retire_shared_controller(folder)
+        for user in wanted:
+            if user not in users:
+                _add_user(folder, user)
+        for user in dictionary_users(dictionary):
+            if robot_of_controller(user) is not None:
+                files[user] = folder / f"{user}.json"
+                ZenohCredentials.load(files[user])
     except (CredentialsError, OSError):
         return None
     return files
 
 
-def _add_router_role(folder: Path) -> None:
-    controller = ZenohCredentials.load(folder / "controller.json")
-    if controller.dictionary_file is None:
-        raise CredentialsError(f"{folder}/controller.json: no dictionary_file")
+def _write_role(folder: Path, user: str, password: str) -> Path:
+    data: dict[str, str] = {"user": user, "password": password}
+    if user == "router" or robot_of_controller(user) is not None:
+        # Connected to, so they check their peers (or, behind a router, it checks them).
+        data["dictionary_file"] = DICTIONARY_FILE
+    file = folder / f"{user}.json"
+    _write_private(file, json.dumps(data, indent=2) + "\n")
+    return file
+
+
+def _add_user(folder: Path, user: str) -> None:
+    """Add `user` to the set in `folder`: a line of the dictionary and its file."""
     password = secrets.token_urlsafe(24)
-    dictionary = controller.dictionary_file
-    _write_private(dictionary, dictionary.read_text() + f"router:{password}\n")
-    data = {"user": "router", "password": password, "dictionary_file": dictionary.name}
-    _write_private(folder / "router.json", json.dumps(data, indent=2) + "\n")
+    dictionary = folder / DICTIONARY_FILE
+    kept = [line for line in dictionary.read_text().splitlines() if line.split(":", 1)[0] != user]
+    _write_private(dictionary, "".join(f"{line}\n" for line in kept) + f"{user}:{password}\n")
+    _write_role(folder, user, password)
+
+
+def _retire_shared_controller(folder: Path) -> None:
+    dictionary = folder / DICTIONARY_FILE
+    kept = [
+        line
+        for line in dictionary.read_text().splitlines()
+        if line.split(":", 1)[0] != SHARED_CONTROLLER_USER
+    ]
+    _write_private(dictionary, "".join(f"{line}\n" for line in kept))
+    (folder / SHARED_CONTROLLER_FILE).unlink(missing_ok=True)
 
 
 @dataclass(frozen=True)
@@ -239,12 +336,18 @@ def _write_private(path: Path, text: str) -> None:
     path.chmod(0o600)
 
 
-def access_control_config(bind_certificates: bool = False) -> dict[str, Any]:
-    """The access-control rules a controller applies (Zenoh 1.x `access_control`).
+def access_control_config(robots: Iterable[str], bind_certificates: bool = False) -> dict[str, Any]:
+    """The access-control rules a controller applies (Zenoh 1.x `access_control`), for a
+    deployment with controllers for `robots` (`controller_robots` of its dictionary).
 
     Rules are for what a peer sends the controller (ingress), by the peer's authenticated user.
     The controller may send anything under `pds/**` to any known user (egress): what a peer
     receives is decided by what it may declare here (a subscriber, a query).
+
+    Each robot's controller (`controller_user(robot)`) is granted its own robot's keys only
+    (`pds/<robot>/…`): it can publish no state or event for another robot, nor answer another
+    robot's queries. A user the rules do not name (the shared `controller` of older
+    deployments) is granted nothing.
 
     `bind_certificates` (a router under mutual TLS): a role is granted only to a session that
     presents both the role's user and password and a client certificate whose common name is
@@ -252,28 +355,25 @@ def access_control_config(bind_certificates: bool = False) -> dict[str, Any]:
     certificate (any `tcp/` link) are then granted nothing at all.
     """
     robot = f"{PREFIX}/*"
-    state, events, alive = [f"{robot}/state/**"], [f"{robot}/events"], [f"{robot}/alive"]
-    queries = [f"{robot}/control/*", f"{robot}/active_task"]
+    state, events, alive = _state(robot), [f"{robot}/events"], [f"{robot}/alive"]
+    queries = _queries(robot)
     wrench = [f"{robot}/wrench/*"]
     master, slave = [f"{robot}/teleop/*/master"], [f"{robot}/teleop/*/slave"]
     read = {"declare_subscriber": state + events, "liveliness": alive}
     drive = {"liveliness": alive, "declare_subscriber": state + events + slave}
     grants: dict[str, dict[str, list[str]]] = {
-        "controller": {
-            "put": state + events + slave,
-            "liveliness_token": alive,
-            "declare_queryable": queries,
-            "reply": queries,
-            "declare_subscriber": wrench + master,
-        },
         "operator": {**drive, "query": queries, "put": wrench + master},
         "observer": {**read, "query": [f"{robot}/control/status", f"{robot}/active_task"]},
         "perturber": {
             **drive,
-            "query": [f"{robot}/control/session", f"{robot}/control/status"],
+            "query": [f"{robot}/control/session/perturber", f"{robot}/control/status"],
             "put": wrench + master,
         },
     }
+    controllers = []
+    for each in dict.fromkeys(robots):
+        controllers.append(controller_user(each))
+        grants[controllers[-1]] = _controller_grants(f"{PREFIX}/{each}")
     rules: list[dict[str, Any]] = [
         {
             "id": "egress",
@@ -305,11 +405,33 @@ def access_control_config(bind_certificates: bool = False) -> dict[str, Any]:
         "default_permission": "deny",
         "rules": rules,
         "subjects": [
-            {"id": role, "usernames": [role]}
-            | ({"cert_common_names": [role]} if bind_certificates else {})
-            for role in ROLES
+            {"id": user, "usernames": [user]}
+            | ({"cert_common_names": [user]} if bind_certificates else {})
+            for user in (*ROLES, *controllers)
         ],
         "policies": policies,
+    }
+
+
+def _state(robot: str) -> list[str]:
+    return [f"{robot}/state/**"]
+
+
+def _queries(robot: str) -> list[str]:
+    # The session verb's key ends with the asking identity: a role may ask only as itself,
+    # except the operator (the API asks for its REST clients, a relay for its own clients).
+    return [f"{robot}/control/*", f"{robot}/control/session/*", f"{robot}/active_task"]
+
+
+def _controller_grants(robot: str) -> dict[str, list[str]]:
+    """What the controller of the robot whose keys start with `robot` (`pds/arm1`) may do."""
+    queries = _queries(robot)
+    return {
+        "put": [*_state(robot), f"{robot}/events", f"{robot}/teleop/*/slave"],
+        "liveliness_token": [f"{robot}/alive"],
+        "declare_queryable": queries,
+        "reply": queries,
+        "declare_subscriber": [f"{robot}/wrench/*", f"{robot}/teleop/*/master"],
     }
 
 
@@ -376,7 +498,8 @@ def session_config(
         auth: dict[str, str] = {"user": credentials.user, "password": credentials.password}
         if credentials.dictionary_file is not None and mode == "peer":
             auth["dictionary_file"] = str(credentials.dictionary_file)
-            config["access_control"] = access_control_config()
+            robots = controller_robots(credentials.dictionary_file)
+            config["access_control"] = access_control_config(robots)
         config["transport/auth/usrpwd"] = auth
     if tls is not None:
         if any(e.startswith("tls/") for e in listen):
@@ -394,8 +517,9 @@ def router_session_config(
 ) -> dict[str, Any]:
     """The Zenoh configuration of `pds router`: a router listening on `listen`, which with
     `dictionary_file` refuses every session whose user and password are not in it and applies
-    `access_control_config()`, the controller's own rules; without it (a trusted bench), it
-    routes for anyone.
+    `access_control_config()`, the controller's own rules (each robot's controller, as the
+    dictionary names it, held to its robot's keys); without it (a trusted bench), it routes
+    for anyone.
 
     On a router the rules read as at a controller: ingress is what a client sends the router,
     by that client's user (an operator's wrench message, an observer's subscription); egress,
@@ -416,20 +540,22 @@ def router_session_config(
     config["mode"] = "router"
     if dictionary_file is not None:
         config["transport/auth/usrpwd"] = {"dictionary_file": str(dictionary_file)}
-        config["access_control"] = access_control_config(bind_roles_to_certificates)
+        config["access_control"] = access_control_config(
+            controller_robots(dictionary_file), bind_roles_to_certificates
+        )
     return config
 
 
-def relay_access_control_config() -> dict[str, Any]:
+def relay_access_control_config(robots: Iterable[str]) -> dict[str, Any]:
     """The access-control rules `pds relay` applies to its clients: the controller's
-    (`access_control_config`), so that through the relay a role may do exactly what it may do
-    at a controller, plus the relay's own keys: every role may ask its status, only `operator`
-    may change its impairment (`keys.RELAY_CONFIG`).
+    (`access_control_config(robots)`), so that through the relay a role may do exactly what it
+    may do at a controller, plus the relay's own keys: every role may ask its status, only
+    `operator` may change its impairment (`keys.RELAY_CONFIG`).
 
     The relay's keys sit under a verbatim chunk (`pds/@relay`), which the controller's `pds/**`
     does not match, so they need rules of their own, egress included.
     """
-    config = access_control_config()
+    config = access_control_config(robots)
     config["rules"] += [
         {
             "id": "relay-egress",
@@ -467,5 +593,5 @@ def relay_session_config(listen: list[str], dictionary_file: Path | None) -> dic
     config = session_config(listen, [], None)
     if dictionary_file is not None:
         config["transport/auth/usrpwd"] = {"dictionary_file": str(dictionary_file)}
-        config["access_control"] = relay_access_control_config()
+        config["access_control"] = relay_access_control_config(controller_robots(dictionary_file))
     return config

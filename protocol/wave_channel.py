@@ -105,6 +105,7 @@ __all__ = [
     "WAVE_VERSION",
     "Direction",
     "GapPolicy",
+    "WaveCoupling",
     "WaveEnd",
     "WaveEndReport",
     "WaveMaster",
@@ -372,6 +373,20 @@ class WaveSettings:
             raise WaveSettingsError(f"gap: expected one of {accepted}, got {self.gap!r}")
 
 
+class WaveCoupling(NamedTuple):
+    """The first half of one end's period (`WaveEnd.couple`), all shape (n,).
+
+    Attributes:
+        force: The coupling force the received wave asks for, F_md or F_sd [N].
+        rate: r = q̇ + λq [m/s].
+        wave_in: The received wave used this period, after the bound [√W].
+    """
+
+    force: FloatArray
+    rate: FloatArray
+    wave_in: FloatArray
+
+
 class WaveTick(NamedTuple):
     """One period of one end, all shape (n,).
 
@@ -497,6 +512,18 @@ class WaveEnd(ABC):
             position: q, shape (n,) [m].
             velocity: q̇, shape (n,) [m/s].
         """
+        coupling = self.couple(position, velocity)
+        return self.send(time_s, coupling, coupling.force)
+
+    def couple(self, position: FloatArray, velocity: FloatArray) -> WaveCoupling:
+        """The first half of a period: the received wave (bounded, its energy booked as used)
+        and the coupling force it asks for. `send` must follow, once, with the force the
+        channel's end actually exerted.
+
+        Args:
+            position: q, shape (n,) [m].
+            velocity: q̇, shape (n,) [m/s].
+        """
         settings = self.settings
         rate = velocity + settings.lam * position
         if self._fresh:
@@ -524,8 +551,21 @@ class WaveEnd(ABC):
                 self.used_energy_J = min(self.used_energy_J + cost, budget)
         else:
             self.used_energy_J += cost
-        # F = K(√(2b) w ± b r)/(b + K), w_out = √(2/b) F − w (`slave_coupling`, `master_coupling`)
+        # F = K(√(2b) w ± b r)/(b + K) (`slave_coupling`, `master_coupling`)
         force = self._wave_gain * wave_in + self._rate_gain * rate
+        return WaveCoupling(force, rate, wave_in)
+
+    def send(self, time_s: float, coupling: WaveCoupling, force: FloatArray) -> WaveTick:
+        """The second half of a period: the wave back, w_out = √(2/b) F − w_in, from the force
+        F the channel's end exerted (`coupling.force`, or less where a limit cut it), so that
+        the port's power F·r_d is ½(w_in² − w_out²) exactly whatever was applied; the packet.
+
+        Args:
+            time_s: This end's clock [s] (goes into the packet).
+            coupling: This period's `couple`.
+            force: The coupling force exerted, shape (n,) [N].
+        """
+        wave_in = coupling.wave_in
         wave_out = self._out_gain * force - wave_in
         self.sent_energy_J += self._half_period * float(wave_out @ wave_out)
         packet = self._encoder.encode(
@@ -533,7 +573,7 @@ class WaveEnd(ABC):
         )
         self._sequence += 1
         command = -force if self._command_sign < 0 else force
-        return WaveTick(command, force, rate, wave_in, wave_out, packet)
+        return WaveTick(command, force, coupling.rate, wave_in, wave_out, packet)
 
     @property
     def stored_energy_view_J(self) -> float:

@@ -17,7 +17,10 @@ from tests.conftest import REPO_ROOT
 # Each layer: the folder (as a pds.* package) and the pds.* packages and third-party modules it
 # may import. A module matches the longest layer prefix.
 ALLOWED: dict[str, tuple[set[str], set[str]]] = {
-    "pds.protocol": ({"pds.protocol"}, {"numpy", "pydantic", "yaml", "pydantic_core"}),
+    "pds.protocol": (
+        {"pds.protocol"},
+        {"numpy", "pydantic", "yaml", "pydantic_core", "cryptography"},
+    ),
     # pylibfranka: the Franka driver's robot (imported lazily: the module imports without it).
     "pds.sim_backend": ({"pds.protocol", "pds.sim_backend"}, {"numpy", "mujoco", "pylibfranka"}),
     "pds.server.control": (

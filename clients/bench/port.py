@@ -42,12 +42,25 @@ from pds.protocol.commands import SessionLimits
 from pds.protocol.force_profile import ForceProfile, TwoPortSpring
 from pds.protocol.link_impairment import DelayLine, ImpairmentSpec
 from pds.protocol.perturbation import PerturbationFile
+from pds.protocol.robots import InteractionBounds
 from pds.protocol.state_wire import WrenchSigner, encode_wrench
 from pds.server.control.control_loop import ControlLoop
 from pds.server.control.robot_model import RobotModel
 from pds.server.control.start_pose import home_task, start_configuration
-from pds.server.service.wrench_sessions import SessionForcePort, SessionTable
+from pds.server.service.session_port import SessionForcePort
+from pds.server.service.wrench_sessions import SessionTable
 from pds.sim_backend.mujoco_backend import MujocoBackend
+
+PORT_ALONE = InteractionBounds(
+    max_force_N=1e4,
+    max_torque_Nm=1e3,
+    energy_per_window_J=1e9,
+    identity_energy_per_window_J=1e9,
+)
+"""The robot's bounds out of the way: the bench measures a port's own defences. On a
+controller the robot's bounds hold as well: the summed force within 140 N (the iiwa14's), and
+the identity's window caps what an undefended port makes (docs/security.md, "Bounds per
+robot")."""
 
 ROBOT = "bench"
 STIFFNESS_N_M = 1000.0
@@ -155,7 +168,7 @@ def run_spring(scenario: SpringScenario, robot: RobotModel | None = None) -> Spr
     profile = ForceProfile(_hand_profile(home, scenario.seconds))
     client = TwoPortSpring(profile)
 
-    sessions = SessionTable(ROBOT)
+    sessions = SessionTable(ROBOT, period, PORT_ALONE)
     limits = SessionLimits(
         max_force_N=MAX_FORCE_N,
         energy_budget_J=scenario.budget_J,
@@ -174,7 +187,9 @@ def run_spring(scenario: SpringScenario, robot: RobotModel | None = None) -> Spr
         return wrench
 
     loop = ControlLoop(robot, task, period, virtual_port=timed_port, contain_faults=False)
-    network = ImpairmentSpec(scenario.delay_s, scenario.jitter_s, scenario.loss)
+    # Jitter that reorders, as the recorded figures were measured (docs/benchmarks.md): the
+    # wave channel and the port are built for it.
+    network = ImpairmentSpec(scenario.delay_s, scenario.jitter_s, scenario.loss, reorder=True)
     to_client: DelayLine[tuple[np.ndarray, np.ndarray]] = DelayLine(network, scenario.seed)
     to_robot: DelayLine[bytes] = DelayLine(network, scenario.seed + 1)
     seen: tuple[np.ndarray, np.ndarray] | None = None

@@ -47,7 +47,8 @@ from pds.protocol.wave_channel import GapPolicy, WaveSettings, channel_energy
 from pds.server.control.control_loop import ControlLoop
 from pds.server.control.robot_model import RobotModel
 from pds.server.control.start_pose import home_task, start_configuration
-from pds.server.service.wrench_sessions import SessionForcePort, SessionTable
+from pds.server.service.session_port import SessionForcePort
+from pds.server.service.wrench_sessions import SessionTable
 from pds.sim_backend.mujoco_backend import MujocoBackend
 
 ROBOT = "bench"
@@ -67,6 +68,8 @@ class TeleopScenario:
         seed: Seed of both directions.
         lam_per_s: λ (0: the traditional velocity waves).
         gap: What each end uses in a period without a fresh packet.
+        max_force_N: The session's force limit, which clips the slave's command.
+        step_m: The operator's step of the master's hand [m].
     """
 
     delay_s: float = 0.1
@@ -76,6 +79,8 @@ class TeleopScenario:
     seed: int = 0
     lam_per_s: float = 2.0
     gap: str = "hold"
+    max_force_N: float = 60.0
+    step_m: tuple[float, float, float] = STEP_M
 
 
 @dataclass
@@ -96,6 +101,11 @@ class TeleopRun:
     master_clipped: int
     slave_clipped: int
     port_call_p50_us: float
+    max_commanded_N: float
+    """The largest channel force the master's wave asked for, before any limit [N]."""
+    max_port_mismatch_W: float
+    """The largest |F r_d − ½(u² − v²)| at the slave's port over the run, F the channel force
+    the robot felt: 0 to rounding when the wave back is formed from the applied force [W]."""
     error_m: list[float] = field(repr=False, default_factory=list)
 
 
@@ -108,7 +118,9 @@ def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) ->
     backend.reset(start_configuration(robot, task.start))
     settings = TeleopSettings.model_validate({"lam_per_s": scenario.lam_per_s, "gap": scenario.gap})
     sessions = SessionTable(ROBOT, period)
-    limits = SessionLimits(max_force_N=60.0, energy_budget_J=1000.0, teleop=settings)
+    limits = SessionLimits(
+        max_force_N=scenario.max_force_N, energy_budget_J=1000.0, teleop=settings
+    )
     grant = sessions.open(limits, "bench-master", 0.0)
     port = SessionForcePort(sessions, period, lambda _kind, _detail: None)
     port_ns: list[int] = []
@@ -122,7 +134,7 @@ def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) ->
     loop = ControlLoop(robot, task, period, virtual_port=timed_port, contain_faults=False)
     master = SimulatedMaster(
         HapticDevice(1.0, 2.0, MASTER_PERIOD_S, np.asarray(MASTER_START_M)),
-        OperatorHand(200.0, 20.0, Step(STEP_AT_S, (0.0, 0.0, 0.0), STEP_M)),
+        OperatorHand(200.0, 20.0, Step(STEP_AT_S, (0.0, 0.0, 0.0), scenario.step_m)),
         WaveSettings(
             impedance=settings.impedance_N_s_m,
             lam=settings.lam_per_s,
@@ -134,7 +146,9 @@ def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) ->
     )
     master_signer = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_MASTER_CONTEXT)
     slave_signer = WrenchSigner(grant.key, ROBOT, grant.session, TELEOP_SLAVE_CONTEXT)
-    network = ImpairmentSpec(scenario.delay_s, scenario.jitter_s, scenario.loss)
+    # Jitter that reorders, as the recorded figures were measured (docs/benchmarks.md): the
+    # wave channel and the port are built for it.
+    network = ImpairmentSpec(scenario.delay_s, scenario.jitter_s, scenario.loss, reorder=True)
     to_robot: DelayLine[bytes] = DelayLine(network, scenario.seed)
     to_master: DelayLine[bytes] = DelayLine(network, scenario.seed + 1)
     every = round(MASTER_PERIOD_S / period)
@@ -146,6 +160,9 @@ def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) ->
     errors: list[float] = []
     reflected = np.zeros(3)
     force = np.zeros(6)
+    commanded = 0.0
+    mismatch = 0.0
+    impedance = settings.impedance_N_s_m
     for k in range(round(scenario.seconds / period)):
         now = k * period
         if k % every == 0:
@@ -164,8 +181,16 @@ def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) ->
         port.applied_scale = record.virtual_scale
         backend.write_torques(record.torque)
         backend.step()
-        for _key, packet in sessions.take_outgoing():
+        for _key, packet in port.take_outgoing():
             to_master.send(now, packet)
+        exchange = slave_end.last_exchange
+        if exchange is not None:
+            wave, exerted, asked = exchange
+            commanded = max(commanded, float(np.linalg.norm(asked)))
+            rate = (math.sqrt(2.0 * impedance) * wave.wave_in - exerted) / impedance
+            power = float(exerted @ rate)
+            waves = 0.5 * float(wave.wave_in @ wave.wave_in - wave.wave_out @ wave.wave_out)
+            mismatch = max(mismatch, abs(power - waves))
         force = record.virtual_wrench if record.virtual_wrench is not None else np.zeros(6)
         energies.append(channel_energy(master.wave, slave_end.wave))
         slave_views.append(slave_end.wave.stored_energy_view_J)
@@ -191,6 +216,8 @@ def run_teleop_arm(scenario: TeleopScenario, robot: RobotModel | None = None) ->
         master_clipped=master.wave.report().clipped,
         slave_clipped=slave_end.wave.report().clipped,
         port_call_p50_us=float(np.percentile(port_ns, 50)) / 1e3,
+        max_commanded_N=commanded,
+        max_port_mismatch_W=mismatch,
         error_m=errors,
     )
 

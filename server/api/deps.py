@@ -35,11 +35,13 @@ from pds.clients.fleet import (
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerStatus, ControlReply
 from pds.server.api.gateway import Gateway
+from pds.server.api.latest_status import StatusCache
 from pds.server.api.metrics import ApiMetrics
 from pds.server.api.pulses import PulsePlayer
 from pds.server.api.settings import Settings, parse_origin
+from pds.server.api.state_streams import StateStreams
 from pds.server.api.store import TaskStore
-from pds.server.api.task_checks import TaskChecker
+from pds.server.api.task_checks import TaskCheckPool
 
 
 class ErrorDetail(BaseModel):
@@ -75,7 +77,9 @@ class Services:
     gateway: Gateway
     metrics: ApiMetrics
     pulses: PulsePlayer
-    checker: TaskChecker
+    checker: TaskCheckPool
+    statuses: StatusCache
+    streams: StateStreams
 
 
 def _services(connection: HTTPConnection) -> Services:
@@ -105,8 +109,16 @@ async def get_pulses(connection: HTTPConnection) -> PulsePlayer:
     return _services(connection).pulses
 
 
-async def get_checker(connection: HTTPConnection) -> TaskChecker:
+async def get_checker(connection: HTTPConnection) -> TaskCheckPool:
     return _services(connection).checker
+
+
+async def get_statuses(connection: HTTPConnection) -> StatusCache:
+    return _services(connection).statuses
+
+
+async def get_streams(connection: HTTPConnection) -> StateStreams:
+    return _services(connection).streams
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
@@ -114,7 +126,9 @@ StoreDep = Annotated[TaskStore, Depends(get_store)]
 GatewayDep = Annotated[Gateway, Depends(get_gateway)]
 MetricsDep = Annotated[ApiMetrics, Depends(get_metrics)]
 PulsesDep = Annotated[PulsePlayer, Depends(get_pulses)]
-CheckerDep = Annotated[TaskChecker, Depends(get_checker)]
+CheckerDep = Annotated[TaskCheckPool, Depends(get_checker)]
+StatusesDep = Annotated[StatusCache, Depends(get_statuses)]
+StreamsDep = Annotated[StateStreams, Depends(get_streams)]
 
 # auto_error=False: a missing token is 401 and a wrong one 403, told apart below.
 _bearer = HTTPBearer(auto_error=False, description="The token `pds api` printed or was given")
@@ -213,20 +227,39 @@ def link_error_status(err: LinkError) -> int:
 
 
 class RobotController:
-    """One robot's controller as the routes see it: failed queries become HTTP errors."""
+    """One robot's controller as the routes see it: failed queries become HTTP errors, and
+    the status every reply carries is the cached status (`latest_status`)."""
 
-    def __init__(self, robot: str, gateway: Gateway, metrics: ApiMetrics) -> None:
+    def __init__(
+        self, robot: str, gateway: Gateway, metrics: ApiMetrics, statuses: StatusCache
+    ) -> None:
         self.robot = robot
         self._gateway = gateway
         self._metrics = metrics
+        self._statuses = statuses
 
-    async def reply(self, verb: str, body: dict[str, Any] | None = None) -> ControlReply:
-        """The controller's accepted reply; 409 with the controller's detail if it refused,
-        5xx without a usable answer."""
+    async def status(self) -> ControllerStatus:
+        """The controller's status, at most `STATUS_MAX_AGE_S` old, shared by every reader
+        (`StatusCache`); HTTP 5xx without a usable answer."""
         try:
-            return await self._gateway.query(self.robot, verb, body)
+            return await self._statuses.status(self._gateway, self.robot)
         except LinkError as err:
+            raise self._http_error("status", err) from err
+
+    async def reply(
+        self, verb: str, body: dict[str, Any] | None = None, identity: str | None = None
+    ) -> ControlReply:
+        """The controller's accepted reply; 409 with the controller's detail if it refused,
+        5xx without a usable answer. The session verb asks as `identity`."""
+        try:
+            reply = await self._gateway.query(self.robot, verb, body, identity)
+        except LinkError as err:
+            if isinstance(err, ControllerRefusedError) and err.reply and err.reply.status:
+                self._statuses.update(self.robot, err.reply.status)
             raise self._http_error(verb, err) from err
+        if reply.status is not None:
+            self._statuses.update(self.robot, reply.status)
+        return reply
 
     async def active_task(self) -> ActiveTask:
         """The task the controller runs now; HTTP 5xx without a usable answer."""
@@ -263,9 +296,9 @@ class RobotController:
 
 
 async def get_controller(
-    robot: RobotIdDep, gateway: GatewayDep, metrics: MetricsDep
+    robot: RobotIdDep, gateway: GatewayDep, metrics: MetricsDep, statuses: StatusesDep
 ) -> RobotController:
-    return RobotController(robot, gateway, metrics)
+    return RobotController(robot, gateway, metrics, statuses)
 
 
 ControllerDep = Annotated[RobotController, Depends(get_controller)]

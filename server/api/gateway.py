@@ -13,6 +13,7 @@ from __future__ import annotations
 import sys
 import threading
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any, Literal, Protocol
@@ -28,11 +29,15 @@ from pds.clients.zenoh_session import open_session, wait_for_session
 from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerEvent, ControlReply, SessionGrant
 from pds.protocol.relay_wire import NetworkUpdate, RelayReply
-from pds.protocol.state_wire import WrenchSigner, encode_wrench
+from pds.protocol.state_wire import StateFrame, WrenchSigner, encode_wrench
 from pds.protocol.transport import ROUTER_TRY_S, ZenohCredentials, ZenohMode, ZenohTls
 
 __all__ = ["EVENTS_KEPT", "Gateway", "ReceivedFrame", "ZenohGateway", "ZenohLink"]
 
+RECENT_FRAMES = 16
+"""Frames kept per robot besides the newest (a third of a second of the 50 Hz stream): the
+state stream takes the frame of each of its ticks from them, however late the event loop
+wakes it."""
 MAX_CONCURRENT_QUERIES = 32
 """Worker threads that may wait on controller queries at once. A separate pool from the one
 that serves the database routes, so a stuck controller cannot starve them."""
@@ -47,7 +52,11 @@ class Gateway(Protocol):
     fleet's `LinkError`s, a refusal `ControllerRefusedError`."""
 
     async def query(
-        self, robot: str, verb: str, body: dict[str, Any] | None = None
+        self,
+        robot: str,
+        verb: str,
+        body: dict[str, Any] | None = None,
+        identity: str | None = None,
     ) -> ControlReply: ...
 
     async def robots(self) -> list[str]: ...
@@ -55,6 +64,10 @@ class Gateway(Protocol):
     async def active_task(self, robot: str) -> ActiveTask: ...
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None: ...
+
+    def recent_frames(self, robot: str) -> list[ReceivedFrame]:
+        """The robot's last frames, oldest first (`RECENT_FRAMES` of them at most)."""
+        ...
 
     def wire_error(self, robot: str) -> str | None: ...
 
@@ -119,6 +132,7 @@ class ZenohGateway:
         self._fleet: Fleet | None = None
         self._closing = threading.Event()
         self._joiner: threading.Thread | None = None
+        self._recent: dict[str, deque[ReceivedFrame]] = {}
 
     def open(self) -> None:
         """Join the Zenoh network and start collecting state frames, events and liveliness.
@@ -149,6 +163,7 @@ class ZenohGateway:
             session,
             timeout_s=self._timeout_s,
             max_robots=self._max_robots,
+            on_frame=self._on_frame,
             on_liveliness=self._on_liveliness,
             owns_session=True,
         )
@@ -173,12 +188,17 @@ class ZenohGateway:
         return ZenohLink(state, self._mode, list(self._connect))
 
     async def query(
-        self, robot: str, verb: str, body: dict[str, Any] | None = None
+        self,
+        robot: str,
+        verb: str,
+        body: dict[str, Any] | None = None,
+        identity: str | None = None,
     ) -> ControlReply:
-        """The controller's accepted reply to `verb` with `body` (JSON)."""
+        """The controller's accepted reply to `verb` with `body` (JSON); the session verb
+        asks as `identity` (the API's operator credentials may ask as any)."""
         fleet = self._connected()
         return await anyio.to_thread.run_sync(
-            fleet.request, robot, verb, body, limiter=self._limiter
+            fleet.request, robot, verb, body, identity, limiter=self._limiter
         )
 
     async def robots(self) -> list[str]:
@@ -219,6 +239,11 @@ class ZenohGateway:
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return None if self._fleet is None else self._fleet.latest(robot)
 
+    def recent_frames(self, robot: str) -> list[ReceivedFrame]:
+        recent = self._recent.get(robot)
+        # One C call under the GIL: Zenoh's thread cannot append halfway through it.
+        return [] if recent is None else list(recent)
+
     def wire_error(self, robot: str) -> str | None:
         return None if self._fleet is None else self._fleet.wire_error(robot)
 
@@ -232,6 +257,15 @@ class ZenohGateway:
                 f"the API is not connected to Zenoh yet: waiting for {', '.join(self._connect)}"
             )
         return self._fleet
+
+    def _on_frame(self, robot: str, frame: StateFrame) -> None:
+        """Zenoh's thread: keep the frame among the robot's recent ones (nothing else)."""
+        recent = self._recent.get(robot)
+        if recent is None:
+            if len(self._recent) >= self._max_robots:
+                return
+            recent = self._recent.setdefault(robot, deque(maxlen=RECENT_FRAMES))
+        recent.append(ReceivedFrame(frame, time.monotonic()))
 
     def _on_liveliness(self, robot: str, alive: bool) -> None:
         """Zenoh's thread: a controller's liveliness token came or went."""

@@ -16,13 +16,12 @@ from pds.clients.fleet import ReceivedFrame
 from pds.protocol.commands import (
     ControllerEvent,
     RobotBackendStatus,
+    SessionEntry,
     SessionLabel,
     SessionLimits,
 )
 from pds.protocol.state_wire import ENERGY_FIELDS
-from pds.protocol.task import TaskSpec
-
-TaskName = Annotated[str, Field(min_length=1, max_length=200)]
+from pds.protocol.task import TaskSpec, TaskSubmission
 
 
 class _Request(BaseModel):
@@ -45,18 +44,11 @@ class Health(BaseModel):
 # -- tasks ------------------------------------------------------------------------------------
 
 
-class TaskBase(_Request):
-    name: TaskName | None = Field(
-        None, description="Display name of the stored task; default: the spec's own name"
-    )
-    spec: TaskSpec = Field(description="The task, as in a task file (see docs/task-files.md)")
-
-
-class TaskCreate(TaskBase):
+class TaskCreate(TaskSubmission):
     """A task to store."""
 
 
-class TaskUpdate(TaskBase):
+class TaskUpdate(TaskSubmission):
     """A task's replacement (PUT replaces the name and the spec together)."""
 
 
@@ -128,6 +120,13 @@ class PerturbationPublic(BaseModel):
     limits: SessionLimits
     wrench_key: str = Field(description="Zenoh key to put 96-byte signed wrench messages on")
     expires_in_s: float = Field(description="The session closes itself after this long [s]")
+
+
+class SessionsPublic(BaseModel):
+    """Every open session of a robot, for the operator (the token's holder): ids, never keys."""
+
+    data: list[SessionEntry]
+    count: int
 
 
 _Component = Annotated[float, Field(strict=True, ge=-1000.0, le=1000.0, allow_inf_nan=False)]

@@ -252,6 +252,7 @@ class RobotModel:
         self.armature: FloatArray = np.array(model.armature, dtype=np.float64)
         self.joint_names: list[str] = [str(n) for n in list(model.names)[1:]]
         self.name: str = profile.name
+        self.profile: RobotProfile = profile
         self.home_q_rad: FloatArray = home
         """The home pose [rad]: a task without `start` begins here; IK starts from it."""
         rate = profile.torque_rate_limit_Nm_per_s

@@ -55,13 +55,17 @@ from pds.protocol.commands import (
     EmptyRequest,
     GainsUpdate,
     InspectSession,
+    ListSessions,
     OpenSession,
+    RevokeSession,
+    SessionEntry,
     SessionGrant,
     SessionRequest,
     SessionStatus,
     parse_request,
 )
 from pds.protocol.errors import format_validation_error
+from pds.protocol.robots import InteractionBounds
 from pds.protocol.state_wire import WRENCH_SIZE, StateEncoder
 from pds.protocol.task import PassiveDSControllerSpec, TaskSpec, parse_task
 from pds.server.control.change_queue import ChangeQueue
@@ -71,15 +75,15 @@ from pds.server.control.robot_model import RobotModel, quaternion_wxyz
 from pds.server.control.start_pose import start_configuration
 from pds.server.control.switching import carries_motion
 from pds.server.service.ports import ControllerPorts
+from pds.server.service.session_port import SessionForcePort
 from pds.server.service.status import SNAPSHOT_TICKS, Event, Outbox, Reply, StatusSnapshot
+from pds.server.service.wrench_session import SessionRefusedError
 from pds.server.service.wrench_sessions import (
     MAX_WRENCH_MESSAGES_PER_TICK,
     TELEOP_MESSAGE_SIZES,
-    SessionForcePort,
-    SessionRefusedError,
     SessionTable,
 )
-from pds.sim_backend.backend import Backend
+from pds.sim_backend.backend import Backend, FloatArray
 from pds.sim_backend.errors import BackendError
 from pds.sim_backend.pacing import TickPacer
 
@@ -88,9 +92,9 @@ _LOG = logging.getLogger(__name__)
 MAX_CONTROL_REQUESTS_PER_TICK = 4
 REPORT_INTERVAL_S = 1.0
 """Rejects of one reason are logged and published as events at most this often [s]."""
-_SESSION_ADAPTER: TypeAdapter[OpenSession | CloseSession | InspectSession] = TypeAdapter(
-    SessionRequest
-)
+_SESSION_ADAPTER: TypeAdapter[
+    OpenSession | CloseSession | InspectSession | ListSessions | RevokeSession
+] = TypeAdapter(SessionRequest)
 _MODE_CODES = {"running": 0, "holding": 1, "fault": 2}
 
 
@@ -131,8 +135,11 @@ class _Answer:
         detail: str | None = None,
         grant: SessionGrant | None = None,
         session: SessionStatus | None = None,
+        sessions: tuple[SessionEntry, ...] | None = None,
+        seal_to: str | None = None,
     ) -> None:
         self.ok, self.detail, self.grant, self.session = ok, detail, grant, session
+        self.sessions, self.seal_to = sessions, seal_to
 
 
 def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
@@ -186,6 +193,12 @@ class ControllerNode:
         decimation: Every how many ticks a visualiser frame is published.
         start_held: Start in the safe hold (as after a restart), until told to resume.
         start_note: Said in the first event (why the controller starts, e.g. after a crash).
+        bounds: What all perturbation sessions together may do (default: the robot
+            profile's).
+        initial_q: Where a simulated arm starts [rad], instead of the task's start pose (a
+            restarted controller resumes from its last published state); ignored on a real
+            arm, which starts where it is.
+        initial_dq: Its joint velocities there [rad/s] (default 0).
     """
 
     def __init__(
@@ -199,6 +212,9 @@ class ControllerNode:
         decimation: int = 20,
         start_held: bool = False,
         start_note: str | None = None,
+        bounds: InteractionBounds | None = None,
+        initial_q: FloatArray | None = None,
+        initial_dq: FloatArray | None = None,
     ) -> None:
         self._robot_id = keys.check_robot_id(robot_id)
         self._backend = backend
@@ -206,13 +222,15 @@ class ControllerNode:
         self._paced = paced and not backend.paces_itself
         self._decimation = decimation
         self._period = backend.period_s
-        self._sessions = SessionTable(robot_id, self._period)
+        self._sessions = SessionTable(robot_id, self._period, bounds or robot.profile.interaction)
         self._port = SessionForcePort(self._sessions, self._period, self._event)
         self.loop = ControlLoop(
             robot, task, self._period, virtual_port=self._port, start_held=start_held
         )
         """The control loop (its controller, audit and mode)."""
-        if backend.simulated:
+        if backend.simulated and initial_q is not None:
+            backend.reset(initial_q, initial_dq)
+        elif backend.simulated:
             backend.reset(start_configuration(robot, task.start))
         # else a real arm: it starts where it is, and the task's start pose is not used.
         self._encoder = StateEncoder(robot.dof)
@@ -290,7 +308,7 @@ class ControllerNode:
                     self._enter_fault(str(err))
                     break
                 self._publish(record)
-                for key, packet in self._sessions.take_outgoing():
+                for key, packet in self._port.take_outgoing():
                     self._ports.put_teleop(key, packet)
                 if self._sequence % SNAPSHOT_TICKS == 0:
                     tolerance = self.loop.audit.tolerance_J
@@ -447,7 +465,9 @@ class ControllerNode:
                         answer.detail,
                         self._renew_snapshot(),
                         grant=answer.grant,
+                        seal_to=answer.seal_to,
                         session=answer.session,
+                        sessions=answer.sessions,
                     )
                 )
             answered = True
@@ -509,7 +529,10 @@ class ControllerNode:
             return None
         body = _request_body(verb, query)
         if verb == "session":
-            return self._handle_session(body, now_s)
+            identity = keys.identity_of(str(query.key_expr))
+            if identity is None:
+                raise _RequestError("invalid", "session: asked on a key with no identity")
+            return self._handle_session(body, identity, now_s)
         try:
             EmptyRequest.model_validate(body)
         except ValidationError as err:
@@ -535,26 +558,39 @@ class ControllerNode:
         except queue.Full:
             raise _RequestError("inbox_full", "too many requests queued") from None
 
-    def _handle_session(self, body: dict[str, Any], now_s: float) -> _Answer:
+    def _handle_session(self, body: dict[str, Any], identity: str, now_s: float) -> _Answer:
         try:
             request = _SESSION_ADAPTER.validate_python(body)
         except ValidationError as err:
             raise _RequestError("invalid", format_validation_error(err)) from err
+        sessions = self._sessions
         try:
             if isinstance(request, OpenSession):
                 if self.loop.mode == "fault":
                     raise _RequestError(
                         "refused", f"the controller is in fault ({self.loop.fault})"
                     )
-                grant = self._sessions.open(request.limits, request.label, now_s)
-                self._event("session_opened", f"session {request.label!r}: opened")
-                return _Answer(True, grant=grant)
+                grant = sessions.open(request.limits, request.label, now_s, identity)
+                self._event("session_opened", f"session {request.label!r} of {identity!r}: opened")
+                return _Answer(True, grant=grant, seal_to=request.seal_to)
             if isinstance(request, CloseSession):
-                self._sessions.close(request.session, request.key)
+                sessions.revoke(sessions.proven(request.session, "close", request.proof).session_id)
                 self._event("session_closed", "a session was closed by its owner")
                 return _Answer(True)
-            owned = self._sessions.owned(request.session, request.key)
-            return _Answer(True, session=owned.status(now_s))
+            if isinstance(request, InspectSession):
+                owned = sessions.proven(request.session, "inspect", request.proof)
+                return _Answer(True, session=owned.status(now_s))
+            if identity != keys.OPERATOR_IDENTITY:
+                raise _RequestError(
+                    "not_operator",
+                    f"session: {request.action!r} is for the operator identity, asked as "
+                    f"{identity!r}",
+                )
+            if isinstance(request, ListSessions):
+                return _Answer(True, sessions=tuple(sessions.entries(now_s)))
+            name = sessions.revoke(request.session)
+            self._event("session_revoked", f"session {name}: revoked by the operator")
+            return _Answer(True)
         except SessionRefusedError as err:
             raise _RequestError(err.reason, str(err)) from err
 
@@ -724,6 +760,7 @@ class ControllerNode:
             rejects=dict(self._rejects),
             deadline_misses=self._pacer.deadline_misses,
             sessions=tuple(self._sessions.statuses(self._time_s)),
+            interaction=self._sessions.interaction(self._time_s),
             pending_change=None if self._changes.pending is None else self._describe_pending(),
             fault=loop.fault,
             hold_reason=self._hold_reason if loop.mode == "holding" else None,

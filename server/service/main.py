@@ -16,11 +16,12 @@ from pathlib import Path
 
 import zenoh
 
+from pds.protocol.robots import InteractionBounds
 from pds.protocol.task import TaskSpec
 from pds.server.control.robot_model import RobotModel
 from pds.server.service.controller_node import ControllerNode
 from pds.server.service.logs import log_off_the_loop
-from pds.sim_backend.backend import Backend
+from pds.sim_backend.backend import Backend, FloatArray
 from pds.sim_backend.pacing import use_realtime_scheduling
 
 EXIT_OK = 0
@@ -40,6 +41,9 @@ class ControllerOptions:
         realtime_priority: SCHED_FIFO priority of the loop's thread (None: the default).
         timing_out: Where to write the pacing figures at exit (None: nowhere).
         task_source: Where the task came from (its file), for error messages.
+        bounds: What all perturbation sessions together may do (None: the robot profile's).
+        initial_q: Where a simulated arm starts [rad] (None: the task's start pose).
+        initial_dq: Its joint velocities there [rad/s] (None: at rest).
     """
 
     lockstep: bool = False
@@ -49,6 +53,9 @@ class ControllerOptions:
     realtime_priority: int | None = None
     timing_out: Path | None = None
     task_source: str | None = None
+    bounds: InteractionBounds | None = None
+    initial_q: FloatArray | None = None
+    initial_dq: FloatArray | None = None
 
 
 def run_controller(
@@ -75,6 +82,9 @@ def run_controller(
                 paced=not options.lockstep,
                 start_held=options.start_held,
                 start_note=options.start_note,
+                bounds=options.bounds,
+                initial_q=options.initial_q,
+                initial_dq=options.initial_dq,
             )
         except ValueError as err:
             print(f"pds: error: {options.task_source or task.name}: {err}", file=sys.stderr)

@@ -68,7 +68,12 @@ class ControllerPorts:
             keys.teleop_master_all(robot_id), self._on_teleop
         )
         self._queryables = [
-            session.declare_queryable(keys.control(robot_id, verb), self._handler(verb))
+            session.declare_queryable(
+                keys.session_control_all(robot_id)
+                if verb == "session"
+                else keys.control(robot_id, verb),
+                self._handler(verb),
+            )
             for verb in keys.CONTROL_VERBS
         ]
         self._queryables.append(

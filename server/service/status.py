@@ -21,11 +21,15 @@ import zenoh
 from pds.protocol.commands import (
     ControllerStatus,
     ControlReply,
+    InteractionStatus,
     RobotBackendStatus,
+    SealedSessionGrant,
+    SessionEntry,
     SessionGrant,
     SessionStatus,
     as_json,
 )
+from pds.protocol.sealing import SealError
 from pds.server.control.control_loop import Mode
 
 _LOG = logging.getLogger(__name__)
@@ -56,6 +60,7 @@ class StatusSnapshot:
     rejects: dict[str, int]
     deadline_misses: int
     sessions: tuple[SessionStatus, ...]
+    interaction: InteractionStatus
     pending_change: str | None
     fault: str | None
     hold_reason: str | None
@@ -85,6 +90,7 @@ class StatusSnapshot:
             rejects=dict(self.rejects),
             deadline_misses=self.deadline_misses,
             sessions=list(self.sessions),
+            interaction=self.interaction,
             pending_change=self.pending_change,
             fault=self.fault,
             hold_reason=self.hold_reason,
@@ -108,16 +114,28 @@ class Reply:
     detail: str | None
     snapshot: StatusSnapshot
     grant: SessionGrant | None = None
+    seal_to: str | None = None
+    """The opener's public key, which the grant's key is sealed to here, off the tick (an
+    X25519 exchange costs a few hundred µs)."""
     session: SessionStatus | None = None
+    sessions: tuple[SessionEntry, ...] | None = None
 
     def payload(self) -> bytes:
+        sealed = None
+        ok, detail = self.ok, self.detail
+        if self.grant is not None and self.seal_to is not None:
+            try:
+                sealed = SealedSessionGrant.seal(self.grant, self.seal_to, self.snapshot.robot)
+            except SealError as err:  # seal_to was checked before the open: not expected
+                ok, detail = False, f"session: the key could not be sealed ({err})"
         return as_json(
             ControlReply(
-                ok=self.ok,
-                detail=self.detail,
+                ok=ok,
+                detail=detail,
                 status=self.snapshot.status(),
-                grant=self.grant,
+                grant=sealed,
                 session=self.session,
+                sessions=None if self.sessions is None else list(self.sessions),
             )
         )
 

@@ -1,14 +1,18 @@
-"""Perturbation sessions: remote "virtual human" wrenches, each a capability with its own limits.
+"""Perturbation sessions: remote "virtual human" wrenches, each a capability with its own limits,
+all of them within the robot's bounds.
 
 Owned by the control loop; Zenoh callbacks only queue raw messages for it. Per session:
 
 - it belongs to whoever opened it: the controller makes its id and a 256-bit key and returns
   them to the opener only. Closing or inspecting it takes the key; each wrench message carries
-  an HMAC tag made with it (`state_wire.WrenchSigner`);
+  an HMAC tag made with it (`state_wire.WrenchSigner`). It also belongs to an identity (the
+  Zenoh user that asked, which the access rules make sure of), and the operator identity may
+  list and revoke every session without its key;
 - a message is rejected (and counted) when its tag does not match, when it does not decode, is
   not finite, repeats or goes back in sequence, or exceeds the session's force or torque limit;
   the previous wrench then stays in effect;
-- the watchdog: with no message for `SILENCE_S`, the wrench ramps to zero over `RAMP_S`;
+- its wrench ramps in over `RAMP_IN_S` from its first message (and after a silence), and the
+  watchdog ramps it out: with no message for `SILENCE_S`, to zero over `RAMP_S`;
 - the energy budget is a hard bound, like a port tank: each tick the session's wrench is
   scaled so that the work it is predicted to do over the tick fits in what is left of the
   budget, and once the budget is spent it is zero at once;
@@ -22,63 +26,54 @@ Owned by the control loop; Zenoh callbacks only queue raw messages for it. Per s
   accepted message's, so a late or lost message leaves an older, smaller E_in: the controller
   is only more cautious. With `observe`, nothing is changed and the audit fails once the
   margin goes below its tolerance (the undefended case, to show and to diagnose it);
-- the session closes itself after its TTL;
+- the session closes itself after its TTL (at most the robot's `max_session_ttl_s`);
 - a teleoperation session (`SessionLimits.teleop`) takes no wrench messages: its force is the
-  slave end of a wave channel (`pds.protocol.wave_channel.WaveSlave`, the Chopra–Spong–Lozano
-  coupling with per-direction wave-energy bounding), fed by its master's signed packets and
-  stepped once per tick with the end effector's position relative to where it was on the
-  session's first tick; the force is F_sd − λΛẋ (the CSL slave law on the end effector, Λ its
-  translational inertia), clipped to the force limit, and the robot's packet back is sent after
-  the tick. The watchdog, the budget and the TTL hold as for wrenches: a silent master's force
-  ramps to zero.
+  slave end of a wave channel (`pds.server.service.teleop_slave`), whose wave back is formed
+  after the tick from the force actually applied.
 
-At most `MAX_OPEN_SESSIONS` are open per robot, and a tick looks at most at
-`MAX_WRENCH_MESSAGES_PER_TICK` messages, so a tick's cost is bounded whatever the clients do.
+All sessions together (`InteractionBounds`, `session_bounds`): the sum of their wrenches is
+scaled to the robot's force and torque bounds (every session by the same factor), the energy
+they inject in any rolling window is bounded per identity and per robot, an identity opens at
+most `session_opens_per_minute` sessions a minute, and of the `MAX_OPEN_SESSIONS` a robot
+takes, the last is kept for the operator.
+
+A tick looks at most at `MAX_WRENCH_MESSAGES_PER_TICK` messages, so a tick's cost is bounded
+whatever the clients do.
 """
 
 from __future__ import annotations
 
 import math
 import secrets
-from collections.abc import Callable
-from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
-from numpy.typing import NDArray
 
 from pds.protocol import keys
-from pds.protocol.commands import SessionGrant, SessionLimits, SessionStatus, TeleopStatus
-from pds.protocol.state_wire import (
-    TELEOP_MASTER_CONTEXT,
-    TELEOP_SLAVE_CONTEXT,
-    WRENCH_TAG_SIZE,
-    WireError,
-    WrenchSigner,
-    decode_wrench,
+from pds.protocol.commands import (
+    InteractionStatus,
+    SessionEntry,
+    SessionGrant,
+    SessionLimits,
+    SessionStatus,
 )
-from pds.protocol.wave_channel import (
-    MAX_AXES,
-    GapPolicy,
-    WaveSettings,
-    WaveSlave,
-    wave_packet_size,
+from pds.protocol.keys import OPERATOR_IDENTITY
+from pds.protocol.robots import IIWA14, InteractionBounds
+from pds.protocol.sealing import session_proof
+from pds.protocol.state_wire import WRENCH_TAG_SIZE, WireError, WrenchSigner, decode_wrench
+from pds.protocol.wave_channel import MAX_AXES, wave_packet_size
+from pds.server.service.session_bounds import SessionBounds
+from pds.server.service.teleop_slave import TeleopSlave
+from pds.server.service.wrench_session import (
+    EXHAUSTED_J,
+    FloatArray,
+    PortMotion,
+    SessionRefusedError,
+    WrenchSession,
 )
-from pds.server.control.robot_model import RobotKinematics
 
-FloatArray = NDArray[np.float64]
-
-SILENCE_S = 0.1
-"""No message for this long [s] and the session's wrench starts ramping to zero."""
-RAMP_S = 0.03
-"""Duration of that ramp [s]."""
-MAX_OPEN_SESSIONS = 16
-"""Sessions open at once per robot; more are refused."""
 MAX_WRENCH_MESSAGES_PER_TICK = 32
 """Wrench messages a tick takes from its inbox (16 sessions at 200 Hz bring 3.2 a tick); the
 rest wait for the next tick."""
-EXHAUSTED_J = 1e-9
-"""A budget with less than this left is spent [J]."""
 PASSIVITY_EVENT_S = 1.0
 """A two-port session's `passivity_limited` event comes at most this often [s]."""
 TELEOP_MESSAGE_SIZES = frozenset(
@@ -87,240 +82,22 @@ TELEOP_MESSAGE_SIZES = frozenset(
 """Sizes of a signed master packet: anything else is rejected unread."""
 
 
-class SessionRefusedError(ValueError):
-    """A session request refused; `reason` labels it for counters, `str(err)` says why."""
-
-    def __init__(self, reason: str, detail: str) -> None:
-        super().__init__(detail)
-        self.reason = reason
-
-
-class PortMotion(NamedTuple):
-    """How the end effector is predicted to move over the coming tick, for the budgets.
-
-    With the wrench W applied over the tick, its twist displacement J Δq is predicted as
-    `free_displacement + response @ W`.
-
-    Attributes:
-        free_displacement: J (q̇ dt + ½ q̈ dt²) with the acceleration measured over the last tick,
-            minus the part of it that the last tick's wrench caused, shape (6,) [m, rad].
-        response: ½ dt² J M⁻¹ Jᵀ, the displacement a wrench held over the tick adds,
-            shape (6, 6) [m/N, rad/(N m)].
-    """
-
-    free_displacement: FloatArray
-    response: FloatArray
-
-
-class TeleopSlave:
-    """The robot's end of a teleoperation session: the wave channel's slave, its signers, and
-    the packet to send back after the tick.
+class SessionTable:
+    """All open sessions of one robot, within its bounds.
 
     Args:
-        limits: The session's limits (with `teleop` set).
+        robot: The robot's id.
         period_s: The control period [s].
-        key: The session key; robot, session: the ids (for the signatures).
+        bounds: What all sessions together may do (the robot profile's, or lower).
     """
 
     def __init__(
-        self, limits: SessionLimits, period_s: float, key: str, robot: str, session: str
+        self, robot: str, period_s: float = 1e-3, bounds: InteractionBounds | None = None
     ) -> None:
-        settings = limits.teleop
-        assert settings is not None
-        self.wave = WaveSlave(
-            WaveSettings(
-                impedance=settings.impedance_N_s_m,
-                lam=settings.lam_per_s,
-                gain=settings.gain_N_s_m,
-                period_s=period_s,
-                axes=settings.axes,
-                gap=GapPolicy(settings.gap),
-            )
-        )
-        self.axes = settings.axes
-        self.lam = settings.lam_per_s
-        self.max_force_N = limits.max_force_N
-        self.master_signer = WrenchSigner(key, robot, session, TELEOP_MASTER_CONTEXT)
-        self.slave_signer = WrenchSigner(key, robot, session, TELEOP_SLAVE_CONTEXT)
-        self.reply_key = keys.teleop_slave(robot, session)
-        self.origin: FloatArray | None = None
-        self.outgoing: bytes | None = None
-
-    def receive(self, message: bytes) -> None:
-        """Take one signed master packet; WireError (reason for counters) if it is not one."""
-        body = self.master_signer.open(message)
-        if body is None:
-            raise WireError("teleop packet: the tag does not match the session key", "bad_tag")
-        self.wave.receive(body)
-
-    def step(
-        self, now_s: float, position: FloatArray, velocity: FloatArray, momentum: FloatArray
-    ) -> FloatArray:
-        """The session's wrench for the coming tick [N, N m], world axes, from the end
-        effector's `position` [m], `velocity` ẋ [m/s] and Λẋ [kg m/s] (Λ its translational
-        inertia); the packet to send back is left in `outgoing`."""
-        origin = self.origin
-        if origin is None:
-            origin = self.origin = position.copy()
-        axes = self.axes
-        relative = position - origin
-        if axes < 3:
-            relative, velocity = relative[:axes], velocity[:axes]
-        tick = self.wave.step(now_s, relative, velocity)
-        # The CSL slave law τ_s = −Λ λ ẋ + F_sd makes the arm passive in (F_sd, r). On plain
-        # floats: three components cost less so than as arrays.
-        lam = self.lam
-        inertial = momentum.tolist()
-        force = [0.0, 0.0, 0.0]
-        for axis, command in enumerate(tick.command.tolist()):
-            force[axis] = command - lam * inertial[axis]
-        norm = math.hypot(*force)
-        if norm > self.max_force_N:
-            shrink = self.max_force_N / norm
-            force = [shrink * f for f in force]
-        self.outgoing = self.slave_signer.sign(tick.packet)
-        return np.array((*force, 0.0, 0.0, 0.0))
-
-    def status(self) -> TeleopStatus:
-        wave = self.wave
-        report = wave.report()
-        return TeleopStatus(
-            origin_m=None if self.origin is None else [float(v) for v in self.origin],
-            stored_energy_J=wave.stored_energy_view_J,
-            received=report.received,
-            stale=report.stale,
-            gaps=report.gaps,
-            clipped=report.clipped,
-            clipped_energy_J=report.clipped_energy_J,
-        )
-
-
-@dataclass
-class WrenchSession:
-    """One session's state, in controller time [s]."""
-
-    session_id: str
-    key: str
-    label: str
-    limits: SessionLimits
-    signer: WrenchSigner
-    opened_s: float
-    last_message_s: float
-    wrench: FloatArray = field(default_factory=lambda: np.zeros(6))
-    messages: int = 0
-    rejected: int = 0
-    work_J: float = 0.0
-    last_sequence: int = -1
-    exhausted_s: float | None = None
-    last_share: float = 1.0
-    """The share of its wrench the budget let through this tick: below 1, the tick spends the
-    budget's last, and the session is exhausted after it."""
-    energy_in_J: float = 0.0
-    """E_in: the energy the client reports its side has put in so far (two-port) [J]."""
-    delivered_J: float = 0.0
-    """E_out: net work of the session's wrench on the robot [J]."""
-    interventions: int = 0
-    """Ticks in which the passivity controller scaled the wrench down."""
-    teleop: TeleopSlave | None = None
-    """A teleoperation session's slave end."""
-    reported_interventions: int = 0
-    reported_at_s: float = -math.inf
-    reported_active: bool = False
-
-    @property
-    def two_port(self) -> bool:
-        """Whether the session's client reports its input energy (passivity observe/enforce)."""
-        return self.limits.passivity != "off"
-
-    @property
-    def margin_J(self) -> float:
-        """E_in − E_out: what the session may still deliver (below 0: energy was made) [J]."""
-        return self.energy_in_J - self.delivered_J
-
-    @property
-    def public_name(self) -> str:
-        """How events name the session: its label (its id is for its owner only)."""
-        return repr(self.label) if self.label else "(unlabelled)"
-
-    @property
-    def remaining_J(self) -> float:
-        return max(0.0, self.limits.energy_budget_J - self.work_J)
-
-    def scale(self, now_s: float) -> float:
-        """Share of the last accepted wrench the watchdog still lets through at `now_s`."""
-        if self.exhausted_s is not None:
-            return 0.0
-        start = self.last_message_s + SILENCE_S
-        if now_s <= start:
-            return 1.0
-        return max(0.0, 1.0 - (now_s - start) / RAMP_S)
-
-    def status(self, now_s: float, applied: FloatArray | None = None) -> SessionStatus:
-        teleop = self.teleop
-        wrench = self.scale(now_s) * self.wrench if applied is None else applied
-        state = (
-            "exhausted"
-            if self.exhausted_s is not None
-            else ("active" if self.scale(now_s) == 1.0 else "silent")
-        )
-        return SessionStatus(
-            label=self.label,
-            limits=self.limits,
-            messages=self.messages,
-            rejected=self.rejected,
-            work_J=self.work_J,
-            remaining_J=self.remaining_J,
-            force_N=[float(v) for v in wrench[:3]],
-            torque_Nm=[float(v) for v in wrench[3:]],
-            state=state,
-            expires_in_s=max(0.0, self.opened_s + self.limits.ttl_s - now_s),
-            energy_in_J=self.energy_in_J,
-            delivered_J=self.delivered_J,
-            passivity_margin_J=self.margin_J,
-            passivity_interventions=self.interventions,
-            teleop=None if teleop is None else teleop.status(),
-        )
-
-
-def solve3(matrix: FloatArray, vector: FloatArray) -> FloatArray:
-    """x with `matrix` x = `vector`, for a 3×3 symmetric positive definite matrix, by Cramer's
-    rule on floats (a tenth of `np.linalg.solve`'s cost at this size)."""
-    (a, b, c), (d, e, f), (g, h, i) = matrix.tolist()
-    x, y, z = vector.tolist()
-    co_a, co_b, co_c = e * i - f * h, f * g - d * i, d * h - e * g
-    determinant = a * co_a + b * co_b + c * co_c
-    return np.array(
-        (
-            (x * co_a + y * (c * h - b * i) + z * (b * f - c * e)) / determinant,
-            (x * co_b + y * (a * i - c * g) + z * (c * d - a * f)) / determinant,
-            (x * co_c + y * (b * g - a * h) + z * (a * e - b * d)) / determinant,
-        )
-    )
-
-
-def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> float:
-    """The share σ ∈ [0, 1] of a session's wrench W to apply so that its predicted work fits in
-    `remaining_J` [J].
-
-    At share σ the work is σ² Wᵀ R W + σ W·d: the wrench's own displacement (R is positive
-    semi-definite, so `own_work_J` ≥ 0) and the displacement everything else causes (d). The
-    largest σ with that ≤ `remaining_J` is a root of the quadratic.
-    """
-    if own_work_J + other_work_J <= remaining_J:
-        return 1.0
-    if remaining_J <= 0.0:
-        return 0.0
-    # 2c / (b + √(b² + 4ac)): the root of aσ² + bσ − c, without cancellation.
-    root = math.sqrt(other_work_J**2 + 4.0 * own_work_J * remaining_J)
-    return min(1.0, 2.0 * remaining_J / (other_work_J + root))
-
-
-class SessionTable:
-    """All open sessions of one robot."""
-
-    def __init__(self, robot: str, period_s: float = 1e-3) -> None:
         self._robot = robot
         self._period_s = period_s
+        self.bounds = SessionBounds(bounds or IIWA14.interaction, period_s)
+        """The robot's bounds over all its sessions, their windows and counts."""
         self._sessions: dict[str, WrenchSession] = {}
         self._applied: dict[str, FloatArray] = {}
         self.rejected_total = 0
@@ -332,14 +109,25 @@ class SessionTable:
     def __len__(self) -> int:
         return len(self._sessions)
 
-    def open(self, limits: SessionLimits, label: str, now_s: float) -> SessionGrant:
-        """A new session and its capability; SessionRefusedError when too many are open."""
-        if len(self._sessions) >= MAX_OPEN_SESSIONS:
-            raise SessionRefusedError(
-                "session_cap",
-                f"{MAX_OPEN_SESSIONS} sessions are open, the most a robot takes; close one "
-                "first (or let one expire)",
-            )
+    def _tick(self, now_s: float) -> int:
+        return round(now_s / self._period_s)
+
+    # -- opening and closing ------------------------------------------------------------------
+
+    def open(
+        self,
+        limits: SessionLimits,
+        label: str,
+        now_s: float,
+        identity: str = OPERATOR_IDENTITY,
+    ) -> SessionGrant:
+        """A new session of `identity` and its capability (in-process callers, benches and
+        tests, are the operator); SessionRefusedError when too many are open or the identity
+        opens too fast. A `ttl_s` above the robot's maximum is cut to it (the grant says)."""
+        self.bounds.admit(identity, list(self._sessions.values()), now_s)
+        longest = self.bounds.bounds.max_session_ttl_s
+        if limits.ttl_s > longest:
+            limits = limits.model_copy(update={"ttl_s": longest})
         session_id = secrets.token_hex(8)
         while session_id in self._sessions:  # 64 random bits: practically never
             session_id = secrets.token_hex(8)
@@ -354,6 +142,7 @@ class SessionTable:
             session_id,
             key,
             label,
+            identity,
             limits,
             WrenchSigner(key, robot, session_id),
             opened_s=now_s,
@@ -382,6 +171,34 @@ class SessionTable:
     def close(self, session_id: str, key: str) -> None:
         """Close an owned session (SessionRefusedError if not); its wrench stops at once."""
         self._forget(self.owned(session_id, key))
+
+    def proven(self, session_id: str, action: str, proof: str) -> WrenchSession:
+        """The session if `proof` is its owner's `session_proof` of `action`;
+        SessionRefusedError otherwise (the same for an unknown id as for a wrong proof)."""
+        session = self._sessions.get(session_id)
+        if session is None or not secrets.compare_digest(
+            session_proof(session.key, action, self._robot, session_id).encode(), proof.encode()
+        ):
+            raise SessionRefusedError("bad_key", f"no open session {session_id!r} with that key")
+        return session
+
+    def entries(self, now_s: float) -> list[SessionEntry]:
+        """Every open session with its id, for the operator (never a key)."""
+        return [
+            SessionEntry(session=s.session_id, status=s.status(now_s, self._applied.get(i)))
+            for i, s in self._sessions.items()
+        ]
+
+    def revoke(self, session_id: str) -> str:
+        """Close any open session by its id, for the operator; its public name.
+        SessionRefusedError if no session has that id."""
+        session = self._sessions.get(session_id)
+        if session is None:
+            raise SessionRefusedError("unknown_session", f"no open session {session_id!r}")
+        self._forget(session)
+        return session.public_name
+
+    # -- messages -----------------------------------------------------------------------------
 
     def receive(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
         """Take one wrench message; the reason if it was rejected, else None."""
@@ -451,9 +268,9 @@ class SessionTable:
                 )
             session.energy_in_J = energy_in
         session.wrench = np.array(values)
+        session.pushing = any(values)
         session.last_sequence = sequence
-        session.last_message_s = now_s
-        session.messages += 1
+        session.accepted(now_s)
         return None
 
     def receive_teleop(self, session_id: str, payload: bytes, now_s: float) -> WireError | None:
@@ -474,8 +291,7 @@ class SessionTable:
             teleop.receive(payload)
         except WireError as err:  # WavePacketError included: malformed, or b, λ, axes differ
             return self._reject(session, err)
-        session.last_message_s = now_s
-        session.messages += 1
+        session.accepted(now_s)
         return None
 
     def teleop_end(self, session_id: str) -> TeleopSlave | None:
@@ -495,13 +311,20 @@ class SessionTable:
         for session in self._sessions.values():
             if session.teleop is not None:
                 session.wrench = session.teleop.step(now_s, position, velocity, momentum)
+                session.pushing = True
 
-    def take_outgoing(self) -> list[tuple[str, bytes]]:
-        """(key, packet) of every teleoperation session's packet back from the last tick."""
+    def take_outgoing(self, applied_scale: float = 1.0) -> list[tuple[str, bytes]]:
+        """(key, packet) of every teleoperation session's packet back from the last tick, its
+        wave formed from the wrench the session applied (its share of the tick's wrenches,
+        times `applied_scale`, the share of them the loop let through)."""
         outgoing = []
-        for session in self._sessions.values():
+        for session_id, session in self._sessions.items():
             teleop = session.teleop
-            if teleop is not None and teleop.outgoing is not None:
+            if teleop is None:
+                continue
+            applied = self._applied.get(session_id)
+            teleop.finish(None if applied is None else applied_scale * applied)
+            if teleop.outgoing is not None:
                 outgoing.append((teleop.reply_key, teleop.outgoing))
                 teleop.outgoing = None
         return outgoing
@@ -531,7 +354,8 @@ class SessionTable:
         return [s.public_name for s in expired]
 
     def _forget(self, session: WrenchSession) -> None:
-        """Close `session`, keeping its two-port totals in `port_totals`."""
+        """Close `session`, keeping its two-port totals in `port_totals` (its work stays in its
+        identity's and the robot's windows)."""
         del self._sessions[session.session_id]
         self._applied.pop(session.session_id, None)
         if session.two_port:
@@ -560,34 +384,27 @@ class SessionTable:
             total += wrench
         return total
 
+    # -- the tick's wrenches ------------------------------------------------------------------
+
     def wrenches(
         self, now_s: float, motion: PortMotion | None
     ) -> list[tuple[WrenchSession, FloatArray]]:
-        """Each session's wrench to apply over the coming tick: after the watchdog, and scaled
-        so that its predicted work fits in what is left of its budget (`motion` predicts the
-        displacement; None: the first tick, the arm starts at rest and nothing is scaled)."""
-        candidates = [(s, s.scale(now_s) * s.wrench) for s in self._sessions.values()]
-        applied = candidates
-        if motion is not None and any(w.any() for _s, w in candidates):
-            total = np.zeros(6)
-            for _session, wrench in candidates:
-                total += wrench
-            everything = motion.free_displacement + motion.response @ total
-            applied = []
-            for session, wrench in candidates:
-                own = motion.response @ wrench
-                own_work = float(wrench @ own)
-                other_work = float(wrench @ (everything - own))
-                share = budget_scale(own_work, other_work, session.remaining_J)
-                session.last_share = share
-                if session.limits.passivity == "enforce":
-                    passive_share = budget_scale(own_work, other_work, session.margin_J)
-                    if passive_share < share:
-                        share = passive_share
-                        session.interventions += 1
-                applied.append((session, share * wrench if share < 1.0 else wrench))
-        self._applied = {s.session_id: w for s, w in applied}
-        return applied
+        """Each session's wrench to apply over the coming tick, after the watchdog and the
+        ramp-in, and within its budget, its passivity margin and the robot's bounds
+        (`SessionBounds.share`; `motion` predicts the displacement, None on the first tick)."""
+        sessions = list(self._sessions.values())
+        applied = []
+        pushing = False
+        for session in sessions:
+            session.last_share = 1.0
+            share = session.scale(now_s)
+            # A share of 1 and the wrench as it is: the usual tick, without an array made.
+            applied.append(session.wrench if share == 1.0 else share * session.wrench)
+            pushing = pushing or (share > 0.0 and session.pushing)
+        if pushing:
+            self.bounds.share(sessions, applied, motion, self._tick(now_s))
+        self._applied = {s.session_id: w for s, w in zip(sessions, applied, strict=True)}
+        return list(zip(sessions, applied, strict=True))
 
     def account(
         self,
@@ -595,7 +412,8 @@ class SessionTable:
         twist_displacement: FloatArray,
         now_s: float,
     ) -> list[str]:
-        """Add each session's work over the last tick (wrench · J Δq); labels now exhausted."""
+        """Book each session's work over the last tick (wrench · J Δq), and its identity's and
+        the robot's; the labels of the sessions now exhausted."""
         exhausted = []
         for session, wrench in applied:
             work = float(wrench @ twist_displacement)
@@ -608,10 +426,18 @@ class SessionTable:
             if session.exhausted_s is None and spent:
                 session.exhausted_s = now_s
                 exhausted.append(session.public_name)
+        self.bounds.book(
+            applied, twist_displacement, self._tick(now_s) - 1, self._sessions.values()
+        )
         return exhausted
 
     def statuses(self, now_s: float) -> list[SessionStatus]:
         return [s.status(now_s, self._applied.get(s.session_id)) for s in self._sessions.values()]
+
+    def interaction(self, now_s: float) -> InteractionStatus:
+        """The sessions together against the robot's bounds: what their windows hold now (the
+        work of the ticks before the coming one that the coming one is checked with)."""
+        return self.bounds.status(self._tick(now_s))
 
     def passivity_events(self, now_s: float, tolerance_J: float) -> list[tuple[str, str]]:
         """Events (kind, detail) of the two-port sessions since the last call: the passivity
@@ -647,70 +473,3 @@ class SessionTable:
                     )
                 )
         return events
-
-
-class SessionForcePort:
-    """The open sessions as the control loop's virtual force port (`VirtualForcePort`): each
-    tick, the last tick's work is booked to each session's budget, sessions past their TTL
-    close, and the sum of the sessions' wrenches (each scaled to its budget) is returned, for
-    the loop to add to the command as Jᵀ F.
-
-    Args:
-        sessions: The robot's sessions.
-        period_s: Control period [s].
-        event: Publishes an event (kind, detail): a session exhausted or expired.
-    """
-
-    def __init__(
-        self, sessions: SessionTable, period_s: float, event: Callable[[str, str], None]
-    ) -> None:
-        self._sessions = sessions
-        self._period_s = period_s
-        self._event = event
-        self._applied: list[tuple[WrenchSession, FloatArray]] = []
-        self._previous: tuple[FloatArray, FloatArray, FloatArray] | None = None
-        self.applied_scale = 1.0
-        """The share of the last tick's wrench the loop let through (its torque headroom)."""
-
-    def __call__(
-        self, kin: RobotKinematics, q: FloatArray, dq: FloatArray, now_s: float
-    ) -> FloatArray | None:
-        sessions = self._sessions
-        previous = self._previous
-        self._previous = (q, dq, kin.jacobian)
-        if previous is not None and self._applied:
-            previous_q, _previous_dq, previous_jacobian = previous
-            scale = self.applied_scale
-            applied = self._applied if scale == 1.0 else [(s, scale * w) for s, w in self._applied]
-            for name in sessions.account(applied, previous_jacobian @ (q - previous_q), now_s):
-                self._event("session_exhausted", f"session {name}: energy budget spent")
-        for name in sessions.expire(now_s):
-            self._event("session_expired", f"session {name}: its TTL ended")
-        if not len(sessions):
-            self._applied = []
-            return None
-        motion = None if previous is None else self._motion(kin, dq, previous[1])
-        if sessions.teleoperated:
-            if motion is None:
-                jacobian = kin.jacobian[:3]
-                mobility = jacobian @ kin.mass_matrix_inverse @ jacobian.T
-            else:
-                mobility = motion.response[:3, :3] / (0.5 * self._period_s**2)
-            momentum = solve3(mobility, kin.linear_velocity)
-            sessions.step_teleop(now_s, kin.position, kin.linear_velocity, momentum)
-        self._applied = sessions.wrenches(now_s, motion)
-        wrench = np.zeros(6)
-        for _session, session_wrench in self._applied:
-            wrench += session_wrench
-        return wrench
-
-    def _motion(self, kin: RobotKinematics, dq: FloatArray, previous_dq: FloatArray) -> PortMotion:
-        """The end effector's predicted motion over the coming tick, for the session budgets."""
-        period = self._period_s
-        jacobian = kin.jacobian
-        response = (0.5 * period**2) * (jacobian @ kin.mass_matrix_inverse @ jacobian.T)
-        # The measured acceleration includes the last tick's wrench; its part is taken out so
-        # that the prediction adds this tick's wrench instead.
-        free = jacobian @ (dq * period + 0.5 * period * (dq - previous_dq))
-        free -= response @ (self.applied_scale * self._sessions.applied_total())
-        return PortMotion(free, response)

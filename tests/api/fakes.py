@@ -16,12 +16,16 @@ from pds.protocol.commands import (
     ControllerEvent,
     ControllerStatus,
     ControlReply,
+    ListSessions,
     OpenSession,
+    RevokeSession,
     RobotBackendStatus,
+    SealedSessionGrant,
     SessionGrant,
     SessionRequest,
     SessionStatus,
 )
+from pds.protocol.keys import OPERATOR_IDENTITY
 from pds.protocol.link_impairment import ImpairmentSpec, LinkImpairment
 from pds.protocol.relay_wire import (
     DIRECTIONS,
@@ -35,7 +39,8 @@ from pds.protocol.relay_wire import (
 from pds.protocol.state_wire import ENERGY_FIELDS, StateFrame
 from pds.protocol.task import TaskSpec, parse_task
 from pds.server.api.gateway import ZenohLink
-from pds.server.service.wrench_sessions import SessionRefusedError, SessionTable
+from pds.server.service.wrench_session import SessionRefusedError
+from pds.server.service.wrench_sessions import SessionTable
 
 _SESSION_REQUEST: TypeAdapter[Any] = TypeAdapter(SessionRequest)
 
@@ -140,9 +145,14 @@ class FakeGateway:
         self.teleop_channels: list[FakeTeleopChannel] = []
 
     async def query(
-        self, robot: str, verb: str, body: dict[str, Any] | None = None
+        self,
+        robot: str,
+        verb: str,
+        body: dict[str, Any] | None = None,
+        identity: str | None = None,
     ) -> ControlReply:
         self.calls.append((robot, verb, body))
+        identity = identity or OPERATOR_IDENTITY
         if robot in self.absent:
             raise RobotUnreachableError(f"controller {robot!r} unreachable")
         if verb in self.refuse:
@@ -155,11 +165,20 @@ class FakeGateway:
         request = _SESSION_REQUEST.validate_python(body)
         try:
             if isinstance(request, OpenSession):
-                grant = self.sessions.open(request.limits, request.label, 1.0)
-                return ControlReply(ok=True, status=self.status(robot), grant=grant)
-            owned = self.sessions.owned(request.session, request.key)
+                grant = self.sessions.open(request.limits, request.label, 1.0, identity)
+                sealed = SealedSessionGrant.seal(grant, request.seal_to, robot)
+                return ControlReply(ok=True, status=self.status(robot), grant=sealed)
+            if isinstance(request, ListSessions | RevokeSession):
+                if identity != OPERATOR_IDENTITY:
+                    raise SessionRefusedError("not_operator", f"asked as {identity!r}")
+                if isinstance(request, RevokeSession):
+                    self.sessions.revoke(request.session)
+                    return ControlReply(ok=True, status=self.status(robot))
+                entries = self.sessions.entries(1.0)
+                return ControlReply(ok=True, status=self.status(robot), sessions=entries)
+            owned = self.sessions.proven(request.session, request.action, request.proof)
             if isinstance(request, CloseSession):
-                self.sessions.close(request.session, request.key)
+                self.sessions.revoke(request.session)
                 return ControlReply(ok=True, status=self.status(robot))
             return ControlReply(ok=True, status=self.status(robot), session=owned.status(1.0))
         except SessionRefusedError as err:
@@ -181,6 +200,11 @@ class FakeGateway:
 
     def latest_frame(self, robot: str) -> ReceivedFrame | None:
         return self.frames.get(robot)
+
+    def recent_frames(self, robot: str) -> list[ReceivedFrame]:
+        """The newest frame only (a test sets each frame the stream is to send)."""
+        frame = self.frames.get(robot)
+        return [] if frame is None else [frame]
 
     def wire_error(self, robot: str) -> str | None:
         return self.wire_errors.get(robot)

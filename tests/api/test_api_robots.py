@@ -13,6 +13,7 @@ from pds.clients.launcher import free_port
 from pds.clients.rest import SESSION_KEY_HEADER as SESSION_KEY
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
+from pds.protocol.sealing import session_proof
 from tests.api.conftest import MakeApp
 from tests.api.fakes import AUTH, TASK, FakeGateway, received, state_frame
 
@@ -134,12 +135,17 @@ def test_a_perturbation_session_opens_and_closes(
     assert opened["limits"] == limits | {"passivity": "off", "teleop": None}
     assert opened["expires_in_s"] == pytest.approx(60.0, abs=0.01)
     assert opened["wrench_key"] == keys.wrench("arm1", session) and opened["label"] == "me"
-    # The API asks the controller to make the session: the id and key are the controller's.
-    assert fake_gateway.calls[-1] == (
-        "arm1",
-        "session",
-        {"action": "open", "limits": limits | {"passivity": "off", "teleop": None}, "label": "me"},
-    )
+    # The API asks the controller to make the session: the id and key are the controller's,
+    # the key sealed to a one-time public key of the API's.
+    robot, verb, body = fake_gateway.calls[-1]
+    assert (robot, verb) == ("arm1", "session") and body is not None
+    seal_to = body.pop("seal_to")
+    assert len(seal_to) == 43 and key not in seal_to
+    assert body == {
+        "action": "open",
+        "limits": limits | {"passivity": "off", "teleop": None},
+        "label": "me",
+    }
     # Nobody else sees the id or the key: not in the status, which needs no token.
     status = client.get("/v1/robots/arm1/status").json()
     assert session not in json.dumps(status) and key not in json.dumps(status)
@@ -152,8 +158,14 @@ def test_a_perturbation_session_opens_and_closes(
     assert fake_gateway.calls[-1] == (
         "arm1",
         "session",
-        {"action": "close", "session": session, "key": key},
+        # The key proven to the controller, not sent to it.
+        {
+            "action": "close",
+            "session": session,
+            "proof": session_proof(key, "close", "arm1", session),
+        },
     )
+    assert key not in json.dumps(fake_gateway.calls)
 
 
 def test_a_session_without_a_body_gets_the_default_limits(client: TestClient) -> None:
@@ -200,8 +212,8 @@ def test_a_session_is_closed_or_inspected_only_with_its_key(
             headers={**AUTH, SESSION_KEY: other["key"]},
         )
         assert gone.status_code == 404
-        missing = client.request(method, path, headers=AUTH)
-        assert missing.status_code == 422  # no key at all
+    missing = client.get(path, headers=AUTH)
+    assert missing.status_code == 422  # inspecting takes the key (closing without: revoking)
     invalid = client.delete(
         "/v1/robots/arm1/perturbations/bad%20id", headers={**AUTH, SESSION_KEY: other["key"]}
     )
@@ -212,6 +224,31 @@ def test_a_session_is_closed_or_inspected_only_with_its_key(
     )
     assert newline.status_code == 422
     assert len(fake_gateway.sessions) == 2
+
+
+def test_the_token_holder_lists_and_revokes_any_session_as_the_operator(
+    client: TestClient, fake_gateway: FakeGateway
+) -> None:
+    """Revocation: the list shows every session with its id and identity, never a key; a
+    DELETE without the key closes any session; the list and the revoke take the token."""
+    opened = client.post("/v1/robots/arm1/perturbations", headers=AUTH, json={"label": "a"})
+    assert opened.status_code == 201
+    listed = client.get("/v1/robots/arm1/perturbations", headers=AUTH)
+    assert listed.status_code == 200, listed.text
+    body = listed.json()
+    assert body["count"] == 1 and body["data"][0]["session"] == opened.json()["session"]
+    assert body["data"][0]["status"]["identity"] == "rest"  # the API's clients' identity
+    assert opened.json()["key"] not in listed.text
+    assert client.get("/v1/robots/arm1/perturbations").status_code == 401
+    path = f"/v1/robots/arm1/perturbations/{opened.json()['session']}"
+    assert client.delete(path).status_code == 401
+    assert client.delete(path, headers=AUTH).status_code == 204
+    assert len(fake_gateway.sessions) == 0
+    again = client.delete(path, headers=AUTH)
+    assert again.status_code == 404
+    assert again.json()["detail"] == (
+        f"no open session {opened.json()['session']!r} on robot 'arm1'"
+    )
 
 
 def test_robot_mutations_need_the_token(client: TestClient, fake_gateway: FakeGateway) -> None:

@@ -53,24 +53,22 @@ def test_a_start_opens_a_teleoperation_session_and_a_stop_closes_it(
     assert len(fake_gateway.sessions) == 0 and channel.closed
 
 
-_messages = st.one_of(
-    st.text(max_size=300),
-    st.binary(max_size=100).map(lambda b: b.decode("latin-1")),
-    st.dictionaries(
-        st.sampled_from(["type", "position_m", "token", "teleop", "extra"]),
-        st.one_of(
-            st.sampled_from(["handle", "start", "stop", "nope"]),
-            st.lists(st.floats(allow_nan=True, allow_infinity=True), max_size=5),
-            st.integers(),
-            st.none(),
-        ),
-        max_size=4,
-    ).map(json.dumps),
-    st.just("x" * 5000),
-)
+_messages = st.dictionaries(
+    st.sampled_from(["type", "position_m", "token", "teleop", "extra"]),
+    st.one_of(
+        st.sampled_from(["handle", "start", "stop", "nope"]),
+        st.lists(st.floats(allow_nan=False, allow_infinity=False), max_size=5),
+        st.integers(),
+        st.none(),
+    ),
+    max_size=4,
+).map(json.dumps)
+"""JSON objects: a frame that is not one closes the socket (tests/api/test_websocket_frames.py)."""
 
 
 def test_hostile_messages_get_errors_and_the_master_keeps_running(client: TestClient) -> None:
+    """A JSON object that is not a valid message is answered by an error, and changes
+    nothing."""
     with client.websocket_connect(PATH) as socket:
         socket.send_text(json.dumps({"type": "start", "token": TOKEN}))
         assert socket.receive_json()["type"] == "started"
@@ -79,11 +77,8 @@ def test_hostile_messages_get_errors_and_the_master_keeps_running(client: TestCl
         @settings(max_examples=150, deadline=None, suppress_health_check=list(HealthCheck))
         @given(_messages)
         def refused(text: str) -> None:
-            try:
-                message = json.loads(text)
-            except ValueError:
-                message = None
-            if isinstance(message, dict) and message.get("type") == "stop":
+            message = json.loads(text)
+            if message.get("type") == "stop":
                 return  # would end the session: not hostile
             socket.send_text(text)
             # A bad message is answered by an error, a valid one by nothing; the master's

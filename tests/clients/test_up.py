@@ -16,6 +16,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import umsgpack
 from websockets.sync.client import connect
@@ -114,12 +115,15 @@ def test_up_serves_the_api_dashboard_and_viewer_and_stops_cleanly(tmp_path: Path
         with urllib.request.urlopen(up.viewer, timeout=5) as page:
             assert b"<html" in page.read().lower()
         _eventually(lambda: _get(f"{up.base}/v1/robots")["data"] == ["arm1"], "the robot")
-        # The deployment's Zenoh credentials: private files in a private folder.
+        # The deployment's state: private files in private folders. The robot's controller
+        # has credentials of its own; none is shared between robots.
+        assert stat.S_IMODE(up.state.stat().st_mode) == 0o700
         zenoh = up.state / "zenoh"
         assert stat.S_IMODE(zenoh.stat().st_mode) == 0o700
-        for role in ("controller", "operator", "observer", "perturber"):
+        for role in ("controller-arm1", "operator", "observer", "perturber"):
             assert stat.S_IMODE((zenoh / f"{role}.json").stat().st_mode) == 0o600
-        assert (up.state / "api.sqlite3").is_file()
+        assert not (zenoh / "controller.json").exists()
+        assert stat.S_IMODE((up.state / "api.sqlite3").stat().st_mode) == 0o600
     assert up.process.returncode == 0, up.printed
     assert up.said("pds up: stopped")
     leftovers = subprocess.run(
@@ -168,9 +172,14 @@ def test_up_with_the_fake_robot_drives_it_over_the_bridge(tmp_path: Path) -> Non
     would a real arm's driver; the robot list (the dashboard's badge) says so."""
     bridge_port = free_udp_port()
     with _up(tmp_path, "--fake-robot", "--fake-robot-port", str(bridge_port)) as up:
+        key = up.state / "bridge" / "key"
         assert up.said(
-            f"pds up: backend    pds fake-robot over the bridge (udp 127.0.0.1:{bridge_port})"
+            f"pds up: backend    pds fake-robot over the bridge (udp 127.0.0.1:{bridge_port}), "
+            f"authenticated (HMAC-SHA256), key in {key}"
         )
+        # Made at start, private as the Zenoh credentials: 0600 in a 0700 folder.
+        assert stat.S_IMODE(key.stat().st_mode) == 0o600
+        assert stat.S_IMODE(key.parent.stat().st_mode) == 0o700
         listed = _eventually(lambda: _get(f"{up.base}/v1/robots")["robots"], "the robot")
         (robot,) = listed
         assert robot["backend"]["kind"] == "bridge" and robot["backend"]["simulated"] is False
@@ -179,6 +188,7 @@ def test_up_with_the_fake_robot_drives_it_over_the_bridge(tmp_path: Path) -> Non
         assert robot["mode"] == "holding" and robot["hold_reason"] == "started held"
         state = _eventually(lambda: _get(f"{up.base}/v1/robots/arm1/state"), "the state")
         assert state["mode"] == "holding"
+        assert not any(name.startswith("rejected_") for name in robot["backend"]["link"])
     assert up.process.returncode == 0, up.printed
 
 
@@ -227,6 +237,62 @@ def test_a_dead_controller_is_reported_and_restarted_into_a_safe_hold(tmp_path: 
     assert up.said("controller is back")
 
 
+def test_a_killed_simulated_controller_comes_back_where_its_arm_was(tmp_path: Path) -> None:
+    """Finding 8 of issue 23: a restarted simulated arm started again from the task's start
+    pose, and its clients saw the end effector jump. Now `pds up` keeps the last state frame
+    and the new controller resumes from it, and says so: across the restart, a reader's frames
+    go on from where they were."""
+    from pds.clients.zenoh_session import open_session
+    from pds.protocol import keys
+    from pds.protocol.state_wire import decode_state
+    from pds.protocol.transport import ZenohCredentials
+
+    task = Path(__file__).resolve().parents[2] / "examples" / "tasks" / "linear_conservative.yaml"
+    with _up(tmp_path, "--no-viz", "--task", str(task)) as up:
+        state = f"{up.base}/v1/robots/arm1/state"
+        observer = ZenohCredentials.load(up.state / "zenoh" / "observer.json")
+        reader = open_session([], [f"tcp/127.0.0.1:{up.zenoh_port}"], observer)
+        frames: list[tuple[int, np.ndarray]] = []  # (sequence, end effector [m]), 50 Hz
+
+        def record(sample: Any) -> None:
+            frame = decode_state(sample.payload.to_bytes())
+            frames.append((frame.sequence, frame.ee_position))
+
+        reader.declare_subscriber(keys.state_decimated("arm1"), record)
+        try:
+
+            def settled() -> bool:
+                """At the attractor and all but still: a held arm resumed with the velocity it
+                had coasts on (about 0.7 s of it), which a reader reconnecting a second later
+                would count as a jump."""
+                now = _get(state)
+                gap = np.subtract(now["ee_position"], now["attractor"])
+                return bool(
+                    np.linalg.norm(gap) < 2e-3 and np.linalg.norm(now["ee_twist"][:3]) < 5e-4
+                )
+
+            _eventually(settled, "the arm at rest at its attractor")
+            _eventually(lambda: len(frames) > 10, "the reader's frames")
+            os.kill(_controller_pid(up.zenoh_port), signal.SIGKILL)
+
+            def restart_index() -> int | None:
+                """Where the sequence starts again: the new controller's first frame."""
+                return next(
+                    (i for i in range(1, len(frames)) if frames[i][0] < frames[i - 1][0]), None
+                )
+
+            restarted = _eventually(restart_index, "the restarted controller's frames")
+            status = f"{up.base}/v1/robots/arm1/status"
+            note = _eventually(lambda: _get(status)["note"], "the restarted controller's note")
+        finally:
+            reader.close()
+        assert note.endswith("the simulation resumed from the arm's last published state"), note
+        assert up.said("robot 'arm1': its simulation resumes from its last published state")
+        jump = float(np.linalg.norm(frames[restarted][1] - frames[restarted - 1][1]))
+        assert jump < 2e-3, jump  # not the 0.32 m back to the task's start pose
+    assert up.process.returncode == 0, up.printed
+
+
 def test_up_with_a_network_delay_puts_a_relay_between_the_controller_and_its_clients(
     tmp_path: Path,
 ) -> None:
@@ -246,7 +312,7 @@ def test_up_with_a_network_delay_puts_a_relay_between_the_controller_and_its_cli
             "delay_s": 0.04,
             "jitter_s": 0.0,
             "loss": 0.01,
-            "reorder": True,
+            "reorder": False,
         }
         assert network["robots"] == ["arm1"]
         # Another client joins at the printed endpoint with the deployment's credentials.

@@ -79,7 +79,7 @@ def compose_services(secrets: Path, data: Path) -> dict[str, list[str]]:
         "controller": [
             *("controller", "--robot", ROBOT, "--robot-model", "iiwa14"),
             *("--task", "examples/tasks/linear_conservative.yaml", "--connect", ROUTER),
-            *role("controller"),
+            *role(f"controller-{ROBOT}"),
             *("--timing-out", str(data / f"{ROBOT}-timing.json")),
         ],
         "api": [
@@ -162,7 +162,7 @@ def deployment(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Deployment]
         pytest.fail(f"network namespaces are needed under CI: {_UNAVAILABLE}")
     folder = tmp_path_factory.mktemp("topology")
     secrets = folder / "secrets"
-    made = run_pds("credentials", str(secrets))
+    made = run_pds("credentials", str(secrets), "--robot", ROBOT)
     assert made.returncode == 0, made.stderr
     started_s = time.monotonic()
     with (
@@ -303,7 +303,11 @@ _ATTACK = (
         replies = session.get(f"pds/ROBOT/control/{verb}", payload=json.dumps(body), timeout=3.0)
         return [r.ok.payload.to_string() for r in replies if r.ok is not None]
 
-    got["open"] = ask("session", {"action": "open", "limits": {"max_force_N": 200}})
+    # As itself (the rules grant no other identity's key), sealed to any public key: the
+    # key it cannot read, the session's wrench key it can.
+    seal_to = "CQkJCQkJCQkJCQkJCQkJCQkJCQkJCQkJCQkJCQkJCQk"
+    got["open"] = ask(f"session/{user or 'anonymous'}",
+                      {"action": "open", "limits": {"max_force_N": 200}, "seal_to": seal_to})
     got["hold"] = ask("hold", {})
     key = json.loads(got["open"][0])["grant"]["wrench_key"] if got["open"] else "pds/ROBOT/wrench/x"
     for sequence in range(1, 201):
@@ -390,9 +394,10 @@ def test_an_authenticated_perturber_spoofs_nothing_and_its_forged_pushes_are_cou
     assert [s["messages"] for s in status["sessions"]] == [0]
     controller = deployment.processes["controller"]
     assert any("bad_tag" in line for line in controller.last_lines())  # logged, too
+    # Its key was sealed to the attacker: the router saw none. The operator revokes it.
+    assert "key" not in grant and "sealed_key" in grant
     closed = deployment.api.delete(
-        f"/v1/robots/{ROBOT}/perturbations/{grant['session']}",
-        headers={**AUTH, "X-Session-Key": grant["key"]},
+        f"/v1/robots/{ROBOT}/perturbations/{grant['session']}", headers=AUTH
     )
     assert closed.status_code in (200, 204), closed.text
     _spoofed_nothing(deployment)

@@ -11,6 +11,7 @@ import pytest
 
 from pds.clients.bench.teleop import TeleopScenario, run_teleop_arm
 from pds.server.control.robot_model import RobotModel
+from pds.server.service.teleop_slave import SlaveExchange, TeleopSlave
 
 
 @pytest.fixture(scope="module")
@@ -47,3 +48,45 @@ def test_the_traditional_architecture_does_not_track_position(robot: RobotModel)
     assert traditional.passive and traditional.min_channel_energy_J >= -1e-9
     assert traditional.followed_share < 0.1
     assert traditional.final_error_m > 0.03
+
+
+_HARD_CLIPPING = TeleopScenario(
+    delay_s=0.1, seconds=3.0, max_force_N=2.0, step_m=(0.0, 0.3, 0.0), seed=5
+)
+"""A 30 cm step of the master's hand against a 2 N session limit: the master's wave asks for
+about twenty times the limit."""
+
+
+def test_under_hard_clipping_the_wave_back_is_the_applied_forces(robot: RobotModel) -> None:
+    """The slave's port ledger: with its force clipped hard, the wave back is formed from the
+    force the robot felt, so the port's power F r_d equals ½(u² − v²) on every tick (to
+    rounding), the channel's stored energy stays ≥ 0, and the robot's audit holds."""
+    run = run_teleop_arm(_HARD_CLIPPING, robot)
+    assert run.max_commanded_N >= 10.0 * _HARD_CLIPPING.max_force_N, run.max_commanded_N
+    assert np.linalg.norm(run.robot_force_N) <= _HARD_CLIPPING.max_force_N + 1e-9
+    assert run.max_port_mismatch_W <= 1e-9, run.max_port_mismatch_W
+    assert run.min_channel_energy_J >= -1e-9
+    assert min(run.min_master_view_J, run.min_slave_view_J) >= -1e-9
+    assert run.passive, run.verdict_reasons
+
+
+def test_the_port_ledger_catches_a_wave_formed_from_the_unclipped_force(
+    robot: RobotModel, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The negative control: a slave that forms its wave from the force the wave asked for
+    (what it did before), not the one applied, breaks the port's ledger by watts."""
+
+    def finish_with_the_asked_force(self: TeleopSlave, applied: np.ndarray | None) -> None:
+        pending = self._pending
+        if pending is None:
+            return
+        self._pending = None
+        now_s, coupling, damping = pending
+        felt = np.zeros(3) if applied is None else applied[:3]
+        exerted = np.array([felt[axis] + damping[axis] for axis in range(self.axes)])
+        tick = self.wave.send(now_s, coupling, coupling.force)
+        self.last_exchange = SlaveExchange(tick, exerted, coupling.force)
+        self.outgoing = self.slave_signer.sign(tick.packet)
+
+    monkeypatch.setattr(TeleopSlave, "finish", finish_with_the_asked_force)
+    assert run_teleop_arm(_HARD_CLIPPING, robot).max_port_mismatch_W > 1.0

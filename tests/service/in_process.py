@@ -17,6 +17,7 @@ from pds.clients.launcher import free_port
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply, SessionGrant
+from pds.protocol.sealing import KeyOpener
 from pds.protocol.state_wire import StateFrame, WrenchSigner, decode_state, encode_wrench
 from pds.protocol.task import TaskSpec
 from pds.server.control.robot_model import RobotModel
@@ -60,16 +61,20 @@ class InProcess:
         """The reply, with Zenoh's default consolidation: it comes only once the controller
         has let go of the query (a reference kept anywhere would cost the 10 s timeout)."""
         payload = None if body is None else json.dumps(body).encode()
-        for reply in self.peer.get(keys.control(ROBOT, verb), payload=payload, timeout=10.0):
+        key = keys.control(ROBOT, verb, keys.OPERATOR_IDENTITY)
+        for reply in self.peer.get(key, payload=payload, timeout=10.0):
             assert reply.ok is not None, reply.err.payload.to_string() if reply.err else reply
             return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
         raise AssertionError(f"no reply to {verb}")
 
     def push(self, wrench: tuple[float, ...], seconds: float, **limits: float) -> None:
         """Hold `wrench` for `seconds` through a new session (200 messages a second)."""
-        reply = self.query("session", {"action": "open", "limits": limits})
-        grant: SessionGrant | None = reply.grant
-        assert reply.ok and grant is not None, reply.detail
+        opener = KeyOpener()
+        reply = self.query(
+            "session", {"action": "open", "limits": limits, "seal_to": opener.public_key}
+        )
+        assert reply.ok and reply.grant is not None, reply.detail
+        grant: SessionGrant = reply.grant.open(opener, ROBOT)
         publisher = self.peer.declare_publisher(grant.wrench_key)
         signer = WrenchSigner(grant.key, ROBOT, grant.session)
         for sequence in range(1, round(seconds / 0.005) + 1):

@@ -10,10 +10,13 @@ from pds.clients.fleet import Fleet
 from pds.clients.zenoh_session import open_session
 from pds.protocol import keys
 from pds.protocol.commands import ControlReply, SessionGrant
+from pds.protocol.sealing import KeyOpener, session_proof
 from pds.protocol.state_wire import StateFrame
 from tests.conftest import Credentials, as_role
 
 ROBOT = "arm1"
+SEAL_TO = KeyOpener().public_key
+"""A public key to seal to, for the tests' opens that never use the key they get."""
 
 
 class Peer:
@@ -28,6 +31,8 @@ class Peer:
     ) -> None:
         """`full_rate`: every tick's frame, else the 50 Hz stream (cheaper to decode)."""
         self.session = open_session([], [endpoint], as_role(credentials, role), client=True)
+        self.role = role
+        """Who the session verb asks as (the role's Zenoh user)."""
         self.frames: list[StateFrame] = []
         self._fleet = Fleet(self.session, full_rate=full_rate, on_frame=self._on_frame)
 
@@ -44,15 +49,26 @@ class Peer:
         payload = json.dumps(body).encode() if body is not None else None
         return self.query_raw(verb, payload)
 
-    def query_raw(self, verb: str, payload: bytes | None) -> ControlReply:
-        for reply in self.session.get(keys.control(ROBOT, verb), payload=payload, timeout=10.0):
+    def query_raw(
+        self, verb: str, payload: bytes | None, identity: str | None = None
+    ) -> ControlReply:
+        key = keys.control(ROBOT, verb, identity or self.role)
+        for reply in self.session.get(key, payload=payload, timeout=10.0):
             return ControlReply.model_validate_json(reply.ok.payload.to_bytes())
         raise AssertionError(f"no reply to {verb}")
 
-    def open_session(self, **limits: float) -> SessionGrant:
-        reply = self.query("session", {"action": "open", "limits": limits, "label": "test"})
+    def open_session(self, label: str = "test", **limits: object) -> SessionGrant:
+        opener = KeyOpener()
+        body = {"action": "open", "limits": limits, "label": label, "seal_to": opener.public_key}
+        reply = self.query("session", body)
         assert reply.ok and reply.grant is not None, reply.detail
-        return reply.grant
+        return reply.grant.open(opener, ROBOT)
+
+    @staticmethod
+    def owner(grant: SessionGrant, action: str) -> dict[str, str]:
+        """An owner's close or inspect of `grant`'s session: its key proven, not sent."""
+        proof = session_proof(grant.key, action, ROBOT, grant.session)
+        return {"action": action, "session": grant.session, "proof": proof}
 
     def wait_frames(self, count: int, timeout_s: float = 10.0) -> None:
         deadline = time.monotonic() + timeout_s

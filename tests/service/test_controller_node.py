@@ -16,7 +16,7 @@ from pds.clients.launcher import ChildProcess, launch
 from pds.protocol import keys
 from pds.protocol.commands import SessionGrant
 from pds.protocol.state_wire import WRENCH_SIZE, WrenchSigner, encode_wrench
-from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
+from pds.server.service.wrench_session import RAMP_S, SILENCE_S
 from tests.conftest import (
     REPO_ROOT,
     Credentials,
@@ -25,7 +25,7 @@ from tests.conftest import (
     running_controller,
     zenoh_args,
 )
-from tests.service.peer import ROBOT, Peer
+from tests.service.peer import ROBOT, SEAL_TO, Peer
 
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 
@@ -191,7 +191,7 @@ def test_malformed_wrench_messages_are_counted_and_change_nothing(peer: Peer) ->
     assert max(abs(f.external_wrench[3]) for f in peer.frames) == 0.0
     assert peer.frames[-1].rejected_wrenches == len(bad) + 2
     publisher.put(_signed(grant, 5, (0.0, 0.0, 6.0, 0.0, 0.0, 0.0)))
-    peer.wait_frames(20)
+    peer.wait_frames(50)  # it ramps in again over 30 ms
     assert max(f.external_wrench[2] for f in peer.frames) == 6.0
     assert peer.saw_event("wrench_rejected")
     assert all(grant.session not in e["detail"] for e in peer.events)  # ids stay private
@@ -204,7 +204,7 @@ def test_invalid_control_requests_are_refused_with_a_detail(peer: Peer) -> None:
         ({"action": "open", "session": "chosen"}, "session"),  # ids are the controller's
         ({"action": "open", "limits": {"max_force_N": -1.0}}, "max_force_N"),
         ({"action": "open", "limits": {"max_torque_Nm": 1e300}}, "max_torque_Nm"),
-        ({"action": "close", "session": "0123456789abcdef", "key": "A" * 43}, "no open session"),
+        ({"action": "close", "session": "0123456789abcdef", "proof": "A" * 43}, "no open session"),
     ]:
         reply = peer.query("session", body)
         assert not reply.ok and reply.detail is not None and expected in reply.detail, reply
@@ -342,7 +342,7 @@ def test_robot_link_client_and_pds_perturb(
             assert push.status().messages == 40
         assert link.status().sessions == []
         with pytest.raises(ControllerRefusedError, match="no open session"):
-            link.request("session", {"action": "close", "session": push.name, "key": "A" * 43})
+            link.request("session", {"action": "close", "session": push.name, "proof": "A" * 43})
         # A perturbation credential opens sessions and pushes, nothing more.
         with pytest.raises(LinkError, match="may these credentials use this verb"):
             link.hold()
@@ -422,8 +422,7 @@ def test_a_session_is_held_to_its_torque_limit_and_its_energy_budget(peer: Peer)
         time.sleep(0.002)
     peer.wait_frames(300)
     assert max(abs(f.external_wrench[4]) for f in peer.frames) == 0.0  # nothing was applied
-    owner = {"session": weak.session, "key": weak.key}
-    weak_status = peer.query("session", {"action": "inspect", **owner}).session
+    weak_status = peer.query("session", peer.owner(weak, "inspect")).session
     assert weak_status is not None and (weak_status.messages, weak_status.rejected) == (0, 200)
     publisher.undeclare()
 
@@ -434,9 +433,7 @@ def test_a_session_is_held_to_its_torque_limit_and_its_energy_budget(peer: Peer)
         time.sleep(0.005)
     publisher.undeclare()
     peer.wait_frames(200)
-    reply = peer.query(
-        "session", {"action": "inspect", "session": strong.session, "key": strong.key}
-    )
+    reply = peer.query("session", peer.owner(strong, "inspect"))
     assert reply.ok and reply.session is not None
     assert reply.session.state == "exhausted"
     assert 0.99 < reply.session.work_J <= 1.0 + 1e-6, reply.session.work_J
@@ -453,14 +450,14 @@ def test_a_session_is_held_to_its_torque_limit_and_its_energy_budget(peer: Peer)
 def test_sessions_are_capped_and_a_flood_of_opens_leaves_the_loop_ticking(peer: Peer) -> None:
     """Finding 6: 3000 sessions opened with no token dropped the loop to 111 Hz. Now a robot
     takes 16, the rest are refused, and the tick's cost stays bounded."""
-    from pds.server.service.wrench_sessions import MAX_OPEN_SESSIONS
+    from pds.server.service.session_bounds import MAX_OPEN_SESSIONS
 
     before = peer.query("status").status
     assert before is not None
     started = time.monotonic()
     refused = 0
     for _ in range(3000):
-        reply = peer.query("session", {"action": "open", "label": "flood"})
+        reply = peer.query("session", {"action": "open", "label": "flood", "seal_to": SEAL_TO})
         refused += not reply.ok
     elapsed = time.monotonic() - started
     after = peer.query("status").status

@@ -19,6 +19,7 @@ from pds.protocol.task import load_task
 from pds.server.service import controller_node
 from tests.conftest import REPO_ROOT
 from tests.service.in_process import ROBOT, InProcess, node_in_thread
+from tests.service.peer import SEAL_TO
 
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 
@@ -36,7 +37,7 @@ def test_a_request_handler_that_raises_is_a_refusal_and_the_loop_goes_on(
         raise RuntimeError("injected")
 
     monkeypatch.setattr(running.node, "_handle_session", boom)
-    reply = running.query("session", {"action": "open"})
+    reply = running.query("session", {"action": "open", "seal_to": SEAL_TO})
     assert not reply.ok and reply.detail == (
         "session: internal error (RuntimeError); nothing was changed"
     )
@@ -45,7 +46,7 @@ def test_a_request_handler_that_raises_is_a_refusal_and_the_loop_goes_on(
     assert status is not None and status.rejects == {"internal_error": 1}
     assert status.mode == "running" and status.sessions == []
     assert running.ticking()
-    assert running.query("session", {"action": "open"}).ok  # the handler works again
+    assert running.query("session", {"action": "open", "seal_to": SEAL_TO}).ok  # works again
 
 
 def test_a_change_that_fails_to_build_is_refused_and_the_worker_goes_on(
@@ -91,5 +92,5 @@ def test_a_control_law_that_raises_puts_the_robot_in_a_reported_safe_hold(
     assert status is not None and status.mode == "fault"
     assert status.fault == "controller error: FloatingPointError: injected"
     assert running.ticking() and running.last().mode == "fault"  # holding, still publishing
-    refused = running.query("session", {"action": "open"})
+    refused = running.query("session", {"action": "open", "seal_to": SEAL_TO})
     assert not refused.ok and "fault" in (refused.detail or "")

@@ -75,7 +75,9 @@ def test_a_delayed_stiff_spring_fails_the_audit_undefended_and_holds_defended(
 ) -> None:
     with (
         running_controller(ROBOT, None, credentials) as (endpoint, controller),
-        running_relay(endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "5") as (
+        running_relay(
+            endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "5", "--reorder"
+        ) as (
             relayed,
             _relay,
         ),
@@ -102,7 +104,9 @@ def test_a_delayed_stiff_spring_fails_the_audit_undefended_and_holds_defended(
     assert played.returncode == 0, played.stderr
     summary = json.loads(played.stdout)
     if passivity == "observe":
-        assert summary["delivered_J"] > 3.0 * summary["energy_in_J"], summary
+        # Undefended, the delayed spring makes energy until the perturber's window stops it
+        # (100 J in 10 s): the bound keeps the arm safe, and the audit still says it failed.
+        assert summary["delivered_J"] > 2.0 * summary["energy_in_J"], summary
         assert not status.passive
         assert any("the network made energy" in r for r in status.verdict_reasons)
         assert "port_active" in events  # logged, once
@@ -116,13 +120,15 @@ def test_a_delayed_stiff_spring_fails_the_audit_undefended_and_holds_defended(
 def test_teleoperation_through_the_relay_stays_passive_and_tracks(
     credentials: Credentials,
 ) -> None:
-    """`pds teleop`'s master over a relay with 100 ms each way and 10 ms of jitter (which
-    reorders packets: the slave sees periods without a fresh one). No loss here: the session's
-    open, close and status queries cross the relay too, and a lost query waits out its 10 s
-    timeout; loss up to 20 % is in tests/server/test_teleop_arm.py."""
+    """`pds teleop`'s master over a relay with 100 ms each way and 10 ms of jitter that
+    reorders packets (`--reorder`: the slave sees periods without a fresh one). No loss here:
+    the session's open, close and status queries cross the relay too, and a lost query waits
+    out its 10 s timeout; loss up to 20 % is in tests/server/test_teleop_arm.py."""
     with (
         running_controller(ROBOT, None, credentials) as (endpoint, _controller),
-        running_relay(endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "10") as (
+        running_relay(
+            endpoint, credentials, "--delay-ms", DELAY_MS, "--jitter-ms", "10", "--reorder"
+        ) as (
             relayed,
             _relay,
         ),

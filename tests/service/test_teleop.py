@@ -15,7 +15,7 @@ from pds.clients.launcher import launch, pds_command
 from pds.clients.robot_link import RobotLink
 from pds.clients.teleop import MasterDesign, run_teleop
 from pds.protocol.state_wire import StateFrame
-from pds.server.service.wrench_sessions import RAMP_S, SILENCE_S
+from pds.server.service.wrench_session import RAMP_S, SILENCE_S
 from tests.conftest import Credentials, as_role, running_controller, zenoh_args
 
 ROBOT = "teleop1"

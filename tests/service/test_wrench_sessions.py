@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from pds.protocol.commands import SessionGrant, SessionLimits, TeleopSettings
+from pds.protocol.robots import InteractionBounds
 from pds.protocol.state_wire import (
     TELEOP_MASTER_CONTEXT,
     TELEOP_SLAVE_CONTEXT,
@@ -14,17 +15,26 @@ from pds.protocol.state_wire import (
     encode_wrench,
 )
 from pds.protocol.wave_channel import WaveMaster, WaveSettings
-from pds.server.service.wrench_sessions import (
-    MAX_OPEN_SESSIONS,
+from pds.server.service.session_bounds import MAX_OPEN_SESSIONS
+from pds.server.service.session_port import solve3
+from pds.server.service.wrench_session import (
+    RAMP_IN_S,
     RAMP_S,
     SILENCE_S,
     PortMotion,
     SessionRefusedError,
-    SessionTable,
-    solve3,
 )
+from pds.server.service.wrench_sessions import SessionTable
 
 ROBOT = "arm1"
+WIDE = InteractionBounds(
+    max_force_N=1e4,
+    max_torque_Nm=1e3,
+    energy_per_window_J=1e6,
+    identity_energy_per_window_J=1e6,
+    session_opens_per_minute=1e6,
+)
+"""Bounds no test of one session's own limits reaches."""
 
 
 def _open(table: SessionTable, **limits: float) -> SessionGrant:
@@ -41,18 +51,33 @@ def _applied_y(table: SessionTable, now: float) -> float:
 
 
 def test_watchdog_ramps_a_silent_session_to_zero() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = _open(table, max_force_N=30.0)
     assert table.receive(grant.session, _push(grant, 1, 20.0), now_s=0.0) is None
     assert _applied_y(table, SILENCE_S) == 20.0
     assert _applied_y(table, SILENCE_S + RAMP_S / 2) == pytest.approx(10.0)
     assert _applied_y(table, SILENCE_S + RAMP_S) == 0.0
     assert table.receive(grant.session, _push(grant, 2, 20.0), now_s=1.0) is None  # revived
-    assert _applied_y(table, 1.0) == 20.0
+    assert _applied_y(table, 1.0) == 0.0  # ramping in again, from what was applied
+    assert _applied_y(table, 1.0 + RAMP_IN_S / 2) == pytest.approx(10.0)
+    assert _applied_y(table, 1.0 + RAMP_IN_S) == 20.0
+
+
+def test_a_session_ramps_in_from_its_first_message() -> None:
+    """No session's force arrives as a step: from zero to the message's over RAMP_IN_S."""
+    table = SessionTable(ROBOT, bounds=WIDE)
+    grant = _open(table, max_force_N=30.0)
+    assert _applied_y(table, 0.0) == 0.0  # no message yet
+    table.receive(grant.session, _push(grant, 1, 30.0), now_s=0.5)
+    ramp = [_applied_y(table, 0.5 + k * RAMP_IN_S / 4) for k in range(6)]
+    assert ramp == pytest.approx([0.0, 7.5, 15.0, 22.5, 30.0, 30.0])
+    # A message while it is held does not restart the ramp.
+    table.receive(grant.session, _push(grant, 2, 30.0), now_s=0.55)
+    assert _applied_y(table, 0.55) == 30.0
 
 
 def test_rejects_are_counted_and_keep_the_previous_force() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = _open(table, max_force_N=30.0, max_torque_Nm=1.0)
     table.receive(grant.session, _push(grant, 5, 10.0), now_s=0.0)
     reasons = [
@@ -72,11 +97,11 @@ def test_rejects_are_counted_and_keep_the_previous_force() -> None:
     assert "above the limit 30 N" in str(reasons[0])
     assert "torque 200 N m above the limit 1 N m" in str(reasons[1])
     assert table.rejected_total == 5
-    assert _applied_y(table, 0.02) == 10.0
+    assert _applied_y(table, 0.05) == 10.0
 
 
 def test_only_the_key_holder_feeds_closes_or_inspects_a_session() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = _open(table)
     other = _open(table)
     forged = SessionGrant(**{**grant.model_dump(), "key": other.key})
@@ -98,7 +123,7 @@ def test_only_the_key_holder_feeds_closes_or_inspects_a_session() -> None:
 
 
 def test_sessions_have_controller_made_ids_and_keys_and_a_cap() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grants = [_open(table) for _ in range(MAX_OPEN_SESSIONS)]
     assert len({g.session for g in grants}) == len({g.key for g in grants}) == MAX_OPEN_SESSIONS
     assert all(len(g.key) == 43 for g in grants)  # 256 random bits
@@ -115,12 +140,12 @@ def _motion(period: float = 1e-3, mass_kg: float = 5.0) -> PortMotion:
 
 
 def test_the_energy_budget_is_a_hard_bound() -> None:
-    """A 200 N push with a 1 J budget on a 5 kg point mass, stepped exactly (constant force
+    """A 200 N push with a 5 J budget on a 5 kg point mass, stepped exactly (constant force
     over each tick): the work never exceeds the budget, and once spent the force is zero at
     once, with no fade."""
     period, mass = 1e-3, 5.0
-    table = SessionTable(ROBOT)
-    grant = _open(table, max_force_N=200.0, energy_budget_J=1.0)
+    table = SessionTable(ROBOT, bounds=WIDE)
+    grant = _open(table, max_force_N=200.0, energy_budget_J=5.0)
     response = _motion(period, mass).response
     velocity = np.zeros(6)
     forces = []
@@ -136,9 +161,9 @@ def test_the_energy_budget_is_a_hard_bound() -> None:
         forces.append(wrench[1])
     (status,) = table.statuses(0.2)
     assert status.state == "exhausted"
-    assert status.work_J <= 1.0 + 1e-12
-    assert status.work_J == pytest.approx(1.0, abs=1e-9)
-    spent = forces.index(0.0)
+    assert status.work_J <= 5.0 + 1e-12
+    assert status.work_J == pytest.approx(5.0, abs=1e-9)
+    spent = forces.index(0.0, 1)  # after the ramp-in, which starts at zero
     assert forces[spent - 2] == 200.0 and 0.0 < forces[spent - 1] < 200.0  # one scaled tick
     assert all(f == 0.0 for f in forces[spent:])
     rejected = table.receive(grant.session, _push(grant, 999, 5.0), now_s=0.2)
@@ -146,7 +171,7 @@ def test_the_energy_budget_is_a_hard_bound() -> None:
 
 
 def test_sessions_expire_after_their_ttl() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = table.open(SessionLimits(ttl_s=1.0), "", now_s=0.0)
     table.receive(grant.session, _push(grant, 1, 5.0), now_s=0.95)
     assert _applied_y(table, 0.99) == 5.0
@@ -180,7 +205,7 @@ def _push_point_mass(table: SessionTable, grant: SessionGrant, reported_J: float
 def test_an_enforcing_session_delivers_no_more_than_its_client_put_in() -> None:
     """The passivity controller scales the wrench to the observer's margin E_in − E_out: the
     session is not spent (unlike a budget), it only waits for more reported input."""
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = table.open(
         SessionLimits(max_force_N=200.0, energy_budget_J=100.0, passivity="enforce"), "", 0.0
     )
@@ -189,7 +214,7 @@ def test_an_enforcing_session_delivers_no_more_than_its_client_put_in() -> None:
     assert status.delivered_J == pytest.approx(0.5, abs=1e-9)
     assert status.passivity_margin_J >= -1e-12 and table.worst_margin_J >= -1e-12
     assert status.state != "exhausted" and status.passivity_interventions > 0
-    assert forces[0] == 200.0 and forces[-1] == 0.0
+    assert forces[0] == 0.0 and forces[-1] == 0.0  # ramped in, then held to the margin
     ((kind, detail),) = table.passivity_events(0.2, tolerance_J=0.01)
     assert kind == "passivity_limited" and "0.500 J delivered of 0.500 J put in" in detail
     assert table.passivity_events(0.3, tolerance_J=0.01) == []  # nothing new, nor a second yet
@@ -199,13 +224,15 @@ def test_an_enforcing_session_delivers_no_more_than_its_client_put_in() -> None:
 
 
 def test_an_observing_session_changes_nothing_and_records_the_energy_made() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = table.open(
         SessionLimits(max_force_N=200.0, energy_budget_J=1000.0, passivity="observe"), "", 0.0
     )
     forces = _push_point_mass(table, grant, reported_J=0.5)
     (status,) = table.statuses(0.2)
-    assert all(f == 200.0 for f in forces)
+    ramp = round(RAMP_IN_S / 1e-3)
+    assert forces[:ramp] == pytest.approx([200.0 * k / ramp for k in range(ramp)])
+    assert all(f == 200.0 for f in forces[ramp:])
     assert status.delivered_J > 10.0 and status.passivity_interventions == 0
     assert table.worst_margin_J == pytest.approx(0.5 - status.delivered_J)
     ((kind, detail),) = table.passivity_events(0.2, tolerance_J=0.01)
@@ -217,7 +244,7 @@ def test_an_observing_session_changes_nothing_and_records_the_energy_made() -> N
 
 
 def test_a_two_port_session_refuses_messages_without_energy_or_with_less() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = table.open(SessionLimits(passivity="enforce"), "", 0.0)
     assert table.receive(grant.session, _two_port_push(grant, 1, 5.0, 1.0), 0.0) is None
     missing = table.receive(grant.session, _two_port_push(grant, 2, 5.0, None), 0.0)
@@ -225,19 +252,19 @@ def test_a_two_port_session_refuses_messages_without_energy_or_with_less() -> No
     assert missing is not None and missing.reason == "energy_missing"
     assert decreased is not None and decreased.reason == "energy_decreased"
     assert "may only grow" in str(decreased)
-    (status,) = table.statuses(0.0)
+    (status,) = table.statuses(0.05)
     assert (status.rejected, status.energy_in_J, status.force_N[1]) == (2, 1.0, 5.0)
 
 
 def test_a_force_source_session_ignores_a_reported_energy() -> None:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     grant = _open(table)
     assert table.receive(grant.session, _two_port_push(grant, 1, 5.0, 3.0), 0.0) is None
     assert table.statuses(0.0)[0].energy_in_J == 0.0
 
 
 def _teleop_table() -> tuple[SessionTable, SessionGrant]:
-    table = SessionTable(ROBOT)
+    table = SessionTable(ROBOT, bounds=WIDE)
     limits = SessionLimits(teleop=TeleopSettings(impedance_N_s_m=50.0, lam_per_s=2.0))
     return table, table.open(limits, "teleop", 0.0)
 

@@ -44,7 +44,7 @@ from pds.protocol.task import parse_task
 from pds.protocol.wave_channel import WaveMaster, WaveSettings
 from pds.server.service.wrench_sessions import TELEOP_MESSAGE_SIZES
 from tests.conftest import Credentials, running_controller
-from tests.service.peer import ROBOT, Peer
+from tests.service.peer import ROBOT, SEAL_TO, Peer
 
 EXAMPLES = 2000
 """Payloads per key."""
@@ -73,7 +73,12 @@ VALID_BODIES: dict[str, dict[str, Any]] = {
     "status": {},
     "hold": {},
     "resume": {},
-    "session": {"action": "open", "limits": {"max_force_N": 10.0}, "label": "x"},
+    "session": {
+        "action": "open",
+        "limits": {"max_force_N": 10.0},
+        "label": "x",
+        "seal_to": SEAL_TO,
+    },
     "gains": {"lambdas_Ns_per_m": [30.0, 150.0, 150.0], "capacity_J": 5.0},
     "task": {"task": VALID_TASK},
 }
@@ -377,7 +382,7 @@ def test_the_wrench_port_refuses_hostile_messages_and_keeps_ticking(
     assert status is not None
     (session,) = [s for s in status.sessions if s.label == "test"]
     assert session.messages == 0 and session.work_J == 0.0
-    peer.query("session", {"action": "close", "session": grant.session, "key": grant.key})
+    peer.query("session", peer.owner(grant, "close"))
 
 
 def _teleop_payloads(grant: SessionGrant) -> st.SearchStrategy[tuple[str, bytes]]:
@@ -422,11 +427,7 @@ def _teleop_payloads(grant: SessionGrant) -> st.SearchStrategy[tuple[str, bytes]
 def test_the_teleop_port_refuses_hostile_packets_and_keeps_ticking(
     peer: Peer, controller: tuple[str, ChildProcess]
 ) -> None:
-    reply = peer.query(
-        "session", {"action": "open", "limits": {"teleop": {}}, "label": "teleop-fuzz"}
-    )
-    assert reply.ok and reply.grant is not None, reply.detail
-    grant = reply.grant
+    grant = peer.open_session(label="teleop-fuzz", teleop={})
     watch = _Watch(peer, controller[1])
     sent: list[int] = []
 
@@ -448,4 +449,4 @@ def test_the_teleop_port_refuses_hostile_packets_and_keeps_ticking(
     (session,) = [s for s in status.sessions if s.label == "teleop-fuzz"]
     assert session.teleop is not None and session.teleop.received == 0
     assert session.messages == 0 and session.work_J == 0.0
-    peer.query("session", {"action": "close", "session": grant.session, "key": grant.key})
+    peer.query("session", peer.owner(grant, "close"))

@@ -23,22 +23,28 @@ import numpy as np
 import pytest
 
 from pds.clients.launcher import free_port
+from pds.protocol import keys
 from tests.conftest import (
     REPO_ROOT,
     Credentials,
+    controller_credentials,
     run_pds,
     running_api,
     running_controller,
 )
+from tests.service.impersonator import impersonate
 from tests.service.peer import ROBOT, Peer
 
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 TOKEN = "security-test-token"
 FAKE_SEQUENCE = 987_654_321
+OTHER = "arm2"
+"""Another robot of the deployment: its controller's credentials are in the dictionary."""
 
 
 @pytest.fixture(scope="module")
 def controller(credentials: Credentials) -> Iterator[str]:
+    controller_credentials(credentials, OTHER)  # in the dictionary before the controller reads it
     with running_controller(ROBOT, TASK, credentials) as (endpoint, _process):
         yield endpoint
 
@@ -73,8 +79,10 @@ def _attack(endpoint: str, credentials_file: Path | None, password: str | None =
     and push with it, to publish fake state frames, a fake fault event and a fake robot, and
     to hold the arm. Prints one JSON line of what it got back."""
     auth = ""
+    identity = "anonymous"
     if credentials_file is not None:
         user = json.loads(credentials_file.read_text())
+        identity = user["user"]
         secret = password if password is not None else user["password"]
         usrpwd = json.dumps({"user": user["user"], "password": secret})
         auth = f"config.insert_json5('transport/auth/usrpwd', {usrpwd!r})"
@@ -94,11 +102,14 @@ def _attack(endpoint: str, credentials_file: Path | None, password: str | None =
             replies = session.get(f"pds/{ROBOT}/control/{{verb}}", payload=json.dumps(body),
                                   timeout=2.0)
             return [r.ok.payload.to_string() for r in replies if r.ok is not None]
-        opened = ask("session", {{"action": "open",
+        opened = ask("session/{identity}", {{"action": "open",
                                   "limits": {{"max_force_N": 200, "energy_budget_J": 1000,
-                                             "ttl_s": 86400}}}})
+                                             "ttl_s": 3600}},
+                                  "seal_to": "CQkJCQkJCQkJCQkJCQkJCQkJCQkJCQkJCQkJCQkJCQk"}})
         got["open"] = opened
         got["hold"] = ask("hold", {{}})
+        # As the operator, who lists and revokes every session: the rules drop it.
+        got["as_operator"] = ask("session/operator", {{"action": "list"}})
         # Push with whatever came back, and with a made-up session; version 1 and 2 layouts.
         key = json.loads(opened[0])["grant"]["wrench_key"] if opened else "pds/{ROBOT}/wrench/x"
         for sequence in range(1, 400):
@@ -160,7 +171,11 @@ def test_without_valid_credentials_a_raw_client_can_neither_push_nor_spoof(
         got = _attack(controller, None)
     else:
         got = _attack(controller, credentials["perturber"], password="guessed")
-    assert json.loads(got) == {"open": [], "hold": []}  # no reply at all: not even a link
+    assert json.loads(got) == {
+        "open": [],
+        "hold": [],
+        "as_operator": [],
+    }  # no reply at all: not even a link
     _untouched(api, peer, before, status)
 
 
@@ -173,9 +188,10 @@ def test_a_perturbation_credential_pushes_only_through_its_own_session_and_spoof
     rejects_before = api.get(f"/v1/robots/{ROBOT}/status").json()["rejects"]
     got = json.loads(_attack(controller, credentials["perturber"]))
     assert got["hold"] == []  # the access-control rules drop the query
+    assert got["as_operator"] == []  # and those of a perturber asking as the operator
     (opened,) = got["open"]
     reply = json.loads(opened)
-    assert reply["ok"], reply  # 200 N, 1000 J, 24 h are within the limits a session may ask
+    assert reply["ok"], reply  # 200 N, 1000 J, 1 h are within the limits a session may ask
     grant = reply["grant"]
     # Its unsigned and badly signed messages were all rejected, and nothing else got through.
     status = api.get(f"/v1/robots/{ROBOT}/status").json()
@@ -188,10 +204,39 @@ def test_a_perturbation_credential_pushes_only_through_its_own_session_and_spoof
     events = api.get(f"/v1/robots/{ROBOT}/events?limit=100").json()["data"]
     assert not any(e["detail"] == "FAKE" for e in events)
     assert grant["session"] not in json.dumps(events)  # ids stay private
-    peer.query("session", {"action": "close", "session": grant["session"], "key": grant["key"]})
+    # Its key was sealed to the attacker: nothing here can read it; the operator revokes.
+    assert "key" not in grant and "sealed_key" in grant
+    assert peer.query("session", {"action": "revoke", "session": grant["session"]}).ok
     attractor = np.array([0.55, 0.0, 0.35])
     now = peer.frames[-1].ee_position
     assert np.linalg.norm(now - attractor) <= np.linalg.norm(before - attractor) + 1e-4
+
+
+def test_another_robots_controller_credentials_speak_for_this_robot_nowhere(
+    controller: str, credentials: Credentials, api: httpx.Client, peer: Peer
+) -> None:
+    """Finding 8: every controller shared one credential, granted every robot's keys. Now a
+    process with arm2's controller credentials, let into arm1's controller (the same
+    deployment's dictionary), declares itself arm1's controller: its presence, its status
+    replies, its state frames and its fault event reach neither the API nor a peer, and arm1
+    goes on undisturbed."""
+    before = peer.frames[-1].ee_position.copy()
+    status = api.get(f"/v1/robots/{ROBOT}/status").json()
+    impostor, linked = impersonate(
+        controller, controller_credentials(credentials, OTHER), ROBOT, OTHER, "peer"
+    )
+    try:
+        assert linked  # authenticated: what follows is the rules' per robot
+        time.sleep(1.0)  # its puts under way
+        replies = [
+            r.ok.payload.to_bytes()
+            for r in peer.session.get(keys.control(ROBOT, "status"), timeout=3.0)
+            if r.ok is not None
+        ]
+        assert len(replies) == 1 and b"FAKE" not in replies[0]  # arm1's own answer only
+    finally:
+        impostor.wait_for_exit(30)
+    _untouched(api, peer, before, status)
 
 
 def test_a_controller_without_credentials_refuses_to_start() -> None:

@@ -6,7 +6,12 @@ them to the opener only. Pushing (pulses), inspecting and closing it take the ke
 unknown session are the same 404, so an answer tells nothing about other clients' sessions.
 
 The API only opens, inspects and closes sessions and plays pulses for clients without Zenoh;
-a Zenoh client puts its signed forces straight on the session's wrench key.
+a Zenoh client puts its signed forces straight on the session's wrench key. The sessions it
+opens belong to the identity `rest`, whose bounds all REST clients share.
+
+Revocation: the token's holder is the operator. `GET …/perturbations` lists every open session
+of the robot with its id (never its key), and `DELETE …/{session}` without `X-Session-Key`
+closes any of them.
 """
 
 from __future__ import annotations
@@ -22,9 +27,13 @@ from pds.protocol.commands import (
     SESSION_KEY_PATTERN,
     CloseSession,
     InspectSession,
+    ListSessions,
     OpenSession,
+    RevokeSession,
     SessionStatus,
 )
+from pds.protocol.keys import OPERATOR_IDENTITY, REST_IDENTITY
+from pds.protocol.sealing import KeyOpener, SealError
 from pds.server.api.deps import (
     AUTH_ERRORS,
     CONTROLLER_ERRORS,
@@ -36,12 +45,20 @@ from pds.server.api.deps import (
     RobotController,
 )
 from pds.server.api.pulses import PULSE_INTERVAL_S
-from pds.server.api.schemas import PerturbationCreate, PerturbationPublic, PulseCreate, PulsePublic
+from pds.server.api.schemas import (
+    PerturbationCreate,
+    PerturbationPublic,
+    PulseCreate,
+    PulsePublic,
+    SessionsPublic,
+)
 
 router = APIRouter(prefix="/v1/robots/{robot}/perturbations", tags=["perturbations"])
 
 _NOT_OWNED = "session: no open session"
 """How a controller's refusal begins when the session is not open or the key is not its key."""
+_NO_SUCH_SESSION = "no open session"
+"""What a controller's refusal of a revoke says when no session has that id."""
 
 SessionPath = Annotated[str, Path(description="Session id from the POST")]
 SessionKeyHeader = Annotated[
@@ -49,6 +66,15 @@ SessionKeyHeader = Annotated[
     Header(
         alias="X-Session-Key",
         description="The session's key from the POST that opened it",
+        pattern=SESSION_KEY_PATTERN,
+    ),
+]
+OptionalSessionKeyHeader = Annotated[
+    str | None,
+    Header(
+        alias="X-Session-Key",
+        description="The session's key, to close it as its owner; without it, the token's "
+        "holder revokes it as the operator",
         pattern=SESSION_KEY_PATTERN,
     ),
 ]
@@ -95,14 +121,23 @@ async def open_perturbation(
     """Open a session with its limits (force, torque, energy budget, lifetime); no body =
     defaults. The reply's `key` is the session's capability: keep it."""
     body = body or PerturbationCreate()
-    request = OpenSession(limits=body.limits, label=body.label)
-    reply = await controller.reply("session", request.model_dump(mode="json"))
-    grant = reply.grant
-    if grant is None:
+    # The controller seals the key to the API (nothing between them reads it); the API hands
+    # it to its client over HTTP, as it does the token (docs/security.md, "Keys in transit").
+    opener = KeyOpener()
+    request = OpenSession(limits=body.limits, label=body.label, seal_to=opener.public_key)
+    reply = await controller.reply("session", request.model_dump(mode="json"), REST_IDENTITY)
+    sealed = reply.grant
+    if sealed is None:
         raise HTTPException(
             status.HTTP_502_BAD_GATEWAY,
             f"controller {controller.robot!r} accepted the session but sent no grant",
         )
+    try:
+        grant = sealed.open(opener, controller.robot)
+    except SealError as err:
+        raise HTTPException(
+            status.HTTP_502_BAD_GATEWAY, f"controller {controller.robot!r}: {err}"
+        ) from err
     return PerturbationPublic(**grant.model_dump())
 
 
@@ -112,13 +147,28 @@ async def read_perturbation(
 ) -> SessionStatus:
     """One's own session: work done, budget left, the wrench applied, its state."""
     _check_session_id(session)
-    found = await _owned_request(controller, InspectSession(session=session, key=key))
+    found = await _owned_request(controller, InspectSession.proving(key, controller.robot, session))
     if found is None:
         raise HTTPException(
             status.HTTP_502_BAD_GATEWAY,
             f"controller {controller.robot!r} sent no status of session {session!r}",
         )
     return found
+
+
+@router.get(
+    "",
+    dependencies=[Authorized],
+    responses={**AUTH_ERRORS, **CONTROLLER_ERRORS},
+)
+async def list_perturbations(controller: ControllerDep) -> SessionsPublic:
+    """Every open session of the robot, whoever opened it, with its id (never its key): what
+    the operator may revoke."""
+    reply = await controller.reply(
+        "session", ListSessions().model_dump(mode="json"), OPERATOR_IDENTITY
+    )
+    entries = reply.sessions or []
+    return SessionsPublic(data=entries, count=len(entries))
 
 
 @router.delete(
@@ -131,11 +181,28 @@ async def close_perturbation(
     controller: ControllerDep,
     pulses: PulsesDep,
     session: SessionPath,
-    key: SessionKeyHeader,
+    key: OptionalSessionKeyHeader = None,
 ) -> None:
-    """Close a session: its force stops at once."""
+    """Close a session: its force stops at once. With its key, as its owner; without, any
+    session, as the operator (revocation)."""
     _check_session_id(session)
-    await _owned_request(controller, CloseSession(session=session, key=key))
+    if key is not None:
+        await _owned_request(controller, CloseSession.proving(key, controller.robot, session))
+    else:
+        try:
+            await controller.reply(
+                "session",
+                RevokeSession(session=session).model_dump(mode="json"),
+                OPERATOR_IDENTITY,
+            )
+        except HTTPException as err:
+            refused = err.status_code == status.HTTP_409_CONFLICT
+            if refused and _NO_SUCH_SESSION in str(err.detail):
+                raise HTTPException(
+                    status.HTTP_404_NOT_FOUND,
+                    f"no open session {session!r} on robot {controller.robot!r}",
+                ) from err
+            raise
     pulses.stop(controller.robot, session)
 
 
@@ -161,7 +228,7 @@ async def push(
     controller, where it is a hard bound.
     """
     _check_session_id(session)
-    found = await _owned_request(controller, InspectSession(session=session, key=key))
+    found = await _owned_request(controller, InspectSession.proving(key, controller.robot, session))
     if found is None:
         raise _not_found(session, controller.robot)
     if found.state == "exhausted":

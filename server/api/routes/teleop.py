@@ -16,16 +16,17 @@ Messages from the page (JSON text, at most `MAX_MESSAGE_BYTES`):
     {"type": "stop"}
 
 Messages to the page: {"type": "started", …}, {"type": "teleop", …}, {"type": "error",
-"detail": …}. A bad message gets an error and changes nothing; a bad or missing token, or a
-start the controller refuses, closes the socket (code 1008) after its error. When the socket
-closes the API closes the session, and if the page just vanishes the controller's watchdog
-ramps the force to zero anyway.
+"detail": …}. A frame that is not a JSON object closes the socket after its error, with the
+code that says why (`ws_frames`: 1003 binary, 1009 too big, 1007 not JSON, too deep or not an
+object); a JSON object that is not a valid message gets an error and changes nothing; a bad or
+missing token, or a start the controller refuses, closes the socket (code 1008) after its
+error. When the socket closes the API closes the session, and if the page just vanishes the
+controller's watchdog ramps the force to zero anyway.
 """
 
 from __future__ import annotations
 
 import contextlib
-import json
 import time
 from typing import Annotated, Any, Literal
 
@@ -46,9 +47,17 @@ from pds.protocol.commands import (
     TeleopSettings,
 )
 from pds.protocol.errors import format_validation_error
+from pds.protocol.sealing import KeyOpener, SealError
 from pds.protocol.wave_channel import GapPolicy, WaveSettings
 from pds.server.api.deps import AllowedOrigin, GatewayDep, SettingsDep, check_token
 from pds.server.api.gateway import Gateway
+from pds.server.api.ws_frames import (
+    POLICY_VIOLATION,
+    BadFrameError,
+    close_with_error,
+    receive_object,
+    send_json,
+)
 
 router = APIRouter(prefix="/v1/robots", tags=["teleop"])
 
@@ -93,14 +102,9 @@ class _RefusedError(Exception):
     """A message refused; `str` says why."""
 
 
-def _parse(text: str | None) -> dict[str, Any]:
-    if text is None or len(text) > MAX_MESSAGE_BYTES:
-        raise _RefusedError(f"expected a JSON text message of at most {MAX_MESSAGE_BYTES} bytes")
-    try:
-        message = json.loads(text)
-    except ValueError as err:
-        raise _RefusedError(f"not JSON ({err})") from None
-    if not isinstance(message, dict) or message.get("type") not in ("start", "handle", "stop"):
+def _typed(message: dict[str, Any]) -> dict[str, Any]:
+    """A message whose type is one of the three; _RefusedError otherwise."""
+    if message.get("type") not in ("start", "handle", "stop"):
         raise _RefusedError('expected an object whose "type" is "start", "handle" or "stop"')
     return message
 
@@ -116,11 +120,15 @@ async def teleoperate(
     await websocket.accept()
     try:
         with anyio.fail_after(START_TIMEOUT_S):
-            start = TeleopStart.model_validate(_parse(await websocket.receive_text()))
+            message = await receive_object(websocket, MAX_MESSAGE_BYTES)
+        start = TeleopStart.model_validate(_typed(message))
         check_token(settings, start.token)
         grant = await _open(gateway, robot, start.teleop)
     except TimeoutError:
         await _close_with(websocket, f"no start message within {START_TIMEOUT_S:g} s")
+        return
+    except BadFrameError as err:
+        await close_with_error(websocket, err.code, str(err))
         return
     except (_RefusedError, ValidationError, HTTPException, LinkError) as err:
         await _close_with(websocket, _describe(err))
@@ -135,17 +143,25 @@ async def teleoperate(
             await gateway.query(
                 robot,
                 "session",
-                CloseSession(session=grant.session, key=grant.key).model_dump(mode="json"),
+                CloseSession.proving(grant.key, robot, grant.session).model_dump(mode="json"),
             )
 
 
 async def _open(gateway: Gateway, robot: str, teleop: TeleopSettings) -> SessionGrant:
     limits = LIMITS.model_copy(update={"teleop": teleop})
-    request = OpenSession(limits=limits, label="browser master")
-    reply = await gateway.query(robot, "session", request.model_dump(mode="json"))
+    opener = KeyOpener()
+    request = OpenSession(limits=limits, label="browser master", seal_to=opener.public_key)
+    # As the operator: the slot kept for it lets the dashboard's teleop open whatever else
+    # holds the robot's sessions.
+    reply = await gateway.query(
+        robot, "session", request.model_dump(mode="json"), keys.OPERATOR_IDENTITY
+    )
     if reply.grant is None:
         raise _RefusedError(f"controller {robot!r} accepted the session but sent no grant")
-    return reply.grant
+    try:
+        return reply.grant.open(opener, robot)
+    except SealError as err:
+        raise _RefusedError(f"controller {robot!r}: {err}") from err
 
 
 def _describe(err: Exception) -> str:
@@ -157,9 +173,7 @@ def _describe(err: Exception) -> str:
 
 
 async def _close_with(websocket: WebSocket, detail: str) -> None:
-    with contextlib.suppress(WebSocketDisconnect, RuntimeError):  # the page is gone already
-        await websocket.send_json({"type": "error", "detail": detail})
-        await websocket.close(code=1008, reason=detail[:120])
+    await close_with_error(websocket, POLICY_VIOLATION, detail)
 
 
 async def _drive(
@@ -178,23 +192,24 @@ async def _drive(
         )
     )
     channel = gateway.teleop_channel(robot, grant)
-    await websocket.send_json(
-        {
-            "type": "started",
-            "robot": robot,
-            "master_hz": MASTER_HZ,
-            "teleop": teleop.model_dump(),
-            "limits": LIMITS.model_copy(update={"teleop": teleop}).model_dump(),
-        }
-    )
+    started = {
+        "type": "started",
+        "robot": robot,
+        "master_hz": MASTER_HZ,
+        "teleop": teleop.model_dump(),
+        "limits": LIMITS.model_copy(update={"teleop": teleop}).model_dump(),
+    }
+    if not await send_json(websocket, started):
+        channel.close()
+        return
     done = anyio.Event()
 
     async def read_handle() -> None:
         try:
             while True:
-                text = await websocket.receive_text()
+                message = await receive_object(websocket, MAX_MESSAGE_BYTES)
                 try:
-                    message = _parse(text)
+                    _typed(message)
                     if message["type"] == "stop":
                         TeleopStop.model_validate(message)
                         break
@@ -206,9 +221,12 @@ async def _drive(
                         raise _RefusedError(f"position_m: expected {axes} values, got {count}")
                     master.move(np.asarray(move.position_m))
                 except (_RefusedError, ValidationError) as err:
-                    await websocket.send_json({"type": "error", "detail": _describe(err)})
+                    if not await send_json(websocket, {"type": "error", "detail": _describe(err)}):
+                        break
         except WebSocketDisconnect:
             pass  # the page left: the master loop ends on `done`
+        except BadFrameError as err:
+            await close_with_error(websocket, err.code, str(err))
         finally:
             done.set()
 
@@ -254,21 +272,21 @@ async def _master_loop(
                 slave = (latest.frame.ee_position - origin.value)[:axes]
             error = None if slave is None else float(np.linalg.norm(master.position - slave))
             report = master.wave.report()
-            await websocket.send_json(
-                {
-                    "type": "teleop",
-                    "time_s": round(now, 3),
-                    "master_m": master.position.tolist(),
-                    "slave_m": None if slave is None else slave.tolist(),
-                    "reflected_N": tick.channel_force.tolist(),
-                    "stored_energy_J": master.wave.stored_energy_view_J,
-                    "error_m": error,
-                    "received": received,
-                    "rejected": rejected + channel.rejected,
-                    "gaps": report.gaps,
-                    "clipped": report.clipped,
-                }
-            )
+            update = {
+                "type": "teleop",
+                "time_s": round(now, 3),
+                "master_m": master.position.tolist(),
+                "slave_m": None if slave is None else slave.tolist(),
+                "reflected_N": tick.channel_force.tolist(),
+                "stored_energy_J": master.wave.stored_energy_view_J,
+                "error_m": error,
+                "received": received,
+                "rejected": rejected + channel.rejected,
+                "gaps": report.gaps,
+                "clipped": report.clipped,
+            }
+            if not await send_json(websocket, update):
+                return  # the page left
         k += 1
         pause = start + k * period - time.monotonic()
         if pause > 0:
@@ -289,7 +307,7 @@ class _Origin:
     async def watch(
         self, gateway: Gateway, robot: str, grant: SessionGrant, done: anyio.Event
     ) -> None:
-        request = InspectSession(session=grant.session, key=grant.key).model_dump(mode="json")
+        request = InspectSession.proving(grant.key, robot, grant.session).model_dump(mode="json")
         while self.value is None and not done.is_set():
             try:
                 reply = await gateway.query(robot, "session", request)
