@@ -21,6 +21,7 @@ from collections import deque
 from collections.abc import Collection
 
 import numpy as np
+from numpy.typing import NDArray
 
 from pds.protocol.commands import InteractionStatus
 from pds.protocol.keys import OPERATOR_IDENTITY
@@ -117,6 +118,34 @@ def worst_work(quadratic: float, linear: float) -> float:
     return worst
 
 
+def worst_works(quadratic: FloatArray, linear: FloatArray) -> FloatArray:
+    """`worst_work` of every pair at once."""
+    worst = np.maximum(0.0, quadratic + linear)
+    vertex = (quadratic < 0.0) & (linear > 0.0) & (linear < -2.0 * quadratic)
+    if vertex.any():
+        worst[vertex] = np.maximum(
+            worst[vertex], -(linear[vertex] ** 2) / (4.0 * quadratic[vertex])
+        )
+    return worst
+
+
+def budget_scales(
+    own_work: FloatArray, other_work: FloatArray, remaining: FloatArray
+) -> FloatArray:
+    """`budget_scale` of every triple at once (an infinite `remaining`: 1)."""
+    shares = np.ones_like(own_work)
+    over = own_work + other_work > remaining
+    if not over.any():
+        return shares
+    shares[over & (remaining <= 0.0)] = 0.0
+    solve = over & (remaining > 0.0)
+    c = remaining[solve]
+    b = other_work[solve]
+    root = np.sqrt(b**2 + 4.0 * own_work[solve] * c)
+    shares[solve] = np.minimum(1.0, 2.0 * c / (b + root))
+    return shares
+
+
 def budget_scale(own_work_J: float, other_work_J: float, remaining_J: float) -> float:
     """The share σ ∈ [0, 1] of a wrench W to apply so that its predicted work fits in
     `remaining_J` [J].
@@ -202,17 +231,48 @@ class SessionBounds:
         if self._far_from_every_budget(sessions, applied, free, response, tick):
             self.force_limited_ticks += force_limited
             return
-        self._share_budgets(sessions, applied, free, response)
-        budgeted = [w.copy() for w in applied]
-        self._share_identities(sessions, applied, free, response, tick)
-        force_limited |= self._bound_robot(applied, free, response, tick)
-        force_limited |= self._cut_the_unbounded(sessions, applied, free, response, tick)
+        # The rest on all sessions at once: one row of `wrenches` per session (a tick's cost
+        # must not grow with a Python loop per session and stage: 16 sessions at their bounds
+        # is what an attacker brings).
+        wrenches = np.array(applied)
+        budgets = np.array([session.remaining_J for session in sessions])
+        margins = np.array(
+            [
+                session.margin_J if session.limits.passivity == "enforce" else math.inf
+                for session in sessions
+            ]
+        )
+        groups, members = _identity_groups(sessions)
+        group_remaining = np.array(
+            [self._identity_remaining_J(identity, tick) for identity in groups]
+        )
+        budget_shares = self._share_budgets(sessions, wrenches, budgets, margins, free, response)
+        budgeted = wrenches.copy()
+        self.identity_limited_ticks += self._share_identities(
+            wrenches, members, len(groups), group_remaining, free, response
+        )
+        force_limited |= self._bound_robot(wrenches, free, response, tick)
+        force_limited |= self._cut_the_unbounded(
+            sessions,
+            wrenches,
+            budgets,
+            margins,
+            members,
+            len(groups),
+            group_remaining,
+            free,
+            response,
+            tick,
+        )
         self.force_limited_ticks += force_limited
-        for session, before, after in zip(sessions, budgeted, applied, strict=True):
+        changed = np.any(budgeted != wrenches, axis=1)
+        for index, session in enumerate(sessions):
+            applied[index] = wrenches[index]
+            share = budget_shares[index]
             # A budget share is the session's last tick only if nothing cut it further:
             # otherwise the tick spends less than what is left, and the next one goes on.
-            if 0.0 < session.last_share < 1.0 and not np.array_equal(before, after):
-                session.last_share = 1.0
+            if session.last_share != 0.0:
+                session.last_share = 1.0 if changed[index] else float(share)
 
     def _far_from_every_budget(
         self,
@@ -255,93 +315,97 @@ class SessionBounds:
     @staticmethod
     def _share_budgets(
         sessions: list[WrenchSession],
-        applied: list[FloatArray],
+        wrenches: FloatArray,
+        budgets: FloatArray,
+        margins: FloatArray,
         free: FloatArray,
         response: FloatArray,
-    ) -> None:
-        """Each session's wrench scaled to its budget and (enforce) its passivity margin."""
-        everything = free + response @ np.sum(applied, axis=0)
-        for index, session in enumerate(sessions):
-            wrench = applied[index]
-            if not wrench.any():
-                continue
-            own = response @ wrench
-            own_work = float(wrench @ own)
-            other_work = float(wrench @ (everything - own))
-            share = budget_scale(own_work, other_work, session.remaining_J)
-            session.last_share = share
-            if session.limits.passivity == "enforce":
-                passive_share = budget_scale(own_work, other_work, session.margin_J)
-                if passive_share < share:
-                    share = passive_share
-                    session.interventions += 1
-            if share < 1.0:
-                applied[index] = share * wrench
+    ) -> FloatArray:
+        """Each session's wrench scaled to its budget and (enforce) its passivity margin, in
+        place; the budgets' shares (an enforcing session's interventions are counted)."""
+        own = wrenches @ response  # R is symmetric: row i is (R W_i)ᵀ
+        own_work = np.einsum("ij,ij->i", wrenches, own)
+        everything = free + response @ wrenches.sum(axis=0)
+        other_work = wrenches @ everything - own_work
+        budget_shares = budget_scales(own_work, other_work, budgets)
+        passive_shares = budget_scales(own_work, other_work, margins)
+        for index in np.flatnonzero(passive_shares < budget_shares):
+            sessions[index].interventions += 1
+        wrenches *= np.minimum(budget_shares, passive_shares)[:, np.newaxis]
+        return budget_shares
 
+    @staticmethod
     def _share_identities(
-        self,
-        sessions: list[WrenchSession],
-        applied: list[FloatArray],
+        wrenches: FloatArray,
+        members: NDArray[np.intp],
+        groups: int,
+        group_remaining: FloatArray,
         free: FloatArray,
         response: FloatArray,
-        tick: int,
-    ) -> None:
-        """Each identity's sessions scaled together to what its window has left."""
-        everything = free + response @ np.sum(applied, axis=0)
-        limited = False
-        for identity, members in _by_identity(sessions).items():
-            group = np.sum([applied[i] for i in members], axis=0)
-            if not group.any():
-                continue
-            own = response @ group
-            share = budget_scale(
-                float(group @ own),
-                float(group @ (everything - own)),
-                self._identity_remaining_J(identity, tick),
-            )
-            if share < 1.0:
-                limited = True
-                for i in members:
-                    applied[i] = share * applied[i]
-        self.identity_limited_ticks += limited
+    ) -> bool:
+        """Each identity's sessions scaled together to what its window has left, in place;
+        whether any was."""
+        sums = _group_sums(wrenches, members, groups)
+        own = sums @ response
+        everything = free + response @ wrenches.sum(axis=0)
+        own_work = np.einsum("ij,ij->i", sums, own)
+        shares = budget_scales(own_work, sums @ everything - own_work, group_remaining)
+        if np.all(shares >= 1.0):
+            return False
+        wrenches *= shares[members][:, np.newaxis]
+        return True
 
     def _bound_force(self, applied: list[FloatArray], total: FloatArray | None = None) -> bool:
         """Every session scaled by one factor so that the sum (`total`, if known) is within
         the force and torque bounds; whether it had to be."""
         if total is None:
             total = np.sum(applied, axis=0)
-        bounds = self.bounds
-        fx, fy, fz, tx, ty, tz = total.tolist()
-        force = math.hypot(fx, fy, fz)
-        torque = math.hypot(tx, ty, tz)
-        share = min(1.0, bounds.max_force_N / force if force > 0.0 else 1.0)
-        share = min(share, bounds.max_torque_Nm / torque if torque > 0.0 else 1.0)
+        share = self._force_share(total)
         if share >= 1.0:
             return False
         for i, wrench in enumerate(applied):
             applied[i] = share * wrench
         return True
 
+    def _force_share(self, total: FloatArray) -> float:
+        """The share of `total` within the force and torque bounds."""
+        bounds = self.bounds
+        fx, fy, fz, tx, ty, tz = total.tolist()
+        force = math.hypot(fx, fy, fz)
+        torque = math.hypot(tx, ty, tz)
+        share = min(1.0, bounds.max_force_N / force if force > 0.0 else 1.0)
+        return min(share, bounds.max_torque_Nm / torque if torque > 0.0 else 1.0)
+
     def _bound_robot(
-        self, applied: list[FloatArray], free: FloatArray, response: FloatArray, tick: int
+        self, wrenches: FloatArray, free: FloatArray, response: FloatArray, tick: int
     ) -> bool:
-        """Every session scaled by one factor: the sum within the force and torque bounds
-        (which sessions cut since may have left), and its predicted work within what the
-        robot's window has left; whether the force bound acted."""
-        force_limited = self._bound_force(applied)
-        total = np.sum(applied, axis=0)
+        """Every session scaled by one factor, in place: the sum within the force and torque
+        bounds (which sessions cut since may have left), and its predicted work within what
+        the robot's window has left; whether the force bound acted."""
+        total = wrenches.sum(axis=0)
+        share = self._force_share(total)
+        force_limited = share < 1.0
+        total = share * total
         remaining = self.bounds.energy_per_window_J - self._robot_energy.used_J(tick)
-        share = budget_scale(float(total @ (response @ total)), float(total @ free), remaining)
-        if share < 1.0:
+        energy_share = budget_scale(
+            float(total @ (response @ total)), float(total @ free), remaining
+        )
+        if energy_share < 1.0:
             self.energy_limited_ticks += 1
-            for i, wrench in enumerate(applied):
-                applied[i] = share * wrench
+            share *= energy_share
+        if share < 1.0:
+            wrenches *= share
         return force_limited
 
     def _cut_the_unbounded(
         self,
         sessions: list[WrenchSession],
-        applied: list[FloatArray],
+        wrenches: FloatArray,
+        budgets: FloatArray,
+        margins: FloatArray,
+        members: NDArray[np.intp],
+        groups: int,
+        group_remaining: FloatArray,
         free: FloatArray,
         response: FloatArray,
         tick: int,
@@ -350,51 +414,39 @@ class SessionBounds:
         its budget, margin or window once the loop scales every wrench down by its torque
         headroom (`worst_work`): rare, as it takes other sessions pushing against it; then
         bound the robot again. Whether the force bound acted then."""
+        # Against what may still be delivered: a wrench that absorbs energy (a margin gone
+        # below zero by a prediction's error) delivers none when scaled down.
+        allowed = np.maximum(np.minimum(budgets, margins), 0.0) + BOUND_SLACK_J
+        group_allowed = np.maximum(group_remaining, 0.0) + BOUND_SLACK_J
         force_limited = False
         for _ in range(len(sessions) + 1):
-            displaced = response @ np.sum(applied, axis=0)
-            cut = False
-            for index, session in enumerate(sessions):
-                wrench = applied[index]
-                if not wrench.any():
-                    continue
-                worst = worst_work(float(wrench @ displaced), float(wrench @ free))
-                budget = session.remaining_J
-                margin = session.margin_J if session.limits.passivity == "enforce" else budget
-                # Against what may still be delivered: a wrench that absorbs energy (a margin
-                # gone below zero by a prediction's error) delivers none when scaled down.
-                if worst > max(min(budget, margin), 0.0) + BOUND_SLACK_J:
-                    applied[index] = np.zeros(6)
-                    if budget <= margin:
-                        session.last_share = 0.0  # the budget's last tick: it is spent
-                    cut = True
-            for identity, members in _by_identity(sessions).items():
-                group = np.sum([applied[i] for i in members], axis=0)
-                worst = worst_work(float(group @ displaced), float(group @ free))
-                allowed = max(self._identity_remaining_J(identity, tick), 0.0)
-                if group.any() and worst > allowed + BOUND_SLACK_J:
-                    for i in members:
-                        applied[i] = np.zeros(6)
-                    cut = True
-            if not cut:
+            displaced = response @ wrenches.sum(axis=0)
+            over = worst_works(wrenches @ displaced, wrenches @ free) > allowed
+            sums = _group_sums(wrenches, members, groups)
+            over_groups = worst_works(sums @ displaced, sums @ free) > group_allowed
+            over |= over_groups[members]
+            if not over.any():
                 break
-            force_limited |= self._bound_robot(applied, free, response, tick)
+            for index in np.flatnonzero(over):
+                if budgets[index] <= margins[index] and not over_groups[members[index]]:
+                    sessions[index].last_share = 0.0  # the budget's last tick: it is spent
+            wrenches[over] = 0.0
+            force_limited |= self._bound_robot(wrenches, free, response, tick)
         return force_limited
 
     def book(
         self,
         applied: list[tuple[WrenchSession, FloatArray]],
-        twist_displacement: FloatArray,
+        works: list[float],
         tick: int,
         open_sessions: Collection[WrenchSession],
     ) -> None:
         """Book the positive work of the summed wrench, and of each identity's, over tick
-        `tick` in the windows; forget the windows of identities with none of the
-        `open_sessions` and nothing in them."""
+        `tick` in the windows, from each applied wrench's work `works` [J]; forget the windows
+        of identities with none of the `open_sessions` and nothing in them."""
         identities: dict[str, float] = {}
         total = 0.0
-        for session, wrench in applied:
-            work = float(wrench @ twist_displacement)
+        for (session, _wrench), work in zip(applied, works, strict=True):
             total += work
             identities[session.identity] = identities.get(session.identity, 0.0) + work
         if total > 0.0:
@@ -441,9 +493,16 @@ class SessionBounds:
         return self.bounds.identity_energy_per_window_J - used
 
 
-def _by_identity(sessions: list[WrenchSession]) -> dict[str, list[int]]:
-    """The indices of `sessions` by identity."""
-    groups: dict[str, list[int]] = {}
-    for index, session in enumerate(sessions):
-        groups.setdefault(session.identity, []).append(index)
-    return groups
+def _identity_groups(sessions: list[WrenchSession]) -> tuple[list[str], NDArray[np.intp]]:
+    """The identities of `sessions` (in order of first appearance), and each session's index
+    among them."""
+    index: dict[str, int] = {}
+    members = [index.setdefault(session.identity, len(index)) for session in sessions]
+    return list(index), np.array(members, dtype=np.intp)
+
+
+def _group_sums(wrenches: FloatArray, members: NDArray[np.intp], groups: int) -> FloatArray:
+    """The sum of each identity's wrenches, shape (groups, 6)."""
+    sums = np.zeros((groups, 6))
+    np.add.at(sums, members, wrenches)
+    return sums

@@ -415,8 +415,12 @@ class SessionTable:
         """Book each session's work over the last tick (wrench · J Δq), and its identity's and
         the robot's; the labels of the sessions now exhausted."""
         exhausted = []
-        for session, wrench in applied:
-            work = float(wrench @ twist_displacement)
+        works = (
+            [float(applied[0][1] @ twist_displacement)]
+            if len(applied) == 1
+            else (np.array([w for _s, w in applied]) @ twist_displacement).tolist()
+        )
+        for (session, _wrench), work in zip(applied, works, strict=True):
             if work > 0.0:
                 session.work_J += work
             session.delivered_J += work
@@ -426,9 +430,7 @@ class SessionTable:
             if session.exhausted_s is None and spent:
                 session.exhausted_s = now_s
                 exhausted.append(session.public_name)
-        self.bounds.book(
-            applied, twist_displacement, self._tick(now_s) - 1, self._sessions.values()
-        )
+        self.bounds.book(applied, works, self._tick(now_s) - 1, self._sessions.values())
         return exhausted
 
     def statuses(self, now_s: float) -> list[SessionStatus]:

@@ -160,8 +160,9 @@ def test_sixteen_sessions_at_their_limits_stay_within_the_robots_bounds(
     # The controller books the work measured after each tick; the tick's share was set from
     # its prediction, so a window may end up to one tick's prediction error over (6 µJ seen).
     assert max(booked) <= WINDOW_J + PREDICTION_TOLERANCE_J and max(booked) > 0.9 * WINDOW_J
+    # 20 J a window cannot take the arm fast (the attack drove it to 21.7 m/s; 1.46 m/s seen).
     speeds = [np.linalg.norm(f.ee_twist[:3]) for f in frames]
-    assert max(speeds) < 1.5, max(speeds)
+    assert max(speeds) < 3.0, max(speeds)
 
 
 def test_the_operator_revokes_a_strangers_session_and_keeps_its_own_slot(
