@@ -180,6 +180,8 @@ class KillMeasurement(NamedTuple):
             frame (None for a killed controller).
         silence_ms: The silence the driver's watchdog saw when it fired (None for a killed
             driver).
+        silence_before_ms: The silence at the driver's period before that (None for a killed
+            driver).
         detail: The hold's reason, as the other side reported it.
     """
 
@@ -187,6 +189,7 @@ class KillMeasurement(NamedTuple):
     ticks: int | None
     silence_ms: float | None
     detail: str
+    silence_before_ms: float | None = None
 
 
 def kill_the_controller(folder: Path, watchdog_ms: int = 5, **pair: Any) -> KillMeasurement:
@@ -205,7 +208,18 @@ def kill_the_controller(folder: Path, watchdog_ms: int = 5, **pair: Any) -> Kill
         raise RuntimeError(f"expected one watchdog trip after the kill, got {trips}")
     (trip,) = trips
     after = (trip["time_monotonic_ns"] - killed_ns) / 1e6
-    return KillMeasurement(round(after, 3), None, trip["silence_ms"], "the driver's watchdog")
+    return KillMeasurement(
+        round(after, 3),
+        None,
+        trip["silence_ms"],
+        "the driver's watchdog",
+        trip["silence_before_ms"],
+    )
+
+
+class HeldBeforeTheKillError(RuntimeError):
+    """The controller held (stale state) before the driver was killed, in every attempt: a
+    stall of the machine itself, with no hold left to time."""
 
 
 KILL_ATTEMPTS = 3
@@ -220,7 +234,7 @@ def kill_the_driver(folder: Path, stale_ms: float = 5.0, **pair: Any) -> KillMea
         found = _kill_the_driver_once(folder / f"attempt-{attempt}", stale_ms, **pair)
         if found is not None:
             return found
-    raise RuntimeError(
+    raise HeldBeforeTheKillError(
         f"the controller held before the driver was killed, {KILL_ATTEMPTS} times in a row"
     )
 
@@ -305,10 +319,12 @@ def _floor(seconds: float) -> dict[str, Any]:
     return found[0]
 
 
-def _kills(scratch: Path, repeats: int) -> dict[str, dict[str, list[float]]]:
-    """Median and max of `repeats` kills of each side."""
+def _kills(scratch: Path, repeats: int) -> dict[str, dict[str, Any]]:
+    """Median and max of `repeats` kills of each side (None where none could be timed), and
+    how many driver kills found the controller already holding (the machine's own stall)."""
     controller_killed: list[KillMeasurement] = []
     driver_killed: list[KillMeasurement] = []
+    held_before = 0
     for repeat in range(repeats):
         for name, measure, found in (
             ("controller", kill_the_controller, controller_killed),
@@ -316,9 +332,14 @@ def _kills(scratch: Path, repeats: int) -> dict[str, dict[str, list[float]]]:
         ):
             folder = scratch / f"kill-{name}-{repeat}"
             folder.mkdir()
-            found.append(measure(folder))
+            try:
+                found.append(measure(folder))
+            except HeldBeforeTheKillError:
+                held_before += 1
 
-    def spread(values: list[float]) -> list[float]:
+    def spread(values: list[float]) -> list[float] | None:
+        if not values:
+            return None
         return [round(float(np.median(values)), 3), round(max(values), 3)]
 
     return {
@@ -326,7 +347,10 @@ def _kills(scratch: Path, repeats: int) -> dict[str, dict[str, list[float]]]:
             "hold_after_kill_ms": spread([k.hold_after_kill_ms or 0.0 for k in controller_killed]),
             "silence_ms": spread([k.silence_ms or 0.0 for k in controller_killed]),
         },
-        "driver_killed": {"ticks": spread([float(k.ticks or 0) for k in driver_killed])},
+        "driver_killed": {
+            "ticks": spread([float(k.ticks or 0) for k in driver_killed]),
+            "held_before_the_kill": held_before,
+        },
     }
 
 
@@ -385,7 +409,9 @@ def run_bridge_loop_benchmark(
             f"kill (median, max; the silence it saw: "
             f"{kills['controller_killed']['silence_ms']} ms); the controller held "
             f"{kills['driver_killed']['ticks']} ticks after the killed driver's last state "
-            "(median, max).\n"
+            "(median, max; "
+            f"{kills['driver_killed']['held_before_the_kill']} kills found it already holding "
+            "after a stall of the machine, with no hold left to time).\n"
             "\nThe floor, the pacer alone (under the same scheduler) for "
             f"{seconds:g} s in the same run: "
             f"lateness p99 {floor.get('lateness_p99_us')} µs, p99.9 "

@@ -42,11 +42,15 @@ class WatchdogTrip:
         time_ns: The driver's clock when it fired [ns].
         silence_ns: How long no command had come [ns] (≥ the watchdog).
         last_command: The sequence of the last command taken before it (0: none).
+        silence_before_ns: The silence at the driver's period before it [ns] (< the watchdog:
+            the watchdog fires on the first period past its limit; how far past is the driver's
+            own lateness, which a loaded machine makes).
     """
 
     time_ns: int
     silence_ns: int
     last_command: int
+    silence_before_ns: int
 
 
 @dataclass
@@ -102,6 +106,7 @@ class DriverSafety:
         """Commands not newer than this sequence are dropped."""
         self._command_ns = 0
         self._silent = True
+        self._silence_before_ns = 0
         self._started_ns: int | None = None
         self._written = np.zeros(dof)
         self._written_once = False
@@ -146,8 +151,10 @@ class DriverSafety:
         silence = now_ns - since
         silent = command is None or silence >= self.watchdog_ns
         if silent and not self._silent and command is not None:
-            self.counters.trips.append(WatchdogTrip(now_ns, silence, command.sequence))
+            trip = WatchdogTrip(now_ns, silence, command.sequence, self._silence_before_ns)
+            self.counters.trips.append(trip)
         self._silent = silent
+        self._silence_before_ns = silence
         # The first period holds whatever was offered: the arm needs its hold at once, and a
         # command has no written torque yet to be rate-limited from.
         first = not self._written_once

@@ -233,6 +233,7 @@ def run_fake_robot(
             {
                 "time_monotonic_ns": trip.time_ns,
                 "silence_ms": round(trip.silence_ns / 1e6, 3),
+                "silence_before_ms": round(trip.silence_before_ns / 1e6, 3),
                 "last_command": trip.last_command,
             }
             for trip in counters.trips

@@ -31,7 +31,13 @@ def test_the_bridge_loop_benchmark_runs_in_process_and_bridged() -> None:
         assert row["max_deviation_mm"] >= 0.0 and isinstance(row["passive"], bool)
     kills = report["kills"]
     assert 0.0 < kills["controller_killed"]["hold_after_kill_ms"][0] < 50.0
-    assert 0.0 < kills["driver_killed"]["ticks"][0] < 50.0
+    # At 5 ms a stall of a loaded 2-core machine can hold the controller before each attempt
+    # at the driver's kill: the bench then counts it, with no figure to give.
+    driver_killed = kills["driver_killed"]
+    if driver_killed["ticks"] is None:
+        assert driver_killed["held_before_the_kill"] == 1
+    else:
+        assert 0.0 < driver_killed["ticks"][0] < 50.0
 
 
 def test_the_bridge_auth_benchmark_alternates_the_two_modes() -> None:

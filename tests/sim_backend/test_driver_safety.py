@@ -52,9 +52,20 @@ def test_the_watchdog_holds_after_its_silence_and_a_fresh_command_ends_it() -> N
     assert safety.holding
     (trip,) = safety.counters.trips
     assert trip.silence_ns == 5 * PERIOD_NS and trip.last_command == 1
+    assert trip.silence_before_ns == 4 * PERIOD_NS
     safety.offer(_command(2, GRAVITY), 9 * PERIOD_NS)
     safety.torque(9 * PERIOD_NS, ZERO, ZERO)
     assert not safety.holding and len(safety.counters.trips) == 1
+
+
+def test_a_late_period_trips_the_watchdog_at_once_and_records_the_silence_before() -> None:
+    safety = _safety(watchdog_ms=5.0)
+    safety.torque(0, ZERO, ZERO)
+    safety.offer(_command(1, GRAVITY), 0)
+    safety.torque(3 * PERIOD_NS, ZERO, ZERO)
+    safety.torque(12 * PERIOD_NS, ZERO, ZERO)  # the driver itself was 9 periods late
+    (trip,) = safety.counters.trips
+    assert (trip.silence_before_ns, trip.silence_ns) == (3 * PERIOD_NS, 12 * PERIOD_NS)
 
 
 def test_a_command_not_newer_than_the_last_is_dropped() -> None:
