@@ -21,7 +21,8 @@
 #                   3-D view from http://PDS_PUBLIC_HOST:PDS_VIZ_PORT/static/)
 #   PDS_UID         the uid the containers run as (10001, the image's); the secrets are 0600
 #                   files that this uid must own
-#   PDS_EXTRAS      the pds extras in the image (server; server,panda for --robot-model panda)
+#   PDS_EXTRAS      the pds extras in the image (server; server,panda for --robot-model panda;
+#                   server,learn for the API's learning jobs)
 #   PDS_IMAGE       the image's name (pds:local)
 #
 # Credentials never enter the image: each part gets its own role's file from ./secrets/ (made

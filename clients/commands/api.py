@@ -40,6 +40,12 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="largest request body in bytes; larger ones are refused with 413 (default 8 MiB)",
     )
     api.add_argument(
+        "--learning-time-limit-s",
+        type=float,
+        help="longest a learning job may take, its worker's start included; longer ones are "
+        "stopped and fail (default 120 s)",
+    )
+    api.add_argument(
         "--access-log",
         action="store_true",
         help="log every request (off by default: under load the log costs the event loop a "
@@ -74,6 +80,8 @@ def run(args: argparse.Namespace) -> int:
     }
     if args.max_body_bytes is not None:
         values["max_body_bytes"] = args.max_body_bytes
+    if args.learning_time_limit_s is not None:
+        values["learning_time_limit_s"] = args.learning_time_limit_s
     if args.token is not None:
         values["token"] = args.token
     if args.db is not None:

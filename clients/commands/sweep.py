@@ -39,6 +39,12 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         default="../shared/data/public-ds-models",
         help="folder of the public LPV-DS and SEDS models to include, if present",
     )
+    sweep.add_argument(
+        "--learned-models",
+        default="examples/learned",
+        help="folder of learned tasks (pds learn's task.yaml files) to include, if present "
+        "(default: the repository's examples/learned)",
+    )
     sweep.add_argument("--only", help="run only these scenario indices (comma-separated)")
     sweep.add_argument("--out", required=True, help="output folder (replaced whole)")
     sweep.add_argument("--no-figure", action="store_true", help="skip the PNG figure")
@@ -69,7 +75,13 @@ def run(args: argparse.Namespace) -> int:
         return fail(f"--only: expected scenario indices separated by commas, got {args.only!r}")
     if any(index < 0 for index in only):
         return fail(f"--only: scenario indices are ≥ 0, got {args.only!r}")
-    scenarios = list(scenarios_for(args.scenarios, args.seed, models, args.seconds, only))
+    learned = Path(args.learned_models)
+    if not learned.is_dir():
+        print(
+            f"pds sweep: {learned} is not here: the campaign runs without learned models",
+            file=sys.stderr,
+        )
+    scenarios = list(scenarios_for(args.scenarios, args.seed, models, args.seconds, only, learned))
     where = f"Ray at {args.ray}" if args.ray else f"{args.workers} worker processes"
     print(f"pds sweep: {len(scenarios)} scenarios on {where}", file=sys.stderr)
 

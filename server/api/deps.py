@@ -37,8 +37,10 @@ from pds.protocol import keys
 from pds.protocol.commands import ActiveTask, ControllerStatus, ControlReply
 from pds.server.api.gateway import Gateway
 from pds.server.api.latest_status import StatusCache
+from pds.server.api.learning_jobs import LearningJobs
 from pds.server.api.metrics import ApiMetrics
 from pds.server.api.pulses import PulsePlayer
+from pds.server.api.recordings import Recordings
 from pds.server.api.settings import Settings, parse_origin
 from pds.server.api.state_streams import StateStreams
 from pds.server.api.store import TaskStore
@@ -60,6 +62,7 @@ _DESCRIPTIONS = {
     403: "Wrong token",
     404: "No such resource",
     409: "The controller refused the request in its current state (its `detail` says why)",
+    429: "Too many requests of this kind wait already (its `detail` says which); try later",
     502: "The controller's answer was not a valid reply",
     503: "No controller answered in time, or no API token is configured",
 }
@@ -67,6 +70,13 @@ AUTH_ERRORS = _documented(401, 403, 503)
 CONTROLLER_ERRORS = _documented(409, 502, 503)
 NOT_FOUND = _documented(404)
 UNAVAILABLE = _documented(503)
+QUEUE_FULL = _documented(429)
+STATE_CONFLICT: dict[int | str, dict[str, Any]] = {
+    409: {"model": ErrorDetail, "description": "Not in a state that allows it (`detail` says why)"}
+}
+UNPROCESSABLE: dict[int | str, dict[str, Any]] = {
+    422: {"model": ErrorDetail, "description": "Invalid request (`detail` says what and why)"}
+}
 
 
 @dataclass(frozen=True)
@@ -81,6 +91,8 @@ class Services:
     checker: TaskCheckPool
     statuses: StatusCache
     streams: StateStreams
+    learning: LearningJobs
+    recordings: Recordings
 
 
 def _services(connection: HTTPConnection) -> Services:
@@ -110,6 +122,8 @@ get_pulses = _service(lambda services: services.pulses)
 get_checker = _service(lambda services: services.checker)
 get_statuses = _service(lambda services: services.statuses)
 get_streams = _service(lambda services: services.streams)
+get_learning = _service(lambda services: services.learning)
+get_recordings = _service(lambda services: services.recordings)
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[TaskStore, Depends(get_store)]
@@ -119,6 +133,8 @@ PulsesDep = Annotated[PulsePlayer, Depends(get_pulses)]
 CheckerDep = Annotated[TaskCheckPool, Depends(get_checker)]
 StatusesDep = Annotated[StatusCache, Depends(get_statuses)]
 StreamsDep = Annotated[StateStreams, Depends(get_streams)]
+LearningDep = Annotated[LearningJobs, Depends(get_learning)]
+RecordingsDep = Annotated[Recordings, Depends(get_recordings)]
 
 # auto_error=False: a missing token is 401 and a wrong one 403, told apart below.
 _bearer = HTTPBearer(auto_error=False, description="The token `pds api` printed or was given")

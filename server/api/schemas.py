@@ -8,7 +8,7 @@ same way. Request bodies forbid unknown fields: a misspelt field is an error, no
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
@@ -20,6 +20,7 @@ from pds.protocol.commands import (
     SessionLabel,
     SessionLimits,
 )
+from pds.protocol.learning import DemonstrationSetCreate, LearningJobCreate
 from pds.protocol.state_wire import ENERGY_FIELDS
 from pds.protocol.task import TaskSpec, TaskSubmission
 
@@ -230,3 +231,62 @@ class EnergyPublic(BaseModel):
         "deficit, the tank in [0, s̄] on every tick"
     )
     verdict_reasons: list[str] = Field(description="Why the verdict failed (empty if passive)")
+
+
+# -- learning ---------------------------------------------------------------------------------
+
+
+class DemonstrationSetSummary(BaseModel):
+    id: str = Field(description="uuid4 hex")
+    name: str
+    strokes: int = Field(description="How many strokes")
+    samples: int = Field(description="Samples in all strokes")
+    dim: int = Field(description="The positions' dimension, 2 or 3")
+    units: Literal["m", "mm"]
+    content_hash: str = Field(description="SHA-256 of the strokes, units and attractor")
+    created_at: datetime
+    updated_at: datetime
+
+
+class DemonstrationSetPublic(DemonstrationSetSummary):
+    body: DemonstrationSetCreate = Field(description="The set as stored")
+
+
+class DemonstrationSetsPublic(BaseModel):
+    data: list[DemonstrationSetSummary]
+    count: int
+
+
+class LearningJobPublic(BaseModel):
+    id: str = Field(description="uuid4 hex")
+    request: LearningJobCreate
+    state: Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"] = Field(
+        description="succeeded: its task is stored (task_id); failed: nothing is stored "
+        "(detail says why); cancelled or interrupted: asking for it again runs it again"
+    )
+    progress: float = Field(description="Share done, 0 to 1")
+    stage: str = Field(description="What it is doing")
+    detail: str | None = Field(None, description="Why it failed, was cancelled or interrupted")
+    task_id: str | None = Field(None, description="The stored task that runs the learned DS")
+    report: dict[str, Any] | None = Field(
+        None,
+        description="The learner's report: the certificate, the metrics, the timing "
+        "(docs/learning.md)",
+    )
+    created_at: datetime
+    started_at: datetime | None = None
+    finished_at: datetime | None = None
+
+
+class LearningJobsPublic(BaseModel):
+    data: list[LearningJobPublic]
+    count: int
+
+
+class RecordingPublic(BaseModel):
+    robot: str
+    set_id: str | None = Field(description="The stored set the stroke joins, or null: a new set")
+    name: str | None = Field(description="The new set's name")
+    samples: int = Field(description="Samples recorded so far")
+    seconds: float = Field(description="The recorded stroke's duration [s]")
+    ended: str | None = Field(description="Why the stroke stopped growing, or null")

@@ -109,6 +109,11 @@ class Settings(BaseModel):
         description="Largest request body [bytes]; larger ones are 413. A task with the "
         "largest public LPV-DS model (11 components) is 6.3 kB of JSON, 11.5 kB indented",
     )
+    learning_time_limit_s: Annotated[float, Field(gt=0.0, le=3600.0)] = Field(
+        120.0,
+        description="Longest a learning job may take [s], its worker's start included; a LASA "
+        "shape learns in 0.1-15 s on a 2-core machine (docs/learning/README.md)",
+    )
     allowed_origins: list[Annotated[str, AfterValidator(_check_origin)]] = Field(
         default_factory=list,
         description="Web origins (http[s]://host[:port]) whose pages may open the state stream, "

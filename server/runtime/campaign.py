@@ -436,10 +436,15 @@ class ProgressLine:
 
 
 def scenarios_for(
-    count: int, seed: int, public_models: Path | None, seconds: float, only: Sequence[int] = ()
+    count: int,
+    seed: int,
+    public_models: Path | None,
+    seconds: float,
+    only: Sequence[int] = (),
+    learned_models: Path | None = None,
 ) -> Iterator[Scenario]:
     """The campaign's scenarios (or only those of `only`)."""
     from pds.server.runtime.campaign_scenarios import scenario
 
     for index in only or range(count):
-        yield scenario(index, seed, public_models, seconds)
+        yield scenario(index, seed, public_models, seconds, learned_models)

@@ -10,7 +10,9 @@ What is drawn:
 - the DS: random linear (conservative, or rotational with |skew| ≈ |sym|), random LPV-DS (2 to 4
   components), a modulated DS around an obstacle on the way, and the public LPV-DS and SEDS
   models of `../shared/data/public-ds-models/` placed as docs/task-files.md shows, from their
-  demonstrations' starts;
+  demonstrations' starts, and DSs learned from demonstrations by pds itself (LPV-DS, SEDS and
+  LMDS on LASA shapes, `examples/learned/`: `pds learn`'s tasks, lifted into the arm's yz
+  plane), from near their first demonstration's start;
 - the gains λ_1..λ_3 (equal or distinct orthogonal eigenvalues), the tank's size and initial
   level, sometimes a gain schedule (in time or distance), an orientation spring or a posture
   spring;
@@ -25,6 +27,8 @@ into a hand that keeps it circling.
 
 from __future__ import annotations
 
+import copy
+import functools
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -45,6 +49,9 @@ _NEGATIVE_SHARE = 0.08
 """Share of the scenarios that are negative controls (half of each kind)."""
 _PUBLIC_SHARE = 0.25
 """Share of the passive-DS scenarios on a public model (when the models are there)."""
+_LEARNED_SHARE = 0.15
+"""Share of the passive-DS scenarios on a learned model (when those are given). Drawn from a
+generator of its own, so that the other scenarios are what they were without them."""
 
 # ds_frame of the public models: LASA's setup lies behind this arm's base; turned 180° about z.
 _TURNED = {"position_m": [0.0, 0.0, 0.0], "quaternion_wxyz": [0.0, 0.0, 0.0, 1.0]}
@@ -59,7 +66,7 @@ class Scenario:
         index: Its number in the campaign.
         seed: The campaign's seed (the scenario's generator is `default_rng([seed, index])`).
         family: The DS family ("linear_conservative", "linear_rotational", "lpv", "modulated",
-            or "public:<file>").
+            "public:<file>" or "learned:<file>").
         controller: PASSIVE_DS, BASELINE or BYPASSED.
         task: The task document (its `ds` may name a public model's file, by absolute path).
         perturbation: The perturbation document.
@@ -159,9 +166,16 @@ def _modulated_ds(rng: np.random.Generator, start: np.ndarray) -> dict[str, Any]
 
 
 def _public_models(folder: Path | None) -> list[tuple[str, dict[str, Any], np.ndarray]]:
-    """(name, ds reference, candidate starts in the world) of each public model found."""
+    """(name, ds reference, candidate starts in the world) of each public model found (a copy:
+    the scenario may change it)."""
     if folder is None or not folder.is_dir():
         return []
+    return copy.deepcopy(_read_public_models(folder))
+
+
+@functools.cache
+def _read_public_models(folder: Path) -> list[tuple[str, dict[str, Any], np.ndarray]]:
+    """`_public_models`, read once per process: a campaign draws thousands of scenarios."""
     models = []
     for path in sorted((folder / "lpvDS").glob("*.yml")):
         raw = yaml.safe_load(path.read_text())
@@ -182,6 +196,40 @@ def _public_models(folder: Path | None) -> list[tuple[str, dict[str, Any], np.nd
         reference = {"file": str(path), "format": "seds", "potential": {"type": "auto"}}
         models.append((path.name, reference, starts))
     return models
+
+
+def _learned_models(folder: Path | None) -> list[tuple[str, dict[str, Any]]]:
+    """(name, task document) of each learned task (`*.yaml`) in `folder` (a copy)."""
+    if folder is None or not folder.is_dir():
+        return []
+    return copy.deepcopy(_read_learned_models(folder))
+
+
+@functools.cache
+def _read_learned_models(folder: Path) -> list[tuple[str, dict[str, Any]]]:
+    return [(path.name, yaml.safe_load(path.read_text())) for path in sorted(folder.glob("*.yaml"))]
+
+
+def _learned_scenario(
+    rng: np.random.Generator,
+    index: int,
+    seed: int,
+    models: list[tuple[str, dict[str, Any]]],
+    seconds: float,
+) -> Scenario:
+    """A learned task from near its first demonstration's start, with a drawn controller and
+    pushes (no mid-run changes: the task is the model as learned)."""
+    name, learned = models[int(rng.integers(len(models)))]
+    start = np.asarray(learned["start"]["position_m"], dtype=float) + rng.normal(0.0, 0.01, 3)
+    task: dict[str, Any] = {
+        "name": f"scenario_{index}",
+        "ds": learned["ds"],
+        "start": {"position_m": _floats(start)},
+        "controller": _controller(rng),
+    }
+    _extras(rng, task)
+    perturbation = {"profiles": _pushes(rng, start, until_s=0.6 * seconds)}
+    return Scenario(index, seed, f"learned:{name}", PASSIVE_DS, task, perturbation, [], seconds)
 
 
 def _controller(rng: np.random.Generator) -> dict[str, Any]:
@@ -346,14 +394,24 @@ def _negative_control(
     )
 
 
-def scenario(index: int, seed: int, public_models: Path | None, seconds: float = 6.0) -> Scenario:
-    """Scenario `index` of the campaign of `seed` (public models from `public_models`, if
-    that folder exists)."""
+def scenario(
+    index: int,
+    seed: int,
+    public_models: Path | None,
+    seconds: float = 6.0,
+    learned_models: Path | None = None,
+) -> Scenario:
+    """Scenario `index` of the campaign of `seed` (public models from `public_models`, learned
+    tasks from `learned_models`, where those folders exist)."""
     rng = np.random.default_rng([seed, index])
     draw = rng.uniform()
     if draw < _NEGATIVE_SHARE:
         kind = BASELINE if draw < _NEGATIVE_SHARE / 2 else BYPASSED
         return _negative_control(rng, index, seed, kind, seconds)
+    learned = _learned_models(learned_models)
+    side = np.random.default_rng([seed, index, 1])
+    if learned and side.uniform() < _LEARNED_SHARE:
+        return _learned_scenario(side, index, seed, learned, seconds)
     models = _public_models(public_models)
     families = ["linear_conservative", "linear_rotational", "lpv", "modulated"]
     if models and rng.uniform() < _PUBLIC_SHARE:

@@ -205,3 +205,28 @@ def test_what_the_first_1000_scenario_campaign_found_stays_fixed(index: int, wha
     assert row["passive"] and row["independent_passive"], f"{what}: {row['verdict_reasons']}"
     assert row["tank_deficit_J"] == 0.0
     assert row["max_tank_difference_J"] < 1e-9
+
+
+LEARNED = Path(__file__).resolve().parents[2] / "examples" / "learned"
+
+
+def test_learned_models_are_a_family_of_their_own_that_leaves_the_others_as_they_were() -> None:
+    """`pds sweep` draws pds's own learned tasks (examples/learned) as the "learned" family:
+    about 15 % of the passive-DS scenarios, from a generator of their own, so that every other
+    scenario is what it was without them. Two of them, one pushed, run passively."""
+    found: dict[str, list[int]] = {}
+    for index in range(120):
+        with_learned = scenario(index, SEED, SHARED_DATA, 3.0, LEARNED)
+        if with_learned.family.startswith("learned:"):
+            found.setdefault(with_learned.family, []).append(index)
+            assert with_learned.controller == PASSIVE_DS and with_learned.changes == []
+        else:
+            assert with_learned == scenario(index, SEED, SHARED_DATA, 3.0)
+    learned = [index for indices in found.values() for index in indices]
+    assert 8 <= len(learned) <= 30, found
+    assert {family.split("-")[-1] for family in found} == {"lpvds.yaml", "seds.yaml", "lmds.yaml"}
+    pushed = [i for i in learned if scenario(i, SEED, None, 3.0, LEARNED).perturbation["profiles"]]
+    for index in (learned[0], pushed[0]):
+        row = run_scenario(scenario(index, SEED, None, 3.0, LEARNED))
+        assert row["error"] == "", row["error"]
+        assert row["passive"] and row["independent_passive"], row["verdict_reasons"]

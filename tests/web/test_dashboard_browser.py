@@ -20,7 +20,7 @@ from pds.clients.bench.viz import CHROMIUM_ARGS
 from pds.clients.deploy.launcher import free_port, launch, pds_command
 from tests.conftest import REPO_ROOT, run_pds
 from tests.web.dashboard_page import answer_token_prompt, chromium_or_skip, get_json
-from tests.web.teleop_pad import start_and_drag
+from tests.web.teleop_pad import drag, start_and_drag
 
 playwright_api = pytest.importorskip("playwright.sync_api")
 
@@ -340,4 +340,70 @@ def test_the_browser_master_drags_the_end_effector_through_the_wave_channel(
     ]:
         assert time.monotonic() < deadline, "stopping did not close the session"
         time.sleep(0.1)
+    assert get_json(f"{deployment.base}/v1/robots/{ROBOT}/energy")["passive"]
+
+
+def test_strokes_taught_with_the_pad_are_learned_and_run_on_the_arm(
+    page: Any, deployment: Deployment
+) -> None:
+    """Teach mode in the browser: three strokes, each the pad's handle dragged back to the
+    centre from a side while the end effector is recorded; LPV-DS learned from them in the
+    API's worker; its certificate, metrics and figure shown; the learned task run on the arm.
+    Checked through the REST API."""
+    page.evaluate(f"window.pdsDashboard.token = {json.dumps(TOKEN)}")
+    page.fill("#teach-name", "pad strokes")
+    page.click("#teleop-start")
+    page.wait_for_function("window.pdsTeleop.started", timeout=10_000)
+    for stroke, side in enumerate(((0.07, 0.0), (0.0, 0.07), (-0.06, 0.04)), start=1):
+        drag(page, (0.0, 0.0), side, steps=6)
+        page.wait_for_timeout(1000)  # the arm follows out
+        page.click("#teach-record")
+        page.wait_for_function("window.pdsTeach.recording", timeout=5_000)
+        drag(page, side, (0.0, 0.0), steps=12)
+        page.wait_for_timeout(2000)  # the arm follows back, and settles
+        page.click("#teach-stop")
+        page.wait_for_function(
+            f"window.pdsTeach.set && window.pdsTeach.set.strokes === {stroke}", timeout=5_000
+        )
+    page.click("#teleop-stop")
+    taught = page.evaluate("window.pdsTeach.set")
+    assert taught["strokes"] == 3 and taught["dim"] == 3, taught
+    stored = get_json(f"{deployment.base}/v1/demonstrations/{taught['id']}")
+    starts = np.array([stroke[0][1:] for stroke in stored["body"]["strokes"]])
+    ends = np.array([stroke[-1][1:] for stroke in stored["body"]["strokes"]])
+    # Each stroke came back from its side of the pad to about where the others ended.
+    assert np.linalg.norm(starts - ends, axis=1).min() > 0.005, (starts, ends)
+    assert np.linalg.norm(ends - ends.mean(axis=0), axis=1).max() < 0.005, ends
+
+    page.select_option("#learn-method", "lpvds")
+    page.click("#learn-start")
+    page.wait_for_function(
+        "window.pdsTeach.job && !['queued', 'running'].includes(window.pdsTeach.job.state)",
+        timeout=120_000,
+    )
+    job = page.evaluate("window.pdsTeach.job")
+    assert job["state"] == "succeeded", job
+    assert "holds" in page.text_content("#learn-certificate")
+    assert "every rollout reaches x*" in page.text_content("#learn-metrics")
+    page.wait_for_function(
+        "document.getElementById('learn-figure').complete && "
+        "document.getElementById('learn-figure').naturalWidth > 0",
+        timeout=10_000,
+    )
+    page.screenshot(path=str(ARTIFACTS / "dashboard-teach.png"), full_page=True)
+
+    page.click("#learn-run")
+    page.wait_for_function(
+        "document.getElementById('teach-message').textContent.includes('runs')", timeout=15_000
+    )
+    active = get_json(f"{deployment.base}/v1/robots/{ROBOT}/task")["task"]
+    assert active["name"].startswith("learned_lpvds"), active["name"]
+    attractor = np.asarray(job["report"]["demonstrations"]["attractor_m"])
+    deadline = time.monotonic() + 20
+    while True:
+        state = get_json(f"{deployment.base}/v1/robots/{ROBOT}/state")
+        if np.linalg.norm(np.asarray(state["ee_position"]) - attractor) < 0.005:
+            break
+        assert time.monotonic() < deadline, (state["ee_position"], attractor)
+        time.sleep(0.2)
     assert get_json(f"{deployment.base}/v1/robots/{ROBOT}/energy")["passive"]
