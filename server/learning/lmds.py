@@ -4,7 +4,13 @@ Khansari-Zadeh & Billard 2015).
 The learned field is f(x) = M(x) f_0(x) with
 
 - the base f_0(x) = A (x − x*), A symmetric negative definite: fitted to the demonstrations by
-  least squares over symmetric matrices, its eigenvalues then capped at −`min_rate` (or given);
+  least squares over symmetric matrices, its eigenvalues then capped at −`min_rate` (or given).
+  By default `min_rate` = `MIN_RATE_REL` / T, T the demonstrations' median duration: the base
+  contracts at least with a time constant of 0.4 T. Where the GP slows
+  the field (κ < 0, down to κ_− = −0.9) or turns it (up to θ_max), V̇ is only bounded by
+  (1 + κ_−) cos θ_max ≈ 0.017 of the base's rate, so a base slower than the data (0.2 1/s on
+  LASA's 8 s strokes, this learner's first default) left rollouts crawling short of x* on
+  DoubleBendedLine, heee and BendedLine (docs/learning.md);
 - the modulation M(x) = (1 + κ(x)) R(θ(x)) of a `GPModulationSpec`: for each training sample
   the rotation θ_i that takes f_0(x_i) onto the demonstrated ẋ_i (2-D: the signed angle; 3-D:
   the rotation vector about f_0 × ẋ) and the speed ratio κ_i = ‖ẋ_i‖/‖f_0(x_i)‖ − 1, regressed
@@ -62,7 +68,13 @@ from pds.server.learning.model import (
     no_progress,
 )
 
-__all__ = ["certify", "fit_symmetric_base", "learn", "modulation_targets"]
+__all__ = ["MIN_RATE_REL", "certify", "fit_symmetric_base", "learn", "modulation_targets"]
+
+MIN_RATE_REL = 2.5
+"""The fitted base's slowest contraction, in units of 1/T (T: a demonstration's median
+duration): about 0.3 1/s on LASA's 8 s strokes. On the 30 LASA shapes (docs/learning.md), 1.6
+left DoubleBendedLine and heee short of x*; 2.5, 3 and 4 converge on all 30, the velocity RMSE
+falling and the DTW distance rising with it (median 8.5 / 8.4 / 8.2 mm/s, 3.1 / 3.5 / 4.4 mm)."""
 
 _SQUASH_LIMIT = 0.95
 """Targets are clipped to this fraction of their bound before the squash is inverted."""
@@ -280,7 +292,7 @@ def learn(
     *,
     progress: Progress = no_progress,
     base: LinearDSSpec | None = None,
-    min_rate: float = 0.2,
+    min_rate: float | None = None,
     max_points: int = 120,
     stride: int = 1,
     inner_radius: float | None = None,
@@ -299,7 +311,8 @@ def learn(
         base: f_0 = A (x − x*) to modulate, A symmetric negative definite, with x* the
             demonstrations' attractor; None: fitted (least squares over symmetric A, eigenvalues
             capped at −min_rate).
-        min_rate: the fitted base's slowest contraction [1/s], > 0.
+        min_rate: the fitted base's slowest contraction [1/s], > 0; None: `MIN_RATE_REL` / T,
+            T the median duration of a demonstration.
         max_points: n, the most GP training points (≤ `MAX_GP_POINTS`).
         stride: the least step m between kept samples.
         inner_radius: r_0 [m]; None: 5 % of the farthest sample's distance to x*.
@@ -322,6 +335,8 @@ def learn(
         )
     if stride < 1:
         raise LearningError(f"lmds: expected stride ≥ 1, got {stride}")
+    if min_rate is None:
+        min_rate = MIN_RATE_REL / demos.median_duration("lmds")
     if not min_rate > 0.0:
         raise LearningError(f"lmds: expected min_rate > 0 [1/s], got {min_rate}")
     x_star = np.asarray(demos.attractor, dtype=np.float64)

@@ -193,17 +193,6 @@ def _certify(spec: LPVDSSpec, P: FloatArray, epsilon: float, solution: SDPSoluti
     )
 
 
-def _duration(demos: DemonstrationSet) -> float:
-    """T: the median duration of a demonstration [s]."""
-    durations = [float(d.times[-1] - d.times[0]) for d in demos.demonstrations]
-    duration = float(np.median(durations))
-    if not duration > 0.0:
-        raise LearningError(
-            f"lpvds: the demonstrations' median duration is {duration:g} s, not > 0"
-        )
-    return duration
-
-
 def learn(
     demos: DemonstrationSet,
     *,
@@ -273,7 +262,7 @@ def _learn(
     start = time.perf_counter()
     positions, velocities = demos.stacked()
     attractor = np.asarray(demos.attractor, dtype=np.float64)
-    duration = _duration(demos)
+    duration = demos.median_duration("lpvds")
     epsilon = epsilon_rel / duration
 
     progress(0.0, "mixture")

@@ -89,6 +89,17 @@ class DemonstrationSet:
         """d, the dimension of the positions."""
         return int(self.attractor.shape[0])
 
+    def median_duration(self, learner: str) -> float:
+        """T, the median duration of a demonstration [s]: the time scale the learners' rates
+        are given in; LearningError (naming `learner`) if it is not > 0."""
+        durations = [float(d.times[-1] - d.times[0]) for d in self.demonstrations]
+        duration = float(np.median(durations))
+        if not duration > 0.0:
+            raise LearningError(
+                f"{learner}: the demonstrations' median duration is {duration:g} s, not > 0"
+            )
+        return duration
+
     def stacked(self) -> tuple[FloatArray, FloatArray]:
         """All samples: positions (N, d) [m] and velocities (N, d) [m/s]."""
         return (

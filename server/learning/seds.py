@@ -61,7 +61,7 @@ from threadpoolctl import threadpool_limits
 
 from pds.protocol.ds import SEDSSpec
 from pds.protocol.errors import format_validation_error
-from pds.server.learning.linear import DEFAULT_EPSILON, centred_samples, identity_certificate
+from pds.server.learning.linear import centred_samples, identity_certificate
 from pds.server.learning.model import (
     Certificate,
     DemonstrationSet,
@@ -72,12 +72,18 @@ from pds.server.learning.model import (
     no_progress,
 )
 
-__all__ = ["DEFAULT_MAX_COMPONENTS", "learn", "verify", "write_seds_yaml"]
+__all__ = ["DEFAULT_MAX_COMPONENTS", "SEDS_EPSILON", "learn", "verify", "write_seds_yaml"]
 
 IndexArray = npt.NDArray[np.intp]
 
 DEFAULT_MAX_COMPONENTS = 8
 """The largest K tried by BIC when `components` is not given."""
+
+SEDS_EPSILON = 0.1
+"""ε [1/s], the margin of A_k + A_kᵀ ≼ −εI: V = ‖x − x*‖² decays at least as e^(−εt). On the
+30 LASA shapes (docs/learning.md), the linear baseline's 0.05 left one Multi_Models_4 rollout
+12 mm short of x* after five demonstration times; 0.1 converges on all 30, with the median
+velocity RMSE and DTW distance within 2 % of 0.05's."""
 
 _MARGIN_SLACK = 1.01
 """The parametrisation uses 1.01 ε, so the stored A_k (recomputed from Σ_ẋx Σ_xx⁻¹, with
@@ -378,7 +384,7 @@ def learn(
     progress: Progress = no_progress,
     components: int | None = None,
     max_components: int = DEFAULT_MAX_COMPONENTS,
-    epsilon: float = DEFAULT_EPSILON,
+    epsilon: float = SEDS_EPSILON,
     max_iterations: int = 300,
     max_samples: int = 1000,
     seed: int = 0,

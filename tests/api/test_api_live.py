@@ -245,7 +245,7 @@ def test_the_dashboard_and_its_config_are_served(make_app: MakeApp) -> None:
         page = client.get("/ui/")
         assert page.status_code == 200 and "pds dashboard" in page.text
         scripts = re.findall(r'<script src="([^"]+)"', page.text)
-        assert scripts == ["plots.js", "app.js", "teleop.js"]
+        assert scripts == ["plots.js", "app.js", "teleop.js", "teach.js"]
         for script in scripts:
             assert client.get(f"/ui/{script}").status_code == 200, script
         assert client.get("/v1/config").json()["meshcat_url"] == "http://127.0.0.1:7000/static/"

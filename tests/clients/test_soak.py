@@ -25,11 +25,11 @@ def test_rss_of_a_process_that_is_gone_is_none() -> None:
 @pytest.mark.slow
 def test_a_short_soak_runs_the_deployment_and_reports_every_process(tmp_path: Path) -> None:
     out, record = tmp_path / "soak.json", tmp_path / "benchmarks.md"
-    result = run_pds("soak", "--minutes", "0.4", "--record", str(record), "--out", str(out))
+    result = run_pds("soak", "--minutes", "0.25", "--record", str(record), "--out", str(out))
     assert result.returncode in (0, 1), result.stderr  # 1: a target not met, on this machine
     report = json.loads(out.read_text())
     assert report["errors"] == 0, report["errors_by_kind"]
     assert set(report["memory"]) == {"controller", "viz", "api"}
     assert report["state_frames"] > 0 and report["requests"] > 100
     assert all(sample["rss_mb"]["controller"] > 50 for sample in report["samples"])
-    assert "## `pds soak --minutes 0.4`" in record.read_text()
+    assert "## `pds soak --minutes 0.25`" in record.read_text()

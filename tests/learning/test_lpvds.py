@@ -228,7 +228,7 @@ def test_failed_solve_or_certificate_raises_and_writes_nothing(
     message: str,
 ) -> None:
     demos = lasa_set("Angle", stride=20)
-    forced = None if A is None else np.repeat(A[None], 2, axis=0) / lpvds._duration(demos)
+    forced = None if A is None else np.repeat(A[None], 2, axis=0) / demos.median_duration("lpvds")
     monkeypatch.setattr(lpvds, "_solve_sdp", _forced(forced, status))
     target = tmp_path / "learned.yml"
     with pytest.raises(LearningError, match=message):

@@ -160,7 +160,7 @@ def test_seds_rejects_a_component_inside_the_margin(monkeypatch: pytest.MonkeyPa
         return a
 
     monkeypatch.setattr(seds, "_stable_matrices", one_inside)
-    with pytest.raises(LearningError, match=r"fails SEDS's conditions: .*needs ≤ −ε = -0.05"):
+    with pytest.raises(LearningError, match=r"fails SEDS's conditions: .*needs ≤ −ε = -0.1 "):
         seds.learn(lasa_set("CShape", demos=3, stride=20), components=2, max_iterations=5)
 
 
