@@ -42,6 +42,13 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         help="the DS gains [1/s] to sweep (default 0.25 0.5 1 2; none: no sweep)",
     )
     plate.add_argument(
+        "--ds",
+        choices=("hand-shaped", "learned"),
+        default="hand-shaped",
+        help="the task DS: shaped by hand (default), or the LMDS learned from the committed "
+        "demonstrations (server/experiments/plate_reach_demonstrations/; no gain sweep)",
+    )
+    plate.add_argument(
         "--calibrate-lambda1",
         action="store_true",
         help="instead of the experiment: find, per location, the smallest λ_1 that starts the "
@@ -85,6 +92,7 @@ def run_plate_insertion(args: argparse.Namespace) -> int:
         progress=_progress,
         joint_friction=friction,
         gains=gains,
+        ds=args.ds,
     )
     _say_written(results, args.out)
     return 0

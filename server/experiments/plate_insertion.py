@@ -168,15 +168,32 @@ def task_ds(location: Location, approach_rate: float = APPROACH_RATE_PER_S) -> d
     }
 
 
+DS_KINDS = ("hand-shaped", "learned")
+"""The task DSs: `task_ds` (shaped by hand, the committed run's), or the LMDS learned from the
+committed demonstrations (`plate_demonstrations.learned_task_ds`)."""
+
+
+def task_ds_of(location: Location, ds: str, approach_rate: float = APPROACH_RATE_PER_S) -> Any:
+    """The task DS of kind `ds` (`DS_KINDS`); `approach_rate` is the hand-shaped one's."""
+    if ds == "hand-shaped":
+        return task_ds(location, approach_rate)
+    if ds == "learned":
+        from pds.server.experiments.plate_demonstrations import DEMONSTRATIONS, learned_task_ds
+
+        return learned_task_ds(DEMONSTRATIONS, location)
+    raise ValueError(f"ds: expected one of {', '.join(DS_KINDS)}, got {ds!r}")
+
+
 def task(
     location: Location,
     controller: str,
     start_q: FloatArray,
     lambda_1: float | None = None,
     approach_rate: float = APPROACH_RATE_PER_S,
+    ds: str = "hand-shaped",
 ) -> TaskSpec:
-    """The task of a run with the DS's gain `approach_rate` [1/s]; `lambda_1` [N·s/m] replaces
-    A's λ_1 (the calibration's)."""
+    """The task of a run with the DS of kind `ds` (the hand-shaped one with the gain
+    `approach_rate` [1/s]); `lambda_1` [N·s/m] replaces A's λ_1 (the calibration's)."""
     spec: dict[str, Any] = dict(CONTROLLERS[controller])
     if lambda_1 is not None:
         if spec["type"] != "passive_ds":
@@ -185,7 +202,7 @@ def task(
     return parse_task(
         {
             "name": f"plate-insertion-{location.name}-{controller}",
-            "ds": task_ds(location, approach_rate),
+            "ds": task_ds_of(location, ds, approach_rate),
             "controller": spec,
             "orientation": {"damping_Nms_per_rad": ROTATION_DAMPING_NMS_PER_RAD},
             # The paper's controllers have no joint-limit zone, so it is off here too. (With
@@ -347,13 +364,15 @@ def run_one(
     scene: Path,
     joint_friction: JointFriction | None = JOINT_FRICTION,
     approach_rate: float = APPROACH_RATE_PER_S,
+    ds: str = "hand-shaped",
 ) -> RunRecord:
-    """One execution from a seeded start in the start region with the DS's gain
-    `approach_rate` [1/s], on an arm with `joint_friction` (None: without friction)."""
+    """One execution from a seeded start in the start region with the DS of kind `ds` (the
+    hand-shaped one with the gain `approach_rate` [1/s]), on an arm with `joint_friction`
+    (None: without friction)."""
     rng = np.random.default_rng(seed)
     start = np.asarray(START_CENTER_M) + rng.uniform(-1.0, 1.0, 3) * np.asarray(START_HALF_RANGE_M)
     q0 = start_configuration(robot, start)
-    spec = task(location, controller, q0, approach_rate=approach_rate)
+    spec = task(location, controller, q0, approach_rate=approach_rate, ds=ds)
     backend = MujocoBackend(scene, joint_friction=joint_friction)
     plate, rack = _plate_and_rack_geoms(backend.model)
     ticks = round(seconds / backend.period_s)
@@ -422,6 +441,55 @@ def placed(record: RunRecord, location: Location) -> bool:
     return bool(inside_y and inserted and inside_x)
 
 
+SEATED_WITHIN_M = 0.005
+"""A plate is seated when its lowest edge is within this of the rack's base top [m]."""
+TOUCHING_N = 1e-6
+OUTCOMES = (
+    "seated",
+    "on the rack",
+    "caught in a slot",
+    "hovering",
+    "under the rack",
+    "beside the rack",
+)
+
+
+def outcome(record: RunRecord, location: Location) -> str:
+    """Where the plate ended, one of `OUTCOMES` (the paper's "placed correctly" is seated). Over
+    the rack means within its length and between its outer walls; touching, a plate–rack
+    contact force in the run's last 1/30:
+
+    - *seated*: over the rack, between the target slot's walls, its lowest edge within
+      `SEATED_WITHIN_M` of the base's top;
+    - *on the rack*: over it, touching, its lowest edge at the wall tops or above (less 5 mm):
+      resting on them;
+    - *caught in a slot*: over it, touching, its edge between the walls' tops and the base
+      (held by a wall's face or a tine, not down);
+    - *hovering*: over it without touching it (in a slot or above the walls);
+    - *under the rack*: outside it, its lowest edge below the base's top (pressed against the
+      rack's side);
+    - *beside the rack*: anywhere else.
+    """
+    walls = wall_positions(location)
+    center = record.plate_center_m
+    bottom = record.plate_bottom_z_m
+    in_target = abs(center[1] - location.slot_y_m) < SLOT_WIDTH_M / 2
+    over_rack = (
+        abs(center[0] - RACK_X_M) < RACK_LENGTH_X_M / 2
+        and walls[0] - WALL_THICKNESS_M / 2 < center[1] < walls[-1] + WALL_THICKNESS_M / 2
+    )
+    tail = record.contact_force_N[-max(1, len(record.contact_force_N) // 30) :]
+    touching = bool(np.max(tail) > TOUCHING_N)
+    wall_top = BASE_TOP_Z_M + WALL_HEIGHT_M
+    if over_rack:
+        if in_target and bottom < BASE_TOP_Z_M + SEATED_WITHIN_M:
+            return "seated"
+        if not touching:
+            return "hovering"
+        return "on the rack" if bottom >= wall_top - 0.005 else "caught in a slot"
+    return "under the rack" if bottom < BASE_TOP_Z_M else "beside the rack"
+
+
 def figures(record: RunRecord, location: Location, period_s: float) -> dict[str, Any]:
     path = record.result.log.data["ee_position"]
     mean_dev, max_dev = path_deviation(path, record.nominal_m)
@@ -441,6 +509,7 @@ def figures(record: RunRecord, location: Location, period_s: float) -> dict[str,
     return {
         "seed": record.seed,
         "placed": placed(record, location),
+        "outcome": outcome(record, location),
         "mean_deviation_m": round(mean_dev, 5),
         "max_deviation_m": round(max_dev, 5),
         "impact_time_s": None if impact_s is None else round(impact_s, 3),

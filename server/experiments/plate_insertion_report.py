@@ -47,10 +47,13 @@ def run_experiment(
     progress: Callable[[str], None] | None = None,
     joint_friction: JointFriction | None = setup.JOINT_FRICTION,
     gains: tuple[float, ...] = setup.GAIN_SWEEP_PER_S,
+    ds: str = "hand-shaped",
 ) -> dict[str, Any]:
     """Every location × controller × seed, on an arm with `joint_friction` (None: without),
-    then the same at each of `gains` [1/s] other than the experiment's; writes the outputs
-    into `out` and returns results."""
+    with the task DS of kind `ds`, then (the hand-shaped DS only) the same at each of `gains`
+    [1/s] other than the experiment's; writes the outputs into `out` and returns results."""
+    if ds != "hand-shaped":
+        gains = ()  # the gain is the hand-shaped DS's
     out.mkdir(parents=True, exist_ok=True)
     robot = RobotModel()
     records: dict[tuple[str, str], list[setup.RunRecord]] = {}
@@ -70,7 +73,7 @@ def run_experiment(
             runs_here = []
             for seed in range(runs):
                 record = setup.run_one(
-                    location, controller, seed, seconds, robot, scene, joint_friction
+                    location, controller, seed, seconds, robot, scene, joint_friction, ds=ds
                 )
                 runs_here.append(record)
                 done += 1
@@ -85,12 +88,15 @@ def run_experiment(
         scene.unlink()  # rebuilt from the code on every run; not an output
     results = {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": COMMAND,
+        "command": COMMAND if ds == "hand-shaped" else f"{COMMAND} --ds {ds}",
         "runs_per_location_and_controller": runs,
         "seconds_per_run": seconds,
         "controllers": setup.CONTROLLERS,
         "joint_friction": friction_record(joint_friction),
-        "task_ds": {
+        "task_ds": _learned_ds_record()
+        if ds == "learned"
+        else {
+            "kind": ds,
             "approach_rate_per_s": setup.APPROACH_RATE_PER_S,
             "crossing_ratio": setup.CROSSING_RATIO,
             "lift_rotation": {
@@ -111,6 +117,22 @@ def run_experiment(
     force_figure(records, locations, out / "forces.png")
     write_readme(results, out / "README.md")
     return results
+
+
+def _learned_ds_record() -> dict[str, Any]:
+    from pds.server.experiments import plate_demonstrations as demos
+
+    return {
+        "kind": "learned",
+        "method": "lmds",
+        "demonstrations": "server/experiments/plate_reach_demonstrations/<location>.csv",
+        "procedure": {
+            "starts_yz_of_half_ranges": [list(start) for start in demos.STARTS_YZ],
+            "clearance_m": demos.CLEARANCE_M,
+            "mean_speed_m_s": demos.MEAN_SPEED_M_S,
+        },
+        "start_center_m": list(setup.START_CENTER_M),
+    }
 
 
 def gain_sweep(

@@ -204,3 +204,31 @@ def test_the_plate_yaw_is_its_angle_to_the_walls() -> None:
     assert setup.plate_yaw_deg(np.array([0.0, -1.0, 0.0])) == pytest.approx(0.0)
     turned = np.array([np.sin(np.radians(7.0)), np.cos(np.radians(7.0)), 0.0])
     assert setup.plate_yaw_deg(turned) == pytest.approx(7.0)
+
+
+def test_the_command_runs_with_the_learned_ds_at_one_location_and_run(tmp_path: Path) -> None:
+    """`--ds learned`: the LMDS learned from the committed demonstrations drives both
+    controllers (issue 26's smoke test: 1 location × 1 run); the outcome classes and the audit's
+    verdict are in the results, and the gain sweep (the hand-shaped DS's) is skipped.
+
+    Not asserted yet: A's audit. With this DS, A reaches the rack at speed (the learned DS keeps
+    it, as the paper's did), hits it at up to 150 N, and at location-1, seed 0, with friction,
+    the residual rose 14.1 mJ over an interval against a tolerance of 11.4 mJ, 0.45 s after the
+    impact, while MuJoCo's own energy error was 0.19 J (2.7 mJ without friction, passive).
+    Booking the contacts' work as a port's leaves 3.5 mJ: the audit has no port for the rack yet
+    (docs/experiments/plate-insertion/README.md, "The learned DS")."""
+    out = tmp_path / "plate"
+    result = run_pds(
+        "experiment", "plate-insertion", "--out", str(out), "--runs", "1", "--seconds", "6",
+        "--locations", "1", "--ds", "learned", timeout=300,
+    )  # fmt: skip
+    assert result.returncode == 0, result.stderr
+    results = json.loads((out / "results.json").read_text())
+    assert results["task_ds"]["kind"] == "learned" and results["gain_sweep"] == []
+    assert results["command"].endswith("--ds learned")
+    row = results["locations"]["location-1"]
+    for controller in ("A", "B"):
+        (run,) = row[controller]["per_run"]
+        assert run["outcome"] in setup.OUTCOMES
+        assert isinstance(run["passive"], bool) and run["max_residual_drawup_J"] >= 0.0
+    assert (out / "trajectories.png").stat().st_size > 0
