@@ -38,12 +38,13 @@ from pds.server.api.task_checks import TaskCheckPool
 from pds.web import DASHBOARD_DIR
 
 DESCRIPTION = """\
-Tasks, gains and perturbation sessions of passive-DS robot controllers.
+Tasks, gains, perturbation sessions and learning jobs of passive-DS robot controllers.
 
 The dashboard is at `/ui/`. POST, PUT and DELETE need `Authorization: Bearer <token>`, checked
 before the body is read. Errors carry a `detail`: 404 unknown resource, 409 refused by the
-controller in its current state, 413 body too large, 422 invalid request (NaN and infinite
-numbers included), 503 no controller answered in time. See docs/api.md.
+controller (or the resource) in its current state, 413 body too large, 422 invalid request (NaN
+and infinite numbers included), 429 too many learning jobs waiting, 503 no controller answered
+in time. See docs/api.md.
 """
 
 
