@@ -152,10 +152,11 @@ class LearningJobs:
             job = self.store.create_job(key, request)
             folder = self._job_folder(job.id)
             folder.mkdir(parents=True)
-            document = {"set": demonstrations.body.model_dump(mode="json"), "job": request}
-            (folder / "request.json").write_text(
-                json.dumps(document, default=lambda model: model.model_dump(mode="json"))
-            )
+            document = {
+                "set": demonstrations.body.model_dump(mode="json"),
+                "job": request.model_dump(mode="json"),
+            }
+            (folder / "request.json").write_text(json.dumps(document))
             self._queue.put(job.id)
         return Submitted(job, True)
 

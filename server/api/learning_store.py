@@ -21,14 +21,14 @@ import hashlib
 import json
 import sqlite3
 import uuid
-from collections.abc import Iterator
-from contextlib import closing, contextmanager
+from contextlib import AbstractContextManager
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import datetime
 from pathlib import Path
 from typing import Any, Literal
 
 from pds.protocol.learning import DemonstrationSetCreate, LearningJobCreate
+from pds.server.api.store import connection, stored_time, utc_now
 
 __all__ = [
     "FINISHED",
@@ -46,7 +46,6 @@ FINISHED: frozenset[str] = frozenset({"succeeded", "failed", "cancelled", "inter
 RERUN: frozenset[str] = frozenset({"cancelled", "interrupted"})
 """States whose job is run again when it is asked for again (a failure is the same failure)."""
 
-_BUSY_TIMEOUT_S = 5.0
 _SCHEMA = (
     """
     CREATE TABLE IF NOT EXISTS demonstration_sets (
@@ -144,7 +143,10 @@ class LearningStore:
             db.execute(
                 "UPDATE learning_jobs SET state = 'interrupted', finished_at = ?, detail = ? "
                 "WHERE state IN ('queued', 'running')",
-                (_text(_now()), "the API stopped before the job ended; ask for it again"),
+                (
+                    stored_time(utc_now()),
+                    "the API stopped before the job ended; ask for it again",
+                ),
             )
 
     # -- demonstration sets ------------------------------------------------------------------
@@ -164,7 +166,7 @@ class LearningStore:
         found = self.find_set(content_hash(body))
         if found is not None:
             return found, False
-        now = _now()
+        now = utc_now()
         stored = StoredSet(uuid.uuid4().hex, body.name, body, content_hash(body), now, now)
         with self._connection() as db:
             db.execute(
@@ -174,8 +176,8 @@ class LearningStore:
                     stored.name,
                     body.model_dump_json(),
                     stored.content_hash,
-                    _text(now),
-                    _text(now),
+                    stored_time(now),
+                    stored_time(now),
                 ),
             )
         return stored, True
@@ -199,7 +201,7 @@ class LearningStore:
 
     def replace_set(self, set_id: str, body: DemonstrationSetCreate) -> StoredSet | None:
         """Replace a set's strokes (a taught stroke appended); None if there is no such set."""
-        now = _text(_now())
+        now = stored_time(utc_now())
         with self._connection() as db:
             changed = db.execute(
                 "UPDATE demonstration_sets SET name = ?, body = ?, content_hash = ?, "
@@ -225,13 +227,13 @@ class LearningStore:
         return None if row is None else _job(row)
 
     def create_job(self, key: str, request: LearningJobCreate) -> StoredJob:
-        now = _now()
+        now = utc_now()
         job_id = uuid.uuid4().hex
         with self._connection() as db:
             db.execute(
                 "INSERT INTO learning_jobs (id, key, request, state, progress, stage, "
                 "created_at) VALUES (?, ?, ?, 'queued', 0.0, 'queued', ?)",
-                (job_id, key, request.model_dump_json(), _text(now)),
+                (job_id, key, request.model_dump_json(), stored_time(now)),
             )
         job = self.get_job(job_id)
         assert job is not None
@@ -261,7 +263,7 @@ class LearningStore:
                 db.execute(
                     "UPDATE learning_jobs SET state = 'running', started_at = ? "
                     "WHERE id = ? AND state = 'queued'",
-                    (_text(_now()), job_id),
+                    (stored_time(utc_now()), job_id),
                 ).rowcount
                 > 0
             )
@@ -295,7 +297,7 @@ class LearningStore:
                         detail,
                         task_id,
                         None if report is None else json.dumps(report),
-                        _text(_now()),
+                        stored_time(utc_now()),
                         state,
                         state,
                         job_id,
@@ -304,10 +306,8 @@ class LearningStore:
                 > 0
             )
 
-    @contextmanager
-    def _connection(self) -> Iterator[sqlite3.Connection]:
-        with closing(sqlite3.connect(self._path, timeout=_BUSY_TIMEOUT_S)) as db, db:
-            yield db
+    def _connection(self) -> AbstractContextManager[sqlite3.Connection]:
+        return connection(self._path)
 
 
 _SET_COLUMNS = "id, name, body, content_hash, created_at, updated_at"
@@ -346,11 +346,3 @@ def _job(row: tuple[Any, ...]) -> StoredJob:
         None if started_at is None else datetime.fromisoformat(started_at),
         None if finished_at is None else datetime.fromisoformat(finished_at),
     )
-
-
-def _now() -> datetime:
-    return datetime.now(UTC)
-
-
-def _text(moment: datetime) -> str:
-    return moment.isoformat(timespec="microseconds")

@@ -23,6 +23,7 @@ from pds.protocol.commands import (
 from pds.protocol.learning import DemonstrationSetCreate, LearningJobCreate
 from pds.protocol.state_wire import ENERGY_FIELDS
 from pds.protocol.task import TaskSpec, TaskSubmission
+from pds.server.api.learning_store import JobState
 
 
 class _Request(BaseModel):
@@ -260,7 +261,7 @@ class DemonstrationSetsPublic(BaseModel):
 class LearningJobPublic(BaseModel):
     id: str = Field(description="uuid4 hex")
     request: LearningJobCreate
-    state: Literal["queued", "running", "succeeded", "failed", "cancelled", "interrupted"] = Field(
+    state: JobState = Field(
         description="succeeded: its task is stored (task_id); failed: nothing is stored "
         "(detail says why); cancelled or interrupted: asking for it again runs it again"
     )

@@ -17,7 +17,7 @@ import threading
 import uuid
 from collections import OrderedDict
 from collections.abc import Iterator
-from contextlib import closing, contextmanager
+from contextlib import AbstractContextManager, closing, contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
@@ -97,12 +97,12 @@ class TaskStore:
         os.close(descriptor)
 
     def create(self, name: str, spec: TaskSpec) -> StoredTask:
-        now = _now()
+        now = utc_now()
         task = StoredTask(uuid.uuid4().hex, name, spec, now, now)
         with self._connection() as db:
             db.execute(
                 "INSERT INTO tasks (id, name, spec, created_at, updated_at) VALUES (?, ?, ?, ?, ?)",
-                (task.id, name, spec.model_dump_json(), _text(now), _text(now)),
+                (task.id, name, spec.model_dump_json(), stored_time(now), stored_time(now)),
             )
         return task
 
@@ -126,7 +126,7 @@ class TaskStore:
 
     def update(self, task_id: str, name: str, spec: TaskSpec) -> StoredTask | None:
         """Replace a task's name and spec; None if there is no such task."""
-        now = _text(_now())
+        now = stored_time(utc_now())
         with self._connection() as db:
             changed = db.execute(
                 "UPDATE tasks SET name = ?, spec = ?, updated_at = ? WHERE id = ?",
@@ -163,17 +163,22 @@ class TaskStore:
                 self._specs.popitem(last=False)
         return spec
 
-    @contextmanager
-    def _connection(self) -> Iterator[sqlite3.Connection]:
-        """A connection whose changes are committed on success and rolled back on error."""
-        with closing(sqlite3.connect(self._path, timeout=_BUSY_TIMEOUT_S)) as db, db:
-            yield db
+    def _connection(self) -> AbstractContextManager[sqlite3.Connection]:
+        return connection(self._path)
 
 
-def _now() -> datetime:
+@contextmanager
+def connection(path: Path) -> Iterator[sqlite3.Connection]:
+    """A connection to the database file `path` whose changes are committed on success and
+    rolled back on error (the task store's and the learning store's)."""
+    with closing(sqlite3.connect(path, timeout=_BUSY_TIMEOUT_S)) as db, db:
+        yield db
+
+
+def utc_now() -> datetime:
     return datetime.now(UTC)
 
 
-def _text(moment: datetime) -> str:
+def stored_time(moment: datetime) -> str:
     """A fixed-width ISO 8601 time, so that text order is time order in SQL."""
     return moment.isoformat(timespec="microseconds")

@@ -39,7 +39,15 @@ from pds.server.learning.demonstrations import (
 )
 from pds.server.learning.model import Demonstration, DemonstrationSet, LearningError
 
-__all__ = ["LASA_DEMOS", "MM", "TABLE_COLUMNS", "read_lasa", "read_run_log", "read_table"]
+__all__ = [
+    "LASA_DEMOS",
+    "MM",
+    "TABLE_COLUMNS",
+    "UNIT_SCALE",
+    "read_lasa",
+    "read_run_log",
+    "read_table",
+]
 
 MM = 1e-3
 """One millimetre [m]."""
@@ -50,7 +58,8 @@ TABLE_COLUMNS = ("demo", "t", "x", "y", "z")
 RUN_LOG_COLUMNS = ("time", "ee_position_x", "ee_position_y", "ee_position_z")
 """What `read_run_log` takes from a run log (docs/run-logs.md)."""
 
-_SCALE: dict[str, float] = {"m": 1.0, "mm": MM}
+UNIT_SCALE: dict[str, float] = {"m": 1.0, "mm": MM}
+"""Metres per unit of a table's (or an uploaded set's) positions."""
 
 
 def read_lasa(
@@ -136,7 +145,7 @@ def read_table(
             strokes fail the checks.
     """
     path = Path(path)
-    if units not in _SCALE:
+    if units not in UNIT_SCALE:
         raise LearningError(f"units: {units!r} is not one of 'm', 'mm'")
     suffix = path.suffix.lower()
     if suffix == ".csv":
@@ -150,7 +159,7 @@ def read_table(
     if len(columns["t"]) == 0:
         raise LearningError(f"{path}: no rows: a table has one row per sample")
     axes = [columns[c] for c in ("x", "y", "z") if c in columns]
-    positions = np.column_stack(axes) * _SCALE[units]
+    positions = np.column_stack(axes) * UNIT_SCALE[units]
     ids = columns.get("demo")
     strokes: list[Stroke] = []
     labels: list[str] = []

@@ -27,8 +27,6 @@ from typing import Any
 
 __all__ = ["main", "run_job"]
 
-_SCALE = {"m": 1.0, "mm": 1e-3}
-
 
 def _say(message: dict[str, Any]) -> None:
     sys.stdout.write(json.dumps(message) + "\n")
@@ -41,6 +39,7 @@ def run_job(folder: Path) -> dict[str, Any]:
 
     from pds.protocol.learning import DemonstrationSetCreate, LearningJobCreate
     from pds.protocol.task import SpecError, load_task
+    from pds.server.learning.demo_sources import UNIT_SCALE
     from pds.server.learning.demonstrations import demonstration_set
     from pds.server.learning.model import LearningError
     from pds.server.learning.run import learn_demonstrations
@@ -48,7 +47,7 @@ def run_job(folder: Path) -> dict[str, Any]:
     document = json.loads((folder / "request.json").read_text())
     body = DemonstrationSetCreate.model_validate(document["set"])
     job = LearningJobCreate.model_validate(document["job"])
-    scale = _SCALE[body.units]
+    scale = UNIT_SCALE[body.units]
     strokes = []
     for stroke in body.strokes:
         rows = np.asarray(stroke, dtype=np.float64)
