@@ -118,7 +118,8 @@ def test_kill_the_controller_and_the_driver_holds_within_its_watchdog(tmp_path: 
     # limit. How far past is the driver's own lateness (11.7 ms once, on a loaded 2-core CI
     # run); `pds bench bridge` measures it on a quiet machine (docs/bridge.md).
     assert killed.silence_before_ms < WATCHDOG_MS <= killed.silence_ms
-    assert 0 < killed.hold_after_kill_ms <= killed.silence_ms
+    # Kill → trip within a period of the silence (5.55 ms against 5.35 once: the two are read
+    assert 0 < killed.hold_after_kill_ms <= killed.silence_ms + PERIOD_MS
 
 
 def test_kill_the_driver_and_the_controller_reports_a_hold_within_its_stale_limit(
