@@ -25,6 +25,10 @@ class JointState(NamedTuple):
             exerted over the period that ended, as a mean over the period such that its work is
             `friction_torque · (q − q_previous)` [N m]; None when the arm has no friction or
             the backend cannot tell (hardware: a real arm's friction is not metered).
+        contact_work_J: The work the simulated arm's contacts with its surroundings (a rack,
+            a table, the floor) did on it over the period that ended [J]; None when nothing
+            touched the arm in the period or the backend cannot tell (hardware: a real contact
+            is a push the audit does not meter).
     """
 
     time_s: float
@@ -32,6 +36,7 @@ class JointState(NamedTuple):
     dq: FloatArray
     disturbance_torque: FloatArray | None = None
     friction_torque: FloatArray | None = None
+    contact_work_J: float | None = None
 
 
 class AuditKinematics(NamedTuple):
@@ -126,8 +131,15 @@ class Backend(ABC):
         return {}
 
     def constraint_torque(self) -> FloatArray | None:
-        """The joint torque the simulator's constraints (joint limits, contacts) applied over the
-        last step [N m], for metering; None for a backend that cannot tell."""
+        """The joint torque the simulator's joint-limit constraints applied over the last step
+        [N m], for metering (not the friction's or the contacts'); None for a backend that
+        cannot tell."""
+        return None
+
+    def contact_work_J(self) -> float | None:
+        """The work the simulated arm's contacts did on it over the last step, as the next
+        `read_state` reports it (`JointState.contact_work_J`) [J]; None when nothing touched the
+        arm in it or for a backend that cannot tell."""
         return None
 
     def friction_torque(self) -> FloatArray | None:

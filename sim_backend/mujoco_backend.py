@@ -19,6 +19,16 @@ hold its last stage's evaluation, at the step's predicted end; "start" is the pr
 Measured against the simulator's own energy (docs/energy-audit.md, "Joint friction"), this
 trapezoid meters the work to a few 1e-6 of it, where one end alone misses by 1e-4.
 
+Contacts between the arm (or what it holds) and its surroundings are metered as work, and the
+audit books it as a port's: the surroundings are an environment the controller touches, like a
+hand. Over a step with contact at both ends, the work is the trapezoid of the contacts' joint
+torque J_cᵀ f_c (the contact rows of `efc_J` and `efc_force`) at the step's two ends, as the
+friction's. Over the step in which a contact begins, the trapezoid fails: the force rises from
+nothing inside the step, at RK4 stages the backend cannot see, and it misses by 1e-2 J at a
+150 N impact, of either sign. That step's work is the simulator's own energy balance instead,
+Δ(T + V_g) − (τ_c + τ_e)·Δq − (the friction's work), by MuJoCo's energies on scratch data
+(docs/energy-audit.md, "Contacts"). MuJoCo's joint-limit rows are neither (`constraint_torque`).
+
 Both τ_c and τ_e are held constant over a step (zero-order hold) and go to `qfrc_applied`; τ_e is
 evaluated at the configuration q_k the step starts from. Because it is constant over the step,
 the work the wrench does in step k is exactly τ_e · (q_{k+1} − q_k) [J], which is what the energy
@@ -65,6 +75,14 @@ _ROBOT_CONTYPE, _ROBOT_CONAFFINITY = 2, 1
 a default floor (1, 1) still touches them."""
 
 _WRENCH_SIZE = 6
+_CONTACT_ROW_TYPES = np.array(
+    [
+        mujoco.mjtConstraint.mjCNSTR_CONTACT_FRICTIONLESS,
+        mujoco.mjtConstraint.mjCNSTR_CONTACT_PYRAMIDAL,
+        mujoco.mjtConstraint.mjCNSTR_CONTACT_ELLIPTIC,
+    ],
+    dtype=int,
+)
 
 STICTION_IMPEDANCE = 0.999
 """The impedance d of the friction-loss constraints a `joint_friction` gives (their `solimp`
@@ -270,6 +288,16 @@ class MujocoBackend(Backend, DisturbancePort):
         self._friction_end = np.zeros(self._n)
         self._friction_start_known = False
         self._last_step_friction: FloatArray | None = None
+        # Contact metering: the contacts' joint torque at the last evaluation (None: no contact
+        # there), the work they did over the last step (None: nothing touched the arm), and the
+        # state a step starts from (for the energy balance of a step in which contact begins).
+        self._contact_end: FloatArray | None = None
+        self._last_step_contact_work: float | None = None
+        self._contact_joint_torque = np.zeros(model.nv)
+        self._q_start = np.zeros(model.nq)
+        self._dq_start = np.zeros(model.nv)
+        self._energy_data = mujoco.MjData(model)
+        self._energy_m_dq = np.zeros(model.nv)
         self._jacp = np.zeros((3, self._n))
         self._jacr = np.zeros((3, self._n))
         mujoco.mj_forward(model, self._data)
@@ -340,11 +368,16 @@ class MujocoBackend(Backend, DisturbancePort):
         self._last_step_friction = None
         # The evaluation at the reset is under no torque: the first step meters its own end.
         self._friction_start_known = False
+        # The contacts' too: a step that starts in contact after a reset is metered as one in
+        # which contact begins (their force depends on the torque applied).
+        self._last_step_contact_work = None
+        self._contact_end = None
         mujoco.mj_forward(self._model, data)
 
     def read_state(self) -> JointState:
-        """Time [s], q [rad] and q̇ [rad/s] now, as copies, and the disturbance's and the
-        friction's joint torques over the last step (None where there was none)."""
+        """Time [s], q [rad] and q̇ [rad/s] now, as copies, and the disturbance's, the
+        friction's and the contacts' joint torques over the last step (None where there was
+        none)."""
         data = self._data
         # tuple.__new__(T, values): the NamedTuple T(*values) at 40 % of the cost of calling T
         # (whose __new__ is a Python function); once a tick, or more.
@@ -356,6 +389,7 @@ class MujocoBackend(Backend, DisturbancePort):
                 data.qvel.copy(),
                 self._last_step_disturbance,
                 self._last_step_friction,
+                self._last_step_contact_work,
             ),
         )
 
@@ -393,6 +427,8 @@ class MujocoBackend(Backend, DisturbancePort):
         model, data = self._model, self._data
         np.add(self._tau_cmd, self._tau_ext, out=data.qfrc_applied)
         self._last_step_disturbance = None if self._wrench_is_zero else self._tau_ext.copy()
+        self._q_start[:] = data.qpos
+        self._dq_start[:] = data.qvel
         mujoco.mj_step(model, data)
         # A sum is NaN/inf iff some entry is (or it overflows, which is divergence anyway); this
         # is cheaper than two isfinite().all() passes in a 1 kHz loop. The sums of the entries as
@@ -407,6 +443,10 @@ class MujocoBackend(Backend, DisturbancePort):
             )
         if self._meters_friction:
             self._meter_friction()
+        if data.ncon or self._contact_end is not None:
+            self._meter_contacts()
+        else:  # no contact at either end: the common case
+            self._last_step_contact_work = None
         # mj_step leaves positions-dependent quantities at the start-of-step state; recompute
         # the kinematics at q_{k+1} so the site Jacobian and `ee_position` are current.
         mujoco.mj_kinematics(model, data)
@@ -461,11 +501,14 @@ class MujocoBackend(Backend, DisturbancePort):
 
     def constraint_torque(self) -> FloatArray:
         """MuJoCo's constraint force in joint space (`qfrc_constraint`) as its last step computed
-        it, without the joint friction (`friction_torque` meters that) [N m]: with the RK4
-        integrator, at the step's last stage, so its work over the step is an estimate."""
+        it, without the joint friction (`friction_torque` meters that) and the contacts
+        (`contact_work_J`): the joint limits' [N m]. With the RK4 integrator it is the step's
+        last stage, so its work over the step is an estimate."""
         torque = self._data.qfrc_constraint[: self._n].copy()
         if self._friction_dofs.size:
             torque[self._friction_dofs] -= self._friction_loss_rows()
+        if self._contact_end is not None:
+            torque -= self._contact_end
         return torque
 
     def friction_torque(self) -> FloatArray | None:
@@ -498,6 +541,68 @@ class MujocoBackend(Backend, DisturbancePort):
             self._friction_start_known = True
         self._friction_end = end
         self._last_step_friction = mean
+
+    def contact_work_J(self) -> float | None:
+        """The work the arm's contacts with its surroundings did on it over the last step [J]
+        (see the module's docstring for how it is metered); None when nothing touched the arm
+        in the step."""
+        return self._last_step_contact_work
+
+    def _contact_rows_torque(self) -> FloatArray | None:
+        """J_cᵀ f_c on the arm's joints at the last evaluation: the constraint rows of the
+        contacts only, mapped by MuJoCo's own constraint Jacobian [N m]; None without contact
+        rows."""
+        model, data = self._model, self._data
+        contact_rows = np.isin(data.efc_type, _CONTACT_ROW_TYPES)
+        if not contact_rows.any():
+            return None
+        forces = np.where(contact_rows, data.efc_force, 0.0)
+        mujoco.mj_mulJacTVec(model, data, self._contact_joint_torque, forces)
+        return self._contact_joint_torque[: self._n].copy()
+
+    def _meter_contacts(self) -> None:
+        """After a step (and the friction's metering): the contacts' torque at its end (its
+        last RK4 stage) and their work over it."""
+        data = self._data
+        end = self._contact_rows_torque() if data.ncon else None
+        start = self._contact_end
+        displacement = data.qpos[: self._n] - self._q_start[: self._n]
+        if start is None and end is None:
+            work = None
+        elif start is None:
+            work = self._energy_balance_work(displacement)
+        elif end is None:
+            work = 0.5 * float(start.dot(displacement))
+        else:
+            work = 0.5 * float((start + end).dot(displacement))
+        self._contact_end = end
+        self._last_step_contact_work = work
+
+    def _energy_balance_work(self, displacement: FloatArray) -> float:
+        """What the simulator's mechanical energy gained over the last step beyond the work of
+        the applied torques and the metered friction [J]: the contacts' work, for the step in
+        which they began."""
+        data = self._data
+        gained = self._mechanical_energy(data.qpos, data.qvel) - self._mechanical_energy(
+            self._q_start, self._dq_start
+        )
+        applied = float(data.qfrc_applied[: self._n].dot(displacement))
+        friction = self._last_step_friction
+        friction_work = 0.0 if friction is None else float(friction.dot(displacement))
+        return gained - applied - friction_work
+
+    def _mechanical_energy(self, q: FloatArray, dq: FloatArray) -> float:
+        """T + V_g by MuJoCo at (q, q̇), on scratch data [J] (as `audit_kinematics` computes
+        them)."""
+        model, scratch = self._model, self._energy_data
+        scratch.qpos[:] = q
+        scratch.qvel[:] = dq
+        mujoco.mj_kinematics(model, scratch)
+        mujoco.mj_comPos(model, scratch)
+        mujoco.mj_energyPos(model, scratch)
+        mujoco.mj_crb(model, scratch)
+        mujoco.mj_mulM(model, scratch, self._energy_m_dq, scratch.qvel)
+        return 0.5 * float(scratch.qvel.dot(self._energy_m_dq)) + float(scratch.energy[0])
 
     def ee_position(self) -> FloatArray:
         """End-effector site position in the world frame [m], shape (3,)."""

@@ -10,16 +10,21 @@
     → the virtual force port: its wrench F is added to the command as Jᵀ F
     → the energy audit
 
-Two kinds of external force reach the arm, and both are audited as supplied energy:
+Three kinds of external force reach the arm, and all are audited as supplied energy:
 
 - **the virtual force port** (a remote user's push, a teleoperator): the loop adds Jᵀ F to the
   commanded torque, within what the torque bound leaves beside the controller's own torque.
   It needs nothing of the backend, so it works on a real arm;
 - **a disturbance** (a physical push in simulation): the simulator applies it, and reports
   the joint torque it exerted over the last period with the state it reads
-  (`MeasuredState.disturbance_torque`). A real arm reports none: a real push is not metered.
+  (`MeasuredState.disturbance_torque`). A real arm reports none: a real push is not metered;
+- **contacts** with the surroundings (a rack, a table) in simulation: the simulator reports
+  their work over the last period (`MeasuredState.contact_work_J`, from its contact forces).
+  The surroundings are a port like a hand: what they give back of what the arm put in is
+  theirs, not the controller's.
 
-Each is held constant over the period, so its work is exactly τᵀΔq.
+The first two are held constant over the period, so their work is exactly τᵀΔq; the contacts'
+is the simulator's measure (docs/energy-audit.md, "Contacts").
 
 A simulated arm's joint friction is metered too, and booked as dissipation of its own, never as
 supplied: the simulator reports its mean torque over the last period with the state
@@ -77,6 +82,12 @@ class MeasuredState(Protocol):
         without friction, or when the backend cannot tell."""
         ...
 
+    @property
+    def contact_work_J(self) -> float | None:
+        """The work the simulated arm's contacts did on it over the last period [J]; None when
+        nothing touched it, or when the backend cannot tell."""
+        ...
+
 
 @dataclass(frozen=True)
 class Change:
@@ -125,7 +136,8 @@ class TickRecord(NamedTuple):
             None.
         virtual_torque: Jᵀ F of it [N·m], or None.
         virtual_scale: The share of the port's wrench the torque bound let through (1: all).
-        port_work_J: The work the external forces did over the last period [J].
+        port_work_J: The work the external forces (contacts included) did over the last
+            period [J].
         friction_work_J: The work the arm's joint friction did over the last period (≤ 0) [J].
         kinetic_J: ½ q̇ᵀ M q̇ [J].
         energy: The controller's (or the hold's) energy state.
@@ -250,6 +262,9 @@ class ControlLoop:
             if friction is not None:
                 friction_work = float(friction.dot(displacement))
         self._previous_q = q
+        contact_work = state.contact_work_J
+        if contact_work is not None:
+            port_work += contact_work
 
         attempt: SwitchAttempt | None = None
         command: Command | None = None

@@ -29,10 +29,10 @@ It gives three figures:
   ledger does, docs/energy-audit.md);
 - `port_bound`, T + P − W(0) − S + F, which needs no tank at all: as s ≥ 0, it may not rise
   above 0;
-- `simulator_energy_error`, Δ(T + V_g) − Σ (τ + τ_e + τ̄_f)ᵀΔq by the simulator's own energies,
-  the applied torques and the metered friction: what the integrator (and any unmetered force,
-  such as a joint-limit constraint) adds, shown apart so that a reader sees where each joule
-  goes.
+- `simulator_energy_error`, Δ(T + V_g) − Σ (τ + τ_e + τ̄_f)ᵀΔq − C by the simulator's own
+  energies, the applied torques, the metered friction and the contacts' metered work C: what
+  the integrator (and any unmetered force, such as a joint-limit constraint, and what the
+  contacts' trapezoid misses) adds, shown apart so that a reader sees where each joule goes.
 
 It also checks that the metered friction did no positive work beyond the tolerance.
 
@@ -61,7 +61,7 @@ INDEPENDENT_COLUMNS = (
     (
         "simulator_energy_error",
         "simulator's energy error: its T + V_g change minus the work of the applied torques, "
-        "the external force and the metered joint friction",
+        "the external force, the metered contacts and the metered joint friction",
     ),
     (
         "potential_independent",
@@ -369,7 +369,8 @@ def audit_independently(
         return columns, {"independent_audit": False}, Verdict(True, ())
     kinetic, gravity = data["sim_kinetic"], data["sim_potential"]
     displacement = np.diff(data["q"], axis=0)
-    torque_work = np.sum((data["tau"][:-1] + data["tau_ext"][:-1]) * displacement, axis=1)
+    applied = data["tau"][:-1] + data["tau_ext"][:-1]
+    torque_work = np.sum(applied * displacement, axis=1) + np.diff(data["contact_supplied"])
     friction_work = np.sum(data["tau_friction"][:-1] * displacement, axis=1)
     friction = np.concatenate(([0.0], -np.cumsum(friction_work)))
     mechanical = kinetic + gravity

@@ -151,9 +151,16 @@ def run_columns(dof: int) -> tuple[Column, ...]:
             "tau_constraint",
             "N*m",
             dof,
-            "joint torque of the simulator's constraints (joint limits, contacts; not the joint "
-            "friction) over the step that follows (its last RK4 stage; NaN for a backend that "
-            "cannot tell)",
+            "joint torque of the simulator's joint-limit constraints (not the joint friction, "
+            "not the contacts) over the step that follows (its last RK4 stage; NaN for a "
+            "backend that cannot tell)",
+        ),
+        Column(
+            "contact_supplied",
+            "J",
+            1,
+            "cumulative work the simulated arm's contacts with its surroundings did on it, "
+            "metered by the simulator (part of supplied; 0 without contact)",
         ),
         Column(
             "tau_friction",
@@ -338,6 +345,7 @@ def run_lockstep(
     gate_rows = log.block(_GATE_COLUMNS)
     friction_rows = columns["tau_friction"]
     friction_rows[:] = 0.0  # written only on the ticks of an arm with friction
+    contact_work = np.zeros(ticks)  # the work of each step, on the steps with a contact
     segments = [Segment(0, task, False)]
     queue: ChangeQueue[TaskChange] = ChangeQueue(SWITCH_WAIT_S)
     for asked_change in sorted(changes, key=lambda c: c.time_s):
@@ -461,6 +469,9 @@ def run_lockstep(
         friction = backend.friction_torque()
         if friction is not None:
             friction_rows[k] = friction
+        contact = backend.contact_work_J()
+        if contact is not None:
+            contact_work[k] = contact
         if observe is not None:
             observe(k)
         if measure:
@@ -482,6 +493,10 @@ def run_lockstep(
     x0 = columns["ee_position"][0]
     nominal = integrate_curve(build_task_ds(task), x0, seconds, dt=0.01)
     final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
+    # Tick k's row holds the work up to its state: step k's lands on row k + 1.
+    columns["contact_supplied"][0] = 0.0
+    np.cumsum(contact_work[:-1], out=columns["contact_supplied"][1:])
+    contact_work = contact_work[:-1]  # the last step's has no logged state to end on
     # The simulator's own kinematics and energies at every logged state, for the independent
     # audit: computed after the run, on the simulator's scratch data.
     simulator = backend.audit_kinematics(columns["q"], columns["dq"])
@@ -533,6 +548,9 @@ def run_lockstep(
         "changes": change_outcomes,
         "model_warnings": sanity_warnings(task),
         **joint_limits,
+        "contact_ticks": int(np.count_nonzero(contact_work)),
+        "contact_work_J": float(np.sum(contact_work)),
+        "contact_positive_work_J": float(np.sum(np.maximum(contact_work, 0.0))),
         **independent,
     }
     timings = TickTimings(controller_ns, step_ns, tick_ns) if measure else None

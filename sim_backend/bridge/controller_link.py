@@ -217,7 +217,7 @@ class BridgeBackend(Backend):
         state = self._state
         assert state is not None
         return tuple.__new__(
-            JointState, (state.driver_time_ns * 1e-9, state.q, state.dq, None, None)
+            JointState, (state.driver_time_ns * 1e-9, state.q, state.dq, None, None, None)
         )
 
     def write_torques(self, tau: FloatArray) -> None:
