@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -13,7 +12,6 @@ from typing import TYPE_CHECKING, Any
 from pds.clients.commands.console import EXIT_RUN_FAILED, fail
 
 if TYPE_CHECKING:
-    from pds.protocol.robots import JointFriction
     from pds.server.experiments.plate_insertion import Location
 
 
@@ -31,28 +29,38 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     plate.add_argument("--seconds", type=float, default=15.0, help="length of each run [s] (15)")
     plate.add_argument("--locations", type=int, default=3, help="how many locations (1-3)")
     plate.add_argument(
-        "--no-joint-friction",
-        action="store_true",
-        help="simulate the arm without its joint friction (on by default, as the paper's arm had)",
-    )
-    plate.add_argument(
-        "--gains",
-        type=float,
-        nargs="*",
-        help="the DS gains [1/s] to sweep (default 0.25 0.5 1 2; none: no sweep)",
+        "--friction",
+        nargs="+",
+        choices=("paper-ratio", "published"),
+        default=["paper-ratio", "published"],
+        help="the joint friction settings to run: the published figures scaled to the paper's "
+        "ratio of friction to drive (the experiment's own), and as published (default: both)",
     )
     plate.add_argument(
         "--ds",
-        choices=("hand-shaped", "learned"),
-        default="hand-shaped",
-        help="the task DS: shaped by hand (default), or the LMDS learned from the committed "
-        "demonstrations (server/experiments/plate_reach_demonstrations/; no gain sweep)",
+        choices=("learned", "hand-shaped"),
+        default="learned",
+        help="the task DS: the LMDS learned from the committed demonstrations "
+        "(server/experiments/plate_reach_demonstrations/; default), or the earlier one shaped "
+        "by hand",
+    )
+    plate.add_argument(
+        "--no-sweeps",
+        action="store_true",
+        help="skip the λ_1 calibration, B's stiffness and damping sweeps and the diagnosis: "
+        "the runs alone, with the gains fixed in the code (a quick check)",
     )
     plate.add_argument(
         "--calibrate-lambda1",
         action="store_true",
-        help="instead of the experiment: find, per location, the smallest λ_1 that starts the "
-        "arm from the start pose against its friction (writes lambda1_calibration.json)",
+        help="instead of the experiment: find, per location and start, the smallest λ_1 that "
+        "starts the arm against each friction setting (writes lambda1_calibration.json)",
+    )
+    plate.add_argument(
+        "--calibrate-friction",
+        action="store_true",
+        help="instead of the experiment: find the scale of the published friction at which the "
+        "λ_1 calibration gives the paper's 20 N·s/m (writes friction_scale.json)",
     )
     plate.set_defaults(handler=run_plate_insertion)
     teleop_seed = experiments.add_parser(
@@ -70,18 +78,14 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def run_plate_insertion(args: argparse.Namespace) -> int:
     if args.runs < 1 or args.seconds <= 0 or not 1 <= args.locations <= 3:
         return fail("expected --runs ≥ 1, --seconds > 0 and --locations from 1 to 3")
-    from pds.server.experiments.plate_insertion import GAIN_SWEEP_PER_S, JOINT_FRICTION, LOCATIONS
+    from pds.server.experiments.plate_insertion import LOCATIONS
 
-    gains = GAIN_SWEEP_PER_S if args.gains is None else tuple(args.gains)
-    if not all(math.isfinite(gain) and gain > 0 for gain in gains):
-        return fail(f"--gains: expected rates > 0 [1/s], got {' '.join(map(str, gains))}")
-
-    friction = None if args.no_joint_friction else JOINT_FRICTION
     locations = LOCATIONS[: args.locations]
+    settings = tuple(dict.fromkeys(args.friction))  # in order, once each
+    if args.calibrate_friction:
+        return _calibrate_friction(Path(args.out), locations, args.ds)
     if args.calibrate_lambda1:
-        if friction is None:
-            return fail("--calibrate-lambda1: λ_1 is calibrated against the joint friction")
-        return _calibrate_lambda1(Path(args.out), locations, friction)
+        return _calibrate_lambda1(Path(args.out), locations, settings, args.ds)
     from pds.server.experiments.plate_insertion_report import run_experiment
 
     results = run_experiment(
@@ -89,39 +93,79 @@ def run_plate_insertion(args: argparse.Namespace) -> int:
         runs=args.runs,
         seconds=args.seconds,
         locations=locations,
-        progress=_progress,
-        joint_friction=friction,
-        gains=gains,
+        settings=settings,
         ds=args.ds,
+        sweeps=not args.no_sweeps,
+        progress=_progress,
     )
     _say_written(results, args.out)
     return 0
 
 
-def _calibrate_lambda1(out: Path, locations: tuple[Location, ...], friction: JointFriction) -> int:
+def _calibrate_lambda1(
+    out: Path, locations: tuple[Location, ...], settings: tuple[str, ...], ds: str
+) -> int:
     """`pds experiment plate-insertion --calibrate-lambda1`: the smallest λ_1 that starts the
-    arm, per location, into `out`/lambda1_calibration.json."""
+    arm, per friction setting, location and start, into `out`/lambda1_calibration.json."""
     from pds.server.experiments import lambda1_calibration as calibration
+    from pds.server.experiments.plate_insertion import FRICTION_SETTINGS
 
-    found = calibration.calibrate_all(out, friction, locations)
-    report = {
-        "definition": (
-            f"the smallest lambda_1 of controller A with which the flange, released at rest from "
-            f"the start pose, leaves a {calibration.BALL_M * 1e3:g} mm ball within "
-            f"{calibration.WINDOW_S:g} s"
-        ),
-        "paper_lambda_1_Ns_per_m": 20.0,
-        "locations": [c.as_dict() for c in found],
-    }
-    (out / "lambda1_calibration.json").write_text(json.dumps(report, indent=2) + "\n")
-    for c in found:
+    report: dict[str, Any] = {"definition": _calibration_definition(), "settings": {}}
+    for setting in settings:
+        found = calibration.calibrate_all(FRICTION_SETTINGS[setting], locations, ds)
+        starting = calibration.starting_lambda_1(found)
+        report["settings"][setting] = {
+            "lambda_1_Ns_per_m": starting,
+            "calibrations": [c.as_dict() for c in found],
+        }
         print(
-            f"pds experiment: {c.location}: λ_1 = {c.lambda_1_Ns_per_m:.3g} N·s/m starts the arm "
-            f"({c.below_Ns_per_m:.3g} does not; joint {c.breakaway_joint + 1}'s friction is "
-            f"exceeded at rest from {c.quasi_static_Ns_per_m:.3g}); the paper's 20 is "
-            f"{20.0 / c.lambda_1_Ns_per_m:.3g} times it",
+            f"pds experiment: {setting} friction: λ_1 = {starting:.4g} N·s/m starts the arm from "
+            f"every start (the paper's: {calibration.PAPER_LAMBDA_1_NS_PER_M:g})",
             file=sys.stderr,
         )
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "lambda1_calibration.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(json.dumps(report, indent=2))
+    return 0
+
+
+def _calibration_definition() -> str:
+    from pds.server.experiments import lambda1_calibration as calibration
+
+    return (
+        f"the smallest lambda_1 of controller A with which the flange, released at rest from a "
+        f"start pose, leaves a {calibration.BALL_M * 1e3:g} mm ball within "
+        f"{calibration.WINDOW_S:g} s"
+    )
+
+
+def _calibrate_friction(out: Path, locations: tuple[Location, ...], ds: str) -> int:
+    """`pds experiment plate-insertion --calibrate-friction`: the scale of the published
+    friction at which the calibration gives the paper's λ_1, into `out`/friction_scale.json."""
+    from pds.server.experiments import lambda1_calibration as calibration
+    from pds.server.experiments.plate_insertion import JOINT_FRICTION
+
+    try:
+        steps = calibration.paper_ratio_scale(JOINT_FRICTION, locations, ds, progress=_progress)
+    except RuntimeError as err:
+        print(f"pds: error: --calibrate-friction: {err}", file=sys.stderr)
+        return EXIT_RUN_FAILED
+    report = {
+        "definition": _calibration_definition(),
+        "paper_lambda_1_Ns_per_m": calibration.PAPER_LAMBDA_1_NS_PER_M,
+        "scale": steps[-1].scale,
+        "tries": [
+            {"scale": step.scale, "lambda_1_Ns_per_m": step.lambda_1_Ns_per_m} for step in steps
+        ],
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "friction_scale.json").write_text(json.dumps(report, indent=2) + "\n")
+    print(
+        f"pds experiment: the published friction × {steps[-1].scale:g} gives λ_1 = "
+        f"{steps[-1].lambda_1_Ns_per_m:.4g} N·s/m (set PAPER_RATIO_FRICTION_SCALE in "
+        "server/experiments/plate_insertion.py to it)",
+        file=sys.stderr,
+    )
     print(json.dumps(report, indent=2))
     return 0
 
@@ -145,5 +189,9 @@ def _progress(line: str) -> None:
 
 def _say_written(results: dict[str, Any], out: str) -> None:
     """The findings as JSON on stdout, then where the experiment's outputs went."""
-    print(json.dumps(results["findings"], indent=2))
+    if "settings" in results:  # plate insertion: the findings of each friction setting
+        findings = {name: record["findings"] for name, record in results["settings"].items()}
+    else:
+        findings = results["findings"]
+    print(json.dumps(findings, indent=2))
     print(f"pds experiment: wrote {out}/README.md, results.json and the figures")

@@ -18,31 +18,27 @@ plane, as in the paper's Fig. 4:
   straight down with the plate's plane parallel to the walls (solved by IK), somewhere in a
   2 × 4 × 4 cm box (seeded) around `START_CENTER`. The straight line from there to the
   attractor runs into the side of the rack's first wall.
-- **Task DS** (`task_ds`): LMDS-style, a linear DS toward the attractor reshaped by one local
-  rotation about x. The linear part converges `CROSSING_RATIO` = 6 times faster across y than
-  in height, so its paths are the curves (y − y*) ∝ (z − z*)⁶: level at first, then straight
-  down into the slot. The rotation, centred just ahead of the start, turns the first part of
-  the flow upward, so the motion rises over the rack's outer walls before it comes down: a
-  parabolic reaching motion, as the paper's. The nominal curve from the centre of the start region
-  clears every wall it crosses by at least 1.2 cm and enters the slot within 1.5 cm of its
-  middle, at all three locations (checked by a test). The DS's gain, `APPROACH_RATE_PER_S`, is
-  its rate of convergence in height: that of the final, vertical approach.
+- **Task DS**: by default the LMDS learned from generated demonstrations
+  (`plate_demonstrations`, `DEFAULT_DS`), as the paper's was learned; the earlier hand-shaped
+  DS (`task_ds`) stays as an option. The hand-shaped one is LMDS-style, a linear DS toward the
+  attractor reshaped by one local rotation about x. Its linear part converges
+  `CROSSING_RATIO` = 6 times faster across y than in height, and the rotation, centred just
+  ahead of the start, turns the first part of the flow upward, so the motion rises over the
+  rack's outer walls before it comes down. Its gain, `APPROACH_RATE_PER_S`, is its rate of
+  convergence in height.
 - **Three perturbed locations**: the rack is placed at three positions along y, and at each the
   DS attractor lies behind the seated plate position: deeper (so the plate presses on the
   rack's base, as in the paper's setup) and offset along y by a few millimetres.
-- **Controllers**: A, passive DS with s̄ = s(0) = 10 J, λ_1 = 20, λ_2 = λ_3 = 200 N·s/m. B, the
-  DS integrated open loop from the start and tracked with K = 100 N/m (D = 20 N·s/m). Rotation
-  damped at 4 N·m·s/rad in both; no posture spring.
-- **Joint friction**: the simulated arm has the iiwa14 profile's published joint friction
-  (`protocol.robots`, docs/robots.md), as the paper's arm had friction; the controllers' model
-  has none. `lambda1_calibration` finds the smallest λ_1 that starts the arm from the start
-  pose against it, the paper's way of choosing λ_1 = 20.
+- **Controllers** (`Gains`): A, passive DS with s̄ = s(0) = 10 J, λ_1 = 20, λ_2 = λ_3 = 200
+  N·s/m. B, the DS integrated open loop from the start and tracked with K = kI, D = dI, k and d
+  by the rules of `plate_b_gains`. Rotation damped at 4 N·m·s/rad in both; no posture spring.
+- **Joint friction** (`FRICTION_SETTINGS`): the simulated arm has the iiwa14 profile's
+  published joint friction (`protocol.robots`, docs/robots.md), scaled by
+  `PAPER_RATIO_FRICTION_SCALE` so that the paper's λ_1 = 20 is the smallest that starts the arm
+  (`lambda1_calibration`), or as published; the controllers' model has none.
 
-Measured per run: whether the plate ends in the target slot, the path's deviation from the
-nominal DS curve from the same start, the plate–rack contact force at impact, its peak, its
-final value (mean over the last 0.5 s), the plate's yaw just before first contact and at the
-end, the direction of the impact (from above or from the side, by the first contact's normal),
-and the energy audit's residual.
+The figures of merit per run are `plate_outcomes`'; `plate_insertion_report` runs the whole
+experiment.
 """
 
 from __future__ import annotations
@@ -83,9 +79,6 @@ START_CENTER_M = (0.6, -0.15, 0.40)
 START_HALF_RANGE_M = (0.01, 0.02, 0.02)
 SEATED_EE_Z_M = BASE_TOP_Z_M + PLATE_BOTTOM_BELOW_FLANGE_M
 """Flange height with the plate standing on the rack's base."""
-INSERTED_DEPTH_M = 0.03
-"""The plate counts as placed when its lower edge is at least this far below the wall tops,
-between the target slot's walls."""
 
 
 @dataclass(frozen=True)
@@ -104,17 +97,63 @@ LOCATIONS = (
     Location("location-3", 0.22, (-0.006, -0.05)),
 )
 
-JOINT_FRICTION = IIWA14.joint_friction
-"""The simulated arm's joint friction in the experiment (None: the profile has none)."""
+assert IIWA14.joint_friction is not None
+JOINT_FRICTION: JointFriction = IIWA14.joint_friction
+"""The iiwa14 profile's published joint friction (docs/robots.md, "Joint friction")."""
+PAPER_RATIO_FRICTION_SCALE = 1.588
+"""The published friction scaled by this has the paper's ratio to the drive: the λ_1
+calibration (`lambda1_calibration`, with the learned DS) gives λ_1 = 20 N·s/m, the paper's, as
+the smallest that starts the arm at every location. Found by `pds experiment plate-insertion
+--calibrate-friction` before the full run, and fixed here."""
 
-CONTROLLERS: dict[str, dict[str, Any]] = {
-    "A": {
-        "type": "passive_ds",
-        "lambdas_Ns_per_m": [20.0, 200.0, 200.0],
-        "tank": {"capacity_J": 10.0, "initial_J": 10.0},
-    },
-    "B": {"type": "baseline_impedance", "stiffness_N_per_m": 100.0, "damping_Ns_per_m": 20.0},
+
+def scaled_friction(friction: JointFriction, scale: float) -> JointFriction:
+    """`friction` with its Coulomb and viscous figures times `scale`."""
+    return JointFriction(
+        tuple(scale * value for value in friction.coulomb_Nm),
+        tuple(scale * value for value in friction.viscous_Nms_per_rad),
+        f"{friction.source}; scaled by {scale:g} to the paper's ratio of friction to drive "
+        "(docs/experiments/plate-insertion)",
+    )
+
+
+FRICTION_SETTINGS: dict[str, JointFriction] = {
+    "paper-ratio": scaled_friction(JOINT_FRICTION, PAPER_RATIO_FRICTION_SCALE),
+    "published": JOINT_FRICTION,
 }
+"""The experiment's two friction settings: the published figures at the paper's ratio to the
+drive (the experiment's own), and as published."""
+
+
+@dataclass(frozen=True)
+class Gains:
+    """The controllers' gains: A's λ_1 (its λ_2 = λ_3 = 200 N·s/m and 10 J tank are fixed), B's
+    stiffness k and damping d (K = k I, D = d I), and both controllers' rotational spring
+    toward the start orientation (the paper's has none: rotation is only damped)."""
+
+    lambda_1_Ns_per_m: float = 20.0
+    stiffness_N_per_m: float = 100.0
+    damping_Ns_per_m: float = 20.0
+    orientation_stiffness_Nm_per_rad: float = 0.0
+
+    def controller(self, name: str) -> dict[str, Any]:
+        """The controller spec of A or B (JSON of the task's `controller`)."""
+        if name == "A":
+            return {
+                "type": "passive_ds",
+                "lambdas_Ns_per_m": [self.lambda_1_Ns_per_m, 200.0, 200.0],
+                "tank": {"capacity_J": 10.0, "initial_J": 10.0},
+            }
+        if name == "B":
+            return {
+                "type": "baseline_impedance",
+                "stiffness_N_per_m": self.stiffness_N_per_m,
+                "damping_Ns_per_m": self.damping_Ns_per_m,
+            }
+        raise ValueError(f"controller: expected A or B, got {name!r}")
+
+
+CONTROLLERS = ("A", "B")
 
 
 def slot_target(location: Location) -> FloatArray:
@@ -133,7 +172,7 @@ is about λ_1 · 0.5 per metre. Chosen, before the runs, as the largest that kee
 at the start near the controllers' speed limit (1 m/s, past which they add damping): 0.81,
 0.98 and 1.09 m/s at the three locations. The three public LASA models in
 `../shared/data/public-ds-models` converge at 0.15–5.5 /s near their attractors, so the choice
-is within what learned models do; the experiment also sweeps it (`GAIN_SWEEP_PER_S`)."""
+is within what learned models do."""
 CROSSING_RATIO = 6.0
 """How much faster the DS converges across y than in height."""
 LIFT_ANGLE_RAD = 0.8
@@ -142,7 +181,6 @@ LIFT_CENTER_AHEAD_M = 0.03
 """The LMDS rotation that lifts the motion: its angle at the centre, the radius of its ball, and
 how far the centre lies ahead of the start region's along y (the attractors of all three
 locations stay outside the ball, as LMDS requires)."""
-GAIN_SWEEP_PER_S = (0.25, 0.5, 1.0, 2.0)
 ROTATION_DAMPING_NMS_PER_RAD = 4.0
 """The paper's rotational damping, both controllers."""
 
@@ -169,6 +207,7 @@ def task_ds(location: Location, approach_rate: float = APPROACH_RATE_PER_S) -> d
 
 
 DS_KINDS = ("hand-shaped", "learned")
+DEFAULT_DS = "learned"
 """The task DSs: `task_ds` (shaped by hand, the committed run's), or the LMDS learned from the
 committed demonstrations (`plate_demonstrations.learned_task_ds`)."""
 
@@ -188,23 +227,22 @@ def task(
     location: Location,
     controller: str,
     start_q: FloatArray,
-    lambda_1: float | None = None,
+    gains: Gains = Gains(),
     approach_rate: float = APPROACH_RATE_PER_S,
-    ds: str = "hand-shaped",
+    ds: str = DEFAULT_DS,
 ) -> TaskSpec:
-    """The task of a run with the DS of kind `ds` (the hand-shaped one with the gain
-    `approach_rate` [1/s]); `lambda_1` [N·s/m] replaces A's λ_1 (the calibration's)."""
-    spec: dict[str, Any] = dict(CONTROLLERS[controller])
-    if lambda_1 is not None:
-        if spec["type"] != "passive_ds":
-            raise ValueError(f"controller {controller} has no λ_1")
-        spec["lambdas_Ns_per_m"] = [lambda_1, *spec["lambdas_Ns_per_m"][1:]]
+    """The task of a run of `controller` with `gains` and the DS of kind `ds` (the hand-shaped
+    one with the gain `approach_rate` [1/s])."""
+    spec = gains.controller(controller)
     return parse_task(
         {
             "name": f"plate-insertion-{location.name}-{controller}",
             "ds": task_ds_of(location, ds, approach_rate),
             "controller": spec,
-            "orientation": {"damping_Nms_per_rad": ROTATION_DAMPING_NMS_PER_RAD},
+            "orientation": {
+                "damping_Nms_per_rad": ROTATION_DAMPING_NMS_PER_RAD,
+                "stiffness_Nm_per_rad": gains.orientation_stiffness_Nm_per_rad,
+            },
             # The paper's controllers have no joint-limit zone, so it is off here too. (With
             # the first IK solution, the wrist roll came within 8° of its stop, inside the
             # default zone, whose spring then turned the plate; `start_configuration` now keeps
@@ -220,8 +258,9 @@ def task(
 # -- the scene --------------------------------------------------------------------------------
 
 
-def scene_xml(location: Location, arm_file: Path = DEFAULT_MODEL_PATH) -> str:
-    """The arm's MJCF with the plate on its flange and the rack at `location`."""
+def scene_xml(location: Location, arm_file: Path = DEFAULT_MODEL_PATH, rack: bool = True) -> str:
+    """The arm's MJCF with the plate on its flange and the rack at `location` (without `rack`:
+    free motion, nothing to touch)."""
     text = arm_file.read_text()
     flange_site = '<site name="ee" pos="0 0 0.045"'
     if flange_site not in text:
@@ -234,6 +273,8 @@ def scene_xml(location: Location, arm_file: Path = DEFAULT_MODEL_PATH) -> str:
         "                    "
     )
     text = text.replace(flange_site, plate + flange_site, 1)
+    if not rack:
+        return text
     return text.replace("</worldbody>", _rack_xml(location) + "  </worldbody>", 1)
 
 
@@ -355,6 +396,15 @@ def impact_direction(normal: FloatArray | None) -> str | None:
     return "above" if abs(normal[2]) >= math.hypot(normal[0], normal[1]) else "side"
 
 
+def start_position(seed: int | None) -> FloatArray:
+    """The flange's start of run `seed`: drawn in the start region (None: its centre) [m]."""
+    center = np.asarray(START_CENTER_M)
+    if seed is None:
+        return center
+    rng = np.random.default_rng(seed)
+    return center + rng.uniform(-1.0, 1.0, 3) * np.asarray(START_HALF_RANGE_M)
+
+
 def run_one(
     location: Location,
     controller: str,
@@ -362,17 +412,16 @@ def run_one(
     seconds: float,
     robot: RobotModel,
     scene: Path,
-    joint_friction: JointFriction | None = JOINT_FRICTION,
+    joint_friction: JointFriction | None = FRICTION_SETTINGS["paper-ratio"],
     approach_rate: float = APPROACH_RATE_PER_S,
-    ds: str = "hand-shaped",
+    ds: str = DEFAULT_DS,
+    gains: Gains = Gains(),
 ) -> RunRecord:
-    """One execution from a seeded start in the start region with the DS of kind `ds` (the
-    hand-shaped one with the gain `approach_rate` [1/s]), on an arm with `joint_friction`
-    (None: without friction)."""
-    rng = np.random.default_rng(seed)
-    start = np.asarray(START_CENTER_M) + rng.uniform(-1.0, 1.0, 3) * np.asarray(START_HALF_RANGE_M)
-    q0 = start_configuration(robot, start)
-    spec = task(location, controller, q0, approach_rate=approach_rate, ds=ds)
+    """One execution of `controller` with `gains` from a seeded start in the start region with
+    the DS of kind `ds` (the hand-shaped one with the gain `approach_rate` [1/s]), on an arm
+    with `joint_friction` (None: without friction)."""
+    q0 = start_configuration(robot, start_position(seed))
+    spec = task(location, controller, q0, gains, approach_rate=approach_rate, ds=ds)
     backend = MujocoBackend(scene, joint_friction=joint_friction)
     plate, rack = _plate_and_rack_geoms(backend.model)
     ticks = round(seconds / backend.period_s)
@@ -412,123 +461,3 @@ def _lowest_z(center: FloatArray, normal: FloatArray) -> float:
     """Height of the disk's lowest point: its rim, straight below the centre within its plane."""
     down_in_plane = np.array([0.0, 0.0, -1.0]) - normal * -normal[2]
     return float(center[2] - PLATE_RADIUS_M * np.linalg.norm(down_in_plane))
-
-
-# -- figures of merit ---------------------------------------------------------------------------
-
-
-def path_deviation(path: FloatArray, nominal: FloatArray) -> tuple[float, float]:
-    """(mean, max) distance [m] of each path point to the nominal polyline."""
-    starts, ends = nominal[:-1], nominal[1:]
-    segment = ends - starts
-    lengths = np.maximum((segment**2).sum(axis=1), 1e-18)
-    distances = np.empty(len(path))
-    for i, point in enumerate(path):
-        t = np.clip(((point - starts) * segment).sum(axis=1) / lengths, 0.0, 1.0)
-        closest = starts + t[:, None] * segment
-        distances[i] = np.sqrt(((closest - point) ** 2).sum(axis=1)).min()
-    return float(distances.mean()), float(distances.max())
-
-
-def placed(record: RunRecord, location: Location) -> bool:
-    """The plate stands in the target slot: between its walls, inserted at least
-    `INSERTED_DEPTH_M` below their tops, and within the rack's length."""
-    slot_low = location.slot_y_m - SLOT_WIDTH_M / 2
-    slot_high = location.slot_y_m + SLOT_WIDTH_M / 2
-    inside_y = slot_low < record.plate_center_m[1] < slot_high
-    inserted = record.plate_bottom_z_m < BASE_TOP_Z_M + WALL_HEIGHT_M - INSERTED_DEPTH_M
-    inside_x = abs(record.plate_center_m[0] - RACK_X_M) < RACK_LENGTH_X_M / 2
-    return bool(inside_y and inserted and inside_x)
-
-
-SEATED_WITHIN_M = 0.005
-"""A plate is seated when its lowest edge is within this of the rack's base top [m]."""
-TOUCHING_N = 1e-6
-OUTCOMES = (
-    "seated",
-    "on the rack",
-    "caught in a slot",
-    "hovering",
-    "under the rack",
-    "beside the rack",
-)
-
-
-def outcome(record: RunRecord, location: Location) -> str:
-    """Where the plate ended, one of `OUTCOMES` (the paper's "placed correctly" is seated). Over
-    the rack means within its length and between its outer walls; touching, a plate–rack
-    contact force in the run's last 1/30:
-
-    - *seated*: over the rack, between the target slot's walls, its lowest edge within
-      `SEATED_WITHIN_M` of the base's top;
-    - *on the rack*: over it, touching, its lowest edge at the wall tops or above (less 5 mm):
-      resting on them;
-    - *caught in a slot*: over it, touching, its edge between the walls' tops and the base
-      (held by a wall's face or a tine, not down);
-    - *hovering*: over it without touching it (in a slot or above the walls);
-    - *under the rack*: outside it, its lowest edge below the base's top (pressed against the
-      rack's side);
-    - *beside the rack*: anywhere else.
-    """
-    walls = wall_positions(location)
-    center = record.plate_center_m
-    bottom = record.plate_bottom_z_m
-    in_target = abs(center[1] - location.slot_y_m) < SLOT_WIDTH_M / 2
-    over_rack = (
-        abs(center[0] - RACK_X_M) < RACK_LENGTH_X_M / 2
-        and walls[0] - WALL_THICKNESS_M / 2 < center[1] < walls[-1] + WALL_THICKNESS_M / 2
-    )
-    tail = record.contact_force_N[-max(1, len(record.contact_force_N) // 30) :]
-    touching = bool(np.max(tail) > TOUCHING_N)
-    wall_top = BASE_TOP_Z_M + WALL_HEIGHT_M
-    if over_rack:
-        if in_target and bottom < BASE_TOP_Z_M + SEATED_WITHIN_M:
-            return "seated"
-        if not touching:
-            return "hovering"
-        return "on the rack" if bottom >= wall_top - 0.005 else "caught in a slot"
-    return "under the rack" if bottom < BASE_TOP_Z_M else "beside the rack"
-
-
-def figures(record: RunRecord, location: Location, period_s: float) -> dict[str, Any]:
-    path = record.result.log.data["ee_position"]
-    mean_dev, max_dev = path_deviation(path, record.nominal_m)
-    force = record.contact_force_N
-    touching = np.flatnonzero(force > 1e-6)
-    window = max(1, round(0.05 / period_s))
-    if touching.size:
-        first = int(touching[0])
-        impact = float(force[first : first + window].max())
-        impact_s = first * period_s
-        yaw_before = float(record.plate_yaw_deg[max(first - 1, 0)])
-    else:
-        impact, impact_s = 0.0, None
-        yaw_before = float(record.plate_yaw_deg[-1])
-    tail = force[-max(1, round(0.5 / period_s)) :]
-    summary = record.result.summary
-    return {
-        "seed": record.seed,
-        "placed": placed(record, location),
-        "outcome": outcome(record, location),
-        "mean_deviation_m": round(mean_dev, 5),
-        "max_deviation_m": round(max_dev, 5),
-        "impact_time_s": None if impact_s is None else round(impact_s, 3),
-        "impact_force_N": round(impact, 3),
-        "peak_contact_force_N": round(float(force.max()), 3),
-        "final_contact_force_N": round(float(tail.mean()), 3),
-        "final_plate_center_m": [round(float(v), 4) for v in record.plate_center_m],
-        "pre_contact_plate_yaw_deg": round(yaw_before, 2),
-        "final_plate_yaw_deg": round(plate_yaw_deg(record.plate_normal), 2),
-        "impact_direction": impact_direction(record.impact_normal),
-        "impact_normal": None
-        if record.impact_normal is None
-        else [round(float(v), 3) for v in record.impact_normal],
-        "max_passivity_residual_J": summary["max_passivity_residual_J"],
-        "max_residual_drawup_J": summary["max_residual_drawup_J"],
-        "max_independent_drawup_J": summary.get("max_independent_drawup_J"),
-        "max_simulator_energy_error_J": summary.get("max_simulator_energy_error_J"),
-        "friction_dissipated_J": summary["friction_dissipated_J"],
-        "passivity_tolerance_J": summary["passivity_tolerance_J"],
-        "passive": summary["passive"],
-        "verdict_reasons": summary["verdict_reasons"],
-    }

@@ -1,14 +1,20 @@
-"""`pds experiment plate-insertion`: run the experiment of `plate_insertion`, then write its
-figures (in the spirit of the paper's Fig. 4), `results.json` and a `README.md` with the table.
+"""`pds experiment plate-insertion`: the experiment of `plate_insertion`, run the way the paper
+describes it, with every choice fixed before the full run (`protocol`), then its figures in the
+paper's Fig. 4 layout, `results.json` and a `README.md`.
 
-Per location and controller the table gives: placements (plate in the target slot), the mean
-and maximum deviation of the path from the nominal DS curve, the contact force at impact (the
-largest in the first 50 ms of contact), its peak, its final value, the plate's yaw just before
-first contact and at the end, where the impact came from, and the largest passivity residual
-against its tolerance. Means over the runs, with the spread (min–max) where it helps.
+Per friction setting (`plate_insertion.FRICTION_SETTINGS`):
 
-Then the sweep of the DS's gain (`setup.GAIN_SWEEP_PER_S`): the same runs at each other gain,
-in worker processes, reported as placements, final force, deviation and impact directions.
+1. the λ_1 calibration (`lambda1_calibration`): the smallest λ_1 that starts the arm from every
+   start; under the paper-ratio friction it is the paper's 20 N·s/m, by construction of the
+   friction's scale;
+2. B's k by the paper's rule (`plate_b_gains.stiffness_rule`), critically damped;
+3. the runs: every location × seeded start × controller, 15 s each;
+4. under the paper-ratio friction, also B's damping swept from 20 N·s/m to critical, and both
+   controllers with a rotational spring (not the paper's: a diagnosis of A's failures).
+
+The sweeps report what the rules give; the runs use the values fixed in the code
+(`PAPER_RATIO_FRICTION_SCALE`, `B_STIFFNESS_N_PER_M`), and the results say whether the two agree.
+`sweeps=False` skips the sweeps (the smoke test's quick run).
 """
 
 from __future__ import annotations
@@ -16,199 +22,67 @@ from __future__ import annotations
 import concurrent.futures
 import datetime
 import json
-import os
 import tempfile
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from pds.protocol.robots import JointFriction
-from pds.server.control.robot_model import RobotModel
+from pds.server.control.robot_model import FloatArray, RobotModel
+from pds.server.experiments import lambda1_calibration as calibration
+from pds.server.experiments import plate_b_gains as b_gains
 from pds.server.experiments import plate_insertion as setup
+from pds.server.experiments import plate_outcomes as outcomes
 from pds.sim_backend.mujoco_backend import STICTION_IMPEDANCE
 
-MOVING_AVERAGE_S = 0.1
-"""Window of the force's moving average in the force figure [s]."""
 COMMAND = "pds experiment plate-insertion --out docs/experiments/plate-insertion"
 SECONDS_PER_RUN = 15.0
-"""Each run's length [s]: more than twice the 6.6 s the nominal curve takes to come within
-1 cm of the attractor, so that a controller that lags its DS still has time to arrive."""
-SWEEP_WORKERS = max(1, min(2, os.cpu_count() or 1))
+"""Each run's length [s]: six times the 2.5 s the learned DS's nominal curve takes to come
+within 1 cm of the attractor, so that a controller that lags its DS still has time to arrive."""
+WORKERS = 2
+MAIN_SETTING = "paper-ratio"
+"""The friction setting of the experiment proper; the other is the published figures'."""
+ORIENTATION_SPRING_NM_PER_RAD = 5.0
+"""The diagnosis's rotational spring toward the start orientation, both controllers [N·m/rad]."""
+TRACE_EVERY = 10
+"""The figures' paths keep every 10th tick (10 ms)."""
 
 
-def run_experiment(
-    out: Path,
-    runs: int = 5,
-    seconds: float = SECONDS_PER_RUN,
-    locations: tuple[setup.Location, ...] = setup.LOCATIONS,
-    progress: Callable[[str], None] | None = None,
-    joint_friction: JointFriction | None = setup.JOINT_FRICTION,
-    gains: tuple[float, ...] = setup.GAIN_SWEEP_PER_S,
-    ds: str = "hand-shaped",
-) -> dict[str, Any]:
-    """Every location × controller × seed, on an arm with `joint_friction` (None: without),
-    with the task DS of kind `ds`, then (the hand-shaped DS only) the same at each of `gains`
-    [1/s] other than the experiment's; writes the outputs into `out` and returns results."""
-    if ds != "hand-shaped":
-        gains = ()  # the gain is the hand-shaped DS's
-    out.mkdir(parents=True, exist_ok=True)
-    robot = RobotModel()
-    records: dict[tuple[str, str], list[setup.RunRecord]] = {}
-    table: dict[str, dict[str, Any]] = {}
-    started = time.monotonic()
-    total = len(locations) * len(setup.CONTROLLERS) * runs
-    done = 0
-    for location in locations:
-        scene = out / f"scene-{location.name}.xml"
-        scene.write_text(setup.scene_xml(location))
-        table[location.name] = {
-            "slot_y_m": location.slot_y_m,
-            "attractor_m": [round(float(v), 4) for v in setup.attractor(location)],
-            "seated_flange_m": [round(float(v), 4) for v in setup.slot_target(location)],
-        }
-        for controller in setup.CONTROLLERS:
-            runs_here = []
-            for seed in range(runs):
-                record = setup.run_one(
-                    location, controller, seed, seconds, robot, scene, joint_friction, ds=ds
-                )
-                runs_here.append(record)
-                done += 1
-                if progress is not None:
-                    progress(
-                        f"{location.name} {controller} seed {seed}: {done}/{total} runs, "
-                        f"{time.monotonic() - started:.0f} s"
-                    )
-            records[(location.name, controller)] = runs_here
-            per_run = [setup.figures(r, location, 1e-3) for r in runs_here]
-            table[location.name][controller] = _aggregate(per_run)
-        scene.unlink()  # rebuilt from the code on every run; not an output
-    results = {
-        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": COMMAND if ds == "hand-shaped" else f"{COMMAND} --ds {ds}",
-        "runs_per_location_and_controller": runs,
-        "seconds_per_run": seconds,
-        "controllers": setup.CONTROLLERS,
-        "joint_friction": friction_record(joint_friction),
-        "task_ds": _learned_ds_record()
-        if ds == "learned"
-        else {
-            "kind": ds,
-            "approach_rate_per_s": setup.APPROACH_RATE_PER_S,
-            "crossing_ratio": setup.CROSSING_RATIO,
-            "lift_rotation": {
-                "angle_rad": setup.LIFT_ANGLE_RAD,
-                "radius_m": setup.LIFT_RADIUS_M,
-                "center_ahead_of_start_m": setup.LIFT_CENTER_AHEAD_M,
-            },
-            "start_center_m": list(setup.START_CENTER_M),
-        },
-        "locations": table,
-        "findings": findings(table),
-        "gain_sweep": gain_sweep(
-            gains, runs, seconds, locations, joint_friction, table, progress, started
-        ),
-    }
-    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
-    trajectory_figure(records, locations, out / "trajectories.png")
-    force_figure(records, locations, out / "forces.png")
-    write_readme(results, out / "README.md")
-    return results
+@dataclass(frozen=True)
+class Condition:
+    """One set of runs: a friction setting, the gains, which controllers, and its name."""
+
+    setting: str
+    gains: setup.Gains
+    controllers: tuple[str, ...]
+    label: str
 
 
-def _learned_ds_record() -> dict[str, Any]:
-    from pds.server.experiments import plate_demonstrations as demos
+@dataclass(frozen=True)
+class Trace:
+    """What a figure draws of one run: the flange's YZ path, the nominal curve's, and the
+    plate–rack contact force at every tick."""
 
-    return {
-        "kind": "learned",
-        "method": "lmds",
-        "demonstrations": "server/experiments/plate_reach_demonstrations/<location>.csv",
-        "procedure": {
-            "starts_yz_of_half_ranges": [list(start) for start in demos.STARTS_YZ],
-            "clearance_m": demos.CLEARANCE_M,
-            "mean_speed_m_s": demos.MEAN_SPEED_M_S,
-        },
-        "start_center_m": list(setup.START_CENTER_M),
-    }
+    controller: str
+    location: str
+    path_yz: FloatArray
+    nominal_yz: FloatArray
+    contact_force_N: FloatArray
 
 
-def gain_sweep(
-    gains: tuple[float, ...],
-    runs: int,
-    seconds: float,
-    locations: tuple[setup.Location, ...],
-    joint_friction: JointFriction | None,
-    table: dict[str, dict[str, Any]],
-    progress: Callable[[str], None] | None,
-    started: float,
-) -> list[dict[str, Any]]:
-    """Per gain, location and controller: the aggregate of `runs` seeded runs. The
-    experiment's own gain is taken from `table`, and is always among them; the others are
-    run in worker processes. No gains: no sweep."""
-    if not gains:
-        return []
-    gains = tuple(sorted({*gains, setup.APPROACH_RATE_PER_S}))
-    jobs = [
-        (gain, location, controller, seed)
-        for gain in gains
-        if gain != setup.APPROACH_RATE_PER_S
-        for location in locations
-        for controller in setup.CONTROLLERS
-        for seed in range(runs)
-    ]
-    figures: dict[tuple[float, str, str], list[dict[str, Any]]] = {}
-    if jobs:
-        with concurrent.futures.ProcessPoolExecutor(SWEEP_WORKERS) as pool:
-            futures = {
-                pool.submit(
-                    _sweep_run, gain, location, controller, seed, seconds, joint_friction
-                ): (
-                    gain,
-                    location.name,
-                    controller,
-                )
-                for gain, location, controller, seed in jobs
-            }
-            for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
-                figures.setdefault(futures[future], []).append(future.result())
-                if progress is not None:
-                    progress(
-                        f"gain sweep: {done}/{len(jobs)} runs, {time.monotonic() - started:.0f} s"
-                    )
-    rows = []
-    for gain in gains:
-        for location in locations:
-            for controller in setup.CONTROLLERS:
-                if gain == setup.APPROACH_RATE_PER_S:
-                    row = table[location.name][controller]
-                else:
-                    per_run = sorted(
-                        figures[(gain, location.name, controller)], key=lambda r: r["seed"]
-                    )
-                    row = _aggregate(per_run)
-                rows.append(
-                    {
-                        "approach_rate_per_s": gain,
-                        "location": location.name,
-                        "controller": controller,
-                        **{k: v for k, v in row.items() if k != "per_run"},
-                    }
-                )
-    return rows
-
-
-def _sweep_run(
-    gain: float,
+def _run_job(
+    condition: Condition,
     location: setup.Location,
     controller: str,
     seed: int,
     seconds: float,
-    joint_friction: JointFriction | None,
-) -> dict[str, Any]:
-    """One run of the gain sweep, in a worker process: its figures only."""
+    ds: str,
+) -> tuple[dict[str, Any], Trace]:
+    """One run, in a worker process: its figures and its trace."""
     with tempfile.TemporaryDirectory(prefix="pds-plate-") as folder:
         scene = Path(folder) / "scene.xml"
         scene.write_text(setup.scene_xml(location))
@@ -219,16 +93,189 @@ def _sweep_run(
             seconds,
             RobotModel(),
             scene,
-            joint_friction,
-            approach_rate=gain,
+            setup.FRICTION_SETTINGS[condition.setting],
+            ds=ds,
+            gains=condition.gains,
         )
-    return setup.figures(record, location, 1e-3)
+    path = record.result.log.data["ee_position"]
+    trace = Trace(
+        controller,
+        location.name,
+        path[::TRACE_EVERY, 1:].copy(),
+        record.nominal_m[:, 1:].copy(),
+        record.contact_force_N.copy(),
+    )
+    return outcomes.figures(record, location, 1e-3), trace
 
 
-def friction_record(joint_friction: JointFriction | None) -> dict[str, Any] | None:
-    """The simulated arm's joint friction as the results record it (None: without)."""
-    if joint_friction is None:
-        return None
+Key = tuple[str, str, str, str]
+"""(condition label, friction setting, location, controller)."""
+
+
+def run_conditions(
+    conditions: list[Condition],
+    locations: tuple[setup.Location, ...],
+    runs: int,
+    seconds: float,
+    ds: str,
+    progress: Callable[[str], None] | None = None,
+) -> tuple[dict[Key, list[dict[str, Any]]], dict[Key, list[Trace]]]:
+    """Every run of every condition, in `WORKERS` processes: the figures and traces per key,
+    in seed order."""
+    jobs = [
+        (condition, location, controller, seed)
+        for condition in conditions
+        for location in locations
+        for controller in condition.controllers
+        for seed in range(runs)
+    ]
+    figures: dict[Key, list[dict[str, Any]]] = {}
+    traces: dict[Key, list[Trace]] = {}
+    started = time.monotonic()
+    with concurrent.futures.ProcessPoolExecutor(WORKERS) as pool:
+        futures = {
+            pool.submit(_run_job, condition, location, controller, seed, seconds, ds): (
+                condition.label,
+                condition.setting,
+                location.name,
+                controller,
+            )
+            for condition, location, controller, seed in jobs
+        }
+        for done, future in enumerate(concurrent.futures.as_completed(futures), 1):
+            key = futures[future]
+            run_figures, trace = future.result()
+            figures.setdefault(key, []).append(run_figures)
+            traces.setdefault(key, []).append(trace)
+            if progress is not None:
+                progress(
+                    f"{key[0]}, {key[1]} friction, {key[2]} {key[3]}: {done}/{len(jobs)} runs, "
+                    f"{time.monotonic() - started:.0f} s"
+                )
+    for key, rows in figures.items():
+        order = np.argsort([row["seed"] for row in rows])
+        figures[key] = [rows[i] for i in order]
+        traces[key] = [traces[key][i] for i in order]
+    return figures, traces
+
+
+def aggregate(per_run: list[dict[str, Any]]) -> dict[str, Any]:
+    """One location and controller over its runs: outcome counts, means and spreads, audits."""
+
+    def stats(key: str) -> dict[str, float] | None:
+        values = np.array([run[key] for run in per_run if run[key] is not None], dtype=float)
+        if not values.size:
+            return None
+        return {
+            "mean": round(float(values.mean()), 5),
+            "min": round(float(values.min()), 5),
+            "max": round(float(values.max()), 5),
+        }
+
+    def largest(key: str) -> float | None:
+        values = [run[key] for run in per_run if run[key] is not None]
+        return max(values) if values else None
+
+    counts = {name: sum(run["outcome"] == name for run in per_run) for name in outcomes.OUTCOMES}
+    return {
+        "runs": len(per_run),
+        "seated": counts["seated"],
+        "outcomes": {name: count for name, count in counts.items() if count},
+        "mean_deviation_m": stats("mean_deviation_m"),
+        "max_deviation_m": stats("max_deviation_m"),
+        "impact_speed_m_per_s": stats("impact_speed_m_per_s"),
+        "impact_force_N": stats("impact_force_N"),
+        "peak_contact_force_N": stats("peak_contact_force_N"),
+        "final_contact_force_N": stats("final_contact_force_N"),
+        "pre_contact_plate_yaw_deg": stats("pre_contact_plate_yaw_deg"),
+        "pre_contact_tool_tilt_deg": stats("pre_contact_tool_tilt_deg"),
+        "impact_from": {
+            direction: sum(run["impact_direction"] == direction for run in per_run)
+            for direction in ("above", "side")
+        }
+        | {"none": sum(run["impact_direction"] is None for run in per_run)},
+        "max_residual_drawup_J": largest("max_residual_drawup_J"),
+        "max_independent_drawup_J": largest("max_independent_drawup_J"),
+        "max_simulator_energy_error_J": largest("max_simulator_energy_error_J"),
+        "passivity_tolerance_J": min(run["passivity_tolerance_J"] for run in per_run),
+        "friction_dissipated_J": stats("friction_dissipated_J"),
+        "contact_work_J": stats("contact_work_J"),
+        "passive_runs": sum(bool(run["passive"]) for run in per_run),
+        "per_run": per_run,
+    }
+
+
+FINDINGS = {
+    "A_seats_the_plate": "A places the plate correctly: seated, in every run at the location "
+    '("controller A consistently placed the plate correctly")',
+    "A_keeps_the_shape": "A respects the shape of the motion: a smaller mean deviation from the "
+    "nominal curve than B",
+    "A_presses_less_after_impact": "A has the lower contact force after impact (the final "
+    "force), where both controllers touched the rack in every run",
+}
+
+
+def findings(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The paper's three findings location by location, each with the numbers it rests on
+    (`reproduced` None: not testable here), and the audits' verdicts."""
+    result: dict[str, Any] = {key: {} for key in FINDINGS}
+    result["audits"] = {}
+    for name, row in table.items():
+        a, b = row["A"], row["B"]
+        result["A_seats_the_plate"][name] = {
+            "reproduced": a["seated"] == a["runs"],
+            "A_seated": a["seated"],
+            "B_seated": b["seated"],
+            "runs": a["runs"],
+            "A_outcomes": a["outcomes"],
+            "B_outcomes": b["outcomes"],
+        }
+        a_dev, b_dev = a["mean_deviation_m"]["mean"], b["mean_deviation_m"]["mean"]
+        result["A_keeps_the_shape"][name] = {
+            "reproduced": a_dev < b_dev,
+            "A_mean_deviation_mm": round(1e3 * a_dev, 2),
+            "B_mean_deviation_mm": round(1e3 * b_dev, 2),
+        }
+        both_touched = a["impact_from"]["none"] == 0 and b["impact_from"]["none"] == 0
+        a_force, b_force = a["final_contact_force_N"]["mean"], b["final_contact_force_N"]["mean"]
+        result["A_presses_less_after_impact"][name] = {
+            "reproduced": (a_force < b_force) if both_touched else None,
+            "A_final_force_N": round(a_force, 3),
+            "B_final_force_N": round(b_force, 3),
+            "A_runs_without_contact": a["impact_from"]["none"],
+            "B_runs_without_contact": b["impact_from"]["none"],
+        }
+        result["audits"][name] = {
+            "A_passive_runs": a["passive_runs"],
+            "B_flagged_runs": b["runs"] - b["passive_runs"],
+            "runs": a["runs"],
+        }
+    return result
+
+
+def table_of(
+    figures: dict[Key, list[dict[str, Any]]],
+    label: str,
+    setting: str,
+    locations: tuple[setup.Location, ...],
+    controllers: dict[str, str] | None = None,
+) -> dict[str, dict[str, Any]]:
+    """The per-location table of a condition; `controllers` maps a controller to the label of
+    the condition its runs come from (default: `label`)."""
+    sources = controllers or {}
+    return {
+        location.name: {
+            controller: aggregate(
+                figures[(sources.get(controller, label), setting, location.name, controller)]
+            )
+            for controller in setup.CONTROLLERS
+        }
+        for location in locations
+    }
+
+
+def friction_record(joint_friction: JointFriction) -> dict[str, Any]:
+    """The simulated arm's joint friction as the results record it."""
     return {
         "coulomb_Nm": [round(v, 6) for v in joint_friction.coulomb_Nm],
         "viscous_Nms_per_rad": list(joint_friction.viscous_Nms_per_rad),
@@ -237,335 +284,164 @@ def friction_record(joint_friction: JointFriction | None) -> dict[str, Any] | No
     }
 
 
-def _aggregate(per_run: list[dict[str, Any]]) -> dict[str, Any]:
-    def stats(key: str) -> dict[str, float]:
-        values = np.array([run[key] for run in per_run], dtype=float)
-        return {
-            "mean": round(float(values.mean()), 5),
-            "min": round(float(values.min()), 5),
-            "max": round(float(values.max()), 5),
-        }
+def protocol(inertia_kg: float) -> dict[str, Any]:
+    """Every choice the runs rest on, fixed from the paper's description before the full run."""
+    from pds.server.experiments import plate_demonstrations as demos
 
     return {
-        "placed": sum(bool(run["placed"]) for run in per_run),
-        "runs": len(per_run),
-        "mean_deviation_m": stats("mean_deviation_m"),
-        "max_deviation_m": stats("max_deviation_m"),
-        "impact_force_N": stats("impact_force_N"),
-        "peak_contact_force_N": stats("peak_contact_force_N"),
-        "final_contact_force_N": stats("final_contact_force_N"),
-        "pre_contact_plate_yaw_deg": stats("pre_contact_plate_yaw_deg"),
-        "final_plate_yaw_deg": stats("final_plate_yaw_deg"),
-        "impact_from": {
-            direction: sum(run["impact_direction"] == direction for run in per_run)
-            for direction in ("above", "side")
-        }
-        | {"none": sum(run["impact_direction"] is None for run in per_run)},
-        "max_passivity_residual_J": max(run["max_passivity_residual_J"] for run in per_run),
-        "max_residual_drawup_J": max(run["max_residual_drawup_J"] for run in per_run),
-        "max_independent_drawup_J": _largest(run["max_independent_drawup_J"] for run in per_run),
-        "max_simulator_energy_error_J": _largest(
-            run["max_simulator_energy_error_J"] for run in per_run
-        ),
-        "friction_dissipated_J": stats("friction_dissipated_J"),
-        "passivity_tolerance_J": min(run["passivity_tolerance_J"] for run in per_run),
-        "passive_runs": sum(bool(run["passive"]) for run in per_run),
-        "per_run": per_run,
+        "task_ds": {
+            "kind": "learned",
+            "method": "lmds",
+            "demonstrations": "server/experiments/plate_reach_demonstrations/<location>.csv",
+            "procedure": {
+                "starts_yz_of_half_ranges": [list(start) for start in demos.STARTS_YZ],
+                "clearance_m": demos.CLEARANCE_M,
+                "mean_speed_m_s": demos.MEAN_SPEED_M_S,
+            },
+        },
+        "start_region": {
+            "center_m": list(setup.START_CENTER_M),
+            "half_range_m": list(setup.START_HALF_RANGE_M),
+        },
+        "A": {
+            "lambdas_Ns_per_m": [20.0, 200.0, 200.0],
+            "tank_J": {"capacity": 10.0, "initial": 10.0},
+            "rule": "lambda_1 = 20, the paper's; the friction is scaled so that it is the "
+            "smallest that starts the arm from every start (lambda1_calibration)",
+        },
+        "B": {
+            "stiffness_rule": f"the smallest k with which B, in free motion (no rack) from the "
+            f"start region's centre, ends within {b_gains.REACHED_WITHIN_M * 1e3:g} mm of the "
+            "attractor in the run's time, at every location",
+            "damping_rule": "critical on the largest eigenvalue of the translational "
+            "task-space inertia over the start poses, 2 sqrt(k m)",
+            "largest_task_space_inertia_kg": round(inertia_kg, 4),
+        },
+        "rotation": {"damping_Nms_per_rad": setup.ROTATION_DAMPING_NMS_PER_RAD, "stiffness": 0.0},
+        "friction_settings": {
+            "paper-ratio": f"the published figures times {setup.PAPER_RATIO_FRICTION_SCALE:g}",
+            "published": "the iiwa14 profile's published figures",
+        },
+        "lambda_1_calibration": {
+            "departed_when_beyond_m": calibration.BALL_M,
+            "within_s": calibration.WINDOW_S,
+            "starts": ["centre" if s is None else f"seed {s}" for s in calibration.STARTS],
+        },
+        "outcomes": list(outcomes.OUTCOMES),
+        "seated_within_m": outcomes.SEATED_WITHIN_M,
     }
 
 
-def _largest(values: Iterable[float | None]) -> float | None:
-    """The largest of the figures a run has (None where none has it)."""
-    present = [value for value in values if value is not None]
-    return max(present) if present else None
+def run_experiment(
+    out: Path,
+    runs: int = 5,
+    seconds: float = SECONDS_PER_RUN,
+    locations: tuple[setup.Location, ...] = setup.LOCATIONS,
+    settings: tuple[str, ...] = tuple(setup.FRICTION_SETTINGS),
+    ds: str = setup.DEFAULT_DS,
+    sweeps: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The experiment (see the module), into `out`; returns the results."""
+    from pds.server.experiments import plate_insertion_figures as drawing
+    from pds.server.experiments import plate_insertion_readme as readme
 
-
-def _figure(value: float | None) -> str:
-    return "—" if value is None else f"{value:.3g}"
-
-
-FINDINGS = {
-    "A_keeps_the_shape": "A respects the shape of the motion (smaller mean deviation from the "
-    "nominal curve than B)",
-    "A_places_the_plate": "A places the plate correctly (every run at the location)",
-    "A_presses_less_after_impact": "A has the lower contact force after impact (final force)",
-}
-
-
-def findings(table: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The paper's three findings, location by location, each with the numbers it rests on,
-    and the plate's yaw just before first contact, per run."""
-    names = [name for name in table if "A" in table[name]]
-    result: dict[str, Any] = {key: {} for key in FINDINGS}
-    result["pre_contact_yaw_deg"] = {}
-    for name in names:
-        a, b = table[name]["A"], table[name]["B"]
-        a_dev, b_dev = a["mean_deviation_m"]["mean"], b["mean_deviation_m"]["mean"]
-        result["A_keeps_the_shape"][name] = {
-            "reproduced": a_dev < b_dev,
-            "A_mean_deviation_mm": round(1e3 * a_dev, 2),
-            "B_mean_deviation_mm": round(1e3 * b_dev, 2),
+    out.mkdir(parents=True, exist_ok=True)
+    inertia = b_gains.largest_inertia_kg(RobotModel(), calibration.STARTS)
+    conditions: list[Condition] = []
+    per_setting: dict[str, dict[str, Any]] = {}
+    for setting in settings:
+        friction = setup.FRICTION_SETTINGS[setting]
+        stiffness = b_gains.B_STIFFNESS_N_PER_M[setting]
+        damping = round(b_gains.critical_damping(stiffness, inertia), 2)
+        gains = setup.Gains(20.0, stiffness, damping)
+        record: dict[str, Any] = {
+            "joint_friction": friction_record(friction),
+            "gains": {
+                "A_lambda_1_Ns_per_m": gains.lambda_1_Ns_per_m,
+                "B_stiffness_N_per_m": stiffness,
+                "B_damping_Ns_per_m": damping,
+            },
         }
-        result["A_places_the_plate"][name] = {
-            "reproduced": a["placed"] == a["runs"],
-            "A_placed": a["placed"],
-            "B_placed": b["placed"],
-            "runs": a["runs"],
-        }
-        a_force, b_force = a["final_contact_force_N"]["mean"], b["final_contact_force_N"]["mean"]
-        result["A_presses_less_after_impact"][name] = {
-            "reproduced": a_force < b_force,
-            "A_final_force_N": round(a_force, 3),
-            "B_final_force_N": round(b_force, 3),
-        }
-        result["pre_contact_yaw_deg"][name] = {
-            controller: [run["pre_contact_plate_yaw_deg"] for run in row["per_run"]]
-            for controller, row in (("A", a), ("B", b))
-        }
-    return result
+        conditions.append(Condition(setting, gains, setup.CONTROLLERS, "main"))
+        if sweeps:
+            if progress is not None:
+                progress(f"{setting} friction: the λ_1 calibration")
+            found = calibration.calibrate_all(friction, locations, ds)
+            starting = calibration.starting_lambda_1(found)
+            record["lambda_1_calibration"] = {
+                "lambda_1_Ns_per_m": starting,
+                "paper_lambda_1_Ns_per_m": calibration.PAPER_LAMBDA_1_NS_PER_M,
+                "calibrations": [c.as_dict() for c in found],
+            }
+            if progress is not None:
+                progress(f"{setting} friction: λ_1 = {starting:.4g} N·s/m; B's k sweep")
+            swept = b_gains.stiffness_rule(friction, seconds, locations, ds, inertia)
+            rule_k = max(s.stiffness_N_per_m for s in swept)
+            record["b_stiffness_sweep"] = {
+                "stiffness_N_per_m": rule_k,
+                "fixed_N_per_m": stiffness,
+                "agrees": abs(rule_k - stiffness) <= b_gains.K_RESOLUTION * stiffness,
+                "locations": [s.as_dict() for s in swept],
+            }
+        if sweeps and setting == MAIN_SETTING:
+            record["damping_sweep_Ns_per_m"] = b_gains.damping_sweep(damping)
+            for value in record["damping_sweep_Ns_per_m"][:-1]:
+                swept_gains = setup.Gains(20.0, stiffness, value)
+                conditions.append(Condition(setting, swept_gains, ("B",), f"d = {value:g}"))
+            spring = setup.Gains(20.0, stiffness, damping, ORIENTATION_SPRING_NM_PER_RAD)
+            conditions.append(Condition(setting, spring, setup.CONTROLLERS, "orientation spring"))
+        per_setting[setting] = record
+    figures, traces = run_conditions(conditions, locations, runs, seconds, ds, progress)
 
-
-# -- figures ----------------------------------------------------------------------------------
-
-
-def trajectory_figure(
-    records: dict[tuple[str, str], list[setup.RunRecord]],
-    locations: tuple[setup.Location, ...],
-    path: Path,
-) -> None:
-    """YZ paths (solid) against the nominal DS curves from the same starts (dotted), with the
-    rack's walls and base; one row per location, A left and B right."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    from matplotlib.patches import Rectangle
-
-    figure, axes = plt.subplots(
-        len(locations), 2, figsize=(10, 3.6 * len(locations)), squeeze=False, sharex=True
-    )
-    for row, location in enumerate(locations):
-        for column, controller in enumerate(setup.CONTROLLERS):
-            axis = axes[row][column]
-            for record in records[(location.name, controller)]:
-                ee = record.result.log.data["ee_position"]
-                (line,) = axis.plot(ee[:, 1], ee[:, 2], lw=1.2)
-                axis.plot(
-                    record.nominal_m[:, 1], record.nominal_m[:, 2], ":", color=line.get_color()
+    for setting, record in per_setting.items():
+        table = table_of(figures, "main", setting, locations)
+        record["locations"] = table
+        record["findings"] = findings(table)
+        if "damping_sweep_Ns_per_m" in record:
+            sweep = []
+            for value in record["damping_sweep_Ns_per_m"]:
+                label = (
+                    "main" if value == record["gains"]["B_damping_Ns_per_m"] else f"d = {value:g}"
                 )
-            _draw_rack(axis, location, Rectangle)
-            goal = setup.attractor(location)
-            start = setup.START_CENTER_M
-            # The straight line a shortcut would take: into the side of the rack.
-            axis.plot([start[1], goal[1]], [start[2], goal[2]], "--", color="0.45", lw=0.8)
-            axis.plot(*goal[1:], "k+", ms=10)
-            axis.set_title(f"{location.name}, controller {controller}", fontsize=10)
-            axis.set_aspect("equal")
-            axis.set_ylabel("z of the flange [m]")
-            if row == len(locations) - 1:
-                axis.set_xlabel("y [m]")
-    figure.suptitle(
-        "Flange paths in the YZ plane from the same starts: actual (solid) and nominal DS "
-        "curve (dotted);\nrack walls in grey as seen by the flange (shifted up by the plate); "
-        "dashed: the straight line from the start region's centre to the attractor (+)",
-        fontsize=9,
-    )
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-
-
-def _draw_rack(axis: Any, location: setup.Location, rectangle: Any) -> None:
-    # Drawn where the flange is when the plate's lower edge meets them.
-    lift = setup.PLATE_BOTTOM_BELOW_FLANGE_M
-    for y in setup.wall_positions(location):
-        axis.add_patch(
-            rectangle(
-                (y - setup.WALL_THICKNESS_M / 2, setup.BASE_TOP_Z_M + lift),
-                setup.WALL_THICKNESS_M,
-                setup.WALL_HEIGHT_M,
-                color="0.6",
-            )
+                swept_table = table_of(figures, label, setting, locations, {"A": "main"})
+                sweep.append(
+                    {
+                        "damping_Ns_per_m": value,
+                        "damping_ratio": round(
+                            value
+                            / b_gains.critical_damping(
+                                record["gains"]["B_stiffness_N_per_m"], inertia
+                            ),
+                            3,
+                        ),
+                        "B": {name: row["B"] for name, row in swept_table.items()},
+                        "findings": findings(swept_table),
+                    }
+                )
+            record["damping_sweep"] = sweep
+            spring_table = table_of(figures, "orientation spring", setting, locations)
+            record["orientation_spring"] = {
+                "stiffness_Nm_per_rad": ORIENTATION_SPRING_NM_PER_RAD,
+                "locations": spring_table,
+                "findings": findings(spring_table),
+            }
+    results = {
+        "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
+        "command": COMMAND,
+        "runs_per_location_and_controller": runs,
+        "seconds_per_run": seconds,
+        "sweeps": sweeps,
+        "protocol": protocol(inertia),
+        "settings": per_setting,
+    }
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    for setting in per_setting:
+        drawing.fig4(
+            {key: value for key, value in traces.items() if key[:2] == ("main", setting)},
+            locations,
+            out / f"fig4-{setting}.png",
+            f"{setting} friction",
         )
-    axis.axhline(setup.BASE_TOP_Z_M + lift, color="0.6", lw=1)
-
-
-def force_figure(
-    records: dict[tuple[str, str], list[setup.RunRecord]],
-    locations: tuple[setup.Location, ...],
-    path: Path,
-) -> None:
-    """Plate–rack contact force norm over time: every run raw (grey) and their moving
-    average (black); one row per location, A left and B right."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    figure, axes = plt.subplots(
-        len(locations), 2, figsize=(10, 2.8 * len(locations)), squeeze=False, sharey=True
-    )
-    window = round(MOVING_AVERAGE_S / 1e-3)
-    kernel = np.ones(window) / window
-    for row, location in enumerate(locations):
-        for column, controller in enumerate(setup.CONTROLLERS):
-            axis = axes[row][column]
-            for record in records[(location.name, controller)]:
-                force = record.contact_force_N
-                time_s = np.arange(force.size) * 1e-3
-                axis.plot(time_s, force, color="0.75", lw=0.6)
-                axis.plot(time_s, np.convolve(force, kernel, mode="same"), color="k", lw=1.0)
-            axis.set_title(f"{location.name}, controller {controller}", fontsize=10)
-            axis.set_ylabel("‖contact force‖ [N]")
-            if row == len(locations) - 1:
-                axis.set_xlabel("time [s]")
-    figure.suptitle(
-        f"Plate–rack contact force: raw (grey) and {MOVING_AVERAGE_S * 1e3:g} ms moving "
-        "average (black)",
-        fontsize=9,
-    )
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-
-
-# -- the README ---------------------------------------------------------------------------------
-
-DISCUSSION_HEADING = "## Discussion"
-
-
-def write_readme(results: dict[str, Any], path: Path) -> None:
-    """The table and the findings; a `## Discussion` section already in `path` is kept."""
-    kept = ""
-    if path.exists():
-        previous = path.read_text()
-        if DISCUSSION_HEADING in previous:
-            kept = previous[previous.index(DISCUSSION_HEADING) :]
-    lines = [
-        "# Plate insertion into a dish rack: passive DS (A) against open-loop impedance (B)",
-        "",
-        "The experiment of Kronander & Billard, section V, in simulation "
-        "(`server/experiments/plate_insertion.py` says how it is built). Regenerate:",
-        "",
-        "```sh",
-        f".venv/bin/{results['command']}",
-        "```",
-        "",
-        f"{results['runs_per_location_and_controller']} runs per location and controller from "
-        f"seeded starts, {results['seconds_per_run']:g} s each; written "
-        f"{results['date']}. {_friction_line(results.get('joint_friction'))} Figures: "
-        "`trajectories.png` (YZ paths against the nominal DS curves), `forces.png` (contact "
-        "force, raw and moving average). Every number below is in `results.json`, per run too.",
-        "",
-        "| location | controller | placed | mean deviation [mm] | max deviation [mm] | "
-        "impact force [N] | peak force [N] | final force [N] | impact from (above/side/none) | "
-        "plate yaw before contact [°] | final plate yaw [°] | "
-        "largest rise of the residual over an interval [J] (tolerance) | independent audit's "
-        "[J] | simulator's energy error [J] | friction dissipated [J] |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
-    ]
-    for name, location in results["locations"].items():
-        for controller in ("A", "B"):
-            row = location.get(controller)
-            if row is None:
-                continue
-            lines.append(
-                f"| {name} | {controller} | {row['placed']}/{row['runs']} | "
-                f"{_mm(row['mean_deviation_m'])} | {_mm(row['max_deviation_m'])} | "
-                f"{_range(row['impact_force_N'])} | {_range(row['peak_contact_force_N'])} | "
-                f"{_range(row['final_contact_force_N'])} | {_impacts(row)} | "
-                f"{_range(row['pre_contact_plate_yaw_deg'])} | "
-                f"{_range(row['final_plate_yaw_deg'])} | "
-                f"{row['max_residual_drawup_J']:.3g} ({row['passivity_tolerance_J']:.3g}) | "
-                f"{_figure(row['max_independent_drawup_J'])} | "
-                f"{_figure(row['max_simulator_energy_error_J'])} | "
-                f"{_range(row['friction_dissipated_J'])} |"
-            )
-    found = results["findings"]
-    lines += [
-        "",
-        "Means over the runs, (min–max) after them. Deviation: distance of each flange "
-        "position to the nominal DS curve from the same start. Impact force: the largest "
-        "plate–rack contact force in the first 50 ms of contact; final force: its mean over "
-        "the last 0.5 s. Plate yaw: the angle between the plate's plane and the walls, in the "
-        "tick before the first plate–rack contact (at the end where there was none) and at the "
-        "end. Impact from: above when the first contact's normal is closer to vertical than "
-        "to horizontal (a wall's top, the base), the side otherwise (a wall's face), — without "
-        "contact. Contact forces are MuJoCo's (mj_contactForce) after each step.",
-        "",
-        "## The paper's findings, checked",
-        "",
-    ]
-    for key, statement in FINDINGS.items():
-        by_location = found[key]
-        verdicts = {name: entry["reproduced"] for name, entry in by_location.items()}
-        numbers = "; ".join(
-            f"{name}: {_finding_numbers(key, entry)}" for name, entry in by_location.items()
-        )
-        lines.append(f"- {statement}: {_verdicts(verdicts)} ({numbers}).")
-    sweep = results.get("gain_sweep") or []
-    if len({row["approach_rate_per_s"] for row in sweep}) > 1:
-        lines += [
-            "",
-            "## The DS's gain, swept",
-            "",
-            f"The same runs with the DS's rate of convergence in height (the experiment's "
-            f"{results['task_ds']['approach_rate_per_s']:g} /s) in its place; everything else "
-            "as above.",
-            "",
-            "| gain [1/s] | location | controller | placed | mean deviation [mm] | final force "
-            "[N] | pre-contact yaw [°] | impact from (above/side/none) | passive runs |",
-            "|---|---|---|---|---|---|---|---|---|",
-        ]
-        for row in sweep:
-            lines.append(
-                f"| {row['approach_rate_per_s']:g} | {row['location']} | {row['controller']} | "
-                f"{row['placed']}/{row['runs']} | {_mm(row['mean_deviation_m'])} | "
-                f"{_range(row['final_contact_force_N'])} | "
-                f"{_range(row['pre_contact_plate_yaw_deg'])} | {_impacts(row)} | "
-                f"{row['passive_runs']}/{row['runs']} |"
-            )
-    lines.append("")
-    path.write_text("\n".join(lines) + "\n" + (kept or f"{DISCUSSION_HEADING}\n\n(to write)\n"))
-
-
-def _friction_line(friction: dict[str, Any] | None) -> str:
-    if friction is None:
-        return "The simulated arm had no joint friction (`--no-joint-friction`)."
-    coulomb = ", ".join(f"{v:.3g}" for v in friction["coulomb_Nm"])
-    return (
-        f"The simulated arm had joint friction, Coulomb {coulomb} N·m on joints 1–7 "
-        '(docs/robots.md, "Joint friction"); its dissipation is metered and booked apart '
-        "(docs/energy-audit.md)."
-    )
-
-
-def _impacts(row: dict[str, Any]) -> str:
-    """The row's impact directions, as above/side/none counts."""
-    impact = row["impact_from"]
-    return f"{impact['above']}/{impact['side']}/{impact['none']}"
-
-
-def _finding_numbers(key: str, entry: dict[str, Any]) -> str:
-    if key == "A_keeps_the_shape":
-        return f"A {entry['A_mean_deviation_mm']:.1f} mm, B {entry['B_mean_deviation_mm']:.1f} mm"
-    if key == "A_places_the_plate":
-        return f"A {entry['A_placed']}/{entry['runs']}, B {entry['B_placed']}/{entry['runs']}"
-    return f"A {entry['A_final_force_N']:.2f} N, B {entry['B_final_force_N']:.2f} N"
-
-
-def _mm(stats: dict[str, float]) -> str:
-    return f"{1e3 * stats['mean']:.1f} ({1e3 * stats['min']:.1f}–{1e3 * stats['max']:.1f})"
-
-
-def _range(stats: dict[str, float]) -> str:
-    return f"{stats['mean']:.1f} ({stats['min']:.1f}–{stats['max']:.1f})"
-
-
-def _verdicts(by_location: dict[str, bool]) -> str:
-    held = [name for name, ok in by_location.items() if ok]
-    if len(held) == len(by_location):
-        return "**reproduced** at every location"
-    if not held:
-        return "**not reproduced** at any location"
-    return f"**partly**: at {', '.join(held)} only"
+    readme.write_readme(results, out / "README.md")
+    return results

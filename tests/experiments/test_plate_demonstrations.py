@@ -15,6 +15,7 @@ from pds.server.control.curves import integrate_curve
 from pds.server.control.factory import build_task_ds
 from pds.server.experiments import plate_demonstrations as demos
 from pds.server.experiments import plate_insertion as setup
+from pds.server.experiments import plate_outcomes as outcomes
 
 LIFT = setup.PLATE_BOTTOM_BELOW_FLANGE_M
 WALL_TOP = setup.BASE_TOP_Z_M + setup.WALL_HEIGHT_M
@@ -96,17 +97,20 @@ def test_the_outcome_classes_say_where_the_plate_ended() -> None:
     location = setup.LOCATIONS[0]
     x, y = setup.RACK_X_M, location.slot_y_m
     base = setup.BASE_TOP_Z_M
+    pitch = setup.SLOT_WIDTH_M + setup.WALL_THICKNESS_M
     cases = {
         "seated": _record((x, y, 0.2), base + 0.003, touching=True),
         "hovering": _record((x, y, 0.2), base + 0.045, touching=False),
         "on the rack": _record((x, y - 0.03, 0.3), WALL_TOP + 0.001, touching=True),
-        "caught in a slot": _record((x, y + 0.02, 0.25), base + 0.05, touching=True),
+        "caught in the slot": _record((x, y + 0.02, 0.25), base + 0.05, touching=True),
+        "in another slot": _record((x, y + pitch, 0.2), base + 0.001, touching=True),
         "under the rack": _record((x, setup.wall_positions(location)[0] - 0.05, 0.1), 0.05, True),
         "beside the rack": _record((x, y - 0.3, 0.3), 0.25, touching=False),
     }
-    assert {name: setup.outcome(record, location) for name, record in cases.items()} == {
+    assert {name: outcomes.outcome(record, location) for name, record in cases.items()} == {
         name: name for name in cases
     }
-    assert set(cases) == set(setup.OUTCOMES)
-    # The old "placed" counted a hovering plate as placed; seated does not.
-    assert setup.placed(cases["hovering"], location)
+    assert set(cases) == set(outcomes.OUTCOMES)
+    # A plate 4.5 cm above the base in the target slot, touching nothing, is not seated: the
+    # earlier "placed" (3 cm below the wall tops) counted it.
+    assert outcomes.outcome(cases["hovering"], location) != "seated"

@@ -11,7 +11,10 @@ import numpy as np
 import pytest
 
 from pds.server.control.robot_model import RobotModel
+from pds.server.experiments import lambda1_calibration as calibration
+from pds.server.experiments import plate_b_gains as b_gains
 from pds.server.experiments import plate_insertion as setup
+from pds.server.experiments import plate_outcomes as outcomes
 from tests.conftest import REPO_ROOT, run_pds
 
 COMMITTED = REPO_ROOT / "docs" / "experiments" / "plate-insertion"
@@ -96,63 +99,53 @@ def test_the_straight_line_hits_the_rack_side_and_the_nominal_motion_lifts_over_
 def test_path_deviation_is_the_distance_to_the_polyline() -> None:
     nominal = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
     path = np.array([[0.5, 0.1, 0.0], [1.2, 0.5, 0.0], [0.0, 0.0, 0.0]])
-    mean, largest = setup.path_deviation(path, nominal)
+    mean, largest = outcomes.path_deviation(path, nominal)
     assert largest == pytest.approx(0.2)
     assert mean == pytest.approx((0.1 + 0.2 + 0.0) / 3)
 
 
-def test_a_short_run_writes_the_figures_table_and_results(tmp_path: Path) -> None:
-    """The whole pipeline through the CLI: one location, one run each, 4 s, on the arm with its
-    joint friction (the experiment's default)."""
+def test_the_command_runs_at_one_location_and_run(tmp_path: Path) -> None:
+    """Issue 26's smoke test: the whole pipeline through the CLI at 1 location × 1 run, both
+    friction settings, without the sweeps, 6 s per run (A reaches the rack in that time)."""
     out = tmp_path / "plate"
     result = run_pds(
-        "experiment",
-        "plate-insertion",
-        "--out",
-        str(out),
-        "--runs",
-        "1",
-        "--seconds",
-        "4",
-        "--locations",
-        "1",
-        "--gains",
-        "1.0",
-        timeout=300,
-    )
+        "experiment", "plate-insertion", "--out", str(out), "--runs", "1", "--seconds", "6",
+        "--locations", "1", "--no-sweeps", timeout=300,
+    )  # fmt: skip
     assert result.returncode == 0, result.stderr
-    assert "1/2 runs" in result.stderr and "2/2 runs" in result.stderr
-    assert "gain sweep: 2/2 runs" in result.stderr
-    for name in ("README.md", "results.json", "trajectories.png", "forces.png"):
+    assert "4/4 runs" in result.stderr
+    for name in ("README.md", "results.json", "fig4-paper-ratio.png", "fig4-published.png"):
         assert (out / name).stat().st_size > 0, name
     results = json.loads((out / "results.json").read_text())
-    assert results["joint_friction"]["coulomb_Nm"] == [
-        round(v, 6) for v in setup.JOINT_FRICTION.coulomb_Nm
-    ]
-    row = results["locations"]["location-1"]
-    for controller in ("A", "B"):
-        assert row[controller]["runs"] == 1
-        (run,) = row[controller]["per_run"]
-        assert run["friction_dissipated_J"] > 0.0
-    # B's open-loop reference drags the plate onto the rack within 4 s.
-    (b_run,) = row["B"]["per_run"]
-    assert b_run["impact_time_s"] is not None and b_run["peak_contact_force_N"] > 0.0
-    assert b_run["impact_direction"] in ("above", "side")
-    for controller in ("A", "B"):
-        (run,) = row[controller]["per_run"]
-        assert 0.0 <= run["pre_contact_plate_yaw_deg"] < 90.0
-    found = results["findings"]
-    for key in ("A_keeps_the_shape", "A_places_the_plate", "A_presses_less_after_impact"):
-        assert isinstance(found[key]["location-1"]["reproduced"], bool)
-    assert [len(found["pre_contact_yaw_deg"]["location-1"][c]) for c in "AB"] == [1, 1]
-    assert {row["approach_rate_per_s"] for row in results["gain_sweep"]} == {0.5, 1.0}
-    # The passive controller is passive; the open-loop one is not, friction or no friction:
-    # the friction's dissipation does not pay for what B generates.
-    assert row["A"]["passive_runs"] == 1
-    assert row["B"]["max_residual_drawup_J"] > row["B"]["passivity_tolerance_J"]
+    assert set(results["settings"]) == {"paper-ratio", "published"}
+    assert results["protocol"]["task_ds"]["kind"] == "learned" and not results["sweeps"]
+    for setting, record in results["settings"].items():
+        expected = setup.FRICTION_SETTINGS[setting].coulomb_Nm
+        assert record["joint_friction"]["coulomb_Nm"] == [round(v, 6) for v in expected]
+        assert record["gains"]["B_stiffness_N_per_m"] == b_gains.B_STIFFNESS_N_PER_M[setting]
+        row = record["locations"]["location-1"]
+        for controller in ("A", "B"):
+            (run,) = row[controller]["per_run"]
+            assert run["outcome"] in outcomes.OUTCOMES
+            assert run["friction_dissipated_J"] > 0.0
+            assert run["impact_direction"] in ("above", "side", None)
+        # The passive controller is passive, the rack's contacts included; the open-loop one
+        # is not: neither the friction nor the rack pays for what B generates.
+        assert row["A"]["passive_runs"] == 1, row["A"]["per_run"][0]["verdict_reasons"]
+        assert row["B"]["max_residual_drawup_J"] > row["B"]["passivity_tolerance_J"]
+        (b_run,) = row["B"]["per_run"]
+        assert b_run["impact_time_s"] is not None and b_run["contact_work_J"] != 0.0
+        found = record["findings"]
+        for key in ("A_seats_the_plate", "A_keeps_the_shape", "A_presses_less_after_impact"):
+            assert found[key]["location-1"]["reproduced"] in (True, False, None)
+        assert found["audits"]["location-1"] == {
+            "A_passive_runs": 1,
+            "B_flagged_runs": 1,
+            "runs": 1,
+        }
     readme = (out / "README.md").read_text()
-    assert "| location-1 | A |" in readme and "## The paper's findings, checked" in readme
-    assert "joint friction, Coulomb" in readme and "## The DS's gain, swept" in readme
+    assert "## Paper-ratio friction" in readme and "## Published friction" in readme
+    assert "| location-1 | A |" in readme and "The paper's findings, checked" in readme
 
 
 def test_the_experiment_runs_without_friction_on_request(tmp_path: Path) -> None:
@@ -164,30 +157,41 @@ def test_the_experiment_runs_without_friction_on_request(tmp_path: Path) -> None
     assert not record.result.log.data["tau_friction"].any()
 
 
-def test_the_committed_results_cover_every_location_and_controller() -> None:
-    results = json.loads((COMMITTED / "results.json").read_text())
-    assert results["runs_per_location_and_controller"] == 5
-    assert set(results["locations"]) == {location.name for location in setup.LOCATIONS}
-    for location in results["locations"].values():
-        for controller in ("A", "B"):
-            assert location[controller]["runs"] == len(location[controller]["per_run"]) == 5
-    # The committed results are of the code as it stands: its DS, on the arm with friction.
-    assert results["task_ds"]["approach_rate_per_s"] == setup.APPROACH_RATE_PER_S
-    assert results["task_ds"]["start_center_m"] == list(setup.START_CENTER_M)
-    assert results["joint_friction"] is not None
-    # A passive in every run, friction included, at every gain; B flagged in every run.
-    for row in results["gain_sweep"]:
-        expected = row["runs"] if row["controller"] == "A" else 0
-        assert row["passive_runs"] == expected, row
-    assert {row["approach_rate_per_s"] for row in results["gain_sweep"]} == set(
-        setup.GAIN_SWEEP_PER_S
+def test_the_paper_ratio_friction_is_the_published_scaled() -> None:
+    scaled = setup.FRICTION_SETTINGS["paper-ratio"]
+    published = setup.FRICTION_SETTINGS["published"]
+    np.testing.assert_allclose(
+        scaled.coulomb_Nm, setup.PAPER_RATIO_FRICTION_SCALE * np.asarray(published.coulomb_Nm)
     )
-    # The three findings per location, each with its numbers, and the yaw before contact.
-    found = results["findings"]
-    for key in ("A_keeps_the_shape", "A_places_the_plate", "A_presses_less_after_impact"):
-        assert set(found[key]) == set(results["locations"])
-    for yaws in found["pre_contact_yaw_deg"].values():
-        assert len(yaws["A"]) == len(yaws["B"]) == 5
+    assert "scaled by 1.588" in scaled.source and published.source in scaled.source
+
+
+def test_the_committed_results_cover_every_location_controller_and_setting() -> None:
+    results = json.loads((COMMITTED / "results.json").read_text())
+    assert results["runs_per_location_and_controller"] == 5 and results["sweeps"]
+    assert results["seconds_per_run"] == 15.0
+    assert set(results["settings"]) == {"paper-ratio", "published"}
+    for setting, record in results["settings"].items():
+        assert set(record["locations"]) == {location.name for location in setup.LOCATIONS}
+        for row in record["locations"].values():
+            for controller in ("A", "B"):
+                assert row[controller]["runs"] == len(row[controller]["per_run"]) == 5
+            # A passive on every interval in every run, friction and contacts included.
+            assert row["A"]["passive_runs"] == 5, setting
+        # The committed results are of the code as it stands: its friction and B's gains.
+        expected = setup.FRICTION_SETTINGS[setting].coulomb_Nm
+        assert record["joint_friction"]["coulomb_Nm"] == [round(v, 6) for v in expected]
+        assert record["b_stiffness_sweep"]["agrees"], setting
+        assert record["gains"]["B_stiffness_N_per_m"] == b_gains.B_STIFFNESS_N_PER_M[setting]
+        for key in ("A_seats_the_plate", "A_keeps_the_shape", "A_presses_less_after_impact"):
+            assert set(record["findings"][key]) == set(record["locations"])
+    # The λ_1 calibration ends at the paper's 20 N·s/m under the paper-ratio friction.
+    paper = results["settings"]["paper-ratio"]
+    found = paper["lambda_1_calibration"]["lambda_1_Ns_per_m"]
+    assert found == pytest.approx(20.0, rel=calibration.SCALE_TOLERANCE)
+    assert len(paper["lambda_1_calibration"]["calibrations"]) == 3 * len(calibration.STARTS)
+    assert paper["damping_sweep"][0]["damping_Ns_per_m"] == 20.0
+    assert paper["damping_sweep"][-1]["damping_ratio"] == pytest.approx(1.0)
     readme = (COMMITTED / "README.md").read_text()
     assert results["command"] in readme and "## Discussion" in readme
     assert "(to write)" not in readme
@@ -206,29 +210,17 @@ def test_the_plate_yaw_is_its_angle_to_the_walls() -> None:
     assert setup.plate_yaw_deg(turned) == pytest.approx(7.0)
 
 
-def test_the_command_runs_with_the_learned_ds_at_one_location_and_run(tmp_path: Path) -> None:
-    """`--ds learned`: the LMDS learned from the committed demonstrations drives both
-    controllers (issue 26's smoke test: 1 location × 1 run); the outcome classes and the audit's
-    verdict are in the results, and the gain sweep (the hand-shaped DS's) is skipped.
-
-    Not asserted yet: A's audit. With this DS, A reaches the rack at speed (the learned DS keeps
-    it, as the paper's did), hits it at up to 150 N, and at location-1, seed 0, with friction,
-    the residual rose 14.1 mJ over an interval against a tolerance of 11.4 mJ, 0.45 s after the
-    impact, while MuJoCo's own energy error was 0.19 J (2.7 mJ without friction, passive).
-    Booking the contacts' work as a port's leaves 3.5 mJ: the audit has no port for the rack yet
-    (docs/experiments/plate-insertion/README.md, "The learned DS")."""
-    out = tmp_path / "plate"
-    result = run_pds(
-        "experiment", "plate-insertion", "--out", str(out), "--runs", "1", "--seconds", "6",
-        "--locations", "1", "--ds", "learned", timeout=300,
-    )  # fmt: skip
-    assert result.returncode == 0, result.stderr
-    results = json.loads((out / "results.json").read_text())
-    assert results["task_ds"]["kind"] == "learned" and results["gain_sweep"] == []
-    assert results["command"].endswith("--ds learned")
-    row = results["locations"]["location-1"]
-    for controller in ("A", "B"):
-        (run,) = row[controller]["per_run"]
-        assert run["outcome"] in setup.OUTCOMES
-        assert isinstance(run["passive"], bool) and run["max_residual_drawup_J"] >= 0.0
-    assert (out / "trajectories.png").stat().st_size > 0
+def test_the_tool_tilt_is_its_axis_angle_from_straight_down() -> None:
+    assert outcomes.tool_tilt_deg(np.array([0.0, 1.0, 0.0, 0.0])) == pytest.approx(0.0)
+    half = np.radians(6.0) / 2  # straight down, then 6° about x
+    down = np.array([0.0, 1.0, 0.0, 0.0])
+    about_x = np.array([np.cos(half), np.sin(half), 0.0, 0.0])
+    w1, x1, y1, z1 = about_x
+    w2, x2, y2, z2 = down
+    product = np.array([
+        w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
+        w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+        w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
+        w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
+    ])  # fmt: skip
+    assert outcomes.tool_tilt_deg(product) == pytest.approx(6.0)
