@@ -24,6 +24,7 @@ from pds.clients.commands import (
     teleop,
     up,
     viz,
+    walk,
 )
 
 COMMANDS = (
@@ -44,6 +45,7 @@ COMMANDS = (
     sweep,
     bench,
     learn,
+    walk,
 )
 """The command modules, each with `register(verbs)`, in the order `pds --help` lists them."""
 
