@@ -209,7 +209,10 @@ class LearningJobs:
         with self._lock:
             self._running[job_id] = process
             cancelled = job_id in self._cancelled
-        if cancelled:
+            # `close` sets _closing before it takes the lock to list the running jobs: read
+            # here, under the lock, it tells whether that list could have missed this one.
+            closing = self._closing
+        if cancelled or closing:
             _kill(process)
         try:
             last, timed_out = self._follow(job_id, process)
@@ -220,6 +223,9 @@ class LearningJobs:
         with self._lock:
             if job_id in self._cancelled:
                 return
+        if self._closing:  # stopped by `close`, whatever the worker managed before the kill
+            self.store.finish_job(job_id, "interrupted", detail="the API stopped during the job")
+            return
         if timed_out:
             self.store.finish_job(
                 job_id,

@@ -1,7 +1,8 @@
 """`pds walk study`: the talk's passive-walking half on the compass gait, as numbers, figures and
 a README (`docs/walking/`): the passive gait and its checks, its stability over the slope and
 the bifurcation diagram, the basin of attraction on a slice, the controlled-symmetry law on
-level ground, a steeper slope and a slope that varies step by step, and total energy shaping.
+level ground, a steeper slope and a slope that varies step by step, total energy shaping, and the
+biped with a torso on level ground.
 
 Every figure is seeded or deterministic; `quick` shrinks the grids for the smoke test.
 """
@@ -186,6 +187,9 @@ def run_study(
     shaping_record, shaped_basin = _shaping(model, passive, first, second, basin_steps, quick)
     results["energy_shaping"] = shaping_record
 
+    say("the torso walker")
+    results["torso_walker"] = _torso(model, slope)
+
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     figures.limit_cycle(model, passive, out / "limit_cycle.png")
     figures.bifurcation(diagram, results["continuation"], out / "bifurcation.png")
@@ -195,6 +199,45 @@ def run_study(
 
     study_readme.write_readme(results, out / "README.md")
     return results
+
+
+def _torso(model: CompassGait, passive_slope_rad: float) -> dict[str, Any]:
+    """The torso walker on level ground: its gait and multipliers, and the same start without
+    the symmetry law."""
+    from pds.server.walking import torso_walker as torso
+
+    walker = torso.level_walker(model, passive_slope_rad)
+    start = np.array([0.271, passive_slope_rad, -1.092, -0.377, 0.0])
+    gait = torso.find_torso_gait(walker, start)
+    unaided = torso.TorsoWalker(
+        model,
+        walker.torso_mass_kg,
+        walker.torso_length_m,
+        walker.lean_rad,
+        walker.kp_Nm_per_rad,
+        walker.kd_Nms_per_rad,
+    )
+    steps = 0
+    z: FloatArray | None = start
+    while z is not None and steps < 20:
+        z, _ = torso.step_map(unaided, z)
+        steps += z is not None
+    return {
+        "torso_mass_kg": walker.torso_mass_kg,
+        "torso_length_m": walker.torso_length_m,
+        "lean_deg": round(math.degrees(walker.lean_rad), 4),
+        "kp_Nm_per_rad": walker.kp_Nm_per_rad,
+        "kd_Nms_per_rad": round(walker.kd_Nms_per_rad, 4),
+        "symmetry_from_deg": round(math.degrees(passive_slope_rad), 4),
+        "z": [round(float(v), 8) for v in gait.z],
+        "residual": gait.residual,
+        "period_s": round(gait.period_s, 6),
+        "multiplier_moduli": sorted(
+            (round(float(abs(m)), 6) for m in gait.multipliers), reverse=True
+        ),
+        "stable": gait.stable,
+        "steps_without_the_symmetry_law": steps,
+    }
 
 
 def _bifurcation_record(diagram: analysis.Bifurcation) -> dict[str, Any]:

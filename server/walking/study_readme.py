@@ -152,6 +152,7 @@ def write_readme(results: dict[str, Any], path: Path) -> None:
         )
         + ".",
         "",
+        *_torso(results.get("torso_walker")),
     ]
     path.write_text("\n".join(lines) + "\n" + (kept or f"{DISCUSSION_HEADING}\n\n(to write)\n"))
 
@@ -169,3 +170,23 @@ def _deg(value: float | None) -> str:
 
 def _figure(value: float | None) -> str:
     return "—" if value is None else f"{value:.3g}"
+
+
+def _torso(torso: dict[str, Any] | None) -> list[str]:
+    if torso is None:
+        return []
+    return [
+        "## The biped with a torso, on level ground",
+        "",
+        f"A torso of {torso['torso_mass_kg']:g} kg at {torso['torso_length_m']:g} m above the "
+        f"hip, held at {torso['lean_deg']:g}° by a PD at the hip (K_p = "
+        f"{torso['kp_Nm_per_rad']:g} N·m/rad, K_d = {torso['kd_Nms_per_rad']:.3g} N·m·s/rad, "
+        "its reaction on the stance leg), on level ground by the symmetry law from "
+        f"{torso['symmetry_from_deg']:g}° (`server/walking/torso_walker.py` says why both). "
+        f"The limit cycle: z = {torso['z']} (θ_1, θ_3, θ̇_1, θ̇_2, θ̇_3 just after the strike, "
+        f"|P(z) − z| = {torso['residual']:.2g}), period {torso['period_s']:.4f} s, multiplier "
+        f"moduli {', '.join(f'{m:.3g}' for m in torso['multiplier_moduli'])}: "
+        f"{'stable' if torso['stable'] else 'unstable'}. Without the symmetry law the same "
+        f"start takes {torso['steps_without_the_symmetry_law']} step(s) before it falls.",
+        "",
+    ]

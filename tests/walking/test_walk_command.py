@@ -57,4 +57,5 @@ def test_the_committed_study_is_the_full_one() -> None:
     assert results["passive_gait"]["stable"]
     assert results["bifurcation"]["first_period_two_deg"] is not None
     assert results["symmetry"]["level_basin"]["cells_differing_from_passive"] == 0
+    assert results["torso_walker"]["stable"]
     assert "(to write)" not in (COMMITTED / "README.md").read_text()
