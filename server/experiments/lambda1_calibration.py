@@ -44,6 +44,7 @@ from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.robots import JointFriction
 from pds.server.control.robot_model import FloatArray, RobotModel
 from pds.server.experiments import plate_insertion as setup
+from pds.server.experiments.bracket_search import SearchRangeError, smallest_passing
 from pds.server.runtime.lockstep import run_lockstep
 from pds.sim_backend.mujoco_backend import MujocoBackend
 
@@ -207,21 +208,11 @@ def calibrate(
         trials.append(Trial(lambda_1, distance))
         return trials[-1].moved
 
-    below, above = 0.0, GRID_START
-    while not moves(above):
-        below, above = above, 2.0 * above
-        if above > GRID_END:
-            raise RuntimeError(f"{location.name}: λ_1 = {GRID_END:g} N·s/m does not start the arm")
-    if below == 0.0:
-        raise RuntimeError(
-            f"{location.name}: λ_1 = {GRID_START:g} N·s/m already starts the arm: lower GRID_START"
-        )
-    while above - below > RESOLUTION * above:
-        middle = 0.5 * (below + above)
-        if moves(middle):
-            above = middle
-        else:
-            below = middle
+    try:
+        above, below = smallest_passing(moves, GRID_START, GRID_END, RESOLUTION)
+    except SearchRangeError as err:
+        outcome = "already starts the arm: lower GRID_START" if err.passed else "does not start it"
+        raise RuntimeError(f"{location.name}: λ_1 = {err.value:g} N·s/m {outcome}") from err
     assert force_per_lambda is not None
     predicted, joint = quasi_static(robot, force_per_lambda, joint_friction, start)
     return Calibration(location.name, start, above, below, predicted, joint, tuple(trials))

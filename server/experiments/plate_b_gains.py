@@ -33,6 +33,7 @@ from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.robots import JointFriction
 from pds.server.control.robot_model import FloatArray, RobotModel
 from pds.server.experiments import plate_insertion as setup
+from pds.server.experiments.bracket_search import SearchRangeError, smallest_passing
 from pds.server.runtime.lockstep import run_lockstep
 from pds.sim_backend.mujoco_backend import MujocoBackend
 
@@ -163,19 +164,11 @@ def _sweep_location(
         trials.append(StiffnessTrial(k, d, error))
         return trials[-1].reached
 
-    below, above = 0.0, K_GRID_START
-    while not reaches(above):
-        below, above = above, 2.0 * above
-        if above > K_GRID_END:
-            raise RuntimeError(f"{location.name}: k = {K_GRID_END:g} N/m does not reach")
-    if below == 0.0:
-        raise RuntimeError(f"{location.name}: k = {K_GRID_START:g} N/m already reaches")
-    while above - below > K_RESOLUTION * above:
-        middle = 0.5 * (below + above)
-        if reaches(middle):
-            above = middle
-        else:
-            below = middle
+    try:
+        above, below = smallest_passing(reaches, K_GRID_START, K_GRID_END, K_RESOLUTION)
+    except SearchRangeError as err:
+        outcome = "already reaches" if err.passed else "does not reach"
+        raise RuntimeError(f"{location.name}: k = {err.value:g} N/m {outcome}") from err
     return StiffnessSweep(location.name, above, below, tuple(trials))
 
 

@@ -18,16 +18,20 @@ ROBOT = "bridged1"
 TASK = REPO_ROOT / "examples" / "tasks" / "linear_conservative.yaml"
 RATE_LIMIT_NM_PER_S = 1000.0
 RELAXED_MS = 40
+"""The watchdog and stale limit of the stall tests: below the 50 ms stall they inject, which
+must hold."""
+TOLERANT_MS = 250
 """The watchdog and stale limit of the runs that are not about them: this shared VM stalls
-every loop for milliseconds on its own (`pds bench bridge-loop`'s floor: 4 ms in 10 s, tens of
-ms at worse times), and either side would then hold. Below the 50 ms stall, which must hold."""
+every loop for milliseconds on its own (`pds bench bridge-loop`'s floor: 4 ms in 10 s), and
+for tens of ms at worse times (a bridged run held at 40 ms in a fresh-clone run), and either
+side would then hold."""
 
 
 def bridged(
     folder: Path,
     *driver_args: str,
-    watchdog_ms: int = RELAXED_MS,
-    stale_ms: float = RELAXED_MS,
+    watchdog_ms: int = TOLERANT_MS,
+    stale_ms: float = TOLERANT_MS,
     robot_model: str = "iiwa14",
     bridge_auth: bool = True,
     before_driver: Callable[[tuple[str, int]], None] | None = None,

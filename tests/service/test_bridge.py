@@ -36,6 +36,7 @@ from pds.sim_backend.mujoco_backend import MujocoBackend
 from tests.conftest import needs_panda
 from tests.service.bridged import (
     RATE_LIMIT_NM_PER_S,
+    RELAXED_MS,
     ROBOT,
     TASK,
     bridged,
@@ -46,10 +47,11 @@ from tests.service.bridged import (
 
 WATCHDOG_MS = 5
 STALE_MS = 5.0
-KILL_STALE_MS = 20.0
+KILL_STALE_MS = 100.0
 """The stale limit of the driver-kill test: its check is the count of ticks, whatever the limit,
-and at 5 ms a stall of a loaded 2-core machine can hold the controller before the kill (three
-attempts in a row once, in CI). `pds bench bridge` measures the 5 ms figure (docs/bridge.md)."""
+and a stall of a loaded 2-core machine can hold the controller before the kill (three attempts
+in a row at 5 ms once, and at 20 ms once, in fresh-clone runs). `pds bench bridge` measures the
+5 ms figure (docs/bridge.md)."""
 PERIOD_MS = 1.0
 
 
@@ -144,7 +146,15 @@ def test_a_dead_driver_is_no_robot_to_resume(tmp_path: Path) -> None:
 
 
 def test_a_50_ms_stall_holds_without_a_torque_step_and_a_resume_recovers(tmp_path: Path) -> None:
-    with bridged(tmp_path, "--stall-at-s", "2.0", "--stall-ms", "50") as run:
+    with bridged(
+        tmp_path,
+        "--stall-at-s",
+        "2.0",
+        "--stall-ms",
+        "50",
+        watchdog_ms=RELAXED_MS,
+        stale_ms=RELAXED_MS,
+    ) as run:
         _frame, status = _wait_for(run.link, "holding", timeout_s=15.0)
         time.sleep(0.2)
         resume = run.link.resume()

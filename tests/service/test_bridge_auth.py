@@ -82,7 +82,16 @@ def test_a_stranger_before_the_first_hello_and_during_a_stall_changes_nothing(
         expected.append(_impostor(stranger, controller))
 
     stall = ("--stall-at-s", "3.0", "--stall-ms", "1500")
-    with stranger, bridged(tmp_path, *stall, before_driver=before_the_driver) as run:
+    with (
+        stranger,
+        bridged(
+            tmp_path,
+            *stall,
+            before_driver=before_the_driver,
+            watchdog_ms=RELAXED_MS,
+            stale_ms=RELAXED_MS,
+        ) as run,
+    ):
         frames_until(run.link, 1.0)  # the real driver drives
         assert run.link.status().mode == "running"
         # The stall: no state from the driver for longer than the stale limit.
