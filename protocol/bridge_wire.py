@@ -18,7 +18,8 @@ enforces.
     .   64 bytes    robot model name, UTF-8, NUL-padded
 
 **State** (kind 2, driver → controller, every period): flags bit 0 the driver is holding (its
-watchdog fired, or it was told to hold), bit 1 a fault (a reflex, a power cut: `fault` below).
+watchdog fired, or it was told to hold), bit 1 a fault (a reflex, a power cut: `fault` below),
+bit 2 (`WRENCH`) the state ends with the robot's external-wrench estimate.
 
     8   uint16      n
     10  uint16      fault code (0 none; `FAULT_CODES`)
@@ -31,6 +32,10 @@ watchdog fired, or it was told to hold), bit 1 a fault (a reflex, a power cut: `
     48  float64[n]  q [rad]
     .   float64[n]  q̇ [rad/s]
     .   float64[n]  measured joint torque [N m] (NaN if the robot has no torque sensing)
+    .   float64[6]  with bit 2 only: the wrench the surroundings exert on the robot at its
+                    end effector, [fx fy fz mx my mz] in the base frame [N, N m], as the
+                    robot estimates it (a Franka's O_F_ext_hat_K); what a contact task's
+                    controller reads as the contact force (docs/contact.md)
 
 **Command** (kind 3, controller → driver, every period): flags bit 0 hold (gravity
 compensation and damping, the driver's own).
@@ -88,6 +93,7 @@ __all__ = [
     "LABELS",
     "MIN_KEY_BYTES",
     "TRAILER_SIZE",
+    "WRENCH",
     "BridgeDatagram",
     "BridgeEndpoint",
     "Challenge",
@@ -112,8 +118,9 @@ MAX_WATCHDOG_MS = 1000
 PERIOD_RANGE_US = (100, 100_000)
 
 HELLO, STATE, COMMAND, CHALLENGE = 1, 2, 3, 4
-HOLDING, FAULT = 1, 2
-"""State flags: the driver holds; the driver is in a fault."""
+HOLDING, FAULT, WRENCH = 1, 2, 4
+"""State flags: the driver holds; the driver is in a fault; the state carries a wrench."""
+WRENCH_SIZE = 6
 FAULT_CODES = {
     1: "power_cut",
     2: "reflex",
@@ -149,7 +156,7 @@ _CHALLENGE = struct.Struct("<4sHBB8x")
 _TRAILER = struct.Struct("<QQQ")
 TRAILER_SIZE = _TRAILER.size + TAG_BYTES
 _NO_TAG = bytes(TAG_BYTES)
-_KNOWN_FLAGS = {HELLO: 0, STATE: HOLDING | FAULT, COMMAND: HOLD, CHALLENGE: 0}
+_KNOWN_FLAGS = {HELLO: 0, STATE: HOLDING | FAULT | WRENCH, COMMAND: HOLD, CHALLENGE: 0}
 
 
 class DriverHello(NamedTuple):
@@ -175,6 +182,9 @@ class DriverState(NamedTuple):
     q: FloatArray
     dq: FloatArray
     tau_measured: FloatArray
+    external_wrench: FloatArray | None = None
+    """The robot's estimate of the surroundings' wrench at its end effector, base frame
+    [N, N m], (6,); None when the driver has none (flag bit 2 clear)."""
 
 
 class Command(NamedTuple):
@@ -242,7 +252,12 @@ def encode_hello(hello: DriverHello) -> bytes:
 def encode_state(state: DriverState) -> bytes:
     dof = state.q.shape[0]
     _check_dof(dof)
-    flags = (HOLDING if state.holding else 0) | (FAULT if state.fault else 0)
+    wrench = state.external_wrench
+    flags = (
+        (HOLDING if state.holding else 0)
+        | (FAULT if state.fault else 0)
+        | (WRENCH if wrench is not None else 0)
+    )
     header = _STATE.pack(
         BRIDGE_MAGIC,
         BRIDGE_VERSION,
@@ -255,11 +270,13 @@ def encode_state(state: DriverState) -> bytes:
         state.applied_command,
         state.applied_command_time_ns,
     )
-    blocks = (
+    blocks = [
         _vector(state.q, dof, "q"),
         _vector(state.dq, dof, "dq"),
         _vector(state.tau_measured, dof, "tau_measured"),
-    )
+    ]
+    if wrench is not None:
+        blocks.append(_vector(wrench, WRENCH_SIZE, "external_wrench"))
     return header + b"".join(block.tobytes() for block in blocks)
 
 
@@ -283,14 +300,14 @@ def encode_challenge() -> bytes:
     return _CHALLENGE.pack(BRIDGE_MAGIC, BRIDGE_VERSION, CHALLENGE, 0)
 
 
-def message_size(kind: int, dof: int) -> int:
-    """Bytes of a message of `kind` for `dof` joints (without the trailer)."""
+def message_size(kind: int, dof: int, flags: int = 0) -> int:
+    """Bytes of a message of `kind` for `dof` joints with `flags` (without the trailer)."""
     if kind == CHALLENGE:
         return _CHALLENGE.size
     if kind == HELLO:
         return _HELLO.size + 16 * dof + MODEL_NAME_BYTES
     if kind == STATE:
-        return _STATE.size + 24 * dof
+        return _STATE.size + 24 * dof + (8 * WRENCH_SIZE if flags & WRENCH else 0)
     return _COMMAND.size + 8 * dof
 
 
@@ -298,10 +315,10 @@ def decode_bridge(buffer: bytes) -> Message:
     """Decode a message (a datagram less its trailer: `BridgeEndpoint.open` reads datagrams);
     WireError (with a reason for counters) if it is not a valid one of this version."""
     kind, dof, flags = _checked_header(buffer)
-    if len(buffer) != message_size(kind, dof):
+    if len(buffer) != message_size(kind, dof, flags):
         raise WireError(
-            f"bridge message: {len(buffer)} bytes, expected {message_size(kind, dof)} for kind "
-            f"{kind} with {dof} joints"
+            f"bridge message: {len(buffer)} bytes, expected {message_size(kind, dof, flags)} for "
+            f"kind {kind} with {dof} joints and flags {flags:#04x}"
         )
     if kind == HELLO:
         return _decode_hello(buffer, dof)
@@ -382,12 +399,17 @@ def _decode_state(buffer: bytes, dof: int, flags: int) -> DriverState:
     tau = _floats(buffer, _STATE.size + 16 * dof, dof)
     if not _all_finite(q, dq) or np.isinf(tau).any():
         raise WireError("bridge state: non-finite q or q̇, or an infinite torque", "non_finite")
+    wrench = None
+    if flags & WRENCH:
+        wrench = _floats(buffer, _STATE.size + 24 * dof, WRENCH_SIZE)
+        if not _all_finite(wrench):
+            raise WireError("bridge state: a non-finite external wrench", "non_finite")
     if bool(flags & FAULT) != (fault != 0):
         raise WireError(f"bridge state: fault code {fault} and the fault flag disagree")
     if fault and fault not in FAULT_CODES:
         raise WireError(f"bridge state: unknown fault code {fault}")
     return DriverState(
-        sequence, driver_ns, applied, applied_ns, bool(flags & HOLDING), fault, q, dq, tau
+        sequence, driver_ns, applied, applied_ns, bool(flags & HOLDING), fault, q, dq, tau, wrench
     )
 
 
@@ -455,7 +477,7 @@ class BridgeEndpoint:
         "peer_without_auth"; a tag while it has none: "peer_with_auth"; a wrong tag:
         "bad_tag")."""
         kind, dof, flags = _checked_header(datagram)
-        size = message_size(kind, dof) + TRAILER_SIZE
+        size = message_size(kind, dof, flags) + TRAILER_SIZE
         if len(datagram) != size:
             raise WireError(
                 f"bridge datagram: {len(datagram)} bytes, expected {size} for kind {kind} with "

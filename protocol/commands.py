@@ -20,6 +20,7 @@ from typing import Annotated, Any, Literal, Self
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field
 
 from pds.protocol.bounded_json import MAX_JSON_DEPTH, BoundedJSONError, loads_bounded
+from pds.protocol.contact import MAX_CONTACT_FORCE_N
 from pds.protocol.sealing import (
     PUBLIC_KEY_PATTERN,
     KeyOpener,
@@ -247,6 +248,15 @@ class GainsUpdate(_Message):
         None,
         description="Gains piecewise linear in time since the change or in the distance to the "
         "attractor; λ_1 rises only as fast as the tank can pay",
+    )
+    contact_force_N: (
+        Annotated[float, Field(strict=True, ge=0.0, le=MAX_CONTACT_FORCE_N, allow_inf_nan=False)]
+        | None
+    ) = Field(
+        None,
+        description="A contact task's normal force setpoint F_d [N] (docs/contact.md): its work "
+        "goes through the tank, so the change needs no payment; within the robot's interaction "
+        "bound",
     )
 
 

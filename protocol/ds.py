@@ -10,6 +10,8 @@ joint space), velocities in [m/s]. Four families, discriminated on the field ``t
   Gaussian mixture regression (GMR), f(x) = Σ_k h_k(x) (μ_ẋ,k + Σ_ẋx,k Σ_xx,k⁻¹ (x − x* − μ_x,k)).
 - ``"modulated"``: f(x) = M(x) f_0(x) with local rotations (LMDS), learned GP modulations
   (LMDS) and ellipsoidal obstacles.
+- ``"limit_cycle"``: a circle traversed at a set speed (polishing, wiping), in
+  `ds_limit_cycle`.
 
 Every DS also names how its conservative part f_C = −∇V_C is extracted (``potential``); the
 controller uses f = f_C + f_R with f_R = f − f_C (Kronander & Billard, passive interaction
@@ -47,6 +49,7 @@ from pds.protocol.ds_fields import (
     check_length,
     check_square,
 )
+from pds.protocol.ds_limit_cycle import LimitCycleDSSpec
 from pds.protocol.ds_mixture import MAX_COMPONENTS, LPVDSSpec, SEDSSpec
 from pds.protocol.ds_modulation import (
     MAX_GP_POINTS,
@@ -71,12 +74,14 @@ __all__ = [
     "MAX_GP_POINTS",
     "MAX_MODULATED_NESTING",
     "MAX_MODULATIONS",
+    "AnyDSSpec",
     "AutoPotentialSpec",
     "DSFileError",
     "DSSpec",
     "EllipsoidObstacleSpec",
     "GPModulationSpec",
     "LPVDSSpec",
+    "LimitCycleDSSpec",
     "LinearDSSpec",
     "LocalRotationSpec",
     "ModulatedDSSpec",
@@ -156,6 +161,11 @@ class ModulatedDSSpec(FrozenSpec):
 
     @model_validator(mode="after")
     def _check(self) -> ModulatedDSSpec:
+        if isinstance(self.base, LimitCycleDSSpec):
+            raise ValueError(
+                "base: expected a DS with an attractor point (linear, lpv, seds, modulated), "
+                "got a limit_cycle: its modulations are not defined"
+            )
         if self.nesting > MAX_MODULATED_NESTING:
             raise ValueError(
                 f"base: expected at most {MAX_MODULATED_NESTING} modulated DS inside one "
@@ -243,24 +253,21 @@ class ModulatedDSSpec(FrozenSpec):
         return self.base.attractor
 
 
-DSSpec = Annotated[
-    LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec, Field(discriminator="type")
-]
-"""Any DS, discriminated on ``type``: "linear", "lpv", "seds" or "modulated"."""
+AnyDSSpec = LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec | LimitCycleDSSpec
+"""Any of the DS models (the validated form of `DSSpec`)."""
+
+DSSpec = Annotated[AnyDSSpec, Field(discriminator="type")]
+"""Any DS, discriminated on ``type``: "linear", "lpv", "seds", "modulated" or "limit_cycle"."""
 
 ModulatedDSSpec.model_rebuild()
 
-ds_spec_adapter: TypeAdapter[LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec] = TypeAdapter(
-    DSSpec, config=ConfigDict(title="DSSpec")
-)
+ds_spec_adapter: TypeAdapter[AnyDSSpec] = TypeAdapter(DSSpec, config=ConfigDict(title="DSSpec"))
 """Validates a mapping or JSON into the right DS model."""
 
 _SUFFIXES = {".json": "json", ".yaml": "yaml", ".yml": "yaml"}
 
 
-def parse_ds_spec(
-    data: Any, source: str | Path | None = None
-) -> LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec:
+def parse_ds_spec(data: Any, source: str | Path | None = None) -> AnyDSSpec:
     """Validate a parsed DS document; SpecError (one line naming the field) if invalid."""
     try:
         return ds_spec_adapter.validate_python(data)
@@ -270,7 +277,7 @@ def parse_ds_spec(
 
 def load_ds_spec(
     data: Mapping[str, Any] | str | Path,
-) -> LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec:
+) -> AnyDSSpec:
     """Validate a DS definition given as a mapping, or read it from a .json/.yaml/.yml file.
 
     The file holds the model's own fields (``{"type": "linear", "A": …}``), not an lpvDS/SEDS

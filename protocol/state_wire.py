@@ -2,7 +2,7 @@
 
 All little-endian. A frame is a fixed header followed by float64 values.
 
-State frame, wire version 4 (`pds/<robot>/state`, every tick), n = number of joints. Besides
+State frame, wire version 5 (`pds/<robot>/state`, every tick), n = number of joints. Besides
 the robot's state and the energy audit, it carries what a reader needs to plot the tracking and
 to judge the run without rebuilding the task's DS: f(x), the attractor, the distance to it, the
 audit's per-interval verdict, a task revision that says when to re-fetch the active task, and
@@ -11,7 +11,7 @@ their input energy).
 
     offset  type        field
     0       4 bytes     magic b"PDSS"
-    4       uint16      version (3)
+    4       uint16      version (5)
     6       uint16      n
     8       uint8       mode (0 running, 1 holding, 2 fault)
     9       uint8       audit failures so far, a bit field (0: passive so far):
@@ -45,11 +45,16 @@ their input energy).
                         port_in (the energy the two-port sessions' clients report they put in,
                         summed, closed sessions included), port_out (the net work those
                         sessions' wrenches did on the robot)
+            float64[8]  contact (docs/contact.md): the surroundings' wrench on the arm through
+                        contact as the robot senses it, world, about the end effector
+                        (fx, fy, fz [N], mx, my, mz [N m]; NaN where it cannot tell); a
+                        contact task's measured normal force [N] and what its force term asks
+                        of the contact, γ(d)(F_d + F_i) [N] (both NaN without a contact task)
 
-Size: 40 + 8·(3n + 37) bytes (504 bytes for n = 7). Wire version 3 (488 bytes) had no port
-energies and no interventions; version 2 (424 bytes) had a 32-byte header (no audit failures, no
-task revision) and no f(x), attractor or distance; version 1 also had no drawup. A reader
-refuses every version but its own, naming both.
+Size: 40 + 8·(3n + 45) bytes (568 bytes for n = 7). Wire version 4 (504 bytes) had no contact
+block; version 3 (488 bytes) also no port energies and no interventions; version 2 (424 bytes)
+had a 32-byte header (no audit failures, no task revision) and no f(x), attractor or distance;
+version 1 also had no drawup. A reader refuses every version but its own, naming both.
 With numpy:
 
     header = np.frombuffer(buf, dtype=STATE_HEADER, count=1)[0]
@@ -91,7 +96,7 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 STATE_MAGIC = b"PDSS"
-STATE_VERSION = 4
+STATE_VERSION = 5
 STATE_HEADER = np.dtype(
     [
         ("magic", "S4"),
@@ -122,6 +127,8 @@ ENERGY_FIELDS = (
     "port_in",
     "port_out",
 )
+CONTACT_VALUES = 8
+"""The contact block: the sensed wrench (6), the measured and the desired normal force."""
 MODES = ("running", "holding", "fault")
 AUDIT_CHECKS = ("drawup", "tank_deficit", "tank_below_empty", "port_active")
 """The audit's checks, by bit of the header's audit failures (bit i set: check i failed)."""
@@ -154,7 +161,9 @@ class WireError(ValueError):
 
 def state_size(dof: int) -> int:
     """Bytes of a state frame for `dof` joints."""
-    return STATE_HEADER.itemsize + 8 * (3 * dof + _FIXED_VALUES + len(ENERGY_FIELDS))
+    return STATE_HEADER.itemsize + 8 * (
+        3 * dof + _FIXED_VALUES + len(ENERGY_FIELDS) + CONTACT_VALUES
+    )
 
 
 @dataclass(frozen=True)
@@ -183,6 +192,13 @@ class StateFrame:
     """Bit field of failed audit checks (`AUDIT_CHECKS`); 0 while the run is passive."""
     port_interventions: int = 0
     """Ticks in which a remote port's passivity controller reduced a wrench, so far."""
+    contact_wrench: FloatArray | None = None
+    """The surroundings' wrench on the arm through contact, as sensed, world (6,) [N, N·m]
+    (NaN where the robot cannot tell); None in a frame made without it."""
+    normal_force_N: float = math.nan
+    """A contact task's measured normal force [N] (NaN without one)."""
+    normal_force_desired_N: float = math.nan
+    """What a contact task's force term asks of the contact, γ(d)(F_d + F_i) [N]."""
 
     @property
     def passive(self) -> bool:
@@ -229,7 +245,17 @@ class StateFrame:
             "passive": self.passive,
             "failed_checks": list(self.failed_checks),
             "energy": {f"{name}_J": value for name, value in self.energy.items()},
+            "contact_wrench": None
+            if self.contact_wrench is None or not np.isfinite(self.contact_wrench).all()
+            else self.contact_wrench.tolist(),
+            "normal_force_N": _finite_or_none(self.normal_force_N),
+            "normal_force_desired_N": _finite_or_none(self.normal_force_desired_N),
         }
+
+
+def _finite_or_none(value: float) -> float | None:
+    """JSON has no NaN: a value that is not there is null."""
+    return value if math.isfinite(value) else None
 
 
 class StateEncoder:
@@ -256,7 +282,7 @@ class StateEncoder:
         port_interventions: int = 0,
     ) -> bytes:
         """A frame; `values` are the float64 blocks in layout order (q, dq, tau, position,
-        quaternion, twist, wrench, f(x), attractor, (distance,), energy)."""
+        quaternion, twist, wrench, f(x), attractor, (distance,), energy, contact)."""
         header = self._header
         header["mode"] = mode
         header["audit_failures"] = audit_failures
@@ -289,9 +315,10 @@ def decode_state(buffer: bytes) -> StateFrame:
     if len(buffer) != state_size(dof):
         raise WireError(f"state frame: {len(buffer)} bytes, expected {state_size(dof)} for n={dof}")
     values = np.frombuffer(buffer, dtype="<f8", offset=STATE_HEADER.itemsize)
-    cuts = np.cumsum([dof, dof, dof, 3, 4, 6, 6, 3, 3, 1])
+    cuts = np.cumsum([dof, dof, dof, 3, 4, 6, 6, 3, 3, 1, len(ENERGY_FIELDS)])
     blocks = np.split(values.copy(), cuts)
-    q, dq, tau, position, quaternion, twist, wrench, ds_velocity, attractor, distance = blocks[:-1]
+    q, dq, tau, position, quaternion, twist, wrench, ds_velocity, attractor, distance = blocks[:10]
+    energy, contact = blocks[10], blocks[11]
     mode = int(header["mode"])
     return StateFrame(
         sequence=int(header["sequence"]),
@@ -308,10 +335,13 @@ def decode_state(buffer: bytes) -> StateFrame:
         ds_velocity=ds_velocity,
         attractor=attractor,
         distance_to_attractor_m=float(distance[0]),
-        energy=dict(zip(ENERGY_FIELDS, map(float, blocks[-1]), strict=True)),
+        energy=dict(zip(ENERGY_FIELDS, map(float, energy), strict=True)),
         task_revision=int(header["task_revision"]),
         audit_failures=int(header["audit_failures"]),
         port_interventions=int(header["port_interventions"]),
+        contact_wrench=contact[:6],
+        normal_force_N=float(contact[6]),
+        normal_force_desired_N=float(contact[7]),
     )
 
 

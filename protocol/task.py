@@ -23,6 +23,7 @@ from pydantic import (
     model_validator,
 )
 
+from pds.protocol.contact import SURFACE_DISTANCE_TOLERANCE_M, ContactSpec
 from pds.protocol.ds import (
     MAX_DS_DIMENSION,
     DSSpec,
@@ -46,6 +47,8 @@ Positive = Annotated[float, Field(strict=True, gt=0.0, allow_inf_nan=False)]
 Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
 Lambdas = Annotated[list[NonNegative], Field(min_length=1, max_length=MAX_DS_DIMENSION)]
 """λ_1..λ_N [N·s/m], one per direction of the DS's space, or one value for all."""
+MIN_CONTACT_LAMBDA_1 = 1.0
+"""The least λ_1 of a contact task [N·s/m]: its normal term is F_d/λ_1 in the DS's velocity."""
 JointValues = Annotated[list[FiniteFloat], Field(min_length=1, max_length=MAX_JOINTS)]
 
 
@@ -319,6 +322,11 @@ class TaskSpec(_Spec):
     posture: PostureSpec = Field(default_factory=PostureSpec)
     limits: LimitsSpec = Field(default_factory=LimitsSpec)
     start: StartSpec = Field(default_factory=StartSpec)
+    contact: ContactSpec | None = Field(
+        None,
+        description="A surface to move along and press on with a set force (docs/contact.md); "
+        "default: none, free motion",
+    )
 
     @field_validator("version", mode="before")
     @classmethod
@@ -346,7 +354,60 @@ class TaskSpec(_Spec):
                 raise ValueError(
                     f"controller.schedule.points: give {dim} lambdas per point or one for all"
                 )
+        if self.contact is not None:
+            self._check_contact(self.contact)
         return self
+
+    def world_attractor(self) -> list[float]:
+        """x* in world coordinates [m] (placed by `ds_frame` when the task has one)."""
+        attractor = np.asarray(self.ds.attractor, dtype=float)
+        if self.ds_frame is None:
+            return attractor.tolist()
+        w, x, y, z = np.asarray(self.ds_frame.quaternion_wxyz) / np.linalg.norm(
+            self.ds_frame.quaternion_wxyz
+        )
+        rotation = np.array(
+            [
+                [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+            ]
+        )
+        return (np.asarray(self.ds_frame.position_m) + rotation @ attractor).tolist()
+
+    def _check_contact(self, contact: ContactSpec) -> None:
+        distance = contact.surface.distance_m(self.world_attractor())
+        if abs(distance) > SURFACE_DISTANCE_TOLERANCE_M:
+            raise ValueError(
+                f"contact.surface: expected the DS's attractor on the surface (within "
+                f"{SURFACE_DISTANCE_TOLERANCE_M * 1e3:g} mm, world coordinates), got it "
+                f"{distance * 1e3:.4g} mm {'above' if distance > 0 else 'beyond'} it"
+            )
+        controller = self.controller
+        if isinstance(controller, PassiveDSControllerSpec) and not controller.bypass_tank:
+            tank = controller.tank
+            if tank.initial_J > tank.capacity_J - tank.band_J:
+                raise ValueError(
+                    f"controller.tank.initial_J: a contact task's tank must start below its top "
+                    f"band, at most capacity_J − δ = {tank.capacity_J - tank.band_J:g} J (a full "
+                    f"tank mutes the force at rest: Table I's β_R(0, s̄) = 0), got "
+                    f"{tank.initial_J:g}"
+                )
+        if isinstance(controller, PassiveDSControllerSpec):
+            lambda_1 = min(
+                [controller.lambdas_Ns_per_m[0]]
+                + (
+                    [p.lambdas_Ns_per_m[0] for p in controller.schedule.points]
+                    if controller.schedule is not None
+                    else []
+                )
+            )
+            if lambda_1 < MIN_CONTACT_LAMBDA_1:
+                raise ValueError(
+                    f"controller.lambdas_Ns_per_m: a contact task presses through λ_1 "
+                    f"(f_n = F_d/λ_1): expected λ_1 ≥ {MIN_CONTACT_LAMBDA_1:g} N·s/m, got "
+                    f"{lambda_1:g}"
+                )
 
 
 class TaskSubmission(_Spec):

@@ -29,6 +29,10 @@ class JointState(NamedTuple):
             a table, the floor) did on it over the period that ended [J]; None when nothing
             touched the arm in the period or the backend cannot tell (hardware: a real contact
             is a push the audit does not meter).
+        external_wrench: The wrench the surroundings exert on the arm through contact, [f; m]
+            in world axes about the end-effector point [N, N·m], as the robot senses it (the
+            simulator's contact forces, zero when nothing touches the arm; a driver's
+            external-wrench estimate on hardware); None when the robot cannot tell.
     """
 
     time_s: float
@@ -37,6 +41,7 @@ class JointState(NamedTuple):
     disturbance_torque: FloatArray | None = None
     friction_torque: FloatArray | None = None
     contact_work_J: float | None = None
+    external_wrench: FloatArray | None = None
 
 
 class AuditKinematics(NamedTuple):

@@ -21,13 +21,16 @@ trapezoid meters the work to a few 1e-6 of it, where one end alone misses by 1e-
 
 Contacts between the arm (or what it holds) and its surroundings are metered as work, and the
 audit books it as a port's: the surroundings are an environment the controller touches, like a
-hand. Over a step with contact at both ends, the work is the trapezoid of the contacts' joint
-torque J_cᵀ f_c (the contact rows of `efc_J` and `efc_force`) at the step's two ends, as the
-friction's. Over the step in which a contact begins, the trapezoid fails: the force rises from
-nothing inside the step, at RK4 stages the backend cannot see, and it misses by 1e-2 J at a
-150 N impact, of either sign. That step's work is the simulator's own energy balance instead,
-Δ(T + V_g) − (τ_c + τ_e)·Δq − (the friction's work), by MuJoCo's energies on scratch data
-(docs/energy-audit.md, "Contacts"). MuJoCo's joint-limit rows are neither (`constraint_torque`).
+hand. Over every step with a contact at either end, the work is the simulator's own energy
+balance, Δ(T + V_g) − (τ_c + τ_e)·Δq − (the friction's work), by MuJoCo's energies on scratch
+data (docs/energy-audit.md, "Contacts"). The trapezoid of the contacts' joint torque J_cᵀ f_c
+at a step's two ends, which meters the friction, fails here: over the step in which a contact
+begins the force rises from nothing at RK4 stages the backend cannot see (it missed by 1e-2 J
+at a 150 N impact, of either sign), and a tool sliding on a surface with friction makes
+contact and leaves it every few steps (MuJoCo's soft contact trades the normal residual against
+the friction's), where it missed by 11 mJ over 10 s of polishing. The balance also holds the
+integrator's own error over those steps, which is 1e-8 J per step in free motion. MuJoCo's
+joint-limit rows are neither (`constraint_torque`).
 
 Both τ_c and τ_e are held constant over a step (zero-order hold) and go to `qfrc_applied`; τ_e is
 evaluated at the configuration q_k the step starts from. Because it is constant over the step,
@@ -63,7 +66,9 @@ from pds.sim_backend.backend import (
     FloatArray,
     JointState,
 )
+from pds.sim_backend.contact_sensing import arm_geoms, contact_wrench
 from pds.sim_backend.errors import BackendInputError, ModelLoadError, SimulationDivergedError
+from pds.sim_backend.scenes import add_scene
 
 DEFAULT_MODEL_PATH: Path = Path(str(resources.files("pds.sim_backend") / "models" / "iiwa14.xml"))
 """The packaged iiwa14 MJCF model (must be a real file: MuJoCo reads paths)."""
@@ -92,7 +97,14 @@ constraint. At MuJoCo's default d = 0.9 the plate-insertion arm, pulled at a thi
 breakaway torque, crept 0.36 mm in 2 s, enough to pass for a start; at 0.999, 0.004 mm."""
 
 
+_CONTACT_AFTERGLOW_STEPS = 50
+"""How many steps after the last one that ended in contact the energy balance still meters the
+contacts: a tool sliding with friction can touch inside a step (at its middle RK4 stages) and
+leave it by the step's end, so a step that ends without contact may still have had one. 50 ms
+holds the integrator's own error (1e-8 J per step in free motion) as the contacts'."""
 _FLOAT64 = np.dtype(np.float64)
+_NO_WRENCH = np.zeros(6)
+_NO_WRENCH.flags.writeable = False  # what every tick without contact senses, shared
 
 
 def _as_vector(value: object, size: int, what: str) -> FloatArray:
@@ -120,8 +132,9 @@ def _as_vector(value: object, size: int, what: str) -> FloatArray:
     return arr
 
 
-def robot_mjmodel(profile: RobotProfile) -> mujoco.MjModel:
-    """The profile's robot as MuJoCo simulates it, compiled in memory from its description.
+def robot_mjmodel(profile: RobotProfile, scene: str = "none") -> mujoco.MjModel:
+    """The profile's robot as MuJoCo simulates it, compiled in memory from its description,
+    in `scene` (`scenes.SCENES`: what surrounds the arm).
 
     An MJCF file is loaded as it is. A URDF gets what it cannot say, as the packaged MJCF has
     it: the RK4 integrator at `URDF_TIMESTEP_S`, zero joint damping and friction (the
@@ -140,7 +153,9 @@ def robot_mjmodel(profile: RobotProfile) -> mujoco.MjModel:
     path = profile.description_path()
     try:
         if profile.file_format == "mjcf":
-            return mujoco.MjModel.from_xml_path(str(path))
+            mjcf = mujoco.MjSpec.from_file(str(path))
+            add_scene(mjcf, scene, profile.ee_frame)
+            return mjcf.compile()
         root = urdf_with_locked_joints(path, profile.locked_joints)
         extension = ET.SubElement(root, "mujoco")
         ET.SubElement(
@@ -174,6 +189,7 @@ def robot_mjmodel(profile: RobotProfile) -> mujoco.MjModel:
         raise ModelLoadError(f"{path}: no link named {profile.ee_frame!r} for the end effector")
     ee_body.add_site(name=profile.ee_frame)
     try:
+        add_scene(spec, scene, profile.ee_frame)
         return spec.compile()
     except ValueError as exc:
         raise ModelLoadError(f"cannot compile robot model {profile.name!r}: {exc}") from exc
@@ -288,24 +304,31 @@ class MujocoBackend(Backend, DisturbancePort):
         self._friction_end = np.zeros(self._n)
         self._friction_start_known = False
         self._last_step_friction: FloatArray | None = None
-        # Contact metering: the contacts' joint torque at the last evaluation (None: no contact
-        # there), the work they did over the last step (None: nothing touched the arm), and the
-        # state a step starts from (for the energy balance of a step in which contact begins).
-        self._contact_end: FloatArray | None = None
+        # Contact metering: whether a contact touched the arm at the last evaluation, the work
+        # the contacts did over the last step (None: nothing touched the arm), the state a step
+        # starts from and, when the last step computed it, the mechanical energy it ended with
+        # (the next step's start: each energy is computed once).
+        self._touching = False
+        self._steps_since_contact = _CONTACT_AFTERGLOW_STEPS
         self._last_step_contact_work: float | None = None
-        self._contact_joint_torque = np.zeros(model.nv)
+        self._end_energy: float | None = None
         self._q_start = np.zeros(model.nq)
         self._dq_start = np.zeros(model.nv)
         self._energy_data = mujoco.MjData(model)
         self._energy_m_dq = np.zeros(model.nv)
+        # Force sensing: the arm's geoms, and the contacts' wrench on it after the last step.
+        self._on_arm = arm_geoms(model, int(model.jnt_bodyid[0]))
+        self._sensed_wrench = _NO_WRENCH
         self._jacp = np.zeros((3, self._n))
         self._jacr = np.zeros((3, self._n))
         mujoco.mj_forward(model, self._data)
 
     @classmethod
-    def for_robot(cls, name: str, joint_friction: bool = False) -> MujocoBackend:
-        """The robot called `name` in `pds.protocol.robots`, simulated; with `joint_friction`,
-        with its profile's published joint friction.
+    def for_robot(
+        cls, name: str, joint_friction: bool = False, scene: str = "none"
+    ) -> MujocoBackend:
+        """The robot called `name` in `pds.protocol.robots`, simulated in `scene`
+        (`scenes.SCENES`); with `joint_friction`, with its profile's published joint friction.
 
         Raises:
             RobotModelError: No such robot, its files are not installed, or `joint_friction`
@@ -314,7 +337,7 @@ class MujocoBackend(Backend, DisturbancePort):
         """
         profile = robot_profile(name)
         return cls(
-            robot_mjmodel(profile),
+            robot_mjmodel(profile, scene),
             profile.ee_frame,
             profile.name,
             profile_friction(profile) if joint_friction else None,
@@ -371,7 +394,10 @@ class MujocoBackend(Backend, DisturbancePort):
         # The contacts' too: a step that starts in contact after a reset is metered as one in
         # which contact begins (their force depends on the torque applied).
         self._last_step_contact_work = None
-        self._contact_end = None
+        self._touching = False
+        self._steps_since_contact = _CONTACT_AFTERGLOW_STEPS
+        self._end_energy = None
+        self._sensed_wrench = _NO_WRENCH
         mujoco.mj_forward(self._model, data)
 
     def read_state(self) -> JointState:
@@ -390,6 +416,7 @@ class MujocoBackend(Backend, DisturbancePort):
                 self._last_step_disturbance,
                 self._last_step_friction,
                 self._last_step_contact_work,
+                self._sensed_wrench,
             ),
         )
 
@@ -443,14 +470,20 @@ class MujocoBackend(Backend, DisturbancePort):
             )
         if self._meters_friction:
             self._meter_friction()
-        if data.ncon or self._contact_end is not None:
+        if data.ncon or self._steps_since_contact < _CONTACT_AFTERGLOW_STEPS:
             self._meter_contacts()
         else:  # no contact at either end: the common case
             self._last_step_contact_work = None
+            self._end_energy = None
         # mj_step leaves positions-dependent quantities at the start-of-step state; recompute
         # the kinematics at q_{k+1} so the site Jacobian and `ee_position` are current.
         mujoco.mj_kinematics(model, data)
         mujoco.mj_comPos(model, data)
+        self._sensed_wrench = (
+            contact_wrench(model, data, self._on_arm, data.site_xpos[self._site_id])
+            if data.ncon
+            else _NO_WRENCH
+        )
         if not self._wrench_is_zero:  # else τ_e is zero already
             self._update_external_torque()
 
@@ -507,8 +540,12 @@ class MujocoBackend(Backend, DisturbancePort):
         torque = self._data.qfrc_constraint[: self._n].copy()
         if self._friction_dofs.size:
             torque[self._friction_dofs] -= self._friction_loss_rows()
-        if self._contact_end is not None:
-            torque -= self._contact_end
+        if self._touching:
+            model, data = self._model, self._data
+            rows = np.where(np.isin(data.efc_type, _CONTACT_ROW_TYPES), data.efc_force, 0.0)
+            contacts = np.zeros(model.nv)
+            mujoco.mj_mulJacTVec(model, data, contacts, rows)
+            torque -= contacts[: self._n]
         return torque
 
     def friction_torque(self) -> FloatArray | None:
@@ -548,44 +585,30 @@ class MujocoBackend(Backend, DisturbancePort):
         in the step."""
         return self._last_step_contact_work
 
-    def _contact_rows_torque(self) -> FloatArray | None:
-        """J_cᵀ f_c on the arm's joints at the last evaluation: the constraint rows of the
-        contacts only, mapped by MuJoCo's own constraint Jacobian [N m]; None without contact
-        rows."""
-        model, data = self._model, self._data
-        contact_rows = np.isin(data.efc_type, _CONTACT_ROW_TYPES)
-        if not contact_rows.any():
-            return None
-        forces = np.where(contact_rows, data.efc_force, 0.0)
-        mujoco.mj_mulJacTVec(model, data, self._contact_joint_torque, forces)
-        return self._contact_joint_torque[: self._n].copy()
-
     def _meter_contacts(self) -> None:
-        """After a step (and the friction's metering): the contacts' torque at its end (its
-        last RK4 stage) and their work over it."""
+        """After a step (and the friction's metering): whether a contact touches the arm at its
+        end (its last RK4 stage), and the contacts' work over it."""
         data = self._data
-        end = self._contact_rows_torque() if data.ncon else None
-        start = self._contact_end
-        displacement = data.qpos[: self._n] - self._q_start[: self._n]
-        if start is None and end is None:
-            work = None
-        elif start is None:
-            work = self._energy_balance_work(displacement)
-        elif end is None:
-            work = 0.5 * float(start.dot(displacement))
+        touching = bool(data.ncon) and bool(np.isin(data.efc_type, _CONTACT_ROW_TYPES).any())
+        self._steps_since_contact = 0 if touching else self._steps_since_contact + 1
+        if touching or self._steps_since_contact <= _CONTACT_AFTERGLOW_STEPS:
+            displacement = data.qpos[: self._n] - self._q_start[: self._n]
+            self._last_step_contact_work = self._energy_balance_work(displacement)
         else:
-            work = 0.5 * float((start + end).dot(displacement))
-        self._contact_end = end
-        self._last_step_contact_work = work
+            self._last_step_contact_work = None
+            self._end_energy = None
+        self._touching = touching
 
     def _energy_balance_work(self, displacement: FloatArray) -> float:
         """What the simulator's mechanical energy gained over the last step beyond the work of
-        the applied torques and the metered friction [J]: the contacts' work, for the step in
-        which they began."""
+        the applied torques and the metered friction [J]: the contacts' work."""
         data = self._data
-        gained = self._mechanical_energy(data.qpos, data.qvel) - self._mechanical_energy(
-            self._q_start, self._dq_start
-        )
+        start = self._end_energy
+        if start is None:
+            start = self._mechanical_energy(self._q_start, self._dq_start)
+        end = self._mechanical_energy(data.qpos, data.qvel)
+        self._end_energy = end
+        gained = end - start
         applied = float(data.qfrc_applied[: self._n].dot(displacement))
         friction = self._last_step_friction
         friction_work = 0.0 if friction is None else float(friction.dot(displacement))

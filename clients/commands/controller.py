@@ -13,6 +13,7 @@ from pds.clients.commands.console import fail, say, stop_on_signals
 from pds.clients.commands.robot_flags import (
     add_joint_friction_flag,
     add_robot_model_flag,
+    add_scene_flag,
     robot_model_unavailable,
 )
 from pds.clients.commands.zenoh_flags import add_zenoh_flags, zenoh_credentials, zenoh_link
@@ -29,6 +30,7 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     add_zenoh_flags(controller)
     add_robot_model_flag(controller)
     add_joint_friction_flag(controller)
+    add_scene_flag(controller)
     BRIDGE_AUTH.add_to(controller)
     add_bound_flags(controller)
     controller.add_argument("--robot", required=True, help="robot id (A-Z a-z 0-9 _ -)")
@@ -183,7 +185,9 @@ def run(args: argparse.Namespace) -> int:
         except (BackendError, ValueError) as err:
             return fail(str(err))
     else:
-        backend = MujocoBackend.for_robot(args.robot_model, joint_friction=args.joint_friction)
+        backend = MujocoBackend.for_robot(
+            args.robot_model, joint_friction=args.joint_friction, scene=args.scene
+        )
     try:
         if mode == "client":
             # Behind a router, started before it perhaps: wait for it rather than exit.

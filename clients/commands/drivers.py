@@ -9,7 +9,11 @@ from pathlib import Path
 
 from pds.clients.commands.bridge_flags import BRIDGE_AUTH, bridge_key
 from pds.clients.commands.console import fail
-from pds.clients.commands.robot_flags import add_robot_model_flag, robot_model_unavailable
+from pds.clients.commands.robot_flags import (
+    add_robot_model_flag,
+    add_scene_flag,
+    robot_model_unavailable,
+)
 
 
 def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -19,6 +23,7 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "watchdog and limits, and a network made worse on purpose (docs/bridge.md)",
     )
     add_robot_model_flag(fake_robot)
+    add_scene_flag(fake_robot)
     _add_driver_flags(fake_robot)
     fake_robot.add_argument(
         "--controller",
@@ -161,7 +166,8 @@ def run_fake_robot(args: argparse.Namespace) -> int:
         seconds=args.seconds,
         report_path=Path(args.report) if args.report else None,
     )
-    return main(MujocoBackend.for_robot(args.robot_model), args.robot_model, options)
+    backend = MujocoBackend.for_robot(args.robot_model, scene=args.scene)
+    return main(backend, args.robot_model, options)
 
 
 def run_franka_driver(args: argparse.Namespace) -> int:

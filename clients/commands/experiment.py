@@ -1,5 +1,5 @@
 """`pds experiment`: a published experiment reproduced, its README, results and figures
-written (plate-insertion, teleop-seed)."""
+written (plate-insertion, teleop-seed, contact)."""
 
 from __future__ import annotations
 
@@ -73,6 +73,27 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "--seconds", type=float, default=15.0, help="length of each sweep run [s] (15)"
     )
     teleop_seed.set_defaults(handler=run_teleop_seed)
+    contact = experiments.add_parser(
+        "contact",
+        help="force generation in contact: polish a table at 5, 10 and 20 N with the passive DS "
+        "(the force through the tank) vs hybrid impedance with force feed-forward, then remove "
+        "or lower the table",
+    )
+    contact.add_argument("--out", default="docs/experiments/contact", help="folder of the outputs")
+    contact.add_argument(
+        "--seconds",
+        type=float,
+        default=12.0,
+        help="length of each run [s] (12; the table moves at 8 s)",
+    )
+    contact.add_argument(
+        "--forces",
+        type=float,
+        nargs="+",
+        default=[5.0, 10.0, 20.0],
+        help="the normal forces to press with [N] (5 10 20)",
+    )
+    contact.set_defaults(handler=run_contact)
 
 
 def run_plate_insertion(args: argparse.Namespace) -> int:
@@ -181,6 +202,31 @@ def run_teleop_seed(args: argparse.Namespace) -> int:
     checks = ("traditional_keeps_the_offset", "csl_converges")
     passive = findings["channel_energy_never_negative_with_the_bound"]
     return 0 if passive and all(findings[c] for c in checks) else EXIT_RUN_FAILED
+
+
+def run_contact(args: argparse.Namespace) -> int:
+    from pds.protocol.contact import MAX_CONTACT_FORCE_N
+    from pds.server.experiments import contact_report, contact_setup
+
+    if args.seconds <= contact_setup.EVENT_S + contact_report.SETTLE_S or args.seconds > 120:
+        return fail(
+            f"expected --seconds above {contact_setup.EVENT_S + contact_report.SETTLE_S:g} (the "
+            "table moves at 8 s) and at most 120"
+        )
+    if not all(0.0 < force <= MAX_CONTACT_FORCE_N for force in args.forces):
+        return fail(f"expected --forces in (0, {MAX_CONTACT_FORCE_N:g}] N, got {args.forces}")
+    command = " ".join(["pds", "experiment", "contact", *sys.argv[3:]]).strip()
+    results = contact_report.run_experiment(
+        Path(args.out),
+        seconds=args.seconds,
+        forces=tuple(dict.fromkeys(args.forces)),
+        progress=lambda done, total: _progress(f"run {done} of {total}"),
+        command=command,
+    )
+    for line in contact_report.summary_lines(results):
+        print(line)
+    print(f"pds experiment: wrote {args.out}/README.md, results.json and the figures")
+    return 0 if results["findings"]["passive_where_promised"] else EXIT_RUN_FAILED
 
 
 def _progress(line: str) -> None:

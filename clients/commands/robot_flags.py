@@ -31,6 +31,20 @@ def add_joint_friction_flag(parser: argparse.ArgumentParser) -> None:
     )
 
 
+def add_scene_flag(parser: argparse.ArgumentParser) -> None:
+    """--scene, what surrounds the simulated arm (`pds.sim_backend.scenes`)."""
+    from pds.sim_backend.scenes import SCENES
+
+    parser.add_argument(
+        "--scene",
+        choices=list(SCENES),
+        default="none",
+        help="what surrounds the simulated arm: none (default), or table (a sphere tool on the "
+        "flange and a table before the arm, for contact tasks on the plane z = 0.22 m; "
+        "docs/contact.md)",
+    )
+
+
 def robot_model_unavailable(args: argparse.Namespace) -> int | None:
     """Exit code 2 and why, when the robot of `--robot-model` cannot be loaded here (its
     package, an optional extra, is not installed); None when it can."""

@@ -11,6 +11,7 @@ from pds.clients.commands.console import EXIT_RUN_FAILED, fail
 from pds.clients.commands.robot_flags import (
     add_joint_friction_flag,
     add_robot_model_flag,
+    add_scene_flag,
     robot_model_unavailable,
 )
 
@@ -21,6 +22,7 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     add_robot_model_flag(sim)
     add_joint_friction_flag(sim)
+    add_scene_flag(sim)
     sim.add_argument("task", help="task file (YAML or JSON)")
     sim.add_argument("--perturbation", help="perturbation file (YAML or JSON); default none")
     sim.add_argument("--seconds", type=float, default=10.0, help="simulated time [s]")
@@ -60,7 +62,9 @@ def run(args: argparse.Namespace) -> int:
     if (unavailable := robot_model_unavailable(args)) is not None:
         return unavailable
     robot = RobotModel.for_robot(args.robot_model)
-    backend = MujocoBackend.for_robot(args.robot_model, joint_friction=args.joint_friction)
+    backend = MujocoBackend.for_robot(
+        args.robot_model, joint_friction=args.joint_friction, scene=args.scene
+    )
     period = backend.period_s
     if not period <= args.seconds <= 24 * 3600:
         return fail(f"--seconds: must be in [{period:g}, 86400] s, got {args.seconds:g}")

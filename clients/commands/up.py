@@ -9,7 +9,11 @@ from typing import TYPE_CHECKING
 from pds.clients.commands.bound_flags import add_bound_flags, bound_flags
 from pds.clients.commands.console import fail
 from pds.clients.commands.impairment_flags import impairment_from_flags
-from pds.clients.commands.robot_flags import add_robot_model_flag, robot_model_unavailable
+from pds.clients.commands.robot_flags import (
+    add_robot_model_flag,
+    add_scene_flag,
+    robot_model_unavailable,
+)
 
 if TYPE_CHECKING:
     from pds.protocol.link_impairment import ImpairmentSpec
@@ -22,6 +26,7 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         "Ctrl-C stops it",
     )
     add_robot_model_flag(up)
+    add_scene_flag(up)
     add_bound_flags(up)
     up.add_argument("--robot", default="arm1", help="robot id (default arm1)")
     up.add_argument("--task", help="task to start with (default: hold the home pose)")
@@ -118,6 +123,7 @@ def run(args: argparse.Namespace) -> int:
         Deployment(
             robot=args.robot,
             robot_model=args.robot_model,
+            scene=args.scene,
             task=Path(args.task) if args.task else None,
             api_port=args.api_port,
             zenoh_port=args.zenoh_port,

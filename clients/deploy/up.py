@@ -127,6 +127,8 @@ class Deployment:
     """With the fake robot: the bridge authenticated with the key kept in the state folder
     (`protocol.bridge_key.UP_KEY_FILE`, made on first use), given to both sides; False: a
     trusted bench (with a warning from each)."""
+    scene: str = "none"
+    """What surrounds the simulated arm (`sim_backend.scenes`): its MuJoCo, or the fake robot's."""
     controller_flags: tuple[str, ...] = ()
     """More flags for the controller (the bounds flags, `--bound-*`, that lower the robot's)."""
 
@@ -264,6 +266,8 @@ def run_up(deployment: Deployment) -> int:
     zenoh, zenoh_line = _zenoh_flags(deployment)
     controller_args = ["controller", "--robot", robot, "--listen", endpoint, *zenoh["controller"]]
     controller_args += ["--robot-model", deployment.robot_model, *deployment.controller_flags]
+    if deployment.fake_robot_port is None:
+        controller_args += ["--scene", deployment.scene]
     if deployment.task is not None:
         controller_args += ["--task", str(deployment.task)]
     driver = None
@@ -273,7 +277,7 @@ def run_up(deployment: Deployment) -> int:
         bridge_auth, bridge_line = _bridge_flags(deployment)
         controller_args += ["--backend", "bridge", "--bridge-listen", bridge, *bridge_auth]
         driver_args = ["fake-robot", "--controller", bridge, *bridge_auth]
-        driver_args += ["--robot-model", deployment.robot_model]
+        driver_args += ["--robot-model", deployment.robot_model, "--scene", deployment.scene]
         if deployment.task is not None:
             driver_args += ["--task", str(deployment.task)]
         if deployment.realtime_priority is not None:

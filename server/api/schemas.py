@@ -205,6 +205,19 @@ class StatePublic(BaseModel):
     energy: dict[str, float] = Field(
         description=f"[J]: {', '.join(f'{name}_J' for name in ENERGY_FIELDS)}"
     )
+    contact_wrench: list[float] | None = Field(
+        None,
+        description="The surroundings' wrench on the arm through contact as the robot senses "
+        "it, (f [N], m [N·m]) about the end effector, world; null where it cannot tell",
+    )
+    normal_force_N: float | None = Field(
+        None, description="A contact task's measured normal force [N]; null without one"
+    )
+    normal_force_desired_N: float | None = Field(
+        None,
+        description="What a contact task's force term asks of the contact, γ(d)(F_d + F_i) "
+        "[N]; null without one (docs/contact.md)",
+    )
 
     @classmethod
     def of(cls, robot: str, received: ReceivedFrame) -> StatePublic:

@@ -88,6 +88,12 @@ class MeasuredState(Protocol):
         nothing touched it, or when the backend cannot tell."""
         ...
 
+    @property
+    def external_wrench(self) -> FloatArray | None:
+        """The surroundings' wrench on the arm through contact, world axes about the end
+        effector [N, N·m], as sensed; None when the robot senses none or cannot tell."""
+        ...
+
 
 @dataclass(frozen=True)
 class Change:
@@ -278,6 +284,8 @@ class ControlLoop:
                 if change is not None:
                     attempt = self._attempt(change, kin, q, time_s)
                 if self.mode == "running":
+                    if self.controller.contact is not None:
+                        self.controller.sense_wrench(state.external_wrench)
                     command = self.controller.compute(kin, q, dq, gravity_potential, time_s)
                     law_torque = command.torque
                     # A command the limits did not change met every bound, which no NaN or

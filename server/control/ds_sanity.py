@@ -30,9 +30,9 @@ from typing import NamedTuple, TypeAlias
 
 import numpy as np
 
-from pds.protocol.ds import LinearDSSpec, LPVDSSpec, ModulatedDSSpec, SEDSSpec
+from pds.protocol.ds import LimitCycleDSSpec, LinearDSSpec, LPVDSSpec, ModulatedDSSpec, SEDSSpec
 from pds.protocol.task import TaskSpec
-from pds.server.control.ds_factory import build_ds
+from pds.server.control.ds_factory import build_point_ds
 from pds.server.control.ds_linear import QuadraticSplitDS
 from pds.server.control.ds_lpv import LPVDS
 from pds.server.control.ds_seds import SEDS
@@ -108,7 +108,10 @@ def _family(spec: DSSpecModel) -> str:
 def _components(spec: DSSpecModel, prefix: str = "") -> list[_Component]:
     """The linear pieces of `spec` with a prior > 0; a modulated DS's are its base's."""
     if isinstance(spec, ModulatedDSSpec):
-        return _components(spec.base, prefix + "base ")
+        base = spec.base
+        if isinstance(base, LimitCycleDSSpec):  # the model refuses it; for the type checker
+            return []
+        return _components(base, prefix + "base ")
     if isinstance(spec, LinearDSSpec):
         return [_Component(f"{prefix}linear DS", "A", np.array(spec.A, dtype=float), None, None)]
     m = spec.dim
@@ -316,8 +319,20 @@ def sanity_warnings(task: TaskSpec) -> list[str]:
         refuses is one finding too, not an exception.
     """
     spec = task.ds
+    if isinstance(spec, LimitCycleDSSpec):
+        # A circle at a given speed: its figures are its fields, checked here for scale.
+        frame = _frame(task)
+        findings = [_distance_warning("limit cycle: centre", frame.to_world(np.array(spec.center)))]
+        reach = spec.radial_rate_per_s * spec.radius_m
+        if max(abs(spec.speed_m_per_s), reach) > MAX_SPEED_M_PER_S:
+            findings.append(
+                f"limit cycle: speed {_number(max(abs(spec.speed_m_per_s), reach))} m/s (along "
+                f"it, or onto it from its centre): faster than {MAX_SPEED_M_PER_S:g} m/s, "
+                "implausible for a 1 m arm; was the model saved in mm?"
+            )
+        return [finding for finding in findings if finding is not None]
     try:
-        ds = build_ds(spec)
+        ds = build_point_ds(spec)
     except ValueError as err:
         # A spec on the edge of a check that the evaluator rounds the other way (an attractor on
         # a rotation ball's surface): the task loads, but no controller can be built from it.

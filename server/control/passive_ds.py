@@ -23,6 +23,7 @@ from pds.protocol.task import (
 from pds.server.control import tick_kernel
 from pds.server.control.controller_terms import TaskForces, Vector3
 from pds.server.control.damping import DampingMatrix
+from pds.server.control.ds_contact import ContactForce
 from pds.server.control.dynamical_system import DSValue, DynamicalSystem, FloatArray
 from pds.server.control.robot_model import JointLimits, RobotKinematics
 from pds.server.control.tank import FULL_SIDE_BAND_RATIO, TankGates, TankParameters
@@ -66,6 +67,8 @@ class PassiveDSController(TaskSpaceController):
         ds: The task DS, 3-D end-effector position [m] → velocity [m/s].
         spec: λ_1..λ_N, tank and the (unsafe, demonstration-only) tank bypass.
         orientation, posture, limits, joint_limits, period_s: see TaskSpaceController.
+        contact: A contact task's force term: added to f_R as F_n/λ_1, so that the tank pays
+            its work through the gates of f_R (without a tank, `bypass_tank`, it is active).
     """
 
     def __init__(
@@ -77,6 +80,7 @@ class PassiveDSController(TaskSpaceController):
         limits: LimitsSpec,
         joint_limits: JointLimits,
         period_s: float,
+        contact: ContactForce | None = None,
     ) -> None:
         tank_params = TankParameters(capacity_J=spec.tank.capacity_J, band_J=spec.tank.band_J)
         self._z_band_relative = spec.tank.z_smoothing_relative
@@ -99,6 +103,7 @@ class PassiveDSController(TaskSpaceController):
         self.last_gates = TankGates(1.0, 1.0, 1.0)
         self.last_z = 0.0
         self._last_damping_force: Vector3 = (0.0, 0.0, 0.0)
+        self.contact = contact
 
     @property
     def ds(self) -> DynamicalSystem:
@@ -224,16 +229,28 @@ class PassiveDSController(TaskSpaceController):
         velocity = kin.linear_velocity
         closed_form = self._damping.closed_form
         params = self._tank_params
+        f, f_r = value.f, value.f_r
+        contact = self.contact
+        if contact is not None:
+            # F_n = λ_1 f_n with f_n in f_R: the tank pays the force's work, gated on
+            # z = ẋᵀ(f_R + f_n) (docs/contact.md). The damping's first direction is the motion
+            # along the surface, f's tangential part: with λ_1 ≠ λ_2 a direction tilted by the
+            # DS's approach term would turn tangential damping into a normal force.
+            force = contact.force(kin.position)
+            if self._lambda_1 > 0.0:
+                f_r = f_r + force / self._lambda_1
+            normal = contact.surface.normal
+            f = f - float(normal.dot(f)) * normal
         # One call (tick_kernel: compiled, or its Python reference): the damping, z, the
         # tank's gates and the forces by role.
         forces, damping_force, z, alpha, beta_s, beta_r = tick_kernel.passive_ds_forces(
             velocity,
-            value.f,
+            f,
             value.f_c,
-            value.f_r,
+            f_r,
             self._lambda_1,
             closed_form,
-            None if closed_form is not None else self._damping.force(value.f, velocity).tolist(),
+            None if closed_form is not None else self._damping.force(f, velocity).tolist(),
             None
             if params is None
             else (

@@ -39,6 +39,7 @@ from pds.server.control.controller_terms import (
     TaskForces,
     Vector3,
 )
+from pds.server.control.ds_contact import ContactForce
 from pds.server.control.dynamical_system import DynamicalSystem, FloatArray
 from pds.server.control.energy_ledger import (
     CONSERVATIVE,
@@ -195,6 +196,8 @@ class TaskSpaceController(ABC):
         )
         self._potential_no_gravity_J = 0.0
         self._totals = EnergyTotals()
+        self.contact: ContactForce | None = None
+        """A contact task's force term (None: free motion); the subclass applies it."""
 
     # -- what subclasses provide ------------------------------------------------------------
 
@@ -475,6 +478,15 @@ class TaskSpaceController(ABC):
             self._target_rotation = previous._target_rotation
         if previous._posture == self._posture:
             self._posture_target = previous._posture_target
+        if self.contact is not None and previous.contact is not None:
+            self.contact.continue_from(previous.contact)
+
+    def sense_wrench(self, wrench: FloatArray | None) -> None:
+        """The environment's wrench on the end effector as the robot measured it this tick
+        (world [N, N·m]; None where it cannot tell), before `compute`: what a contact task's
+        force correction and log read."""
+        if self.contact is not None:
+            self.contact.sense(wrench)
 
     def _defer_payment(self, level_J: float, cost_J: float) -> None:
         """Take over a tank at `level_J` whose switch costs `cost_J` at the potential offered
@@ -485,7 +497,7 @@ class TaskSpaceController(ABC):
             self._tank_level = 0.0
         else:
             paid = level_J - max(cost_J, 0.0)
-            self._tank_level = min(max(paid, 0.0), self._tank_params.capacity_J)
+            self._tank_level = min(max(paid, 0.0), self._switch_ceiling_J)
 
     def _pay(self, level_J: float, cost_J: float) -> None:
         """Take over a tank at `level_J` less `cost_J` [J] (negative: a refund)."""
@@ -505,10 +517,23 @@ class TaskSpaceController(ABC):
         if level < 0.0:
             self._totals.deficit_J += -level
             level = 0.0
-        if level > capacity:
-            self._totals.dissipated_J += level - capacity
-            level = capacity
+        ceiling = self._switch_ceiling_J
+        if level > ceiling:
+            self._totals.dissipated_J += level - ceiling
+            level = ceiling
         self._tank_level = level
+
+    @property
+    def _switch_ceiling_J(self) -> float:
+        """The most a switch leaves in this controller's tank [J]: its capacity, or s̄ − δ for
+        a contact task, whose force a tank in its top band would mute at rest (Table I's
+        β_R(0, s̄) = 0; what is above is dissipated, as a refund's is)."""
+        params = self._tank_params
+        if params is None:
+            return 0.0
+        if self.contact is not None:
+            return params.capacity_J - params.band_J
+        return params.capacity_J
 
     # -- pieces -------------------------------------------------------------------------------
 

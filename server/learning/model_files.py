@@ -40,6 +40,7 @@ from pds.protocol.ds import (
     AutoPotentialSpec,
     EllipsoidObstacleSpec,
     GPModulationSpec,
+    LimitCycleDSSpec,
     LinearDSSpec,
     LPVDSSpec,
     ModulatedDSSpec,
@@ -65,7 +66,7 @@ __all__ = [
     "write_task",
 ]
 
-AnySpec = LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec
+AnySpec = LinearDSSpec | LPVDSSpec | SEDSSpec | ModulatedDSSpec | LimitCycleDSSpec
 Plane = Literal["yz", "xz", "xy"]
 
 PLANES: dict[str, tuple[tuple[int, int], int]] = {
@@ -170,6 +171,8 @@ def lift_to_plane(spec: AnySpec, place: Placement) -> AnySpec:
     """
     if spec.dim == 3:
         return spec
+    if isinstance(spec, LimitCycleDSSpec):  # 3-D by construction; for the type checker
+        raise LearningError("lift: a limit cycle is 3-D already")
     s, e = place.scale, place.embedding
     if isinstance(spec, ModulatedDSSpec):
         modulations: list[EllipsoidObstacleSpec | GPModulationSpec] = []
@@ -204,8 +207,11 @@ def lift_to_plane(spec: AnySpec, place: Placement) -> AnySpec:
                     f"lift: a 2-D modulated DS with a {mod.type} modulation cannot be placed in "
                     "the workspace (local rotations are 3-D only)"
                 )
+        base = spec.base
+        if isinstance(base, LimitCycleDSSpec):  # the model refuses it; for the type checker
+            raise LearningError("lift: a modulated DS's base must have an attractor point")
         return ModulatedDSSpec(
-            base=lift_to_plane(spec.base, place),
+            base=lift_to_plane(base, place),
             modulations=modulations,
             potential=_lift_potential(spec.potential, place),
         )

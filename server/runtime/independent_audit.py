@@ -12,7 +12,8 @@ one recomputes each term from what the robot did:
   from the task's targets, and the joint-limit zones from the simulator's own joint ranges;
 - the tank re-integrated over each period from the logged gates (eq. 7, in discrete time):
   s ← clip(s + α (−F_D·Δx) − β_s λ_1 f_R(x)·Δx − G, 0, s̄), with Δx = J Δq by the simulator's
-  Jacobian, the logged damping force F_D, f_R from the new evaluator, and G what the recomputed
+  Jacobian, the logged damping force F_D, f_R from the new evaluator (plus a contact task's
+  force term as logged, which rides on f_R: `ds_contact`), and G what the recomputed
   springs and the gravity compensation (the simulator's g(q) and gravity potential), held over
   the period, did beyond their potential's loss, the positive work of held damping torques (as
   logged), the share of the posture spring's nullspace projection the tank pays (logged as
@@ -49,6 +50,7 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from pds.protocol.task import BaselineImpedanceSpec, PassiveDSControllerSpec, TaskSpec
+from pds.server.control.ds_contact import activation
 from pds.server.control.energy_audit import Verdict
 from pds.server.control.factory import build_task_ds
 from pds.server.control.rotations import quaternion_wxyz_to_matrix
@@ -185,8 +187,16 @@ def _springs(
         force = lambda_1[:, None] * np.array([v.f_c for v in values])
     elif isinstance(controller, BaselineImpedanceSpec):
         offset = positions - data["reference_position"]
-        potential = 0.5 * controller.stiffness_N_per_m * np.sum(offset**2, axis=1)
-        force = -controller.stiffness_N_per_m * offset
+        held = offset
+        contact = task.contact
+        if contact is not None:
+            # In contact the spring's normal part fades as the force comes in (hybrid control).
+            normal = np.asarray(contact.surface.unit_normal)
+            distance = (positions - np.asarray(contact.surface.point_m)) @ normal
+            gamma = np.array([activation(d, contact.activation_distance_m) for d in distance])
+            held = offset - (gamma * (offset @ normal))[:, None] * normal
+        potential = 0.5 * controller.stiffness_N_per_m * np.sum(offset * held, axis=1)
+        force = -controller.stiffness_N_per_m * held
     else:  # pragma: no cover - the factory knows no other controller
         raise TypeError(f"unknown controller {type(controller).__name__}")
     moment = np.zeros_like(force)
@@ -248,6 +258,9 @@ def _tank_changes(
     # paid in full; of what came out, the tank keeps its share (never more than all of it).
     beta_r, beta_s = data["beta_r"][:-1], data["beta_s"][:-1]
     applied = beta_r * scale * data["lambda_1"][:-1] * np.sum(springs.f_r[:-1] * linear, axis=1)
+    # A contact task's force term rides on f_R (F_n = λ_1 f_n, f_n in f_R): its work too.
+    force_term = np.nan_to_num(data["contact_force_term"][:-1])
+    applied += beta_r * scale * np.sum(force_term * linear, axis=1)
     ratio = np.minimum(np.divide(beta_s, beta_r, out=np.ones_like(beta_s), where=beta_r > 0), 1)
     paid = np.where(applied > 0.0, applied, ratio * applied)
     posture_work = np.sum(data["posture_routed_torque"][:-1] * step, axis=1)
@@ -275,16 +288,20 @@ def _tank_changes(
     return np.asarray(stored - paid - generated - clipping)
 
 
-def _pay_switch(level_J: float, cost_J: float, params: tuple[float, float] | None) -> float:
+def _pay_switch(
+    level_J: float, cost_J: float, params: tuple[float, float] | None, contact: bool = False
+) -> float:
     """The tank after a switch costing `cost_J` [J] (negative: a refund, which stops at
-    s̄ − δ), into a tank of `params` (None: a tankless controller keeps nothing)."""
+    s̄ − δ), into a tank of `params` (None: a tankless controller keeps nothing); a contact
+    task's tank keeps at most s̄ − δ (`TaskSpaceController._switch_ceiling_J`)."""
     if params is None:
         return 0.0
     capacity, band = params
     level = level_J - cost_J
     if cost_J < 0.0:
         level = min(level, max(min(level_J, capacity), capacity - band))
-    return min(max(level, 0.0), capacity)
+    ceiling = capacity - band if contact else capacity
+    return min(max(level, 0.0), ceiling)
 
 
 class _Recomputed(NamedTuple):
@@ -334,7 +351,12 @@ def _recompute(
                 else 0.0
             )
         else:
-            level = _pay_switch(level, springs.potential[0] - previous_potential_at_start, params)
+            level = _pay_switch(
+                level,
+                springs.potential[0] - previous_potential_at_start,
+                params,
+                segment.task.contact is not None,
+            )
         potential[start : end + 1] = springs.potential
         tank[start] = level
         if params is not None:

@@ -169,6 +169,32 @@ def run_columns(dof: int) -> tuple[Column, ...]:
             "mean joint torque of the simulated arm's joint friction over the step that follows, "
             "from the simulator's friction forces at its two ends (0 without friction)",
         ),
+        Column(
+            "contact_wrench",
+            "N, N*m",
+            6,
+            "the surroundings' wrench on the arm through contact as the robot senses it, world, "
+            "about the end effector (the simulator's contact forces; NaN where it cannot tell)",
+        ),
+        Column(
+            "contact_force_term",
+            "N",
+            3,
+            "a contact task's normal force term gamma(d) (F_d + F_i) (-n), before the tank's "
+            "gate, world (NaN without a contact task)",
+        ),
+        Column(
+            "normal_force",
+            "N",
+            1,
+            "the sensed normal force n^T f_env on the contact task's surface (NaN without one)",
+        ),
+        Column(
+            "normal_force_desired",
+            "N",
+            1,
+            "what the force term asks of the contact, gamma(d) (F_d + F_i) (NaN without one)",
+        ),
         Column("sim_kinetic", "J", 1, "kinetic energy by the simulator's own model"),
         Column("sim_potential", "J", 1, "gravity potential by the simulator's own model"),
         *(Column(name, "J", 1, description) for name, description in INDEPENDENT_COLUMNS),
@@ -461,6 +487,14 @@ def run_lockstep(
         ):
             columns["reference_position"][k] = controller.reference
         clipped_ticks += command.clipped
+        contact_term = controller.contact
+        if contact_term is not None:
+            columns["contact_force_term"][k] = contact_term.last_force
+            columns["normal_force"][k] = contact_term.measured_normal_N
+            columns["normal_force_desired"][k] = contact_term.desired_normal_N
+        sensed = state.external_wrench
+        if sensed is not None:
+            columns["contact_wrench"][k] = sensed
 
         t_before_step = clock()
         backend.step()

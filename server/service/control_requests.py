@@ -8,6 +8,7 @@ node's worker builds off the tick (`build_change`) and queues for it (`QueuedCha
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -149,12 +150,25 @@ def answer_session(
 
 
 def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
-    """`task` with the gains of `update`; ValueError if the task has no passive-DS controller."""
+    """`task` with the gains of `update`; ValueError if the task has no passive-DS controller
+    (a contact task's force setpoint alone changes under either controller), or a force
+    setpoint is asked of a task without contact."""
     controller = task.controller
+    data = task.model_dump()
+    if update.contact_force_N is not None:
+        if task.contact is None:
+            raise ValueError(
+                "gains: contact_force_N: the running task has no contact section (a surface "
+                "to press on); submit a contact task first (docs/contact.md)"
+            )
+        data["contact"] = {**task.contact.model_dump(), "force_N": update.contact_force_N}
+    only_force = update.model_dump(exclude_none=True).keys() <= {"contact_force_N"}
+    if only_force and update.contact_force_N is not None:
+        return parse_task(data)
     if not isinstance(controller, PassiveDSControllerSpec):
         raise ValueError(
             f"gains: the running task uses the {controller.type} controller; gains apply to "
-            "passive_ds"
+            "passive_ds (of a contact task's, contact_force_N alone applies to either)"
         )
     changes: dict[str, Any] = {}
     if update.lambdas_Ns_per_m is not None:
@@ -166,9 +180,17 @@ def with_gains(task: TaskSpec, update: GainsUpdate) -> TaskSpec:
         tank["capacity_J"] = update.capacity_J
         tank["initial_J"] = min(tank["initial_J"], update.capacity_J)
         changes["tank"] = tank
-    data = task.model_dump()
     data["controller"] = {**controller.model_dump(), **changes}
     return parse_task(data)
+
+
+def check_contact_force(task: TaskSpec, max_force_N: float) -> None:
+    """ValueError if `task` presses harder than the robot's interaction bound allows."""
+    if task.contact is not None and task.contact.force_N > max_force_N:
+        raise ValueError(
+            f"contact.force_N: {task.contact.force_N:g} N is above this robot's interaction "
+            f"bound, {max_force_N:g} N (robots.md)"
+        )
 
 
 def build_change(
@@ -177,10 +199,12 @@ def build_change(
     running: TaskSpec,
     joint_limits: JointLimits,
     period_s: float,
+    max_contact_force_N: float = math.inf,
 ) -> Change:
     """The change a task, gains or resume request (its `body`) asks of the `running` task,
     validated and built: its controller for an arm within `joint_limits`, ticking every
-    `period_s` [s]. RequestError with the reason if it cannot be."""
+    `period_s` [s], pressing no harder than `max_contact_force_N` [N]. RequestError with the
+    reason if it cannot be."""
     try:
         if verb == "task":
             unknown = set(body) - {"task"}
@@ -191,6 +215,7 @@ def build_change(
             task = with_gains(running, GainsUpdate.model_validate(body))
         else:
             task = running
+        check_contact_force(task, max_contact_force_N)
         controller = build_controller(task, joint_limits, period_s)
     except ValidationError as err:
         raise RequestError("invalid", format_validation_error(err)) from err

@@ -61,6 +61,7 @@ from pds.server.service.control_requests import (
     active_task_reply,
     answer_session,
     build_change,
+    check_contact_force,
     request_body,
 )
 from pds.server.service.ports import ControllerPorts
@@ -125,7 +126,10 @@ class ControllerNode:
         self._paced = paced and not backend.paces_itself
         self._decimation = decimation
         self._period = backend.period_s
-        self._sessions = SessionTable(robot_id, self._period, bounds or robot.profile.interaction)
+        interaction = bounds or robot.profile.interaction
+        self._max_contact_force_N = interaction.max_force_N
+        check_contact_force(task, self._max_contact_force_N)
+        self._sessions = SessionTable(robot_id, self._period, interaction)
         self._port = SessionForcePort(self._sessions, self._period, self._event)
         self.loop = ControlLoop(
             robot, task, self._period, virtual_port=self._port, start_held=start_held
@@ -210,7 +214,7 @@ class ControllerNode:
                 except BackendError as err:
                     self._enter_fault(str(err))
                     break
-                self._publish(record)
+                self._publish(record, state.external_wrench)
                 for key, packet in self._port.take_outgoing():
                     self._ports.put_teleop(key, packet)
                 if self._sequence % SNAPSHOT_TICKS == 0:
@@ -255,10 +259,16 @@ class ControllerNode:
         self._reply(queued.query, False, detail)
         return True
 
-    def _publish(self, record: TickRecord) -> None:
+    def _publish(self, record: TickRecord, sensed_wrench: FloatArray | None = None) -> None:
         self.loop.audit.record_port_margin(self._sessions.worst_margin_J)
         frame = encode_tick(
-            self._encoder, self._sequence, record, self.loop, self._sessions, self._task_revision
+            self._encoder,
+            self._sequence,
+            record,
+            self.loop,
+            self._sessions,
+            self._task_revision,
+            sensed_wrench,
         )
         self._ports.state.put(frame)
         if self._sequence % self._decimation == 0:
@@ -498,7 +508,9 @@ class ControllerNode:
             try:
                 body = request_body(verb, query)
                 limits = self._robot.joint_limits
-                change = build_change(verb, body, self._task, limits, self._period)
+                change = build_change(
+                    verb, body, self._task, limits, self._period, self._max_contact_force_N
+                )
                 reply = active_task_reply(self._robot_id, change.task)
                 self._changes.submit(QueuedChange(query, change, reply))
             except RequestError as err:

@@ -9,11 +9,12 @@ import numpy as np
 
 from pds.protocol.state_wire import StateEncoder
 from pds.server.control.control_loop import ControlLoop, TickRecord
-from pds.server.control.robot_model import quaternion_wxyz
+from pds.server.control.robot_model import FloatArray, quaternion_wxyz
 from pds.server.service.wrench_sessions import SessionTable
 
 _MODE_CODES = {"running": 0, "holding": 1, "fault": 2}
 _NO_WRENCH = np.zeros(6)
+_UNSENSED = (float("nan"),) * 6
 _UINT32_MAX = 2**32 - 1
 
 
@@ -24,9 +25,11 @@ def encode_tick(
     loop: ControlLoop,
     sessions: SessionTable,
     task_revision: int,
+    sensed_wrench: FloatArray | None = None,
 ) -> bytes:
     """The frame of tick `sequence`, which `loop` computed as `record`, with `sessions`'
-    rejects and port totals and the node's `task_revision`."""
+    rejects and port totals, the node's `task_revision`, and the contact wrench the robot
+    sensed at the tick (None: it cannot tell)."""
     sample = record.sample
     kin = record.kin
     wrench = record.virtual_wrench
@@ -70,6 +73,17 @@ def encode_tick(
                 port_in,
                 port_out,
             ),
+            _UNSENSED if sensed_wrench is None else sensed_wrench,
+            _contact_forces(loop),
         ),
         min(interventions, _UINT32_MAX),
     )
+
+
+def _contact_forces(loop: ControlLoop) -> tuple[float, float]:
+    """A contact task's measured normal force and what its force term asks [N]; NaN without
+    one."""
+    contact = loop.controller.contact
+    if contact is None:
+        return (float("nan"), float("nan"))
+    return (contact.measured_normal_N, contact.desired_normal_N)

@@ -10,6 +10,8 @@ Per robot, under `pds/<robot>/`:
   curve from the current end-effector position;
 - `trail`: the end effector's path over the last `TRAIL_S` seconds;
 - `forces/<session>`: an arrow per perturbation session with a force, from the end effector;
+- `surface` and `contact_force`: a contact task's surface (a translucent square on its plane),
+  and the contact force the robot senses, an arrow from the end effector (docs/contact.md);
 - `tank`: a bar beside the base whose height is the tank's level over its capacity.
 
 Robots are placed side by side along y, `ROBOT_SPACING_M` apart, in the order they appear.
@@ -39,6 +41,10 @@ TRAIL_POINTS = 300
 FORCE_ARROW_M_PER_N = 0.01
 """Arrow length per newton of force: 15 N → 15 cm."""
 MAX_ARROW_M = 0.6
+SURFACE_HALF_SIZE_M = 0.3
+"""Half the side of the square that draws a contact task's plane [m]."""
+CONTACT_ARROW_MIN_N = 0.2
+"""A sensed contact force below this draws no arrow [N]."""
 TANK_BAR_HEIGHT_M = 0.5
 STREAMLINE_SEEDS_PER_AXIS = 3
 STREAMLINE_HALF_WIDTH_M = 0.25
@@ -133,6 +139,7 @@ class RobotScene:
         self._ds: DynamicalSystem | None = None
         self._capacity_J = 10.0
         self._forces: set[str] = set()
+        self._contact_arrow = False
         self._drawn_q: FloatArray | None = None
         self._drawn_level = -1.0
         self._trail_drawn_s = -np.inf
@@ -202,8 +209,17 @@ class RobotScene:
         self._task = task
         if isinstance(task.controller, PassiveDSControllerSpec):
             self._capacity_J = task.controller.tank.capacity_J
-        for name in ("attractor", "streamlines", "obstacles", "nominal"):
+        for name in ("attractor", "streamlines", "obstacles", "nominal", "surface"):
             self._root[name].delete()
+        if task.contact is not None:
+            surface = task.contact.surface
+            self._root["surface"].set_object(
+                g.Box([2 * SURFACE_HALF_SIZE_M, 2 * SURFACE_HALF_SIZE_M, 0.002]),
+                g.MeshLambertMaterial(color=0x8D6E63, opacity=0.45),
+            )
+            self._root["surface"].set_transform(
+                _plane_pose(np.asarray(surface.point_m), np.asarray(surface.unit_normal))
+            )
         self._nominal_from = None  # a new DS: redraw its curve from where the arm is
         try:
             self._ds = build_task_ds(task)
@@ -263,6 +279,7 @@ class RobotScene:
                     g.LineBasicMaterial(color=0x1D1D1B),
                 )
             )
+        self._draw_contact_force(frame)
         level = max(0.0, min(1.0, frame.energy["tank"] / max(self._capacity_J, 1e-9)))
         if abs(level - self._drawn_level) > 0.002:
             self._drawn_level = level
@@ -282,6 +299,27 @@ class RobotScene:
                 self._root["nominal"].set_object(
                     g.Line(g.PointsGeometry(nominal.T), g.LineBasicMaterial(color=0x2E7D32))
                 )
+
+    def _draw_contact_force(self, frame: StateFrame) -> None:
+        """The sensed contact force, an arrow from the end effector; none below
+        `CONTACT_ARROW_MIN_N` or where the robot cannot tell."""
+        wrench = frame.contact_wrench
+        force = None if wrench is None else wrench[:3]
+        magnitude = 0.0 if force is None else float(np.linalg.norm(force))
+        node = self._root["contact_force"]
+        if force is None or not np.isfinite(magnitude) or magnitude < CONTACT_ARROW_MIN_N:
+            if self._contact_arrow:
+                node.delete()
+                self._contact_arrow = False
+            return
+        if not self._contact_arrow:
+            node["shaft"].set_object(g.Cylinder(1.0, 0.006), g.MeshLambertMaterial(color=0x2E7D32))
+            self._contact_arrow = True
+        length = min(FORCE_ARROW_M_PER_N * magnitude, MAX_ARROW_M)
+        direction = force / magnitude
+        node["shaft"].set_transform(
+            _arrow_transform(frame.ee_position + length * direction / 2, length * direction)
+        )
 
     def set_forces(self, forces: dict[str, FloatArray], at: FloatArray) -> None:
         """An arrow from `at` per session with a non-zero force; others removed."""
@@ -327,6 +365,17 @@ def _obstacles(task: TaskSpec) -> list[tuple[FloatArray, FloatArray]]:
     frame[:3, :3] = quaternion_wxyz_to_matrix(task.ds_frame.quaternion_wxyz)
     frame[:3, 3] = task.ds_frame.position_m
     return [(frame @ pose, semi_axes) for pose, semi_axes in found]
+
+
+def _plane_pose(point: FloatArray, normal: FloatArray) -> FloatArray:
+    """The pose of a box whose local z is `normal` (unit), centred at `point`."""
+    helper = np.array([1.0, 0.0, 0.0]) if abs(normal[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    x = np.cross(helper, normal)
+    x /= np.linalg.norm(x)
+    pose = np.eye(4)
+    pose[:3, :3] = np.column_stack([x, np.cross(normal, x), normal])
+    pose[:3, 3] = point
+    return pose
 
 
 def _mesh(model: Any, mesh: int) -> g.TriangularMeshGeometry:

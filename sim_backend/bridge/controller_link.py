@@ -217,7 +217,16 @@ class BridgeBackend(Backend):
         state = self._state
         assert state is not None
         return tuple.__new__(
-            JointState, (state.driver_time_ns * 1e-9, state.q, state.dq, None, None, None)
+            JointState,
+            (
+                state.driver_time_ns * 1e-9,
+                state.q,
+                state.dq,
+                None,
+                None,
+                None,
+                state.external_wrench,  # the driver's estimate, or None
+            ),
         )
 
     def write_torques(self, tau: FloatArray) -> None:

@@ -186,6 +186,7 @@ def run_fake_robot(
                     state.q,
                     state.dq,
                     torque,
+                    state.external_wrench,  # the simulator's contact forces: a wrist sensor
                 ),
                 now_s,
             )

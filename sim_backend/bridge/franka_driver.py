@@ -199,6 +199,17 @@ def _hold(q: FloatArray, dq: FloatArray) -> FloatArray:
     return -HOLD_DAMPING_NMS_PER_RAD * dq
 
 
+def _external_wrench(state: Any) -> FloatArray | None:
+    """The robot's estimate of the external wrench at its end effector, base frame
+    (`O_F_ext_hat_K`: the force and moment the surroundings apply), or None where the state
+    has none or it is not finite."""
+    values = getattr(state, "O_F_ext_hat_K", None)
+    if values is None:
+        return None
+    wrench = _vector(values)
+    return wrench if wrench.shape == (6,) and np.isfinite(wrench).all() else None
+
+
 def _vector(values: Iterable[float]) -> FloatArray:
     return np.array(list(values), dtype=np.float64)
 
@@ -408,6 +419,7 @@ class _FrankaDriver:
                 q,
                 dq,
                 _vector(state.tau_J),
+                _external_wrench(state),
             ),
             now_s,
         )

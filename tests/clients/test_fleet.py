@@ -101,7 +101,7 @@ def test_a_frame_of_another_wire_version_is_not_kept_and_says_why(
     robots.put(keys.state_decimated("old"), old)
     _wait_for(lambda: fleet.wire_error("old"), "the version error")
     assert fleet.latest("old") is None
-    assert "wire version 2; this reader reads version 4" in (fleet.wire_error("old") or "")
+    assert "wire version 2; this reader reads version 5" in (fleet.wire_error("old") or "")
 
 
 def test_events_are_kept_per_robot_numbered_across_robots(

@@ -72,7 +72,7 @@ def old_controller() -> Iterator[str]:
 def test_connecting_to_a_controller_of_another_wire_version_fails_clearly(
     old_controller: str,
 ) -> None:
-    with pytest.raises(WireVersionError, match="wire version 2; this reader reads version 4"):
+    with pytest.raises(WireVersionError, match="wire version 2; this reader reads version 5"):
         RobotLink.connect("old", [old_controller], None)
 
 

@@ -316,8 +316,8 @@ _ATTACK = (
         session.put(key, body + bytes(16))  # a version-3 message with a wrong tag
         session.put(key, body[:80])         # a malformed one
         time.sleep(0.002)
-    frame = bytearray(504)
-    struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 4, 7, 2, 0, 0, FAKE, 1.0, 0)
+    frame = bytearray(568)
+    struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 5, 7, 2, 0, 0, FAKE, 1.0, 0)
     token = session.liveliness().declare_token("pds/fake/alive")
     for _ in range(50):
         session.put("pds/ROBOT/state", bytes(frame))

@@ -18,6 +18,7 @@ from pds.protocol.bridge_wire import (
     HELLO,
     STATE,
     TRAILER_SIZE,
+    WRENCH,
     BridgeEndpoint,
     Challenge,
     Command,
@@ -75,6 +76,25 @@ def test_messages_round_trip() -> None:
     assert np.array_equal(decoded.torque, Q * 2)
     assert len(encode_state(_state())) == message_size(STATE, 7) == 48 + 24 * 7
     assert len(encode_command(command)) == message_size(COMMAND, 7) == 40 + 8 * 7
+
+
+def test_a_state_carries_the_robots_wrench_estimate_in_its_optional_block() -> None:
+    wrench = np.array([1.0, -2.0, 15.5, 0.1, 0.0, -0.2])
+    message = encode_state(_state(external_wrench=wrench))
+    assert len(message) == message_size(STATE, 7, WRENCH) == 48 + 24 * 7 + 48
+    assert message[7] & WRENCH  # flags, bit 2
+    decoded = decode_bridge(message)
+    assert isinstance(decoded, DriverState)
+    assert decoded.external_wrench is not None
+    np.testing.assert_array_equal(decoded.external_wrench, wrench)
+    # As documented: the six floats after the three joint blocks, readable with struct alone.
+    assert struct.unpack_from("<6d", message, 48 + 24 * 7) == tuple(wrench)
+    assert decode_bridge(encode_state(_state())).external_wrench is None  # bit 2 clear
+    with pytest.raises(WireError, match="non-finite external wrench"):
+        decode_bridge(encode_state(_state(external_wrench=np.full(6, np.nan))))
+    flagged_without_block = encode_state(_state())[:7] + b"\x04" + encode_state(_state())[8:]
+    with pytest.raises(WireError, match="bytes, expected"):
+        decode_bridge(flagged_without_block)
 
 
 def test_a_command_decodes_with_struct_alone_as_documented() -> None:

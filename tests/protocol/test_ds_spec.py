@@ -116,7 +116,10 @@ def test_nan_in_json_is_rejected() -> None:
 def test_unknown_fields_and_types_are_rejected() -> None:
     assert _error_text(_linear(gain=3.0)).startswith("gain: unknown field")
     text = _error_text({"type": "spline"})
-    assert text == "type: expected one of 'linear', 'lpv', 'seds', 'modulated', got 'spline'"
+    assert (
+        text
+        == "type: expected one of 'linear', 'lpv', 'seds', 'modulated', 'limit_cycle', got 'spline'"
+    )
 
 
 def test_specs_are_frozen() -> None:

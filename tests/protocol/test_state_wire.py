@@ -40,6 +40,7 @@ def _blocks(dof: int = 7) -> tuple[np.ndarray, ...]:
         np.array([0.5, 0.1, 0.5]),
         (0.15,),
         np.arange(11.0),
+        (1.0, -2.0, 12.5, 0.1, 0.2, 0.3, 12.4, 12.0),
     )
 
 
@@ -67,7 +68,18 @@ def test_state_frame_round_trips() -> None:
     assert (frame.energy["port_in"], frame.energy["port_out"]) == (9.0, 10.0)
     assert frame.passive and frame.failed_checks == ()
     assert frame.velocity_error_m_s == pytest.approx(np.linalg.norm([0.25, -0.1, 0.15]))
-    assert len(_frame()) == state_size(7) == 504
+    assert len(_frame()) == state_size(7) == 568
+    assert frame.contact_wrench is not None
+    assert frame.contact_wrench.tolist() == [1.0, -2.0, 12.5, 0.1, 0.2, 0.3]
+    assert (frame.normal_force_N, frame.normal_force_desired_N) == (12.4, 12.0)
+
+
+def test_a_frame_without_contact_says_null_in_json() -> None:
+    blocks = (*_blocks()[:-1], (float("nan"),) * 8)
+    frame = decode_state(StateEncoder(7).encode(1, 0.001, 0, 0, 0, 0, blocks))
+    as_dict = frame.as_dict()
+    assert as_dict["contact_wrench"] is None
+    assert as_dict["normal_force_N"] is None and as_dict["normal_force_desired_N"] is None
 
 
 def test_the_audit_failures_name_the_failed_checks() -> None:
@@ -99,7 +111,7 @@ def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
     assert interventions == 9
     assert (magic, version, dof, mode, failures, rejected, sequence) == (
         b"PDSS",
-        4,
+        5,
         7,
         1,
         2,
@@ -108,15 +120,19 @@ def test_state_frame_decodes_with_struct_and_numpy_alone() -> None:
     )
     assert time_s == 0.042 and revision == 5
     values = np.frombuffer(buffer, dtype="<f8", offset=40)
-    assert values.size == 3 * 7 + 37 and STATE_HEADER.itemsize == 40
-    assert values[-11:].tolist() == list(range(11))
-    assert values[-18:-11].tolist() == [-0.15, 0.3, 0.15, 0.5, 0.1, 0.5, 0.15]
+    assert values.size == 3 * 7 + 45 and STATE_HEADER.itemsize == 40
+    assert values[-8:].tolist() == [1.0, -2.0, 12.5, 0.1, 0.2, 0.3, 12.4, 12.0]
+    assert values[-19:-8].tolist() == list(range(11))
+    assert values[-26:-19].tolist() == [-0.15, 0.3, 0.15, 0.5, 0.1, 0.5, 0.15]
 
 
 def _older_frame(version: int, dof: int = 7) -> bytes:
-    """A frame of wire version 1 (416 bytes for n = 7), 2 (424 bytes) or 3 (488 bytes), as
-    their writers made them: a 32-byte header, then 3n + 27 or 3n + 28 float64 values (1, 2);
-    a 40-byte header, then 3n + 35 (3)."""
+    """A frame of wire version 1 (416 bytes for n = 7), 2 (424 bytes), 3 (488 bytes) or 4 (504
+    bytes), as their writers made them: a 32-byte header, then 3n + 27 or 3n + 28 float64
+    values (1, 2); a 40-byte header, then 3n + 35 (3) or 3n + 37 (4)."""
+    if version == 4:
+        header = struct.pack("<4sHHBB2xIQdII", b"PDSS", 4, dof, 0, 0, 0, 7, 0.007, 0, 0)
+        return header + bytes(8 * (3 * dof + 37))
     if version == 3:
         header = struct.pack("<4sHHBB2xIQdI4x", b"PDSS", 3, dof, 0, 0, 0, 7, 0.007, 0)
         return header + bytes(8 * (3 * dof + 35))
@@ -125,11 +141,11 @@ def _older_frame(version: int, dof: int = 7) -> bytes:
     return header + bytes(8 * values)
 
 
-@pytest.mark.parametrize(("version", "size"), [(1, 416), (2, 424), (3, 488)])
+@pytest.mark.parametrize(("version", "size"), [(1, 416), (2, 424), (3, 488), (4, 504)])
 def test_an_older_frame_is_refused_naming_its_version_and_ours(version: int, size: int) -> None:
     buffer = _older_frame(version)
     assert len(buffer) == size
-    with pytest.raises(WireError, match=f"wire version {version}; this reader reads version 4"):
+    with pytest.raises(WireError, match=f"wire version {version}; this reader reads version 5"):
         decode_state(buffer)
     try:
         decode_state(buffer)
@@ -139,14 +155,14 @@ def test_an_older_frame_is_refused_naming_its_version_and_ours(version: int, siz
 
 def test_a_newer_frame_is_refused_naming_its_version_and_ours() -> None:
     buffer = bytearray(_frame())
-    struct.pack_into("<H", buffer, 4, 5)
-    with pytest.raises(WireError, match="wire version 5; this reader reads version 4"):
+    struct.pack_into("<H", buffer, 4, 6)
+    with pytest.raises(WireError, match="wire version 6; this reader reads version 5"):
         decode_state(bytes(buffer))
 
 
 @pytest.mark.parametrize(
     "buffer",
-    [b"", b"PDSS", b"PDSS\x04\x00", b"XXXX" + _frame()[4:], _frame()[:-8], _frame() + b"\0" * 8],
+    [b"", b"PDSS", b"PDSS\x05\x00", b"XXXX" + _frame()[4:], _frame()[:-8], _frame() + b"\0" * 8],
 )
 def test_bad_state_frames_are_refused(buffer: bytes) -> None:
     with pytest.raises(WireError, match="state frame"):
@@ -158,10 +174,10 @@ def test_bad_state_frames_are_refused(buffer: bytes) -> None:
     st.one_of(
         st.binary(max_size=600),
         # Mostly well-formed: a valid frame with some bytes overwritten, or cut.
-        st.tuples(st.integers(0, 487), st.binary(min_size=1, max_size=16)).map(
+        st.tuples(st.integers(0, 551), st.binary(min_size=1, max_size=16)).map(
             lambda cut: _frame()[: cut[0]] + cut[1] + _frame()[cut[0] + len(cut[1]) :]
         ),
-        st.integers(0, 504).map(lambda end: _frame()[:end]),
+        st.integers(0, 568).map(lambda end: _frame()[:end]),
     )
 )
 def test_decoding_arbitrary_bytes_raises_nothing_but_wire_error(buffer: bytes) -> None:

@@ -36,8 +36,8 @@ _IMPERSONATE = (
     queryable = session.declare_queryable(
         f"pds/{victim}/control/status", lambda query: query.reply(query.key_expr, fake)
     )
-    frame = bytearray(504)
-    struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 4, 7, 2, 0, 0, SEQUENCE, 1.0, 0)
+    frame = bytearray(568)
+    struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 5, 7, 2, 0, 0, SEQUENCE, 1.0, 0)
     fault = json.dumps({"type": "fault", "robot": victim, "time_s": 0.0, "detail": "FAKE"})
     time.sleep(0.5)  # linked, if it is let in
     linked = bool(list(session.info.peers_zid()) + list(session.info.routers_zid()))

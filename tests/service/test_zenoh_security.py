@@ -112,8 +112,8 @@ def _attack(endpoint: str, credentials_file: Path | None, password: str | None =
             session.put(key, body[:80])
             time.sleep(0.002)
         # A state frame that looks right, under the robot's keys; a fault event; a robot.
-        frame = bytearray(504)
-        struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 4, 7, 2, 0, 0, {FAKE_SEQUENCE},
+        frame = bytearray(568)
+        struct.pack_into("<4sHHBB2xIQdI4x", frame, 0, b"PDSS", 5, 7, 2, 0, 0, {FAKE_SEQUENCE},
                          1.0, 0)
         token = session.liveliness().declare_token("pds/fake/alive")
         for _ in range(100):

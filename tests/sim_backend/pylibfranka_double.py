@@ -221,6 +221,7 @@ class RobotState:
     q: list[float]
     dq: list[float]
     tau_J: list[float]
+    O_F_ext_hat_K: list[float]
     control_command_success_rate: float
     current_errors: Errors
     last_motion_errors: Errors
@@ -344,6 +345,7 @@ class ScriptedArm:
         fault_mode: The robot's mode after the failure.
         fault_exception: "ControlException" or "NetworkException".
         refuse_connection: `Robot(ip)` fails as with no FCI at that address.
+        external_wrench: The robot's external-wrench estimate in every state (O_F_ext_hat_K).
     """
 
     stop: threading.Event
@@ -358,6 +360,9 @@ class ScriptedArm:
     fault_mode: str = "Reflex"
     fault_exception: str = "ControlException"
     refuse_connection: bool = False
+    external_wrench: np.ndarray = field(
+        default_factory=lambda: np.array([1.5, -2.0, 12.0, 0.1, 0.2, -0.3])
+    )
     # What the driver did:
     connected_to: str | None = None
     realtime_config: RealtimeConfig | None = None
@@ -432,6 +437,7 @@ class ScriptedArm:
             q=q.tolist(),
             dq=self.velocity.tolist(),
             tau_J=tau.tolist(),
+            O_F_ext_hat_K=self.external_wrench.tolist(),
             control_command_success_rate=1.0,
             current_errors=Errors(),
             last_motion_errors=errors_with(self.last_motion_errors),

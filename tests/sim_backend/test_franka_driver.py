@@ -214,6 +214,9 @@ def test_a_normal_run_converts_commands_by_the_robots_gravity_within_franka_limi
     assert not any(s.fault for s in states)
     first = states[0]
     np.testing.assert_allclose(first.tau_measured, run.arm.gravity(first.q))  # τ_J, as measured
+    # The robot's external-wrench estimate travels in the state's wrench block (docs/contact.md).
+    assert first.external_wrench is not None
+    np.testing.assert_array_equal(first.external_wrench, run.arm.external_wrench)
     following = run.torques()
     # From the first command on, the torque written is the controller's, less gravity.
     start = next(i for i, tau in enumerate(following) if np.allclose(tau, TAU_TASK, atol=1e-9))

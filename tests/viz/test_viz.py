@@ -184,6 +184,24 @@ def test_the_viewer_draws_a_running_robot_its_task_and_its_forces(
         assert root in command_paths(leaving, "delete")
 
 
+def test_the_viewer_draws_a_contact_tasks_surface_and_the_sensed_contact_force(
+    credentials: Credentials,
+) -> None:
+    polish = REPO_ROOT / "examples" / "tasks" / "polish_table.yaml"
+    with (
+        running_controller("vizarm", polish, credentials, "--scene", "table") as (endpoint, _),
+        _viz(endpoint, credentials) as port,
+        connect(f"ws://127.0.0.1:{port}/") as socket,
+    ):
+        commands = meshcat_commands(socket, 4.0)
+    root = "/meshcat/pds/vizarm"
+    objects = set(command_paths(commands, "set_object"))
+    assert f"{root}/surface" in objects
+    # The tool reaches the table within a second: the table's push is drawn from then on.
+    assert f"{root}/contact_force/shaft" in objects
+    assert f"{root}/contact_force/shaft" in command_paths(commands, "set_transform")
+
+
 @needs_panda
 def test_the_viewer_draws_the_panda_from_its_meshes(credentials: Credentials) -> None:
     """A Panda controller and a visualiser left at its default (the iiwa14): the viewer draws

@@ -145,6 +145,10 @@ const plots = {
     { label: "distance", color: "#1565c0" },
     { label: "‖ẋ − f‖", color: "#e8690a" },
   ]),
+  contact: new Plot($("plot-contact"), [
+    { label: "measured", color: "#2e7d32" },
+    { label: "desired", color: "#37474f" },
+  ]),
 };
 
 function drawPlots() {
@@ -169,6 +173,7 @@ function onState(message) {
   plots.energy.push(t, [energy.storage_J, energy.supplied_J, energy.dissipated_J, energy.residual_J]);
   plots.force.push(t, [message.external_force_N]);
   plots.tracking.push(t, [message.distance_to_attractor_m, message.velocity_error_m_s]);
+  showContact(message);
   setBadge("connection", "connected", "connected");
   setBadge("mode", message.mode, `mode: ${message.mode}`);
   $("task-name").textContent = message.task || "–";
@@ -193,6 +198,28 @@ function onState(message) {
     dashboard.activeTask = message.task;
     markActiveTask();
   }
+}
+
+// A contact task's normal force, measured against what its force term asks (docs/contact.md);
+// the plot and the setpoint show only while one runs.
+function showContact(message) {
+  const desired = message.normal_force_desired_N;
+  const contact = desired !== null && desired !== undefined;
+  $("contact-figure").hidden = !contact;
+  $("contact-controls").hidden = !contact;
+  if (!contact) {
+    $("contact-value").textContent = "no contact task";
+    return;
+  }
+  plots.contact.push(message.time_s, [message.normal_force_N, desired]);
+  $("contact-value").textContent =
+    `${formatNumber(message.normal_force_N)} N measured, ${formatNumber(desired)} N asked`;
+}
+
+async function sendContactForce() {
+  const force = Number($("contact-force").value);
+  await api("PUT", `/v1/robots/${dashboard.robot}/gains`, { contact_force_N: force }, { auth: true });
+  return `contact force set to ${force} N`;
 }
 
 function showEvent(event) {
@@ -479,6 +506,7 @@ async function start() {
     attempt("push-message", () => push(IMPULSE.axis, IMPULSE.force_N, IMPULSE.duration_s)),
   );
   $("gains").addEventListener("click", () => attempt("gains-message", sendGains));
+  $("contact-send").addEventListener("click", () => attempt("contact-message", sendContactForce));
   $("network-apply").addEventListener("click", () =>
     attempt("network-message", () =>
       setNetwork(
