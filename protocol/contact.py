@@ -17,9 +17,10 @@ from typing import Annotated, Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 MAX_CONTACT_FORCE_N = 100.0
-"""The largest normal force a contact task may ask for [N]: the interaction bound of the arms
-pds drives (`robots.InteractionBounds.max_force_N` of the iiwa14, 100 N). A robot's own bound
-may be lower; the service checks the task against it."""
+"""The largest normal force a contact task may ask for [N]: the smaller of the interaction
+bounds of the arms pds drives (`robots.InteractionBounds.max_force_N`: the Panda's 100 N; the
+iiwa14's is 140 N). The service also checks a task against its robot's own bound, which
+`--bound-force` may lower."""
 SURFACE_DISTANCE_TOLERANCE_M = 1e-3
 """How far from the surface the DS's attractor may lie [m]: the task's equilibrium is on it."""
 

@@ -12,9 +12,14 @@ The bodies are added to the arm's `MjSpec`, so a scene fits every robot profile,
 
 from __future__ import annotations
 
-import mujoco
+from typing import TYPE_CHECKING
 
-SCENES = ("none", "table")
+from pds.protocol.scenes import SCENES as SCENE_DESCRIPTIONS
+
+if TYPE_CHECKING:  # MuJoCo is loaded where a scene is built, not where its names are listed
+    import mujoco
+
+SCENES = tuple(SCENE_DESCRIPTIONS)
 TABLE_TOP_Z_M = 0.20
 TABLE_CENTER_XY_M = (0.6, 0.0)
 TABLE_HALF_SIZE_M = (0.25, 0.25, 0.02)
@@ -44,6 +49,8 @@ def add_scene(spec: mujoco.MjSpec, scene: str, ee_site: str) -> None:
         raise ValueError(f"scene: expected one of {', '.join(SCENES)}, got {scene!r}")
     if scene == "none":
         return
+    import mujoco
+
     site = spec.site(ee_site)
     if site is None:
         raise ValueError(f"scene {scene!r}: the arm has no site {ee_site!r} to mount the tool on")

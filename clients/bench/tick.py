@@ -10,6 +10,10 @@ shows in them — compare ratios within one run, not absolute values across runs
   the arm with its joint friction (the friction-loss constraints, and the metering of the
   friction's work after each step);
 - realtime_factor: simulated time / wall time of the whole lockstep tick (audit and log included);
+- controller_contact_p50_us, mj_step_contact_run_p50_us, contact_to_linear_tick_ratio: the
+  polishing task of examples/tasks/polish_table.yaml (a limit cycle carried onto the table of
+  `--scene table`, pressing 10 N), whose step senses the contact force and meters the contacts'
+  work by the simulator's energy balance; the ratio is its tick's p50 over the linear task's;
 - controller_linear_numpy_p50_us, controller_numpy_to_compiled_ratio: the linear task again
   with the tick's numpy reference in place of the compiled kernel (tick_kernel.py), the
   baseline measured in the same run;
@@ -31,7 +35,7 @@ import numpy as np
 from pds.clients.bench.record import append_to_record, describe_machine, record_date
 from pds.protocol.perturbation import PerturbationFile
 from pds.protocol.robots import IIWA14
-from pds.protocol.task import TaskSpec
+from pds.protocol.task import TaskSpec, load_task
 from pds.server.control import tick_kernel
 from pds.server.control.robot_model import RobotModel
 from pds.server.runtime.lockstep import run_lockstep
@@ -40,6 +44,8 @@ from pds.sim_backend.mujoco_backend import MujocoBackend
 _ATTRACTOR = np.array([0.55, 0.0, 0.35])
 _START = [0.55, 0.25, 0.55]
 _TIMED_SECONDS = 10.0
+CONTACT_TASK = Path(__file__).resolve().parents[2] / "examples" / "tasks" / "polish_table.yaml"
+"""The polishing task (examples/ ships with the repository, not with the package)."""
 CONTROLLER_TO_STEP_TARGET = 1.0
 REALTIME_FACTOR_TARGET = 20.0
 
@@ -128,15 +134,22 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         ("linear", _linear_task(), None, True),
         ("lpv_k5", _lpv_task(), None, True),
         ("linear_friction", _linear_task(), IIWA14.joint_friction, True),
+        ("contact", load_task(CONTACT_TASK), None, True),
     ]
     if tick_kernel.COMPILED:
         # The baseline in the same run: the tick's numpy reference instead of the kernel.
         runs.append(("linear_numpy", _linear_task(), None, False))
     for label, task, friction, compiled in runs:
-        backend = MujocoBackend(joint_friction=friction)
+        contact = task.contact is not None
+        backend = (
+            MujocoBackend.for_robot(IIWA14.name, scene="table")
+            if contact
+            else MujocoBackend(joint_friction=friction)
+        )
+        push = PerturbationFile() if contact else _push()
         kernel = tick_kernel.compiled_kernel() if compiled else tick_kernel.reference_kernel()
         with kernel if tick_kernel.COMPILED else contextlib.nullcontext():
-            result = run_lockstep(task, _push(), _TIMED_SECONDS, backend, robot, measure=True)
+            result = run_lockstep(task, push, _TIMED_SECONDS, backend, robot, measure=True)
         timings = result.timings
         if timings is None:
             raise RuntimeError("lockstep run returned no timings")
@@ -154,6 +167,9 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         report["controller_p50_us"] / report["mj_step_p50_us"], 2
     )
     report["realtime_factor"] = report["realtime_factor_linear"]
+    report["contact_to_linear_tick_ratio"] = round(
+        report["tick_contact_p50_us"] / report["tick_linear_p50_us"], 2
+    )
     report["tick_kernel"] = "compiled" if tick_kernel.COMPILED else "numpy (not built)"
     if tick_kernel.COMPILED:
         report["controller_numpy_to_compiled_ratio"] = round(

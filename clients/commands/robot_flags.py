@@ -32,16 +32,15 @@ def add_joint_friction_flag(parser: argparse.ArgumentParser) -> None:
 
 
 def add_scene_flag(parser: argparse.ArgumentParser) -> None:
-    """--scene, what surrounds the simulated arm (`pds.sim_backend.scenes`)."""
-    from pds.sim_backend.scenes import SCENES
+    """--scene, what surrounds the simulated arm (`pds.protocol.scenes`)."""
+    from pds.protocol.scenes import SCENES
 
     parser.add_argument(
         "--scene",
         choices=list(SCENES),
         default="none",
-        help="what surrounds the simulated arm: none (default), or table (a sphere tool on the "
-        "flange and a table before the arm, for contact tasks on the plane z = 0.22 m; "
-        "docs/contact.md)",
+        help="what surrounds the simulated arm: "
+        + "; ".join(f"{name}: {summary}" for name, summary in SCENES.items()),
     )
 
 

@@ -42,6 +42,7 @@ def _frame(sequence: int) -> bytes:
         np.array([0.5, 0.0, 0.4]),
         (0.0,),
         np.zeros(11),
+        np.full(8, np.nan),  # no contact
     )
     return StateEncoder(7).encode(sequence, sequence * 1e-3, 0, 0, 0, 0, blocks)
 
