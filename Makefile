@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: up run test lint tools bench lock clean
+.PHONY: up run test lint tools bench lock clean chromium
 
 # The C file too: an editable install builds the tick kernel in place, once.
 $(STAMP): pyproject.toml setup.py requirements.lock server/control/_tick_kernel.c
@@ -37,7 +37,19 @@ $(TOOLS_STAMP): docker/tools.lock docker/tools-build-constraints.txt
 
 tools: $(TOOLS_STAMP)
 
-test: $(STAMP) $(TOOLS_STAMP) lint
+# The dashboard's browser tests drive Debian's Chromium: installed when missing if this is root
+# with apt-get (a CI machine, a container); otherwise the tests skip and this says how to get it.
+chromium:
+	@if command -v chromium >/dev/null 2>&1 || command -v chromium-browser >/dev/null 2>&1; then \
+		true; \
+	elif [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null 2>&1; then \
+		echo "make: installing chromium for the browser tests (apt-get)"; \
+		apt-get update -qq && apt-get install -y -qq chromium >/dev/null; \
+	else \
+		echo "make: no chromium: the dashboard's browser tests will skip (sudo apt-get install chromium)"; \
+	fi
+
+test: $(STAMP) $(TOOLS_STAMP) chromium lint
 	$(BIN)/pytest
 
 # mypy cannot follow the editable install's mapping of top-level folders onto pds.*, so it
@@ -55,7 +67,7 @@ lint: $(STAMP)
 		&& echo "$$out" | grep '^Contracts:' || { echo "$$out"; exit 1; }
 
 bench: $(STAMP)
-	$(BIN)/pds bench tick
+	$(BIN)/pds bench tick --record docs/benchmarks.md
 
 # Regenerate the lock file from pyproject.toml (needs network access to the package index).
 lock:

@@ -66,7 +66,7 @@ from pds.protocol.ds_potential import (
     QuadraticPotentialSpec,
     check_potential_dim,
 )
-from pds.protocol.errors import spec_error_from_validation
+from pds.protocol.errors import spec_error_from_validation, syntax_error_detail
 
 __all__ = [
     "MAX_COMPONENTS",
@@ -302,6 +302,5 @@ def load_ds_spec(
     try:
         parsed = json.loads(text) if kind == "json" else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as exc:
-        first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DSFileError(f"not valid {kind.upper()} ({first_line})", path) from exc
+        raise DSFileError(f"not valid {kind.upper()} ({syntax_error_detail(exc)})", path) from exc
     return parse_ds_spec(parsed, path)

@@ -34,7 +34,7 @@ from pds.protocol.ds_potential import (
     QuadraticPotentialSpec,
     check_potential_dim,
 )
-from pds.protocol.errors import describe_value, format_validation_error
+from pds.protocol.errors import describe_value, format_validation_error, syntax_error_detail
 
 __all__ = ["MAX_COMPONENTS", "LPVDSSpec", "SEDSSpec"]
 
@@ -88,8 +88,7 @@ def _read_yaml_mapping(path: str | Path) -> dict[str, Any]:
     except OSError as exc:
         raise DSFileError(f"cannot read the file ({exc.strerror})", path) from exc
     except yaml.YAMLError as exc:
-        first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise DSFileError(f"not valid YAML ({first_line})", path) from exc
+        raise DSFileError(f"not valid YAML ({syntax_error_detail(exc)})", path) from exc
     if not isinstance(data, dict):
         raise DSFileError(
             f"(top level): expected a mapping of keys to values, got {describe_value(data)}", path

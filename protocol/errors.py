@@ -16,6 +16,7 @@ such messages and rewrites pydantic's built-in ones into the same shape.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 import re
@@ -109,7 +110,10 @@ def _format_one(error: ErrorDetails, data: object) -> str:
     if kind in ("model_type", "model_attributes_type", "dict_type"):
         return f"{path}: expected a mapping of field names to values, got {describe_value(value)}"
     if kind == "extra_forbidden":
-        return f"{path}: unknown field (check the spelling; extra fields are not accepted)"
+        name = str(error["loc"][-1]) if error["loc"] else ""
+        guess = did_you_mean(name)
+        hint = f"did you mean {guess!r}? " if guess else "check the spelling; "
+        return f"{path}: unknown field ({hint}extra fields are not accepted)"
     if kind in ("value_error", "assertion_error") and "error" in ctx:
         message = " ".join(str(ctx["error"]).split())
         named = _NAMED_MESSAGE.match(message)
@@ -120,6 +124,48 @@ def _format_one(error: ErrorDetails, data: object) -> str:
     if "got " not in message and _is_scalar(value):
         message += f", got {describe_value(value)}"
     return f"{path}: {message}"
+
+
+def syntax_error_detail(exc: Exception) -> str:
+    """Where and why a YAML or JSON document does not parse, on one line: "line 2, column 2:
+    expected ',' or ']', but got ':'" (1-based, as editors count)."""
+    import json
+
+    import yaml
+
+    if isinstance(exc, json.JSONDecodeError):
+        return f"line {exc.lineno}, column {exc.colno}: {_lower_first(exc.msg)}"
+    if isinstance(exc, yaml.MarkedYAMLError) and exc.problem_mark is not None:
+        mark = exc.problem_mark
+        problem = exc.problem or exc.context or type(exc).__name__
+        return f"line {mark.line + 1}, column {mark.column + 1}: {problem}"
+    first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    return first_line
+
+
+def did_you_mean(name: str) -> str | None:
+    """The field name of pds's protocol models closest to the unknown `name`, if one is close
+    (a misspelling: "controler" → "controller"); None otherwise."""
+    matches = difflib.get_close_matches(name, sorted(_field_names()), n=1, cutoff=0.75)
+    return matches[0] if matches and matches[0] != name else None
+
+
+def _field_names() -> set[str]:
+    """Every field name of the pydantic models of `pds.protocol` loaded so far."""
+    from pydantic import BaseModel
+
+    names: set[str] = set()
+    pending = list(BaseModel.__subclasses__())
+    seen: set[type] = set()
+    while pending:
+        model = pending.pop()
+        if model in seen:
+            continue
+        seen.add(model)
+        pending.extend(model.__subclasses__())
+        if model.__module__.startswith("pds.protocol"):
+            names.update(model.model_fields)
+    return names
 
 
 def _join_named(path: str, name: str) -> str:

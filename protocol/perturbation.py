@@ -46,7 +46,12 @@ from pydantic import (
 )
 from pydantic_core import PydanticCustomError
 
-from pds.protocol.errors import SpecError, describe_value, spec_error_from_validation
+from pds.protocol.errors import (
+    SpecError,
+    describe_value,
+    spec_error_from_validation,
+    syntax_error_detail,
+)
 
 __all__ = [
     "PROFILE_TYPES",
@@ -495,7 +500,7 @@ def load_perturbation_file(path: str | os.PathLike[str]) -> PerturbationFile:
     try:
         data = json.loads(text) if suffix == ".json" else yaml.safe_load(text)
     except (json.JSONDecodeError, yaml.YAMLError) as err:
-        detail = " ".join(str(err).split())
+        detail = syntax_error_detail(err)
         raise SpecError(
             f"not valid {'JSON' if suffix == '.json' else 'YAML'}: {detail}", file
         ) from err

@@ -38,7 +38,8 @@ their input energy).
             float64[3]  f(x), the task DS's velocity at the end effector, world [m/s]
                         (what the task asks; also while holding)
             float64[3]  the task DS's attractor x*, world [m]
-            float64     ‖x − x*‖, the distance to the attractor [m]
+            float64     ‖x − x*‖, the distance to the attractor [m] (to a limit cycle's
+                        circle, for a DS that has one)
             float64[11] energy [J]: tank, kinetic, potential, storage, supplied, dissipated,
                         residual, tolerance, drawup (the largest rise of the residual over any
                         interval so far: the passivity verdict compares it with the tolerance),

@@ -32,7 +32,7 @@ from pds.protocol.ds import (
     SEDSSpec,
     load_ds_spec,
 )
-from pds.protocol.errors import SpecError, spec_error_from_validation
+from pds.protocol.errors import SpecError, spec_error_from_validation, syntax_error_detail
 
 TASK_FORMAT_VERSION = 1
 MAX_JOINTS = 16
@@ -435,8 +435,7 @@ def read_structured_file(path: Path | str) -> Any:
             return json.loads(text)
         return yaml.safe_load(text)
     except (yaml.YAMLError, json.JSONDecodeError) as exc:
-        first_line = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise SpecError(f"not valid YAML/JSON ({first_line})", path) from exc
+        raise SpecError(f"not valid YAML/JSON ({syntax_error_detail(exc)})", path) from exc
 
 
 def parse_task(data: Any, source: Path | str | None = None) -> TaskSpec:

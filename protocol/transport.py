@@ -94,8 +94,9 @@ TLS_ENV = {
     "private_key": "PDS_ZENOH_TLS_KEY",
 }
 """Environment variables naming the TLS files (`ZenohTls`), where the flags are not given."""
-CLIENT_CONNECT_TIMEOUT_S = 5.0
-"""How long a short-lived client tries to reach its endpoints before giving up [s]."""
+CLIENT_CONNECT_TIMEOUT_S = 3.0
+"""How long a short-lived client tries to reach its endpoints before giving up [s] (Zenoh
+retries a refused connection until then: with 5 s, `pds state` against nothing took 7.4 s)."""
 ROUTER_TRY_S = 2.0
 """How long one try of a long-running client to reach its router lasts [s]: Zenoh opens a
 client session only once an endpoint takes it, so such a process tries again and again

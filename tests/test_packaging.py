@@ -22,11 +22,25 @@ def packages_in(package_dir: dict[str, str], root: Path) -> set[str]:
     return found
 
 
+def folder_of(package: str, package_dir: dict[str, str], root: Path) -> Path:
+    """Where `package` lives, by the mapping of `package_dir`."""
+    for name, folder in package_dir.items():
+        if package == name or package.startswith(name + "."):
+            return root / folder / Path(*package[len(name) :].lstrip(".").split(".") or [""])
+    raise KeyError(package)
+
+
 def test_every_package_is_listed_for_the_wheel() -> None:
     listed = set(SETUPTOOLS["packages"])
     found = packages_in(SETUPTOOLS["package-dir"], REPO_ROOT)
     assert found - listed == set(), "add to [tool.setuptools] packages in pyproject.toml"
-    assert listed - found == set(), "listed in pyproject.toml, but no such package"
+    # Listed without an __init__.py: folders of data files, each with its package data.
+    data_only = listed - found
+    assert data_only <= set(SETUPTOOLS["package-data"]), "listed, but no such package"
+    for package in data_only:
+        folder = folder_of(package, SETUPTOOLS["package-dir"], REPO_ROOT)
+        patterns = SETUPTOOLS["package-data"][package]
+        assert any(next(folder.glob(pattern), None) for pattern in patterns), package
 
 
 def test_a_package_left_out_is_caught(tmp_path: Path) -> None:

@@ -17,8 +17,8 @@ shows in them — compare ratios within one run, not absolute values across runs
 - controller_linear_numpy_p50_us, controller_numpy_to_compiled_ratio: the linear task again
   with the tick's numpy reference in place of the compiled kernel (tick_kernel.py), the
   baseline measured in the same run;
-- peak_rss_mb: peak resident memory of a separate process running 60 s (configurable) of the
-  linear task with logging, as `pds sim` does.
+- peak_rss_mb: peak resident memory of a separate process running six times a timed run (60 s
+  at the default 10 s) of the linear task with logging, as `pds sim` does.
 """
 
 from __future__ import annotations
@@ -43,7 +43,8 @@ from pds.sim_backend.mujoco_backend import MujocoBackend
 
 _ATTRACTOR = np.array([0.55, 0.0, 0.35])
 _START = [0.55, 0.25, 0.55]
-_TIMED_SECONDS = 10.0
+RSS_RUN_FACTOR = 6.0
+"""The peak-RSS run is this many times as long as each timed run."""
 CONTACT_TASK = Path(__file__).resolve().parents[2] / "examples" / "tasks" / "polish_table.yaml"
 """The polishing task (examples/ ships with the repository, not with the package)."""
 CONTROLLER_TO_STEP_TARGET = 1.0
@@ -123,12 +124,16 @@ def _peak_rss_mb(seconds: float) -> float:
     return round(peak_kb / 1024.0, 1)
 
 
-def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dict[str, Any]:
-    """Measure, print nothing, append a section to `record` (markdown) and return the figures."""
+def run_tick_benchmark(seconds: float = 10.0, record: Path | None = None) -> dict[str, Any]:
+    """Measure, each timed run `seconds` of simulated time and the peak-RSS run
+    `RSS_RUN_FACTOR` times as long; print nothing, append a section to `record` (markdown;
+    None: nowhere) and return the figures."""
+    if not seconds > 0:
+        raise RuntimeError(f"--seconds: expected a positive length, got {seconds:g}")
     robot = RobotModel()
     report: dict[str, Any] = {
         "date": record_date(),
-        "timed_run_s": _TIMED_SECONDS,
+        "timed_run_s": seconds,
     }
     runs = [
         ("linear", _linear_task(), None, True),
@@ -149,7 +154,7 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         push = PerturbationFile() if contact else _push()
         kernel = tick_kernel.compiled_kernel() if compiled else tick_kernel.reference_kernel()
         with kernel if tick_kernel.COMPILED else contextlib.nullcontext():
-            result = run_lockstep(task, push, _TIMED_SECONDS, backend, robot, measure=True)
+            result = run_lockstep(task, push, seconds, backend, robot, measure=True)
         timings = result.timings
         if timings is None:
             raise RuntimeError("lockstep run returned no timings")
@@ -175,8 +180,9 @@ def run_tick_benchmark(seconds: float = 60.0, record: Path | None = None) -> dic
         report["controller_numpy_to_compiled_ratio"] = round(
             report["controller_linear_numpy_p50_us"] / report["controller_p50_us"], 2
         )
-    report["peak_rss_mb"] = _peak_rss_mb(seconds)
-    report["peak_rss_run_s"] = seconds
+    rss_seconds = RSS_RUN_FACTOR * seconds
+    report["peak_rss_mb"] = _peak_rss_mb(rss_seconds)
+    report["peak_rss_run_s"] = rss_seconds
     report["machine"] = describe_machine()
     if record is not None:
         _append_record(record, report)

@@ -1,5 +1,6 @@
 """`pds bench KIND`: the benchmarks, each a runner in `pds.clients.bench` that returns its
-report and appends its figures to a markdown record."""
+report, printed as a table (or JSON), and appends its figures to a markdown record when asked
+(`--record docs/benchmarks.md`, as `make bench` does: a user's clone stays clean otherwise)."""
 
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ BENCHMARKS = {
         "pds.clients.bench.tick",
         "run_tick_benchmark",
         "controller and lockstep tick timing",
-        "length of the RSS run [s]",
+        "simulated time of each timed run [s] (default 10; the peak-RSS run is six times it)",
     ),
     "loop": Benchmark(
         "pds.clients.bench.loop",
@@ -115,11 +116,15 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         parser.add_argument("--seconds", type=float, default=60.0, help=benchmark.seconds_help)
         parser.add_argument(
             "--record",
-            default="docs/benchmarks.md",
-            help="markdown file the figures are appended to",
+            help="markdown file to append the figures to (the project's record is "
+            "docs/benchmarks.md); default: print only",
         )
-        parser.add_argument("--no-record", action="store_true", help="print only")
+        parser.add_argument(
+            "--no-record", action="store_true", help="print only (the default; kept for scripts)"
+        )
+        parser.add_argument("--json", action="store_true", help="print the figures as JSON")
         parser.set_defaults(handler=run)
+    kinds.choices["tick"].set_defaults(seconds=10.0)
     api = kinds.choices["api"]
     api.add_argument(
         "--clients",
@@ -172,12 +177,30 @@ def _register_learn(kinds: argparse._SubParsersAction[argparse.ArgumentParser]) 
 def run(args: argparse.Namespace) -> int:
     benchmark = BENCHMARKS[args.kind]
     runner = getattr(importlib.import_module(benchmark.module), benchmark.runner)
+    record = None if args.no_record or args.record is None else Path(args.record)
     try:
-        report = runner(seconds=args.seconds, record=None if args.no_record else Path(args.record))
+        report = runner(seconds=args.seconds, record=record)
     except RuntimeError as err:
         return fail(str(err))
-    print(json.dumps(report, indent=2))
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(figures_table(report), end="")
+    if record is not None:
+        print(f"pds bench {args.kind}: figures appended to {record}", file=sys.stderr)
     return 0
+
+
+def figures_table(report: dict[str, object], prefix: str = "") -> str:
+    """The report's figures, one `name  value` line each (nested ones as `outer.inner`)."""
+    lines = []
+    for key, value in report.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict):
+            lines.append(figures_table(value, f"{name}."))
+        else:
+            lines.append(f"{name:<44} {value}\n")
+    return "".join(lines)
 
 
 def run_api(args: argparse.Namespace) -> int:
@@ -193,7 +216,7 @@ def run_api(args: argparse.Namespace) -> int:
     try:
         report = run_api_benchmark(
             seconds=args.seconds,
-            record=None if args.no_record else Path(args.record),
+            record=None if args.no_record or args.record is None else Path(args.record),
             levels=levels,
             url=args.url,
             token=args.token or os.environ.get("PDS_API_TOKEN"),

@@ -31,3 +31,12 @@ def stop_on_signals() -> threading.Event:
     for signum in (signal.SIGINT, signal.SIGTERM):
         signal.signal(signum, lambda *_: stop.set())
     return stop
+
+
+def command_line() -> str:
+    """The command as the user ran it, `pds` and its arguments (quoted where a shell would
+    need it): what a generated README says regenerates it."""
+    import shlex
+    import sys
+
+    return shlex.join(["pds", *sys.argv[1:]])

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from pds.clients.commands.console import EXIT_RUN_FAILED, fail
+from pds.clients.commands.console import EXIT_RUN_FAILED, command_line, fail
 
 if TYPE_CHECKING:
     from pds.server.experiments.plate_insertion import Location
@@ -118,6 +118,7 @@ def run_plate_insertion(args: argparse.Namespace) -> int:
         ds=args.ds,
         sweeps=not args.no_sweeps,
         progress=_progress,
+        command=command_line(),
     )
     _say_written(results, args.out)
     return 0
@@ -215,13 +216,12 @@ def run_contact(args: argparse.Namespace) -> int:
         )
     if not all(0.0 < force <= MAX_CONTACT_FORCE_N for force in args.forces):
         return fail(f"expected --forces in (0, {MAX_CONTACT_FORCE_N:g}] N, got {args.forces}")
-    command = " ".join(["pds", "experiment", "contact", *sys.argv[3:]]).strip()
     results = contact_report.run_experiment(
         Path(args.out),
         seconds=args.seconds,
         forces=tuple(dict.fromkeys(args.forces)),
         progress=lambda done, total: _progress(f"run {done} of {total}"),
-        command=command,
+        command=command_line(),
     )
     for line in contact_report.summary_lines(results):
         print(line)

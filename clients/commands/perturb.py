@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
+import sys
 import time
 from typing import TYPE_CHECKING
 
@@ -14,16 +16,24 @@ if TYPE_CHECKING:
     from pds.clients.sdk.robot_link import RobotLink
     from pds.protocol.commands import SessionLimits
     from pds.protocol.force_profile import ForceProfile
+    from pds.protocol.state_wire import StateFrame
 
 SEND_PERIOD_S = 0.005
 """Wrench messages are sent at 200 Hz: well inside the controller's 100 ms watchdog."""
 
 
 def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    state = verbs.add_parser("state", help="print a robot's state (50 Hz stream) as JSON lines")
+    state = verbs.add_parser(
+        "state",
+        help="print a robot's state (50 Hz stream): a line per frame on a terminal, JSON lines "
+        "when piped or with --json",
+    )
     add_robot_link_flags(state)
     state.add_argument("--count", type=int, default=1, help="frames to print (default 1)")
     state.add_argument("--follow", action="store_true", help="print until interrupted")
+    state.add_argument(
+        "--json", action="store_true", help="JSON lines even on a terminal (StateFrame.as_dict)"
+    )
     state.set_defaults(handler=run_state)
 
     perturb = verbs.add_parser(
@@ -53,7 +63,8 @@ def run_state(args: argparse.Namespace) -> int:
     try:
         credentials, mode, tls = zenoh_login(args)
         with RobotLink.connect(args.robot, args.connect, credentials, mode=mode, tls=tls) as link:
-            print_states(link, None if args.follow else args.count)
+            as_json = args.json or not sys.stdout.isatty()
+            print_states(link, None if args.follow else args.count, as_json)
     except (LinkError, CredentialsError, ValueError) as err:
         return fail(str(err))
     except KeyboardInterrupt:
@@ -88,17 +99,43 @@ def run_perturb(args: argparse.Namespace) -> int:
         return fail(str(err))
     try:
         with RobotLink.connect(args.robot, args.connect, credentials, mode=mode, tls=tls) as link:
-            print(json.dumps(run_profile(link, profile, limits)))
+            summary = run_profile(link, profile, limits)
     except (LinkError, ControllerRefusedError, ValueError) as err:
         return fail(str(err))
+    print(json.dumps(summary))
+    print(
+        f"pds perturb: pushed {args.robot} for {summary['duration_s']:.3g} s, peak force "
+        f"{summary['peak_force_N']:.3g} N, work {summary['work_J']:.3g} J of the session's "
+        f"{args.budget:g} J budget; session closed",
+        file=sys.stderr,
+    )
     return 0
 
 
-def print_states(link: RobotLink, count: int | None) -> None:
-    """One JSON line per frame of the 50 Hz stream (`StateFrame.as_dict`), `count` of them or
-    until interrupted."""
+def print_states(link: RobotLink, count: int | None, as_json: bool = True) -> None:
+    """One line per frame of the 50 Hz stream, `count` of them or until interrupted: JSON
+    (`StateFrame.as_dict`), or for a person reading a terminal, `state_line`."""
     for frame in link.states(count=count):
-        print(json.dumps(frame.as_dict()), flush=True)
+        print(json.dumps(frame.as_dict()) if as_json else state_line(frame), flush=True)
+
+
+def state_line(frame: StateFrame) -> str:
+    """A frame in one line for a person: time, mode, where the end effector is, the tank and
+    the audit's verdict, and a contact task's force."""
+    energy = frame.energy
+    x = ", ".join(f"{v:.3f}" for v in frame.ee_position)
+    verdict = "passive" if frame.passive else "NOT passive: " + ", ".join(frame.failed_checks)
+    line = (
+        f"t {frame.time_s:9.3f} s  {frame.mode:<7}  x ({x}) m  {frame.distance_to_attractor_m:.3f} "
+        f"m from x*  tank {energy['tank']:.3g} J  rise {energy['drawup']:.2g} J of "
+        f"{energy['tolerance']:.2g} J: {verdict}"
+    )
+    if math.isfinite(frame.normal_force_desired_N):
+        line += (
+            f"  contact {frame.normal_force_N:.3g} N measured, {frame.normal_force_desired_N:.3g}"
+            " N asked"
+        )
+    return line
 
 
 def run_profile(link: RobotLink, profile: ForceProfile, limits: SessionLimits) -> dict[str, float]:

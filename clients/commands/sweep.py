@@ -36,8 +36,8 @@ def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     )
     sweep.add_argument(
         "--public-models",
-        default="../shared/data/public-ds-models",
-        help="folder of the public LPV-DS and SEDS models to include, if present",
+        help="folder of published LPV-DS and SEDS model files to include (ds-opt's lpvDS/ and "
+        "LASA's SEDS/ layouts, docs/campaign); default: none",
     )
     sweep.add_argument(
         "--learned-models",
@@ -63,12 +63,9 @@ def run(args: argparse.Namespace) -> int:
         write_campaign,
     )
 
-    models = Path(args.public_models)
-    if not models.is_dir():
-        print(
-            f"pds sweep: {models} is not here: the campaign runs without the public models",
-            file=sys.stderr,
-        )
+    models = Path(args.public_models) if args.public_models else None
+    if models is not None and not models.is_dir():
+        return fail(f"--public-models: {models} is not a folder")
     try:
         only = [int(index) for index in args.only.split(",")] if args.only else []
     except ValueError:

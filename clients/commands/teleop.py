@@ -7,6 +7,7 @@ import argparse
 import contextlib
 import json
 import math
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -102,6 +103,14 @@ def run(args: argparse.Namespace) -> int:
         except (LinkError, ControllerRefusedError, ValueError) as err:
             return fail(str(err))
     print(json.dumps(report.summary(), indent=2))
+    error = "n/a" if report.final_error_m is None else f"{report.final_error_m * 1e3:.3g} mm"
+    print(
+        f"pds teleop: {report.seconds:g} s, {report.received} of {report.periods} periods' "
+        f"packets from the robot ({report.late_periods} late); the slave ended {error} from "
+        f"the master; the channel's stored energy stayed ≥ {report.min_stored_energy_J:.3g} J "
+        f"({'passive' if report.min_stored_energy_J >= 0 else 'NOT passive'})",
+        file=sys.stderr,
+    )
     return 0
 
 

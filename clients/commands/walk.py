@@ -9,7 +9,7 @@ import math
 import sys
 from pathlib import Path
 
-from pds.clients.commands.console import EXIT_RUN_FAILED, fail
+from pds.clients.commands.console import EXIT_RUN_FAILED, command_line, fail
 
 
 def register(verbs: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -94,6 +94,7 @@ def run_study(args: argparse.Namespace) -> int:
         args.profile,
         quick=args.quick,
         progress=lambda line: print(f"pds walk: {line}", file=sys.stderr, flush=True),
+        command=command_line(),
     )
     gait = results["passive_gait"]
     print(

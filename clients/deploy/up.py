@@ -155,7 +155,8 @@ def _zenoh_flags(deployment: Deployment) -> tuple[dict[str, list[str]], str]:
     flags["controller"] = flags[controller_user(deployment.robot)]
     return flags, (
         f"authenticated, access-controlled; credentials in {folder}/ (clients: "
-        f"--zenoh-credentials {files['perturber']} or {files['operator']})"
+        f"--zenoh-credentials {files['observer']} to watch, e.g. pds state; "
+        f"{files['perturber']} to push; {files['operator']} to control)"
     )
 
 
@@ -354,6 +355,7 @@ def run_up(deployment: Deployment) -> int:
             "pds up: Ctrl-C stops everything",
             flush=True,
         )
+        _say_if_holding(base, robot)
         while not stop.wait(0.2):
             for part in parts:
                 _supervise(part, env)
@@ -366,6 +368,27 @@ def run_up(deployment: Deployment) -> int:
         if last_state is not None:
             last_state.close()
         print("pds up: stopped", flush=True)
+
+
+def _say_if_holding(base: str, robot: str) -> None:
+    """A line after the banner when the controller holds the arm (a driver's link that failed at
+    start-up, a start held on purpose): the hold would otherwise show only in the dashboard."""
+    import json
+    import urllib.request
+
+    try:
+        with urllib.request.urlopen(f"{base}/v1/robots/{robot}/status", timeout=5) as response:
+            status = json.loads(response.read())
+    except (OSError, ValueError):
+        return  # the API answers later: the dashboard shows the mode
+    if status.get("mode") != "holding":
+        return
+    why = status.get("hold_reason") or status.get("note") or "held"
+    print(
+        f"pds up: the controller HOLDS the arm ({why}): press Resume in the dashboard, or "
+        f"POST {base}/v1/robots/{robot}/resume with the API token",
+        flush=True,
+    )
 
 
 def _supervise(part: _Part, env: dict[str, str]) -> None:

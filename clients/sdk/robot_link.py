@@ -158,6 +158,9 @@ class RobotLink:
         self._owns_session = owns_session
         self.identity = identity
         """Who the session verb asks as (the session's Zenoh user)."""
+        self.query_timeout_s = QUERY_TIMEOUT_S
+        """How long a control request waits for its reply [s]: `QUERY_TIMEOUT_S`, plus a
+        relay's round trip when the link goes through one (`follow_relay_delay`)."""
 
     @classmethod
     def connect(
@@ -181,10 +184,33 @@ class RobotLink:
         link = cls(robot, session, owns_session=True, identity=identity_of(credentials))
         try:
             link.check_wire_version(timeout_s)
+            link.follow_relay_delay()
         except LinkError:
             link.close()
             raise
         return link
+
+    def follow_relay_delay(self) -> float:
+        """If a `pds relay` sits on this session's path, wait for replies as long as its
+        impairment may take on top of `QUERY_TIMEOUT_S`: its upstream and downstream delays
+        with three jitters each. A request through a relay delaying 5 s each way was given up
+        after 10 s, while the controller had done what it asked (issue 29). Returns the
+        timeout now [s]; without a relay (no one answers its key, at once) it is unchanged."""
+        from pds.clients.sdk.relay_client import RelayUnreachableError, ask_relay
+        from pds.protocol.relay_wire import RelayStatus
+
+        try:
+            reply = ask_relay(self.session, timeout_s=2.0)
+        except RelayUnreachableError:
+            return self.query_timeout_s
+        status = reply.status
+        if isinstance(status, RelayStatus):
+            round_trip = sum(
+                direction.spec.delay_s + 3.0 * direction.spec.jitter_s
+                for direction in (status.upstream, status.downstream)
+            )
+            self.query_timeout_s = QUERY_TIMEOUT_S + round_trip
+        return self.query_timeout_s
 
     def check_wire_version(self, timeout_s: float = CONNECT_TIMEOUT_S) -> None:
         """Wait for one frame of the robot's 50 Hz stream and check its wire version.
@@ -231,7 +257,7 @@ class RobotLink:
             keys.control(self.robot, verb, self.identity),
             ControlReply.model_validate_json,
             payload,
-            QUERY_TIMEOUT_S,
+            self.query_timeout_s,
         )
         if not reply.ok:
             raise ControllerRefusedError(verb, reply.detail, reply)

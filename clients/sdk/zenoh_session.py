@@ -9,6 +9,7 @@ benchmarks and the tests all open their sessions here. Base install only: zenoh,
 from __future__ import annotations
 
 import json
+import re
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -65,8 +66,17 @@ def open_session(
         raise ConnectError(
             f"cannot join Zenoh at {', '.join(connect) or '(no endpoint)'} {who}: nothing "
             "listens there, or it refused these credentials (a deployment with authentication "
-            f"needs --zenoh-credentials FILE or ${CREDENTIALS_ENV}) ({err})"
+            f"needs --zenoh-credentials FILE or ${CREDENTIALS_ENV}) ({zenoh_reason(err)})"
         ) from err
+
+
+_RUST_LOCATION = re.compile(r"\s*(?:at\s+)?/\S+\.rs:\d+(?::\d+)?\.?")
+
+
+def zenoh_reason(err: BaseException) -> str:
+    """Zenoh's error without the Rust source location it carries ("at
+    /root/.cargo/git/checkouts/…/orchestrator.rs:388"), which means nothing to a user."""
+    return _RUST_LOCATION.sub("", str(err)).strip() or type(err).__name__
 
 
 def wait_for_session(

@@ -93,6 +93,11 @@ class ContactDS(DynamicalSystem):
         f_r = value.f_r - float(n.dot(value.f_r)) * n
         return DSValue(f_c + f_r, f_c, f_r, value.potential + 0.5 * self._rate * d * d)
 
+    def distance_to_goal(self, x: FloatArray) -> float:
+        """The base's distance on the surface, and the height above it."""
+        d = self._surface.distance(x)
+        return math.hypot(self._base.distance_to_goal(x - d * self._surface.normal), d)
+
     def velocity(self, x: FloatArray) -> FloatArray:
         n = self._surface.normal
         d = self._surface.distance(x)

@@ -39,3 +39,6 @@ class FramedDS(DynamicalSystem):
 
     def velocity(self, x: FloatArray) -> FloatArray:
         return self._rotation @ self._local.velocity(self._rotation.T @ (x - self._origin))
+
+    def distance_to_goal(self, x: FloatArray) -> float:
+        return self._local.distance_to_goal(self._rotation.T @ (x - self._origin))

@@ -79,6 +79,9 @@ class LimitCycleDS(DynamicalSystem):
         )
         return DSValue(f_c + f_r, f_c, f_r, potential)
 
+    def distance_to_goal(self, x: FloatArray) -> float:
+        return self.distance_to_cycle(x)
+
     def distance_to_cycle(self, x: FloatArray) -> float:
         """How far `x` is from the circle [m]."""
         e = x - self._center

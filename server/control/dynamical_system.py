@@ -47,3 +47,8 @@ class DynamicalSystem(ABC):
     def velocity(self, x: FloatArray) -> FloatArray:
         """f(x) alone; subclasses may override with a cheaper path."""
         return self.evaluate(x).f
+
+    def distance_to_goal(self, x: FloatArray) -> float:
+        """How far `x` is from where the flow goes [m]: the attractor, for a DS with one (a
+        limit cycle's is the distance to its circle)."""
+        return float(np.linalg.norm(x - self.attractor))

@@ -10,6 +10,11 @@ from typing import Any
 from pds.server.experiments.plate_insertion_report import FINDINGS
 
 DISCUSSION_HEADING = "## Discussion"
+NO_DISCUSSION = (
+    f"{DISCUSSION_HEADING}\n\nNot written for this run: the full run's, with its reading of the "
+    "figures, is in the repository's docs/experiments/plate-insertion/README.md. (A README that "
+    "already has a discussion keeps it when the experiment is run again.)\n"
+)
 TABLE_HEADER = (
     "| location | controller | outcomes | mean deviation [mm] | speed at impact [m/s] | "
     "impact force [N] | final force [N] | impact from (above/side/none) | yaw before contact "
@@ -37,7 +42,8 @@ def write_readme(results: dict[str, Any], path: Path) -> None:
         f".venv/bin/{results['command']}",
         "```",
         "",
-        f"{runs} runs per location, controller and setting from seeded starts, {seconds:g} s "
+        f"{runs} run{'' if runs == 1 else 's'} per location, controller and setting from seeded "
+        f"starts, {seconds:g} s "
         f"each; written {results['date']}. Every number below is in `results.json`, per run "
         "too.",
         "",
@@ -46,7 +52,7 @@ def write_readme(results: dict[str, Any], path: Path) -> None:
     for setting, record in results["settings"].items():
         lines += _setting(setting, record)
     lines.append("")
-    path.write_text("\n".join(lines) + "\n" + (kept or f"{DISCUSSION_HEADING}\n\n(to write)\n"))
+    path.write_text("\n".join(lines) + "\n" + (kept or NO_DISCUSSION))
 
 
 def _protocol(protocol: dict[str, Any]) -> list[str]:

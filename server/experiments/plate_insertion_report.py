@@ -341,8 +341,10 @@ def run_experiment(
     ds: str = setup.DEFAULT_DS,
     sweeps: bool = True,
     progress: Callable[[str], None] | None = None,
+    command: str = COMMAND,
 ) -> dict[str, Any]:
-    """The experiment (see the module), into `out`; returns the results."""
+    """The experiment (see the module), into `out`; returns the results; `command` is what the
+    README says regenerates them (the command line that ran)."""
     from pds.server.experiments import plate_insertion_figures as drawing
     from pds.server.experiments import plate_insertion_readme as readme
 
@@ -428,7 +430,7 @@ def run_experiment(
             }
     results = {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": COMMAND,
+        "command": command,
         "runs_per_location_and_controller": runs,
         "seconds_per_run": seconds,
         "sweeps": sweeps,

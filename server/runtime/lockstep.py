@@ -526,7 +526,7 @@ def run_lockstep(
     ds = controller.ds
     x0 = columns["ee_position"][0]
     nominal = integrate_curve(build_task_ds(task), x0, seconds, dt=0.01)
-    final_error = float(np.linalg.norm(columns["ee_position"][-1] - ds.attractor))
+    final_error = ds.distance_to_goal(columns["ee_position"][-1])
     # Tick k's row holds the work up to its state: step k's lands on row k + 1.
     columns["contact_supplied"][0] = 0.0
     np.cumsum(contact_work[:-1], out=columns["contact_supplied"][1:])

@@ -27,6 +27,7 @@ limit counts checking only. It ends at the end of stdin.
 from __future__ import annotations
 
 import json
+import signal
 import struct
 import sys
 from collections.abc import Mapping
@@ -215,4 +216,8 @@ def serve(requests: BinaryIO, answers: BinaryIO, max_bytes: int) -> None:
 
 
 if __name__ == "__main__":
+    # Ctrl-C in the terminal reaches every process of its group, this worker too; the API
+    # that owns it stops it by closing its stdin, so the interrupt is not for it (it printed
+    # a KeyboardInterrupt traceback on every Ctrl-C of `make up`).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     serve(sys.stdin.buffer, sys.stdout.buffer, int(sys.argv[1]) if len(sys.argv) > 1 else 1 << 23)

@@ -33,7 +33,8 @@ def encode_tick(
     sample = record.sample
     kin = record.kin
     wrench = record.virtual_wrench
-    attractor = loop.controller.ds.attractor
+    ds = loop.controller.ds
+    attractor = ds.attractor
     audit = loop.audit
     port_in, port_out, interventions = sessions.port_totals()
     audit_failures = (
@@ -59,7 +60,7 @@ def encode_tick(
             _NO_WRENCH if wrench is None else wrench,
             record.ds_velocity,
             attractor,
-            (float(np.linalg.norm(kin.position - attractor)),),
+            (ds.distance_to_goal(kin.position),),
             (
                 sample.tank_J,
                 sample.kinetic_J,

@@ -27,8 +27,15 @@ import meshcat
 import meshcat.transformations as tf
 import numpy as np
 import tornado.ioloop
+import tornado.web
 from meshcat.servers.tree import SceneTree
-from meshcat.servers.zmqserver import ZMQWebSocketBridge
+from meshcat.servers.zmqserver import (
+    VIEWER_HTML,
+    VIEWER_ROOT,
+    StaticFileHandlerNoCache,
+    WebSocketHandler,
+    ZMQWebSocketBridge,
+)
 
 from pds.clients.sdk.fleet import Fleet, LinkError
 from pds.clients.sdk.zenoh_session import wait_for_session
@@ -46,6 +53,18 @@ STATUS_POLL_S = 0.1
 QUERY_TIMEOUT_S = 1.0
 
 
+class _QuietWebSocketHandler(WebSocketHandler):
+    """meshcat's viewer socket without its prints: it wrote "opened: <…WebSocketHandler object at
+    0x…>" to stderr for every viewer that connected, and "closed: …" for every one that left."""
+
+    def open(self) -> None:
+        self.bridge.websocket_pool.add(self)
+        self.bridge.send_scene(self)
+
+    def on_close(self) -> None:
+        self.bridge.websocket_pool.discard(self)
+
+
 class _LoopbackBridge(ZMQWebSocketBridge):
     """meshcat's bridge, bound to `host` only (meshcat binds every interface) and to given
     ports. Sets the attributes the base class's methods use (meshcat 0.3.2)."""
@@ -60,6 +79,18 @@ class _LoopbackBridge(ZMQWebSocketBridge):
         self.fileserver_port = port
         self.web_url = f"http://{host}:{port}/static/"
         self.tree = SceneTree()
+
+    def make_app(self) -> tornado.web.Application:
+        return tornado.web.Application(
+            [
+                (
+                    r"/static/(.*)",
+                    StaticFileHandlerNoCache,
+                    {"path": VIEWER_ROOT, "default_filename": VIEWER_HTML},
+                ),
+                (r"/", _QuietWebSocketHandler, {"bridge": self}),
+            ]
+        )
 
 
 class MeshcatServer:

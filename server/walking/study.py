@@ -120,8 +120,10 @@ def run_study(
     profile: str = "goswami1998",
     quick: bool = False,
     progress: Callable[[str], None] | None = None,
+    command: str = COMMAND,
 ) -> dict[str, Any]:
-    """The study (see the module) into `out`; returns its results."""
+    """The study (see the module) into `out`; returns its results; `command` is what the
+    README says regenerates them (the command line that ran)."""
     from pds.server.walking import figures
 
     say = progress or (lambda _line: None)
@@ -136,7 +138,7 @@ def run_study(
     passive = analysis.find_gait(model, slope, GUESS)
     results: dict[str, Any] = {
         "date": datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds"),
-        "command": COMMAND,
+        "command": command,
         "quick": quick,
         "profile": walker.model_dump(),
         "integrator": {

@@ -7,6 +7,11 @@ from pathlib import Path
 from typing import Any
 
 DISCUSSION_HEADING = "## Discussion"
+NO_DISCUSSION = (
+    f"{DISCUSSION_HEADING}\n\nNot written for this run: the full study's, with its reading of "
+    "the figures, is in the repository's docs/walking/README.md. (A README that already has a "
+    "discussion keeps it when the study is run again.)\n"
+)
 
 
 def write_readme(results: dict[str, Any], path: Path) -> None:
@@ -154,7 +159,7 @@ def write_readme(results: dict[str, Any], path: Path) -> None:
         "",
         *_torso(results.get("torso_walker")),
     ]
-    path.write_text("\n".join(lines) + "\n" + (kept or f"{DISCUSSION_HEADING}\n\n(to write)\n"))
+    path.write_text("\n".join(lines) + "\n" + (kept or NO_DISCUSSION))
 
 
 def _multipliers(values: list[list[float]]) -> str:

@@ -12,7 +12,10 @@ sequence is not newer than the last one taken from that boot is dropped (a repla
 overtaken on the way). What it watches, and reports as a reason to hold (`hold_reason`):
 
 - **stale state**: no state for `stale_after_s`; until one comes, `read_state` returns the last
-  state again once a period, so the controller goes on ticking (answering, publishing, holding);
+  state again once a period, so the controller goes on ticking (answering, publishing, holding).
+  Over the link's first `STARTUP_STATES` states the limit is at least `STARTUP_STALE_S`: both
+  processes are still warming up (imports, first allocations, the scheduler placing them), and
+  a 5 ms limit put `pds up --fake-robot` in a safe hold at every start;
 - **missing and out-of-order states**: a gap in the driver's sequence is counted; a state not
   newer than the last one used is dropped; if the controller fell behind, the newest state
   waiting is used and the older ones are counted as skipped;
@@ -55,6 +58,10 @@ from pds.sim_backend.errors import BackendError, BackendInputError
 STALE_AFTER_S = 0.005
 """Hold after this long without a state from the driver [s] (five periods at 1 kHz)."""
 RESTART_HOLD_S = 0.1
+STARTUP_STATES = 500
+"""The states (half a second at 1 kHz) over which the stale limit is at least
+`STARTUP_STALE_S` (see the module docstring)."""
+STARTUP_STALE_S = 0.05
 """After the driver restarts, a reason to hold for this long [s] (the node latches it)."""
 LATENCY_SAMPLES = 100_000
 """State-to-command and round-trip samples kept for the report."""
@@ -94,8 +101,10 @@ class BridgeBackend(Backend):
         key: bytes | None,
         stale_after_s: float = STALE_AFTER_S,
         clock: Callable[[], int] = time.monotonic_ns,
+        startup_states: int = STARTUP_STATES,
     ) -> None:
         self._end = BridgeEndpoint("controller", key)
+        self._startup_states = startup_states
         self._socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self._socket.bind(listen)
@@ -273,11 +282,11 @@ class BridgeBackend(Backend):
             return "no state from the driver yet"
         now = self._clock()
         silence = now - self._state_ns
-        if silence >= self._stale_after_ns:
-            return (
-                f"no state from the driver for {silence / 1e6:.1f} ms (limit "
-                f"{self._stale_after_ns / 1e6:g} ms)"
-            )
+        limit = self._stale_after_ns
+        if self.counters["states"] < self._startup_states:
+            limit = max(limit, round(STARTUP_STALE_S * 1e9))
+        if silence >= limit:
+            return f"no state from the driver for {silence / 1e6:.1f} ms (limit {limit / 1e6:g} ms)"
         if state.fault:
             return f"the driver reports a fault: {FAULT_CODES[state.fault]} (code {state.fault})"
         if self._restarted_ns is not None and now - self._restarted_ns < RESTART_HOLD_S * 1e9:

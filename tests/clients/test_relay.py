@@ -411,3 +411,27 @@ def test_a_teleoperation_session_works_through_the_relay_under_access_control(
     assert report.min_stored_energy_J >= -1e-9
     assert network.upstream.report.delivered > 0.5 * report.periods
     assert network.downstream.report.delivered > 0
+
+
+def test_a_link_through_a_delayed_relay_waits_for_the_delay_before_it_gives_up(
+    deployment: tuple[str, str, ChildProcess],
+    credentials: Credentials,
+    operator: zenoh.Session,
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """Issue 29: `pds teleop` through a relay delaying 5 s each way gave up after its 10 s
+    timeout while the controller did what it asked. A link now asks the relay on its path for
+    its impairment and waits that much longer. Here the base timeout is cut to 0.3 s and the
+    relay delays 0.4 s each way: the status query's 0.8 s round trip must still be waited for."""
+    from pds.clients.sdk import robot_link
+
+    assert ask_relay(operator, NetworkUpdate(direction="both", delay_s=0.4, jitter_s=0.01)).ok
+    monkeypatch.setattr(robot_link, "QUERY_TIMEOUT_S", 0.3)
+    observer = as_role(credentials, "observer")
+    with RobotLink.connect(ROBOT, [deployment[1]], observer) as link:
+        assert link.query_timeout_s == pytest.approx(0.3 + 0.8 + 0.06)
+        started = time.monotonic()
+        assert link.status().mode in ("running", "holding")
+        assert time.monotonic() - started >= 0.7  # it did go through the delay
+    with RobotLink.connect(ROBOT, [deployment[0]], observer) as direct:
+        assert direct.query_timeout_s == 0.3  # no relay on the direct path

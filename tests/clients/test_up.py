@@ -186,6 +186,9 @@ def test_up_with_the_fake_robot_drives_it_over_the_bridge(tmp_path: Path) -> Non
         # Without a task a bridged controller starts held: a real arm does not start a motion
         # nobody asked for.
         assert robot["mode"] == "holding" and robot["hold_reason"] == "started held"
+        # …and the banner says so, with what to do (issue 29: a hold must be said aloud).
+        hold = "pds up: the controller HOLDS the arm (started held): press Resume"
+        _eventually(lambda: up.said(hold), "the hold said after the banner")
         state = _eventually(lambda: _get(f"{up.base}/v1/robots/arm1/state"), "the state")
         assert state["mode"] == "holding"
         assert not any(name.startswith("rejected_") for name in robot["backend"]["link"])

@@ -119,6 +119,12 @@ def test_the_command_runs_at_one_location_and_run(tmp_path: Path) -> None:
     results = json.loads((out / "results.json").read_text())
     assert set(results["settings"]) == {"paper-ratio", "published"}
     assert results["protocol"]["task_ds"]["kind"] == "learned" and not results["sweeps"]
+    # The README names the command that ran, counts in English, and says where the
+    # discussion of the full run is (issue 29's slips).
+    readme = (out / "README.md").read_text()
+    assert f"--out {out} --runs 1 --seconds 6 --locations 1 --no-sweeps" in readme
+    assert "1 run per location" in readme and "1 runs per" not in readme
+    assert "docs/experiments/plate-insertion/README.md" in readme and "(to write)" not in readme
     for setting, record in results["settings"].items():
         expected = setup.FRICTION_SETTINGS[setting].coulomb_Nm
         assert record["joint_friction"]["coulomb_Nm"] == [round(v, 6) for v in expected]

@@ -266,7 +266,7 @@ INVALID: list[tuple[str, dict[str, Any], str]] = [
     (
         "misspelt field",
         _doc(_with(STEP, forse=[0, 1, 0])),
-        "profiles.0.forse: unknown field (check the spelling; extra fields are not accepted)",
+        "profiles.0.forse: unknown field (did you mean 'force'? extra fields are not accepted)",
     ),
     (
         "both hand trajectories",
@@ -380,7 +380,9 @@ def test_unreadable_and_unparsable_files(tmp_path: Path) -> None:
         load_perturbation_file(wrong_suffix)
     broken = tmp_path / "broken.yaml"
     broken.write_text("profiles: [\n")
-    with pytest.raises(SpecError, match=r"^.*broken\.yaml: not valid YAML: ") as info:
+    with pytest.raises(
+        SpecError, match=r"^.*broken\.yaml: not valid YAML: line 2, column 1: "
+    ) as info:
         load_perturbation_file(broken)
     assert "\n" not in str(info.value)
     broken_json = tmp_path / "broken.json"

@@ -197,3 +197,12 @@ def test_a_contact_task_that_cannot_work_is_refused_with_the_reason(
     with pytest.raises(SpecError, match=None) as caught:
         parse_task({**_task(), **change})
     assert message in str(caught.value)
+
+
+def test_the_distance_to_the_goal_is_to_the_circle_and_the_surface() -> None:
+    flat = PlaneSurface(np.array([0.6, 0.0, 0.22]), np.array([0.0, 0.0, 1.0]))
+    cycle = LimitCycleDS(np.array([0.6, 0.0, 0.22]), np.array([0.0, 0.0, 1.0]), 0.1, 0.1, 2, 2)
+    ds = ContactDS(cycle, flat, 3.0)
+    assert ds.distance_to_goal(np.array([0.7, 0.0, 0.25])) == pytest.approx(0.03)
+    assert ds.distance_to_goal(np.array([0.6, 0.0, 0.22])) == pytest.approx(0.1)
+    assert cycle.distance_to_goal(np.array([0.6, 0.14, 0.22])) == pytest.approx(0.04)

@@ -32,6 +32,7 @@ from pds.protocol.bridge_wire import (
 )
 from pds.sim_backend.bridge.controller_link import (
     CHALLENGE_INTERVAL_S,
+    STARTUP_STATES,
     BridgeBackend,
     parse_endpoint,
 )
@@ -135,7 +136,8 @@ def _impostor_datagrams(key: bytes | None) -> list[bytes]:
 
 @pytest.fixture
 def backend() -> Iterator[BridgeBackend]:
-    link = BridgeBackend(("127.0.0.1", 0), key=KEY)
+    # No start-up grace: these tests time the stale limit from the first state.
+    link = BridgeBackend(("127.0.0.1", 0), key=KEY, startup_states=0)
     yield link
     link.close()
 
@@ -209,6 +211,29 @@ def test_a_silent_driver_makes_stale_ticks_and_then_a_reason_to_hold(
     assert backend.counters["stale_ticks"] >= 5
     reason = backend.hold_reason()
     assert reason is not None and "no state from the driver for" in reason
+
+
+def test_over_its_first_states_the_link_grants_a_start_up_grace() -> None:
+    """`pds up --fake-robot` held at every start: both processes warming up let 5.5 ms pass
+    between two states. Over the first `STARTUP_STATES` states the limit is 50 ms; then 5 ms."""
+    link = BridgeBackend(("127.0.0.1", 0), key=KEY)
+    try:
+        driver = _connected(link)
+        link.read_state()
+        time.sleep(0.02)
+        assert link.hold_reason() is None  # 20 ms of silence, inside the grace
+        time.sleep(0.04)
+        reason = link.hold_reason()
+        assert reason is not None and "(limit 50 ms)" in reason
+        for sequence in range(2, STARTUP_STATES + 2):
+            driver.state(sequence)
+            link.read_state()
+        assert link.counters["states"] >= STARTUP_STATES
+        time.sleep(0.02)
+        reason = link.hold_reason()
+        assert reason is not None and "(limit 5 ms)" in reason  # the grace is over
+    finally:
+        link.close()
 
 
 @pytest.mark.parametrize(

@@ -14,11 +14,11 @@ import pytest
 
 def chromium_or_skip() -> str:
     """The Chromium to drive; without one, a skip of the calling test module (a failure under
-    CI, where .ci/run installs it)."""
+    CI, where `make test` installs it)."""
     chromium = shutil.which("chromium") or shutil.which("chromium-browser")
     if chromium is None:
         if os.environ.get("CI"):
-            pytest.fail("chromium is missing: .ci/run installs it", pytrace=False)
+            pytest.fail("chromium is missing: `make test` installs it as root", pytrace=False)
         pytest.skip("chromium is not installed (apt-get install chromium)", allow_module_level=True)
     return chromium
 

@@ -235,6 +235,11 @@ def test_a_push_button_moves_the_robot(page: Any, deployment: Deployment) -> Non
     assert largest_shift > 0.01, f"the arm moved {largest_shift:.4f} m along −y"
     energy = get_json(f"{deployment.base}/v1/robots/{ROBOT}/energy")
     assert energy["passive"], energy
+    # Once the 1.5 s pulse is over, the message says so (it said "pushing" for good, before).
+    page.wait_for_function(
+        "document.querySelector('#push-message').textContent.startsWith('pushed ')",
+        timeout=10_000,
+    )
 
 
 def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deployment) -> None:
@@ -280,6 +285,15 @@ def test_a_second_robot_appears_and_can_be_watched(page: Any, deployment: Deploy
 def test_gain_controls_send_a_schedule_and_hold_resume_work(
     page: Any, deployment: Deployment
 ) -> None:
+    # The form starts at the running task's gains (issue 29: it said 100/100, and "Send"
+    # unedited changed the robot's).
+    running = get_json(f"{deployment.base}/v1/robots/{ROBOT}/task")["task"]["controller"]
+    lambdas = running["lambdas_Ns_per_m"]
+    page.wait_for_function(
+        f"Number(document.querySelector('#lambda1').value) === {lambdas[0]} && "
+        f"Number(document.querySelector('#lambda2').value) === {lambdas[-1]}",
+        timeout=10_000,
+    )
     page.fill("#lambda1", "40")
     page.fill("#lambda2", "150")
     page.fill("#gain-ramp", "1")

@@ -30,6 +30,7 @@ const dashboard = {
   messages: 0, // state messages received (for tests and the curious)
   last: null,
   network: null, // the relay's latest report (GET /v1/network), null without a relay
+  gainsRevision: null, // the task revision the gains form was last filled at
 };
 window.pdsDashboard = dashboard;
 
@@ -183,8 +184,8 @@ function onState(message) {
   // every check of the audit: the tank's, and the remote ports'.
   const verdict = message.passive ? "passive" : `NOT passive: ${message.failed_checks.join(", ")}`;
   $("residual-value").textContent =
-    `${formatNumber(energy.residual_J)} J, largest rise ${formatNumber(energy.drawup_J)} J ` +
-    `(tolerance ${formatNumber(energy.tolerance_J)} J, ${verdict})`;
+    `${verdict}: largest rise ${formatNumber(energy.drawup_J)} J of the ` +
+    `${formatNumber(energy.tolerance_J)} J tolerance (residual now ${formatNumber(energy.residual_J)} J)`;
   $("port-value").textContent =
     energy.port_in_J || energy.port_out_J || message.port_interventions
       ? `${formatNumber(energy.port_out_J)} J delivered of ${formatNumber(energy.port_in_J)} J put in, ` +
@@ -197,6 +198,10 @@ function onState(message) {
   if (message.task !== dashboard.activeTask) {
     dashboard.activeTask = message.task;
     markActiveTask();
+  }
+  if (message.task_revision !== dashboard.gainsRevision) {
+    dashboard.gainsRevision = message.task_revision;
+    showActiveGains();
   }
 }
 
@@ -214,6 +219,30 @@ function showContact(message) {
   plots.contact.push(message.time_s, [message.normal_force_N, desired]);
   $("contact-value").textContent =
     `${formatNumber(message.normal_force_N)} N measured, ${formatNumber(desired)} N asked`;
+}
+
+// The gains form shows the running task's gains (not a default that "Send" would impose),
+// refreshed at every task switch and gain change, unless the user is editing it.
+async function showActiveGains() {
+  const robot = dashboard.robot;
+  if (!robot) return;
+  let active;
+  try {
+    active = await api("GET", `/v1/robots/${robot}/task`);
+  } catch {
+    return;
+  }
+  if (robot !== dashboard.robot) return;
+  const controller = active.task.controller;
+  const editing = (id) => document.activeElement === $(id);
+  if (controller.type === "passive_ds") {
+    const lambdas = controller.lambdas_Ns_per_m;
+    if (!editing("lambda1")) $("lambda1").value = lambdas[0];
+    if (!editing("lambda2")) $("lambda2").value = lambdas.length > 1 ? lambdas[1] : lambdas[0];
+  }
+  if (active.task.contact && !editing("contact-force")) {
+    $("contact-force").value = active.task.contact.force_N;
+  }
 }
 
 async function sendContactForce() {
@@ -298,6 +327,7 @@ function showBackend(summary) {
 
 function chooseRobot(robot) {
   dashboard.robot = robot;
+  dashboard.gainsRevision = null; // this robot's gains, at its first frame
   $("robot").value = robot;
   // The past from the REST route first, then the stream's new events on top.
   loadEvents(robot)
@@ -415,7 +445,14 @@ async function push(axis, magnitude, duration) {
         auth: true,
         headers: { "X-Session-Key": owned.key },
       });
-      return `pushing ${force.join(", ")} N for ${duration} s`;
+      const pushing = `pushing ${force.join(", ")} N for ${duration} s`;
+      // Said while it lasts: once the pulse has ended, the message says so.
+      setTimeout(() => {
+        if ($("push-message").textContent === pushing) {
+          say("push-message", `pushed ${force.join(", ")} N for ${duration} s`);
+        }
+      }, duration * 1000);
+      return pushing;
     } catch (error) {
       // An expired, closed or exhausted session: open a new one once.
       if ((error.status === 404 || error.status === 409) && tries === 0) dashboard.sessions.delete(robot);
@@ -436,10 +473,19 @@ function formatMs(value) {
 }
 
 function showNetwork(network) {
+  const first = dashboard.network === null && network !== null;
   dashboard.network = network;
   $("network-absent").hidden = network !== null;
   $("network-controls").hidden = network === null;
   if (network === null) return;
+  if (first) {
+    // The inputs start at the relay's setting (downstream's), not empty.
+    const spec = network.downstream.spec;
+    $("network-delay").value = Math.round(spec.delay_s * 1000);
+    $("network-jitter").value = Math.round(spec.jitter_s * 1000);
+    $("network-loss").value = +(spec.loss * 100).toFixed(2);
+    $("network-reorder").checked = spec.reorder;
+  }
   const columns = [network.downstream, network.upstream];
   for (const row of $("network-report").tBodies[0].rows) {
     [...row.cells].slice(1).forEach((cell, index) => {

@@ -73,6 +73,7 @@ class Plot {
     context.fillText(formatNumber(high), 2, 12);
     context.fillText(formatNumber(low), 2, bottom);
     context.fillText(`${formatNumber(end)} s`, width - 48, height - 3);
+    let legendX = left + 6;
     this.series.forEach((series, i) => {
       context.strokeStyle = series.color;
       context.lineWidth = 1.5;
@@ -90,7 +91,9 @@ class Plot {
       });
       context.stroke();
       context.fillStyle = series.color;
-      context.fillText(series.label, left + 6 + i * 72, 12);
+      // Each label after the last one's own width: fixed slots cut the fourth ("residu").
+      context.fillText(series.label, legendX, 12);
+      legendX += context.measureText(series.label).width + 10;
     });
   }
 }

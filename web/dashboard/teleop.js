@@ -56,6 +56,14 @@
     context.moveTo(0, canvas.height / 2);
     context.lineTo(canvas.width, canvas.height / 2);
     context.stroke();
+    // The axes: world y across, z up, in cm from where the end effector was when the session
+    // began (the centre).
+    context.fillStyle = "#6b6b66";
+    context.font = "10px system-ui, sans-serif";
+    context.fillText("y →", canvas.width - 24, canvas.height / 2 - 4);
+    context.fillText("z ↑", canvas.width / 2 + 4, 11);
+    context.fillText(`±${PAD_RANGE_M * 100} cm`, 4, canvas.height - 4);
+    context.fillText("centre: x₀ at the start", canvas.width - 118, canvas.height - 4);
     const dot = (position, fill, radius) => {
       const [px, py] = toPad(position, canvas);
       context.beginPath();
