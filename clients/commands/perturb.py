@@ -102,13 +102,15 @@ def run_perturb(args: argparse.Namespace) -> int:
             summary = run_profile(link, profile, limits)
     except (LinkError, ControllerRefusedError, ValueError) as err:
         return fail(str(err))
-    print(json.dumps(summary))
+    # The line for a person first (stderr), then the JSON, last, for a script reading it.
     print(
         f"pds perturb: pushed {args.robot} for {summary['duration_s']:.3g} s, peak force "
         f"{summary['peak_force_N']:.3g} N, work {summary['work_J']:.3g} J of the session's "
         f"{args.budget:g} J budget; session closed",
         file=sys.stderr,
+        flush=True,
     )
+    print(json.dumps(summary), flush=True)
     return 0
 
 

@@ -102,7 +102,6 @@ def run(args: argparse.Namespace) -> int:
                 )
         except (LinkError, ControllerRefusedError, ValueError) as err:
             return fail(str(err))
-    print(json.dumps(report.summary(), indent=2))
     error = "n/a" if report.final_error_m is None else f"{report.final_error_m * 1e3:.3g} mm"
     print(
         f"pds teleop: {report.seconds:g} s, {report.received} of {report.periods} periods' "
@@ -110,7 +109,9 @@ def run(args: argparse.Namespace) -> int:
         f"the master; the channel's stored energy stayed ≥ {report.min_stored_energy_J:.3g} J "
         f"({'passive' if report.min_stored_energy_J >= 0 else 'NOT passive'})",
         file=sys.stderr,
+        flush=True,
     )
+    print(json.dumps(report.summary(), indent=2), flush=True)  # last: for a script
     return 0
 
 
